@@ -1,0 +1,82 @@
+"""Legendre-Gauss-Lobatto (LGL) nodes, quadrature weights, differentiation matrix and interpolation.
+
+Paper Section III (b)-(d), eqs. (18), (19) and (22). ``n_points`` is the number of collocation points of a
+phase, N + 1 in the paper's notation (the paper uses 15 per phase).
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+from numpy.polynomial import legendre
+
+
+@lru_cache(maxsize=64)
+def _lgl(n_points: int):
+    if n_points < 2:
+        raise ValueError('an LGL grid needs at least 2 points')
+    n = n_points - 1  # polynomial degree N
+    coeffs = np.zeros(n + 1)
+    coeffs[n] = 1.0
+    interior = legendre.legroots(legendre.legder(coeffs)) if n > 1 else np.array([])
+    # Newton polish of the interior roots of P_N'
+    for _ in range(3):
+        if interior.size:
+            d1 = legendre.legval(interior, legendre.legder(coeffs))
+            d2 = legendre.legval(interior, legendre.legder(coeffs, 2))
+            interior = interior - d1 / d2
+    tau = np.concatenate(([-1.0], np.sort(interior), [1.0]))
+    pn = legendre.legval(tau, coeffs)
+    weights = 2.0 / (n * (n + 1) * pn ** 2)          # eq. (22)
+    # Standard LGL differentiation matrix (eq. 19)
+    diff = np.zeros((n_points, n_points))
+    for k in range(n_points):
+        for i in range(n_points):
+            if k != i:
+                diff[k, i] = pn[k] / (pn[i] * (tau[k] - tau[i]))
+    diff[0, 0] = -n * (n + 1) / 4.0
+    diff[n, n] = n * (n + 1) / 4.0
+    for arr in (tau, weights, diff):
+        arr.setflags(write=False)
+    return tau, weights, diff
+
+
+def lgl_nodes(n_points: int) -> np.ndarray:
+    """LGL points on [-1, 1]: -1, 1 and the roots of P_N'(tau), ascending."""
+    return _lgl(n_points)[0]
+
+
+def lgl_weights(n_points: int) -> np.ndarray:
+    """Quadrature weights w_k = 2 / (N (N + 1) P_N(tau_k)^2), eq. (22); exact to degree 2N - 1."""
+    return _lgl(n_points)[1]
+
+
+def lgl_diff_matrix(n_points: int) -> np.ndarray:
+    """D with (D f)(tau_k) = f'(tau_k) for every polynomial f of degree <= N, eq. (19)."""
+    return _lgl(n_points)[2]
+
+
+def barycentric_weights(nodes: np.ndarray) -> np.ndarray:
+    diff = nodes[:, None] - nodes[None, :]
+    np.fill_diagonal(diff, 1.0)
+    return 1.0 / diff.prod(axis=1)
+
+
+def lagrange_interpolate(nodes: np.ndarray, values: np.ndarray, tau) -> np.ndarray:
+    """Evaluate the Lagrange interpolant through (nodes, values) at tau, eq. (18).
+
+    ``values`` may have shape (n,) or (n, m); the barycentric formula is used for stability.
+    """
+    tau = np.atleast_1d(np.asarray(tau, dtype=float))
+    values = np.asarray(values, dtype=float)
+    bw = barycentric_weights(nodes)
+    delta = tau[:, None] - nodes[None, :]
+    exact = np.isclose(delta, 0.0, atol=1e-15, rtol=0.0)
+    delta[exact] = 1.0
+    terms = bw[None, :] / delta
+    basis = terms / terms.sum(axis=1, keepdims=True)
+    rows, cols = np.nonzero(exact)
+    basis[rows] = 0.0
+    basis[rows, cols] = 1.0
+    return basis @ values

@@ -1,0 +1,180 @@
+"""The parallel-HEV plant of paper Section II, as plain arithmetic.
+
+Every function here works on floats, NumPy arrays and CasADi SX/MX expressions alike (only +, -, *, /
+and ** are used), so the same equations feed the NLP transcription, the forward simulation and the
+plots. Units: W, m, s, rad/s, N m; SOC is a fraction.
+
+The motor and battery relations depend on the sign of the motor power. In the knotted transcription each
+phase has a known mode (``charging`` True: P_m <= 0, False: P_m >= 0), so the functions take that mode
+as an argument and stay smooth inside a phase; the kink at P_m = 0 is exactly what the knots isolate.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .params import HEVParams
+
+
+# --- vehicle -------------------------------------------------------------------------------------------
+
+def road_load_force(p: HEVParams, speed_mps):
+    """F_r(v) = 0.5 C_D rho_a A_v v^2 + M g f, N  (eq. 4)."""
+    veh = p.vehicle
+    return (0.5 * veh.drag_coefficient * veh.air_density * veh.frontal_area * speed_mps ** 2
+            + veh.mass * veh.gravity * veh.rolling_resistance)
+
+
+def acceleration(p: HEVParams, speed_mps, engine_power_w, motor_power_w):
+    """dv/dt = (eta_C P_e + P_m - F_r(v) v) / (M v), m/s^2  (eq. 4)."""
+    veh = p.vehicle
+    wheel_power = veh.cvt_efficiency * engine_power_w + motor_power_w
+    return (wheel_power - road_load_force(p, speed_mps) * speed_mps) / (veh.mass * speed_mps)
+
+
+def cruise_wheel_power(p: HEVParams, speed_mps):
+    """Power at the wheels that holds a constant speed, F_r(v) v, W."""
+    return road_load_force(p, speed_mps) * speed_mps
+
+
+# --- engine --------------------------------------------------------------------------------------------
+
+def engine_efficiency(p: HEVParams, engine_power_w):
+    """Best-BSFC-line efficiency, eq. (2) with P_e + P_0 (MODEL.md)."""
+    e = p.engine
+    x = engine_power_w + e.p0
+    return e.eta_0 + e.k1 * x ** 0.5 + e.k2 * x ** 0.25 + e.k3 * x ** (1.0 / 6.0)
+
+
+def fuel_rate_w(p: HEVParams, engine_power_w):
+    """Fuel chemical power P_e / eta_e(P_e), W (eq. 3 times c_g). Zero when the engine is off."""
+    return engine_power_w / engine_efficiency(p, engine_power_w)
+
+
+def fuel_rate_l_per_s(p: HEVParams, engine_power_w):
+    """Volumetric fuel rate, l/s (eq. 3 divided by the density)."""
+    return fuel_rate_w(p, engine_power_w) / p.fuel.energy_per_litre
+
+
+def engine_speed_radps(p: HEVParams, engine_power_w):
+    """Engine speed on the best-BSFC line (a documented choice, see config), rad/s."""
+    e = p.engine
+    return e.speed_at_zero_power + (e.speed_at_max_power - e.speed_at_zero_power) * (
+        engine_power_w / e.power_max)
+
+
+def cvt_ratio(p: HEVParams, speed_mps, engine_power_w):
+    """i_C = w_e r_w / (i_0 v)  (eq. 5)."""
+    veh = p.vehicle
+    return engine_speed_radps(p, engine_power_w) * veh.wheel_radius / (veh.final_drive_ratio * speed_mps)
+
+
+def engine_power_cap_w(p: HEVParams, speed_mps):
+    """Largest engine power that keeps i_C <= i_C,max at this vehicle speed, W (may be negative)."""
+    veh, e = p.vehicle, p.engine
+    w_max = veh.cvt_ratio_max * veh.final_drive_ratio * speed_mps / veh.wheel_radius
+    return (w_max - e.speed_at_zero_power) * e.power_max / (e.speed_at_max_power - e.speed_at_zero_power)
+
+
+def best_efficiency_point(p: HEVParams):
+    """(power W, efficiency) of the sweet spot of the best-BSFC line, by a fine search and refinement."""
+    grid = np.linspace(max(p.engine.power_min, 1.0), p.engine.power_max, 6001)
+    i = int(np.argmax(engine_efficiency(p, grid)))
+    lo, hi = grid[max(i - 1, 0)], grid[min(i + 1, grid.size - 1)]
+    for _ in range(60):  # golden-section refinement of a unimodal peak
+        a = hi - 0.618033988749895 * (hi - lo)
+        b = lo + 0.618033988749895 * (hi - lo)
+        if engine_efficiency(p, a) > engine_efficiency(p, b):
+            hi = b
+        else:
+            lo = a
+    power = 0.5 * (lo + hi)
+    return float(power), float(engine_efficiency(p, power))
+
+
+# --- motor / generator ---------------------------------------------------------------------------------
+
+def motor_speed_radps(p: HEVParams, speed_mps):
+    """w_m = i_m i_0 v / r_w  (eq. 9)."""
+    veh = p.vehicle
+    return veh.coupler_ratio * veh.final_drive_ratio * speed_mps / veh.wheel_radius
+
+
+def motor_losses_w(p: HEVParams, motor_speed, torque_abs):
+    """Loss model of the machine (config `motor`), W, for a torque magnitude |T| >= 0."""
+    m = p.motor
+    no_load = m.iron_loss_coeff * motor_speed + m.windage_loss_coeff * motor_speed ** 3 + m.constant_loss
+    return m.loss_scale * (m.copper_loss_coeff * torque_abs ** 2
+                           + no_load * torque_abs / (torque_abs + m.loss_fade_torque))
+
+
+def motor_efficiency(p: HEVParams, motor_speed, torque_abs):
+    """eta_m(w_m, |T_m|) in (0, 1], symmetric in torque (eq. 11)."""
+    m = p.motor
+    # losses / (|T| w) written without dividing by |T|, so it stays finite at zero torque
+    no_load = m.iron_loss_coeff * motor_speed + m.windage_loss_coeff * motor_speed ** 3 + m.constant_loss
+    loss_per_power = m.loss_scale * (m.copper_loss_coeff * torque_abs / motor_speed
+                                     + no_load / ((torque_abs + m.loss_fade_torque) * motor_speed))
+    return 1.0 / (1.0 + loss_per_power)
+
+
+def battery_power_w(p: HEVParams, speed_mps, motor_power_w, charging: bool):
+    """P_b from P_m: P_m eta_m when charging (eq. 7), P_m / eta_m when discharging (eq. 8), W.
+
+    ``charging`` selects the phase's mode: True for P_m <= 0, False for P_m >= 0.
+    """
+    w = motor_speed_radps(p, speed_mps)
+    torque_abs = (-motor_power_w if charging else motor_power_w) / w   # eq. (10)
+    eta = motor_efficiency(p, w, torque_abs)
+    return motor_power_w * eta if charging else motor_power_w / eta
+
+
+def battery_power_any_sign(p: HEVParams, speed_mps, motor_power_w):
+    """P_b for NumPy inputs of either sign (not for the NLP: it branches on the sign)."""
+    motor_power_w = np.asarray(motor_power_w, dtype=float)
+    charge = battery_power_w(p, speed_mps, np.minimum(motor_power_w, 0.0), True)
+    discharge = battery_power_w(p, speed_mps, np.maximum(motor_power_w, 0.0), False)
+    return np.where(motor_power_w < 0.0, charge, discharge)
+
+
+# --- battery -------------------------------------------------------------------------------------------
+
+def battery_current_a(p: HEVParams, battery_power_w_):
+    """I = (V_oc - sqrt(V_oc^2 - 4 P_b R)) / (2 R), A, in the form 2 P_b / (V_oc + sqrt(...)).
+
+    The rewritten form is exact, has no cancellation at small P_b and holds for R = 0 (ideal battery).
+    """
+    b = p.battery
+    voc = b.open_circuit_voltage
+    return 2.0 * battery_power_w_ / (voc + (voc ** 2 - 4.0 * battery_power_w_ * b.internal_resistance) ** 0.5)
+
+
+def soc_rate(p: HEVParams, battery_power_w_):
+    """dSOC/dt = -I / Q, 1/s  (eq. 6 / eq. 20; eq. 15 drops the 2)."""
+    return -battery_current_a(p, battery_power_w_) / p.battery.charge_capacity
+
+
+def battery_power_limit_w(p: HEVParams) -> float:
+    """Discharge power limit: the pack's rating, kept inside the sqrt domain of eq. (6)."""
+    b = p.battery
+    if b.internal_resistance > 0:
+        return min(b.power_max, 0.95 * b.open_circuit_voltage ** 2 / (4.0 * b.internal_resistance))
+    return b.power_max
+
+
+def motor_power_limit_w(p: HEVParams, speed_mps):
+    """Magnitude limit of P_m from the torque limit (|T_m| <= T_max, eq. 12): T_max w_m, W."""
+    return p.motor.torque_max * motor_speed_radps(p, speed_mps)
+
+
+# --- fuel per distance -----------------------------------------------------------------------------------
+
+def l_per_100km(fuel_l, distance_m):
+    """Fuel volume over a distance, in l/100 km (eq. 1)."""
+    return fuel_l / distance_m * 1.0e5
+
+
+def constant_speed_fuel(p: HEVParams, speed_mps):
+    """Constant-speed baseline (CS), engine only: (engine power W, l/100 km)."""
+    engine_power = cruise_wheel_power(p, speed_mps) / p.vehicle.cvt_efficiency
+    return engine_power, l_per_100km(fuel_rate_l_per_s(p, engine_power), speed_mps)

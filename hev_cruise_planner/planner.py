@@ -1,0 +1,338 @@
+"""The cruise planner: validated requests in, globally optimal verified plans out.
+
+:class:`CruisePlanner` owns one knotted LGL transcription (built once per mode and node count) and answers
+``solve(target_speed_mps, soc0)`` with a :class:`Plan`. It guards against the local minima of this
+non-convex problem by solving from every mechanism-based start of :mod:`.guesses` and by comparing with the
+exact constant-speed baseline, then checks the winner by forward simulation. Pure Python, no ROS.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import brentq
+
+from . import guesses, model
+from .lgl import lagrange_interpolate, lgl_nodes, lgl_weights
+from .params import HEVParams, load_params
+from .simulate import ForwardSimResult, forward_simulate
+from .transcription import PhaseSpec, PhaseTrajectory, ProblemSpec, Transcription, two_phase_spec
+
+DEFAULT_HORIZON_S = {'free': 20.0, 'fixed': 100.0}   # paper Sections IV-A and IV-B
+ENGINE_ON_THRESHOLD_W = 10.0          # P_e above this counts as "engine on" (off is ~1e-6 W after IPOPT)
+SPEED_PNG_MIN_SWING_PERCENT = 0.5     # classification thresholds (see Plan.strategy)
+SOC_PNG_MIN_SWING_PERCENT = 0.05
+STRATEGIES = ('speed_png', 'soc_png', 'cs')
+# A converged point is accepted only if forward simulation reproduces it this closely. At the paper's
+# settings the mismatch is ~1e-11; a point that exploits discretisation error misses by 1e-3 or more.
+VERIFY_FUEL_REL_TOL = 1e-5
+VERIFY_SPEED_REL_TOL = 1e-4           # terminal speed error relative to the target speed
+VERIFY_SOC_TOL = 1e-5
+
+
+class InvalidRequest(ValueError):
+    """A request that cannot be planned as asked (bad number, out of range). Nothing was solved."""
+
+
+class PlanningError(RuntimeError):
+    """The solver did not produce a usable plan (infeasible, not converged, time limit)."""
+
+
+@dataclass
+class Plan:
+    """A solved cruise plan. SI units unless the name says otherwise; times from the plan's start."""
+
+    mode: str
+    strategy: str
+    target_speed_mps: float
+    soc0: float
+    horizon_s: float
+    fuel_l_per_100km: float
+    cs_fuel_l_per_100km: float
+    cs_engine_power_w: float
+    knot_times_s: list[float]
+    converged: bool
+    solve_time_s: float
+    phases: list[PhaseTrajectory]
+    charging_modes: list[bool]
+    start: str                       # name of the initial guess the winner came from
+    iterations: int
+    candidates: dict = field(default_factory=dict)   # start name -> l/100 km (None if not converged)
+    forward_sim: ForwardSimResult | None = None
+    rejected: dict = field(default_factory=dict)     # start name -> why its cheaper point was not used
+
+    # --- derived figures -------------------------------------------------------------------------------
+
+    @property
+    def fuel_saving_percent(self) -> float:
+        """eta_F = (J_CS - J) / J_CS x 100, eq. (26)."""
+        return (self.cs_fuel_l_per_100km - self.fuel_l_per_100km) / self.cs_fuel_l_per_100km * 100.0
+
+    def _concat(self, name: str) -> np.ndarray:
+        return np.concatenate([getattr(ph, name) for ph in self.phases])
+
+    @property
+    def speed_swing_percent(self) -> float:
+        """(v_max - v_min) / (2 v_mean) x 100, at the collocation points."""
+        v = self._concat('speed_mps')
+        return float((v.max() - v.min()) / (2.0 * self.target_speed_mps) * 100.0)
+
+    @property
+    def soc_swing_percent(self) -> float:
+        """(SOC_max - SOC_min) x 100, percentage points."""
+        soc = self._concat('soc')
+        return float((soc.max() - soc.min()) * 100.0)
+
+    @property
+    def pulse_engine_power_kw(self) -> float:
+        """Mean engine power while the engine is on (time-weighted by LGL quadrature), kW."""
+        on_time = on_energy = 0.0
+        for ph in self.phases:
+            w = lgl_weights(ph.t_s.size) * (ph.t_s[-1] - ph.t_s[0]) / 2.0
+            on = ph.engine_power_w > ENGINE_ON_THRESHOLD_W
+            on_time += float(np.sum(w[on]))
+            on_energy += float(np.sum(w[on] * ph.engine_power_w[on]))
+        return on_energy / on_time / 1e3 if on_time > 0 else 0.0
+
+    def trajectory(self) -> dict:
+        """Plan values at the collocation points (knot points appear once per adjacent phase)."""
+        return {'t_s': self._concat('t_s'), 'distance_m': self._concat('distance_m'),
+                'speed_mps': self._concat('speed_mps'), 'soc': self._concat('soc'),
+                'engine_power_w': self._concat('engine_power_w'),
+                'motor_power_w': self._concat('motor_power_w')}
+
+    def resample(self, period_s: float) -> dict:
+        """The plan on a uniform time grid t_k = k * period_s, 0 <= t_k <= horizon.
+
+        Each phase is Lagrange-interpolated through its LGL values (eq. 18); at a knot the later phase is
+        used. Engine power is clipped to its physical range [0, P_max] (interpolation can dip a few mW
+        below zero next to an engine-off node).
+        """
+        if not (math.isfinite(period_s) and period_s > 0):
+            raise ValueError('period_s must be a positive number of seconds')
+        n = int(math.floor(self.horizon_s / period_s + 1e-9)) + 1
+        t = np.arange(n) * period_s
+        out = {k: np.empty(n) for k in ('speed_mps', 'soc', 'engine_power_w', 'motor_power_w')}
+        bounds = [ph.t_s[0] for ph in self.phases[1:]]
+        which = np.searchsorted(np.asarray(bounds), t, side='right') if bounds else np.zeros(n, int)
+        for q, ph in enumerate(self.phases):
+            sel = which == q
+            if not np.any(sel):
+                continue
+            dur = ph.t_s[-1] - ph.t_s[0]
+            tau = np.clip(2.0 * (t[sel] - ph.t_s[0]) / dur - 1.0, -1.0, 1.0) if dur > 0 else np.zeros(sel.sum())
+            values = np.column_stack([ph.speed_mps, ph.soc, ph.engine_power_w, ph.motor_power_w])
+            interp = lagrange_interpolate(lgl_nodes(ph.t_s.size), values, tau)
+            for j, key in enumerate(('speed_mps', 'soc', 'engine_power_w', 'motor_power_w')):
+                out[key][sel] = interp[:, j]
+        out['engine_power_w'] = np.clip(out['engine_power_w'], 0.0, None)
+        out['t_s'] = t
+        return out
+
+    def to_dict(self, include_trajectory: bool = True) -> dict:
+        """The stable JSON contract (see README, "JSON output")."""
+        d = {
+            'mode': self.mode,
+            'strategy': self.strategy,
+            'target_speed_mps': self.target_speed_mps,
+            'target_speed_kmh': self.target_speed_mps * 3.6,
+            'soc0': self.soc0,
+            'horizon_s': self.horizon_s,
+            'fuel_l_per_100km': self.fuel_l_per_100km,
+            'cs_fuel_l_per_100km': self.cs_fuel_l_per_100km,
+            'fuel_saving_percent': self.fuel_saving_percent,
+            'pulse_engine_power_kw': self.pulse_engine_power_kw,
+            'cs_engine_power_kw': self.cs_engine_power_w / 1e3,
+            'speed_swing_percent': self.speed_swing_percent,
+            'soc_swing_percent': self.soc_swing_percent,
+            'knot_times_s': list(self.knot_times_s),
+            'converged': self.converged,
+            'solve_time_s': self.solve_time_s,
+            'iterations': self.iterations,
+            'start': self.start,
+            'forward_sim': self.forward_sim.to_dict() if self.forward_sim else None,
+        }
+        if include_trajectory:
+            d['trajectory'] = {k: v.tolist() for k, v in self.trajectory().items()}
+        return d
+
+
+def classify(speed_swing_percent: float, soc_swing_percent: float) -> str:
+    """Strategy of a solution: speed swings -> 'speed_png'; else SOC swings -> 'soc_png'; else 'cs'."""
+    if speed_swing_percent > SPEED_PNG_MIN_SWING_PERCENT:
+        return 'speed_png'
+    if soc_swing_percent > SOC_PNG_MIN_SWING_PERCENT:
+        return 'soc_png'
+    return 'cs'
+
+
+def min_target_speed(p: HEVParams) -> float:
+    """Lowest speed at which the engine can hold a constant speed within i_C <= i_C,max, m/s."""
+    def margin(v):
+        return model.engine_power_cap_w(p, v) - model.constant_speed_fuel(p, v)[0]
+    return float(brentq(margin, p.vehicle.min_speed, p.max_speed, xtol=1e-9))
+
+
+class CruisePlanner:
+    """Plans fuel-optimal cruising for one mode ('free' or 'fixed'); reuse it for many requests.
+
+    Parameters
+    ----------
+    params : HEVParams, optional
+        Vehicle; default: the bundled ``config/vehicle.yaml``.
+    mode : {'free', 'fixed'}
+        'free': mean speed = target, speed may pulse (Speed-PnG possible); 'fixed': v = target (SOC-PnG).
+    horizon_s : float, optional
+        Plan length t_f in s; default 20 s (free) or 100 s (fixed), as in the paper.
+    nodes_per_phase : int
+        LGL points in each of the two phases (>= 3; the paper uses 15).
+    max_iter : int
+        IPOPT iteration limit per start.
+    max_wall_time_s : float
+        Wall-clock budget of one ``solve`` (all starts together), s.
+    verify : bool
+        Forward-simulate the winning plan (adds a few ms to tens of ms).
+    spec : ProblemSpec, optional
+        A custom phase structure (e.g. the compromise rules); overrides mode/horizon/nodes.
+    """
+
+    def __init__(self, params: HEVParams | None = None, *, mode: str = 'free', horizon_s: float | None = None,
+                 nodes_per_phase: int = 15, max_iter: int = 3000, max_wall_time_s: float = 30.0,
+                 verify: bool = True, spec: ProblemSpec | None = None):
+        if mode not in DEFAULT_HORIZON_S:
+            raise InvalidRequest(f"mode must be 'free' or 'fixed', got {mode!r}")
+        if isinstance(nodes_per_phase, bool) or int(nodes_per_phase) != nodes_per_phase or nodes_per_phase < 3:
+            raise InvalidRequest(f'nodes_per_phase must be an integer >= 3, got {nodes_per_phase!r}')
+        horizon_s = DEFAULT_HORIZON_S[mode] if horizon_s is None else float(horizon_s)
+        if not (math.isfinite(horizon_s) and horizon_s > 0):
+            raise InvalidRequest(f'horizon_s must be a positive number of seconds, got {horizon_s!r}')
+        if not (math.isfinite(max_wall_time_s) and max_wall_time_s > 0):
+            raise InvalidRequest('max_wall_time_s must be positive')
+        self.params = params or load_params()
+        self.spec = spec or two_phase_spec(mode, horizon_s, int(nodes_per_phase))
+        self.mode = self.spec.mode
+        self.horizon_s = self.spec.horizon_s
+        self.max_wall_time_s = float(max_wall_time_s)
+        self.verify = verify
+        self.transcription = Transcription(self.params, self.spec, max_iter=max_iter,
+                                           max_wall_time_s=max_wall_time_s)
+        # Free mode also solves Speed-PnG with the battery unused (P_m = 0). Its optimum is never cheaper
+        # than the general one, but it stays smooth where the general optimum is not: at low speed the
+        # motor's poor low-load efficiency makes a chattering motor pay, which two smooth phases cannot
+        # represent, so those points fail forward simulation and this start supplies the verified plan.
+        self._engine_only = None
+        if self.spec.mode == 'free' and spec is None:
+            engine_only = ProblemSpec(mode='free', horizon_s=self.horizon_s, phases=tuple(
+                PhaseSpec(n_points=ph.n_points, charging=ph.charging, motor_power_w=(0.0, 0.0))
+                for ph in self.spec.phases))
+            self._engine_only = Transcription(self.params, engine_only, max_iter=max_iter,
+                                              max_wall_time_s=max_wall_time_s)
+        self.min_target_speed_mps = min_target_speed(self.params)
+        self.max_target_speed_mps = self.params.max_speed
+
+    # --- requests ------------------------------------------------------------------------------------
+
+    def validate(self, target_speed_mps, soc0) -> tuple[float, float]:
+        """Check a request; raise :class:`InvalidRequest` with a one-line reason, else return floats."""
+        try:
+            v = float(target_speed_mps)
+            s = float(soc0)
+        except (TypeError, ValueError):
+            raise InvalidRequest('target speed and SOC must be numbers') from None
+        if not math.isfinite(v):
+            raise InvalidRequest(f'target speed must be a finite number, got {v}')
+        lo, hi = self.min_target_speed_mps, self.max_target_speed_mps
+        if not lo <= v <= hi:
+            raise InvalidRequest(
+                f'target speed {v:.3f} m/s ({v * 3.6:.1f} km/h) is outside [{lo:.3f}, {hi:.3f}] m/s '
+                f'([{lo * 3.6:.1f}, {hi * 3.6:.1f}] km/h): below it the engine cannot hold speed within the '
+                f'CVT ratio limit, above it the motor exceeds its speed limit')
+        b = self.params.battery
+        if not math.isfinite(s) or not b.soc_min <= s <= b.soc_max:
+            raise InvalidRequest(f'SOC {s} is outside its limits [{b.soc_min}, {b.soc_max}] (a fraction, not %)')
+        return v, s
+
+    def solve(self, target_speed_mps: float, soc0: float = 0.5) -> Plan:
+        """Plan for a target speed (m/s) and initial SOC (fraction). Raises InvalidRequest/PlanningError."""
+        v, soc0 = self.validate(target_speed_mps, soc0)
+        start = time.perf_counter()
+        p = self.params
+        cs_power, cs_fuel = model.constant_speed_fuel(p, v)
+        candidates, solutions = {}, []
+        total_iter = 0
+        last_status = ''
+        for name, tr, guess in self._starts(v, soc0):
+            self._check_time(start)
+            sol = tr.solve(v, soc0, guess)
+            total_iter += sol.iterations
+            last_status = sol.status
+            ok = sol.success and self._finite(sol.phases)
+            candidates[name] = sol.fuel_l_per_100km if ok else None
+            if ok:
+                solutions.append((sol.fuel_l_per_100km, name, sol))
+        if not solutions:
+            raise PlanningError(f'no start converged for {v * 3.6:.1f} km/h, SOC {soc0:.3f} '
+                                f'(IPOPT: {last_status}); try more nodes or a larger max_iter')
+        # The cheapest converged point wins only if a forward simulation confirms it: a collocated
+        # solution can exploit discretisation error (an engine switch inside a phase) and look cheaper
+        # than it is. Candidates are verified cheapest first, so usually one simulation suffices.
+        solutions.sort(key=lambda item: item[0])
+        chosen, rejected = None, {}
+        for fuel, name, sol in solutions:
+            self._check_time(start)
+            try:
+                check = forward_simulate(p, sol.phases) if self.verify else None
+            except RuntimeError as exc:
+                rejected[name] = str(exc)
+                continue
+            if check is None or self._verified(check, v):
+                chosen = (name, sol, check)
+                break
+            rejected[name] = (f'forward simulation mismatch: fuel {check.fuel_rel_error:.1e}, '
+                              f'speed {check.terminal_speed_error_mps:.1e} m/s, '
+                              f'SOC {check.terminal_soc_error:.1e}')
+        if chosen is None:
+            raise PlanningError(f'no converged plan passed forward simulation at {v * 3.6:.1f} km/h '
+                                f'({"; ".join(f"{k}: {r}" for k, r in rejected.items())}); '
+                                f'try more nodes per phase')
+        name, sol, check = chosen
+        plan = Plan(mode=self.mode, strategy='cs', target_speed_mps=v, soc0=soc0, horizon_s=self.horizon_s,
+                    fuel_l_per_100km=sol.fuel_l_per_100km, cs_fuel_l_per_100km=float(cs_fuel),
+                    cs_engine_power_w=float(cs_power), knot_times_s=list(sol.knot_times_s), converged=True,
+                    solve_time_s=0.0, phases=sol.phases,
+                    charging_modes=[ph.charging for ph in self.spec.phases], start=name,
+                    iterations=total_iter, candidates=candidates, forward_sim=check, rejected=rejected)
+        plan.strategy = classify(plan.speed_swing_percent, plan.soc_swing_percent)
+        plan.solve_time_s = time.perf_counter() - start
+        return plan
+
+    def _starts(self, v: float, soc0: float):
+        """(name, transcription, guess) of every start, general problem first."""
+        for name, guess in guesses.all_guesses(self.params, self.spec, v, soc0):
+            yield name, self.transcription, guess
+        if self._engine_only is not None:
+            guess = guesses.speed_pulse_and_glide(self.params, self._engine_only.spec, v, soc0)
+            if guess is not None:
+                yield 'speed_png_engine_only', self._engine_only, guess
+
+    def _check_time(self, start: float) -> None:
+        elapsed = time.perf_counter() - start
+        if elapsed > self.max_wall_time_s:
+            raise PlanningError(f'solve exceeded max_wall_time_s = {self.max_wall_time_s:g} s '
+                                f'(after {elapsed:.2f} s)')
+
+    @staticmethod
+    def _verified(check: ForwardSimResult, target_speed_mps: float) -> bool:
+        return (abs(check.fuel_rel_error) <= VERIFY_FUEL_REL_TOL
+                and abs(check.terminal_speed_error_mps) <= VERIFY_SPEED_REL_TOL * target_speed_mps
+                and abs(check.terminal_soc_error) <= VERIFY_SOC_TOL)
+
+    @staticmethod
+    def _finite(phases: list[PhaseTrajectory]) -> bool:
+        """IPOPT's 'success' with NaNs in the point would be no plan at all."""
+        traj = np.concatenate([np.column_stack([ph.speed_mps, ph.soc, ph.engine_power_w, ph.motor_power_w])
+                               for ph in phases])
+        return bool(np.all(np.isfinite(traj)))

@@ -1,0 +1,80 @@
+"""Plots of single plans (Fig. 4 / 6 style) and of the motor efficiency map (Fig. 3). Needs matplotlib."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from . import model
+from .params import HEVParams
+
+
+def _pyplot():
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def plot_plan(plan, path: str, period_s: float | None = None) -> None:
+    """Speed, SOC, engine and motor power of one plan against time, like the paper's Fig. 4 / Fig. 6."""
+    plt = _pyplot()
+    dense = plan.resample(period_s or plan.horizon_s / 400.0)
+    nodes = plan.trajectory()
+    fig, axes = plt.subplots(3, 1, figsize=(7, 7.5), sharex=True)
+    axes[0].plot(dense['t_s'], dense['speed_mps'] * 3.6, label='plan (interpolated)')
+    axes[0].plot(nodes['t_s'], nodes['speed_mps'] * 3.6, 'o', ms=3, label='LGL points')
+    axes[0].axhline(plan.target_speed_mps * 3.6, color='0.6', lw=0.8, ls='--', label='target')
+    axes[0].set_ylabel('speed (km/h)')
+    axes[1].plot(dense['t_s'], dense['soc'] * 100.0)
+    axes[1].plot(nodes['t_s'], nodes['soc'] * 100.0, 'o', ms=3)
+    axes[1].set_ylabel('SOC (%)')
+    mid = 50.0 * (dense['soc'].max() + dense['soc'].min())
+    half = max(50.0 * (dense['soc'].max() - dense['soc'].min()) * 1.15, 0.5)
+    axes[1].set_ylim(mid - half, mid + half)   # a constant SOC shows as a flat line, not as noise
+    axes[2].plot(dense['t_s'], dense['engine_power_w'] / 1e3, label='engine $P_e$')
+    axes[2].plot(dense['t_s'], dense['motor_power_w'] / 1e3, label='motor $P_m$')
+    axes[2].plot(nodes['t_s'], nodes['engine_power_w'] / 1e3, 'o', ms=3, color='C0')
+    axes[2].set_ylabel('power (kW)')
+    axes[2].set_xlabel('time (s)')
+    for t in plan.knot_times_s:
+        for ax in axes:
+            ax.axvline(t, color='0.8', lw=0.8)
+    axes[0].legend(loc='best', fontsize=8)
+    axes[2].legend(loc='best', fontsize=8)
+    fig.suptitle(f'{plan.mode} cruising at {plan.target_speed_mps * 3.6:.0f} km/h: {plan.strategy}, '
+                 f'{plan.fuel_l_per_100km:.3f} l/100 km (CS {plan.cs_fuel_l_per_100km:.3f})', fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def motor_map_grid(p: HEVParams, n_speed: int = 121, n_torque: int = 101):
+    """(speed rad/s, torque N m, efficiency) on a grid, NaN outside the torque/power envelope."""
+    w = np.linspace(10.0, p.motor.speed_max, n_speed)
+    t = np.linspace(0.0, p.motor.torque_max, n_torque)
+    W, T = np.meshgrid(w, t)
+    eta = model.motor_efficiency(p, W, T)
+    eta = np.where(T * W <= p.motor.power_max * (1 + 1e-9), eta, np.nan)
+    return W, T, eta
+
+
+def plot_motor_map(p: HEVParams, path: str) -> None:
+    """eta_m over motor speed and torque (motoring half; generating is the mirror image, eq. 11)."""
+    plt = _pyplot()
+    W, T, eta = motor_map_grid(p)
+    fig, ax = plt.subplots(figsize=(7, 4.8))
+    levels = [0.5, 0.6, 0.7, 0.75, 0.8, 0.84, 0.86, 0.88, 0.9, 0.91, 0.92, 0.93]
+    cs = ax.contour(W, T, eta, levels=levels, colors='k', linewidths=0.7)
+    ax.clabel(cs, fmt=lambda x: f'{x * 100:.0f}%', fontsize=7)
+    filled = ax.contourf(W, T, eta * 100.0, levels=np.linspace(40, 95, 23), cmap='viridis')
+    fig.colorbar(filled, ax=ax, label='efficiency (%)')
+    w_env = np.linspace(10.0, p.motor.speed_max, 300)
+    ax.plot(w_env, np.minimum(p.motor.torque_max, p.motor.power_max / w_env), 'r', lw=1.5,
+            label='torque limit')
+    ax.set_xlabel('motor speed $\\omega_m$ (rad/s)')
+    ax.set_ylabel('motor torque $|T_m|$ (N m)')
+    ax.set_title('Motor/generator efficiency $\\eta_m(\\omega_m, T_m)$ (symmetric in torque, eq. 11)')
+    ax.legend(loc='upper right', fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

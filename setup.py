@@ -1,0 +1,31 @@
+import os
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'hev_cruise_planner'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test', 'test.*']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        (os.path.join('share', package_name, 'config'), glob('config/*.yaml')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='hev_cruise_planner developers',
+    maintainer_email='team@hev-cruise-planner.invalid',
+    description='Fuel-optimal pulse-and-glide cruise planner for parallel HEVs (LGL knotting, CasADi), '
+                'with a ROS 2 node.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'planner = hev_cruise_planner.node:main',
+            'plan_client = hev_cruise_planner.client:main',
+            'hev_cruise_plan = hev_cruise_planner.cli:main',
+        ],
+    },
+)
