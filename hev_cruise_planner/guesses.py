@@ -194,16 +194,21 @@ def soc_pulse_and_glide(p: HEVParams, spec: ProblemSpec, speed_mps: float, soc0:
 
 
 def all_guesses(p: HEVParams, spec: ProblemSpec, speed_mps: float, soc0: float):
-    """The candidate starts for a problem, as (name, trajectory) pairs, best-founded first."""
+    """The mechanism-based starts for a pulse/glide problem, as (name, trajectory) pairs.
+
+    Free mode: Speed-PnG with the engine at the sweet spot (or, above the break-even speed, just above
+    the constant-speed power, so a start exists at every target). Fixed mode: the best two-level SOC-PnG
+    cycle. Constant speed needs no start: the planner adds the exact CS plan itself.
+    """
     out = []
     if spec.mode == 'free':
-        g = speed_pulse_and_glide(p, spec, speed_mps, soc0)
+        cs_power, _ = model.constant_speed_fuel(p, speed_mps)
+        pulse = max(model.best_efficiency_point(p)[0], 1.05 * cs_power)
+        g = speed_pulse_and_glide(p, spec, speed_mps, soc0, min(pulse, p.engine.power_max))
         if g is not None:
             out.append(('speed_png', g))
-    if len(spec.phases) >= 2:
+    elif len(spec.phases) >= 2:
         g = soc_pulse_and_glide(p, spec, speed_mps, soc0)
         if g is not None:
             out.append(('soc_png', g))
-    out.append(('cs', constant_speed(p, spec, speed_mps, soc0)))
     return out
-

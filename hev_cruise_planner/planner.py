@@ -19,7 +19,8 @@ from . import guesses, model
 from .lgl import lagrange_interpolate, lgl_nodes, lgl_weights
 from .params import HEVParams, load_params
 from .simulate import ForwardSimResult, forward_simulate
-from .transcription import PhaseSpec, PhaseTrajectory, ProblemSpec, Transcription, two_phase_spec
+from .transcription import (NLPSolution, PhaseTrajectory, ProblemSpec, Transcription, pulse_glide_spec,
+                            two_phase_spec)
 
 DEFAULT_HORIZON_S = {'free': 20.0, 'fixed': 100.0}   # paper Sections IV-A and IV-B
 ENGINE_ON_THRESHOLD_W = 10.0          # P_e above this counts as "engine on" (off is ~1e-6 W after IPOPT)
@@ -212,24 +213,19 @@ class CruisePlanner:
         if not (math.isfinite(max_wall_time_s) and max_wall_time_s > 0):
             raise InvalidRequest('max_wall_time_s must be positive')
         self.params = params or load_params()
-        self.spec = spec or two_phase_spec(mode, horizon_s, int(nodes_per_phase))
+        self.spec = spec or pulse_glide_spec(mode, horizon_s, int(nodes_per_phase))
         self.mode = self.spec.mode
         self.horizon_s = self.spec.horizon_s
         self.max_wall_time_s = float(max_wall_time_s)
         self.verify = verify
         self.transcription = Transcription(self.params, self.spec, max_iter=max_iter,
                                            max_wall_time_s=max_wall_time_s)
-        # Free mode also solves Speed-PnG with the battery unused (P_m = 0). Its optimum is never cheaper
-        # than the general one, but it stays smooth where the general optimum is not: at low speed the
-        # motor's poor low-load efficiency makes a chattering motor pay, which two smooth phases cannot
-        # represent, so those points fail forward simulation and this start supplies the verified plan.
-        self._engine_only = None
-        if self.spec.mode == 'free' and spec is None:
-            engine_only = ProblemSpec(mode='free', horizon_s=self.horizon_s, phases=tuple(
-                PhaseSpec(n_points=ph.n_points, charging=ph.charging, motor_power_w=(0.0, 0.0))
-                for ph in self.spec.phases))
-            self._engine_only = Transcription(self.params, engine_only, max_iter=max_iter,
-                                              max_wall_time_s=max_wall_time_s)
+        # The paper's general two-phase problem (engine free in both phases): the fallback of a start whose
+        # pulse/glide point fails verification. Built on first use.
+        self._general_spec = None if spec is not None else two_phase_spec(
+            self.mode, self.horizon_s, int(nodes_per_phase))
+        self._general_tr = None
+        self._max_iter = max_iter
         self.min_target_speed_mps = min_target_speed(self.params)
         self.max_target_speed_mps = self.params.max_speed
 
@@ -261,62 +257,64 @@ class CruisePlanner:
         start = time.perf_counter()
         p = self.params
         cs_power, cs_fuel = model.constant_speed_fuel(p, v)
-        candidates, solutions = {}, []
+        candidates, rejected, verified = {}, {}, []
         total_iter = 0
-        last_status = ''
-        for name, tr, guess in self._starts(v, soc0):
-            self._check_time(start)
-            sol = tr.solve(v, soc0, guess)
-            total_iter += sol.iterations
-            last_status = sol.status
-            ok = sol.success and self._finite(sol.phases)
-            candidates[name] = sol.fuel_l_per_100km if ok else None
-            if ok:
-                solutions.append((sol.fuel_l_per_100km, name, sol))
-        if not solutions:
-            raise PlanningError(f'no start converged for {v * 3.6:.1f} km/h, SOC {soc0:.3f} '
-                                f'(IPOPT: {last_status}); try more nodes or a larger max_iter')
-        # The cheapest converged point wins only if a forward simulation confirms it: a collocated
-        # solution can exploit discretisation error (an engine switch inside a phase) and look cheaper
-        # than it is. Candidates are verified cheapest first, so usually one simulation suffices.
-        solutions.sort(key=lambda item: item[0])
-        chosen, rejected = None, {}
-        for fuel, name, sol in solutions:
-            self._check_time(start)
-            try:
-                check = forward_simulate(p, sol.phases) if self.verify else None
-            except RuntimeError as exc:
-                rejected[name] = str(exc)
-                continue
-            if check is None or self._verified(check, v):
-                chosen = (name, sol, check)
-                break
-            rejected[name] = (f'forward simulation mismatch: fuel {check.fuel_rel_error:.1e}, '
-                              f'speed {check.terminal_speed_error_mps:.1e} m/s, '
-                              f'SOC {check.terminal_soc_error:.1e}')
-        if chosen is None:
-            raise PlanningError(f'no converged plan passed forward simulation at {v * 3.6:.1f} km/h '
-                                f'({"; ".join(f"{k}: {r}" for k, r in rejected.items())}); '
-                                f'try more nodes per phase')
-        name, sol, check = chosen
+        # Each mechanism start is solved on the pulse/glide transcription; a converged point counts only
+        # if a forward simulation confirms it (a collocated solution can exploit discretisation error and
+        # look cheaper than it is). If it does not, the same start is tried on the general two-phase
+        # problem (engine free in both phases) before the start is given up.
+        for name, guess in guesses.all_guesses(p, self.spec, v, soc0):
+            for label, tr in ((name, self.transcription), (f'{name}/general', self._general)):
+                if tr is None:
+                    continue
+                self._check_time(start)
+                sol = tr.solve(v, soc0, guess)
+                total_iter += sol.iterations
+                if not (sol.success and self._finite(sol.phases)):
+                    candidates[label] = None
+                    rejected[label] = f'IPOPT: {sol.status}'
+                    continue
+                candidates[label] = sol.fuel_l_per_100km
+                check, problem = self._verify(sol, v)
+                if problem is None:
+                    verified.append((sol.fuel_l_per_100km, label, sol, check))
+                    break
+                rejected[label] = problem
+        # The exact constant-speed plan is always a candidate: it satisfies the collocated dynamics
+        # exactly (constant states, D x = 0), so the planner never returns worse than CS.
+        cs_sol = self._constant_speed_solution(v, soc0, float(cs_power), float(cs_fuel))
+        candidates['cs'] = cs_sol.fuel_l_per_100km
+        verified.append((cs_sol.fuel_l_per_100km, 'cs', cs_sol, None))
+        self._check_time(start)
+        fuel, name, sol, check = min(verified, key=lambda item: item[0])
+        if self.verify and check is None:
+            check = forward_simulate(p, sol.phases)
         plan = Plan(mode=self.mode, strategy='cs', target_speed_mps=v, soc0=soc0, horizon_s=self.horizon_s,
                     fuel_l_per_100km=sol.fuel_l_per_100km, cs_fuel_l_per_100km=float(cs_fuel),
                     cs_engine_power_w=float(cs_power), knot_times_s=list(sol.knot_times_s), converged=True,
                     solve_time_s=0.0, phases=sol.phases,
-                    charging_modes=[ph.charging for ph in self.spec.phases], start=name,
+                    charging_modes=sol.charging_modes, start=name,
                     iterations=total_iter, candidates=candidates, forward_sim=check, rejected=rejected)
         plan.strategy = classify(plan.speed_swing_percent, plan.soc_swing_percent)
         plan.solve_time_s = time.perf_counter() - start
         return plan
 
-    def _starts(self, v: float, soc0: float):
-        """(name, transcription, guess) of every start, general problem first."""
-        for name, guess in guesses.all_guesses(self.params, self.spec, v, soc0):
-            yield name, self.transcription, guess
-        if self._engine_only is not None:
-            guess = guesses.speed_pulse_and_glide(self.params, self._engine_only.spec, v, soc0)
-            if guess is not None:
-                yield 'speed_png_engine_only', self._engine_only, guess
+    @property
+    def _general(self) -> Transcription | None:
+        if self._general_tr is None and self._general_spec is not None:
+            self._general_tr = Transcription(self.params, self._general_spec, max_iter=self._max_iter,
+                                             max_wall_time_s=self.max_wall_time_s)
+        return self._general_tr
+
+    def _constant_speed_solution(self, v: float, soc0: float, cs_power: float, cs_fuel: float) -> NLPSolution:
+        """CS as a one-phase plan at LGL points: engine at the road-load power, battery unused."""
+        n = max(ph.n_points for ph in self.spec.phases)
+        t = (lgl_nodes(n) + 1.0) * self.horizon_s / 2.0
+        phase = PhaseTrajectory(t_s=t, distance_m=v * t, speed_mps=np.full(n, v), soc=np.full(n, soc0),
+                                engine_power_w=np.full(n, cs_power), motor_power_w=np.zeros(n))
+        return NLPSolution(phases=[phase], knot_times_s=[], fuel_l_per_100km=cs_fuel, success=True,
+                           status='exact', iterations=0, solve_time_s=0.0, x=np.empty(0),
+                           lam_x=np.empty(0), lam_g=np.empty(0), charging_modes=[False])
 
     def _check_time(self, start: float) -> None:
         elapsed = time.perf_counter() - start
@@ -324,11 +322,20 @@ class CruisePlanner:
             raise PlanningError(f'solve exceeded max_wall_time_s = {self.max_wall_time_s:g} s '
                                 f'(after {elapsed:.2f} s)')
 
-    @staticmethod
-    def _verified(check: ForwardSimResult, target_speed_mps: float) -> bool:
-        return (abs(check.fuel_rel_error) <= VERIFY_FUEL_REL_TOL
+    def _verify(self, sol: NLPSolution, target_speed_mps: float):
+        """(forward-sim result, None) if simulation reproduces the point, else (result or None, reason)."""
+        if not self.verify:
+            return None, None
+        try:
+            check = forward_simulate(self.params, sol.phases)
+        except RuntimeError as exc:
+            return None, str(exc)
+        if (abs(check.fuel_rel_error) <= VERIFY_FUEL_REL_TOL
                 and abs(check.terminal_speed_error_mps) <= VERIFY_SPEED_REL_TOL * target_speed_mps
-                and abs(check.terminal_soc_error) <= VERIFY_SOC_TOL)
+                and abs(check.terminal_soc_error) <= VERIFY_SOC_TOL):
+            return check, None
+        return check, (f'forward simulation mismatch: fuel {check.fuel_rel_error:.1e}, '
+                       f'speed {check.terminal_speed_error_mps:.1e} m/s, SOC {check.terminal_soc_error:.1e}')
 
     @staticmethod
     def _finite(phases: list[PhaseTrajectory]) -> bool:

@@ -94,6 +94,19 @@ def two_phase_spec(mode: str, horizon_s: float, n_points: int = 15) -> ProblemSp
                                PhaseSpec(n_points=n_points, charging=False)))
 
 
+def pulse_glide_spec(mode: str, horizon_s: float, n_points: int = 15) -> ProblemSpec:
+    """The planner's problem: the paper's two phases, with the engine off in the discharge phase.
+
+    Phase 1 (charge mode, P_m <= 0) is the pulse, phase 2 (discharge mode, P_m >= 0) the glide with the
+    engine shut down (P_e = 0). Every optimum the paper reports has this structure (Speed-PnG, SOC-PnG);
+    fixing the engine off in phase 2 puts the engine switch on the knot, so that neither phase holds a
+    discontinuity that the collocation could exploit. Constant speed is handled exactly on its own.
+    """
+    return ProblemSpec(mode=mode, horizon_s=horizon_s,
+                       phases=(PhaseSpec(n_points=n_points, charging=True),
+                               PhaseSpec(n_points=n_points, charging=False, engine_power_w=(0.0, 0.0))))
+
+
 @dataclass
 class PhaseTrajectory:
     """Values of one phase at its LGL points, SI units; t_s are absolute times."""
@@ -118,6 +131,7 @@ class NLPSolution:
     x: np.ndarray = field(repr=False)
     lam_x: np.ndarray = field(repr=False)
     lam_g: np.ndarray = field(repr=False)
+    charging_modes: list[bool] = field(default_factory=list)
 
 
 class Transcription:
@@ -328,4 +342,5 @@ class Transcription:
             phases=phases, knot_times_s=knots, fuel_l_per_100km=float(res['f']),
             success=bool(stats.get('success', False)), status=str(stats.get('return_status', '')),
             iterations=int(stats.get('iter_count', -1)), solve_time_s=elapsed, x=x,
-            lam_x=np.asarray(res['lam_x']).ravel(), lam_g=np.asarray(res['lam_g']).ravel())
+            lam_x=np.asarray(res['lam_x']).ravel(), lam_g=np.asarray(res['lam_g']).ravel(),
+            charging_modes=[ph.charging for ph in self.spec.phases])
