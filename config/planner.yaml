@@ -1,0 +1,22 @@
+# ROS 2 parameters of the hev_cruise_planner node, with their defaults (docs/node.md describes them).
+#   planner --ros-args --params-file config/planner.yaml
+#   ros2 run hev_cruise_planner planner --ros-args --params-file $(ros2 pkg prefix hev_cruise_planner)/share/hev_cruise_planner/config/planner.yaml
+# Floating-point parameters must be written with a decimal point (20.0, not 20): their type is double.
+hev_cruise_planner:
+  ros__parameters:
+    # 'free': mean speed = target, the speed may pulse (Speed-PnG); 'fixed': speed held at the target,
+    # the battery pulses (SOC-PnG).
+    mode: free
+    # Plan length t_f, s. 0.0 = the mode default (20 s free, 100 s fixed). Range [0, 3600].
+    horizon_s: 0.0
+    # LGL collocation points in each of the two phases (pulse, glide). Range [3, 60].
+    nodes_per_phase: 15
+    # Sample period of the published setpoint sequences, s. Range [0.001, 10];
+    # horizon / period + 1 may not exceed 200000 samples.
+    setpoint_period_s: 0.1
+    # Path of the vehicle parameter file (YAML). Empty = the bundled config/vehicle.yaml.
+    vehicle_config: ""
+    # IPOPT iteration limit per start. Range [1, 100000].
+    max_iter: 3000
+    # Wall-clock budget of one solve, s; a solve that exceeds it fails with success=false. Range [0.001, 3600].
+    max_wall_time_s: 30.0

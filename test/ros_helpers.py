@@ -1,0 +1,213 @@
+"""Shared rclpy helpers for the node tests (real rclpy, real DDS, real solver; no mocks).
+
+Every test gets its own rclpy Context, a ROS_DOMAIN_ID derived from the pytest process id, and a unique
+namespace, so concurrent test runs on one machine do not see each other's planners.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import itertools
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter, parameter_value_to_python
+from rclpy.parameter_client import AsyncParameterClient
+from rclpy.signals import SignalHandlerOptions
+from std_msgs.msg import Float64, Float64MultiArray, String
+from std_srvs.srv import Trigger
+
+from hev_cruise_planner.node import INPUT_QOS, NODE_NAME, PLAN_QOS, SEQUENCES, parse_layout
+
+_counter = itertools.count()
+# FastDDS on Linux: domain ids 0..101 keep the participant ports below the ephemeral range.
+IN_PROCESS_DOMAIN_ID = 1 + os.getpid() % 50          # 1..50, this pytest process's in-process tests
+
+
+def process_domain_id() -> int:
+    """A fresh domain id in 51..101 for one test that starts processes."""
+    return 51 + (os.getpid() + next(_counter)) % 51
+
+
+def unique_namespace() -> str:
+    return f'/t{os.getpid()}_{next(_counter)}'
+
+
+def script(name: str) -> str:
+    """A console script of the environment running the tests (never a hard-coded venv)."""
+    return os.path.join(os.path.dirname(sys.executable), name)
+
+
+def ros_env(domain_id: int, **extra) -> dict:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PYTHONUNBUFFERED='1')
+    env.update(extra)
+    return env
+
+
+@contextlib.contextmanager
+def ros_context(domain_id: int = IN_PROCESS_DOMAIN_ID):
+    """An initialised rclpy Context, shut down afterwards."""
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain_id, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        yield ctx
+    finally:
+        rclpy.try_shutdown(context=ctx)
+
+
+class Spinner:
+    """An executor spinning some nodes in a background thread."""
+
+    def __init__(self, ctx: Context, *nodes: Node, multi: bool = False):
+        self.executor = (MultiThreadedExecutor(num_threads=4, context=ctx) if multi
+                         else SingleThreadedExecutor(context=ctx))
+        for node in nodes:
+            self.executor.add_node(node)
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self):
+        with contextlib.suppress(Exception):   # ExternalShutdownException at context shutdown
+            self.executor.spin()
+
+    def stop(self):
+        self.executor.shutdown(timeout_sec=10.0)
+        self.thread.join(timeout=10.0)
+
+
+def wait_until(predicate, timeout_s: float, period_s: float = 0.01) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(period_s)
+    return bool(predicate())
+
+
+class Driver(Node):
+    """The test's side of the wire: publishes inputs, calls ~/solve, records every plan message.
+
+    Spun by its own :class:`Spinner`; every method here is called from the test thread.
+    """
+
+    def __init__(self, ctx: Context, namespace: str, node_name: str = 'driver', subscribe: bool = True):
+        super().__init__(node_name, context=ctx)
+        self.planner = f'{namespace}/{NODE_NAME}'
+        self.speed_pub = self.create_publisher(Float64, f'{namespace}/target_speed', INPUT_QOS)
+        self.soc_pub = self.create_publisher(Float64, f'{namespace}/soc', INPUT_QOS)
+        self.lock = threading.Lock()
+        self.messages = {key: [] for key in SEQUENCES}   # key -> [(parse_layout dict, raw msg)]
+        self.infos = []
+        if subscribe:
+            for key, (topic, _unit) in SEQUENCES.items():
+                self.create_subscription(Float64MultiArray, f'{namespace}/{topic}',
+                                         lambda msg, key=key: self._record(key, msg), PLAN_QOS)
+            self.create_subscription(String, f'{self.planner}/plan_info', self._on_info, PLAN_QOS)
+        self.solve_client = self.create_client(Trigger, f'{self.planner}/solve')
+        self.params = AsyncParameterClient(self, self.planner)
+        self.spinner = Spinner(ctx, self)
+
+    def _record(self, key, msg):
+        with self.lock:
+            self.messages[key].append((parse_layout(msg), msg))
+
+    def _on_info(self, msg):
+        with self.lock:
+            self.infos.append(json.loads(msg.data))
+
+    def count(self) -> int:
+        """Plan messages received so far (all topics)."""
+        with self.lock:
+            return sum(len(v) for v in self.messages.values()) + len(self.infos)
+
+    def latest(self, key):
+        with self.lock:
+            return self.messages[key][-1][0] if self.messages[key] else None
+
+    def wait_ready(self, timeout_s: float = 20.0) -> bool:
+        return wait_until(lambda: self.solve_client.service_is_ready()
+                          and self.speed_pub.get_subscription_count() > 0
+                          and self.soc_pub.get_subscription_count() > 0
+                          and self.params.services_are_ready(), timeout_s)
+
+    def publish_inputs(self, speed_mps=None, soc=None, settle_s: float = 0.15) -> None:
+        """Publish (reliable, matched first) and give the planner time to take them."""
+        if speed_mps is not None:
+            self.speed_pub.publish(Float64(data=float(speed_mps)))
+        if soc is not None:
+            self.soc_pub.publish(Float64(data=float(soc)))
+        time.sleep(settle_s)
+
+    def call_async(self):
+        return self.solve_client.call_async(Trigger.Request())
+
+    def solve(self, timeout_s: float = 60.0) -> tuple[bool, dict]:
+        future = self.call_async()
+        assert wait_until(future.done, timeout_s), 'no answer from ~/solve'
+        response = future.result()
+        return response.success, json.loads(response.message)   # strict JSON: json.loads must accept it
+
+    def wait_for_plan(self, plan_id: int, timeout_s: float = 10.0) -> dict:
+        """The four sequences and the plan_info of plan ``plan_id``."""
+        def have():
+            with self.lock:
+                return (all(v and v[-1][0]['plan_id'] == plan_id for v in self.messages.values())
+                        and self.infos and self.infos[-1]['plan_id'] == plan_id)
+        assert wait_until(have, timeout_s), f'plan {plan_id} not received on all topics'
+        with self.lock:
+            out = {key: v[-1][0] for key, v in self.messages.items()}
+            out['info'] = self.infos[-1]
+            out['raw'] = {key: v[-1][1] for key, v in self.messages.items()}
+        return out
+
+    def set_parameters(self, timeout_s: float = 30.0, **values):
+        """Through the planner's parameter services; one SetParametersResult per parameter."""
+        future = self.params.set_parameters([Parameter(k, value=v) for k, v in values.items()])
+        assert wait_until(future.done, timeout_s), 'no answer from set_parameters'
+        return future.result().results
+
+    def get_parameters(self, *names, timeout_s: float = 10.0) -> dict:
+        future = self.params.get_parameters(list(names))
+        assert wait_until(future.done, timeout_s), 'no answer from get_parameters'
+        return {n: parameter_value_to_python(v) for n, v in zip(names, future.result().values)}
+
+    def close(self):
+        self.spinner.stop()
+        self.destroy_node()
+
+
+# --- processes ----------------------------------------------------------------------------------------
+
+class NodeProcess:
+    """A planner (or any ROS) process in its own session, stopped by a signal to its pid."""
+
+    def __init__(self, argv: list[str], env: dict, cwd: str | None = None):
+        self.proc = subprocess.Popen(argv, env=env, cwd=cwd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                     text=True, start_new_session=True)
+
+    def stop(self, sig=signal.SIGINT, timeout_s: float = 20.0) -> tuple[int, str, str]:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        try:
+            out, err = self.proc.communicate(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            out, err = self.proc.communicate()
+            raise AssertionError(f'process did not exit after {sig!r}; stderr:\n{err}') from None
+        return self.proc.returncode, out, err
+
+    def kill(self):
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.communicate()
