@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 from scipy.integrate import solve_ivp
-from scipy.optimize import least_squares, minimize_scalar
+from scipy.optimize import brentq, least_squares, minimize_scalar
 
 from . import model
 from .lgl import lgl_nodes
@@ -104,8 +104,12 @@ def shoot_on_off_cycle(p: HEVParams, speed_mps: float, horizon_s: float, pulse_p
 
 def speed_pulse_and_glide(p: HEVParams, spec: ProblemSpec, speed_mps: float, soc0: float,
                           pulse_power_w: float | None = None) -> list[PhaseTrajectory] | None:
-    """Speed-PnG start: engine at ``pulse_power_w`` (default: the sweet spot) in phase 1, off after."""
-    if spec.mode != 'free':
+    """Speed-PnG start: engine at ``pulse_power_w`` (default: the sweet spot), then off in the last phase.
+
+    With three phases the pulse is split where the CVT-ratio cap on engine power stops binding
+    (``capped_pulse_time``), so that each phase is smooth; with two, phase 1 is the whole pulse.
+    """
+    if spec.mode != 'free' or len(spec.phases) not in (2, 3):
         return None
     if pulse_power_w is None:
         pulse_power_w = model.best_efficiency_point(p)[0]
@@ -114,9 +118,16 @@ def speed_pulse_and_glide(p: HEVParams, spec: ProblemSpec, speed_mps: float, soc
         return None
     v0, t_pulse = cycle
     rhs = _on_off_rhs(p, pulse_power_w, t_pulse)
-    fractions = _fractions_for(spec, t_pulse / spec.horizon_s)
-    if abs(fractions[0] * spec.horizon_s - t_pulse) > 1e-9:
-        return None  # phase 1 has a fixed length that does not fit this cycle
+    dense = solve_ivp(rhs, (0.0, t_pulse), [0.0, v0], method='DOP853', rtol=1e-10, atol=1e-10,
+                      dense_output=True)
+    knots = [t_pulse]
+    if len(spec.phases) == 3:
+        t_cap = capped_pulse_time(p, dense.sol, t_pulse, pulse_power_w)
+        knots = [t_cap if t_cap is not None else 0.5 * t_pulse, t_pulse]
+    fractions = [b / spec.horizon_s - a / spec.horizon_s for a, b in zip([0.0] + knots, knots + [spec.horizon_s])]
+    for ph, frac in zip(spec.phases, fractions):
+        if ph.duration_fraction is not None and abs(ph.duration_fraction - frac) > 1e-9:
+            return None  # a phase of fixed length does not fit this cycle
     times = _phase_times(spec, fractions)
     out, y = [], [0.0, v0]
     for q, t in enumerate(times):
@@ -124,20 +135,52 @@ def speed_pulse_and_glide(p: HEVParams, spec: ProblemSpec, speed_mps: float, soc
         states = sol.sol(t)
         y = sol.y[:, -1]
         pe = (np.minimum(pulse_power_w, np.maximum(model.engine_power_cap_w(p, states[1]), 0.0))
-              if q == 0 else np.zeros(t.size))
+              if q < len(times) - 1 else np.zeros(t.size))
         out.append(PhaseTrajectory(t, states[0], states[1], np.full(t.size, soc0), pe, np.zeros(t.size)))
     return out
+
+
+def capped_pulse_time(p: HEVParams, speed_of_t, t_pulse: float, pulse_power_w: float) -> float | None:
+    """Time in the pulse at which the CVT-ratio cap on engine power rises above the pulse power.
+
+    At low vehicle speed i_C <= i_C,max caps the engine below its pulse power; the cap rises with speed,
+    so the engine power has a kink there. Returns None if the cap does not bind at the start of the pulse.
+    """
+    def margin(t):
+        return model.engine_power_cap_w(p, float(speed_of_t(t)[1])) - pulse_power_w
+    if margin(0.0) >= 0:
+        return None
+    if margin(t_pulse) <= 0:
+        return 0.5 * t_pulse
+    return float(brentq(margin, 0.0, t_pulse, xtol=1e-10))
+
+
+def soc_cycle_pulse_limit_w(p: HEVParams, speed_mps: float) -> float:
+    """Highest pulse power at a fixed speed: engine range, CVT ratio (i_C <= i_C,max), motor torque and
+    power limits, battery power limit (the charge current the generator may push), W."""
+    wheel = model.cruise_wheel_power(p, speed_mps)
+    w = model.motor_speed_radps(p, speed_mps)
+    motor_room = min(model.motor_power_limit_w(p, speed_mps), p.motor.power_max)
+    limit = min(p.engine.power_max, max(model.engine_power_cap_w(p, speed_mps), 0.0),
+                (wheel + motor_room) / p.vehicle.cvt_efficiency)
+    # battery: |P_b| = |P_m| eta_m <= limit; solve on a fine grid (eta_m varies slowly with torque)
+    pm = np.linspace(0.0, motor_room, 2001)
+    pb = pm * model.motor_efficiency(p, w, pm / w)
+    pm_max = pm[pb <= model.battery_power_limit_w(p)].max()
+    return float(min(limit, (wheel + pm_max) / p.vehicle.cvt_efficiency))
 
 
 def two_level_soc_cycle(p: HEVParams, speed_mps: float, pulse_power_w: float):
     """Charge-balanced two-level SOC-PnG cycle at a fixed speed (eqs. 28-31 with the real losses).
 
     Engine at ``pulse_power_w`` while the generator charges, then off while the motor drives.
-    Returns (l/100 km, pulse fraction of the time), or (inf, nan) when infeasible.
+    Returns (l/100 km, pulse fraction of the time), or (inf, nan) when the pulse power is not above the
+    road load or breaks a limit of :func:`soc_cycle_pulse_limit_w`. (The SOC bounds depend on the horizon
+    and are not checked here.)
     """
     wheel = model.cruise_wheel_power(p, speed_mps)
     pm_charge = wheel - p.vehicle.cvt_efficiency * pulse_power_w
-    if pm_charge >= 0:
+    if pm_charge >= 0 or pulse_power_w > soc_cycle_pulse_limit_w(p, speed_mps) * (1 + 1e-12):
         return np.inf, np.nan
     i_charge = model.battery_current_a(p, model.battery_power_w(p, speed_mps, pm_charge, True))
     i_glide = model.battery_current_a(p, model.battery_power_w(p, speed_mps, wheel, False))
@@ -149,16 +192,16 @@ def two_level_soc_cycle(p: HEVParams, speed_mps: float, pulse_power_w: float):
 def best_two_level_soc_cycle(p: HEVParams, speed_mps: float):
     """Pulse power minimising the two-level SOC-PnG cycle's fuel: (power W, l/100 km, pulse fraction)."""
     cs_power, _ = model.constant_speed_fuel(p, speed_mps)
-    wheel = model.cruise_wheel_power(p, speed_mps)
-    limit = min(p.engine.power_max, max(model.engine_power_cap_w(p, speed_mps), 0.0),
-                (wheel + min(model.motor_power_limit_w(p, speed_mps), p.motor.power_max))
-                / p.vehicle.cvt_efficiency)
+    limit = soc_cycle_pulse_limit_w(p, speed_mps)
     if limit <= cs_power * 1.001:
         return None
     res = minimize_scalar(lambda x: two_level_soc_cycle(p, speed_mps, x)[0],
-                          bounds=(cs_power * 1.001, limit), method='bounded', options={'xatol': 1.0})
-    fuel, fraction = two_level_soc_cycle(p, speed_mps, res.x)
-    return float(res.x), float(fuel), float(fraction)
+                          bounds=(cs_power * 1.001, limit), method='bounded', options={'xatol': 1e-3})
+    power = float(res.x)
+    if two_level_soc_cycle(p, speed_mps, limit)[0] < res.fun:   # optimum on the limit
+        power = limit
+    fuel, fraction = two_level_soc_cycle(p, speed_mps, power)
+    return power, float(fuel), float(fraction)
 
 
 def soc_pulse_and_glide(p: HEVParams, spec: ProblemSpec, speed_mps: float, soc0: float,

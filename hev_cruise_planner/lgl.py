@@ -35,8 +35,9 @@ def _lgl(n_points: int):
         for i in range(n_points):
             if k != i:
                 diff[k, i] = pn[k] / (pn[i] * (tau[k] - tau[i]))
-    diff[0, 0] = -n * (n + 1) / 4.0
-    diff[n, n] = n * (n + 1) / 4.0
+    # Diagonal: -N(N+1)/4 at tau = -1, N(N+1)/4 at tau = 1 and 0 inside in exact arithmetic; taken as the
+    # negative row sum ("negative sum trick"), which equals those values and makes D 1 = 0 to rounding.
+    np.fill_diagonal(diff, -diff.sum(axis=1))
     for arr in (tau, weights, diff):
         arr.setflags(write=False)
     return tau, weights, diff

@@ -19,8 +19,8 @@ from . import guesses, model
 from .lgl import lagrange_interpolate, lgl_nodes, lgl_weights
 from .params import HEVParams, load_params
 from .simulate import ForwardSimResult, forward_simulate
-from .transcription import (NLPSolution, PhaseTrajectory, ProblemSpec, Transcription, pulse_glide_spec,
-                            two_phase_spec)
+from .transcription import (NLPSolution, PhaseSpec, PhaseTrajectory, ProblemSpec, Transcription,
+                            pulse_glide_spec, two_phase_spec)
 
 DEFAULT_HORIZON_S = {'free': 20.0, 'fixed': 100.0}   # paper Sections IV-A and IV-B
 ENGINE_ON_THRESHOLD_W = 10.0          # P_e above this counts as "engine on" (off is ~1e-6 W after IPOPT)
@@ -220,12 +220,13 @@ class CruisePlanner:
         self.verify = verify
         self.transcription = Transcription(self.params, self.spec, max_iter=max_iter,
                                            max_wall_time_s=max_wall_time_s)
-        # The paper's general two-phase problem (engine free in both phases): the fallback of a start whose
-        # pulse/glide point fails verification. Built on first use.
-        self._general_spec = None if spec is not None else two_phase_spec(
-            self.mode, self.horizon_s, int(nodes_per_phase))
-        self._general_tr = None
+        # Fallback problems, built on first use (see _starts): the paper's general two-phase problem
+        # (engine free in both phases), a pulse split in two where the CVT-ratio cap binds, and the
+        # battery-unused ("engine only") variants of the pulse/glide problems.
+        self._custom = spec is not None
+        self._nodes = int(nodes_per_phase)
         self._max_iter = max_iter
+        self._transcriptions = {self.spec: self.transcription}
         self.min_target_speed_mps = min_target_speed(self.params)
         self.max_target_speed_mps = self.params.max_speed
 
@@ -263,10 +264,10 @@ class CruisePlanner:
         # if a forward simulation confirms it (a collocated solution can exploit discretisation error and
         # look cheaper than it is). If it does not, the same start is tried on the general two-phase
         # problem (engine free in both phases) before the start is given up.
-        for name, guess in guesses.all_guesses(p, self.spec, v, soc0):
-            for label, tr in ((name, self.transcription), (f'{name}/general', self._general)):
-                if tr is None:
-                    continue
+        for name, chain, guess in self._starts(v, soc0):
+            for label, spec in chain:
+                label = name + label
+                tr = self._transcription(spec)
                 self._check_time(start)
                 sol = tr.solve(v, soc0, guess)
                 total_iter += sol.iterations
@@ -280,11 +281,12 @@ class CruisePlanner:
                     verified.append((sol.fuel_l_per_100km, label, sol, check))
                     break
                 rejected[label] = problem
-        # The exact constant-speed plan is always a candidate: it satisfies the collocated dynamics
-        # exactly (constant states, D x = 0), so the planner never returns worse than CS.
-        cs_sol = self._constant_speed_solution(v, soc0, float(cs_power), float(cs_fuel))
-        candidates['cs'] = cs_sol.fuel_l_per_100km
-        verified.append((cs_sol.fuel_l_per_100km, 'cs', cs_sol, None))
+        # Exact candidates: constant speed, and in fixed mode the best two-level SOC cycle (constant
+        # controls in each phase, SOC linear): both satisfy the collocated dynamics exactly, so the planner
+        # never returns worse than CS, nor worse than the mechanism's own cycle.
+        for name, exact in self._exact_candidates(v, soc0, float(cs_power), float(cs_fuel)):
+            candidates[name] = exact.fuel_l_per_100km
+            verified.append((exact.fuel_l_per_100km, name, exact, None))
         self._check_time(start)
         fuel, name, sol, check = min(verified, key=lambda item: item[0])
         if self.verify and check is None:
@@ -299,12 +301,59 @@ class CruisePlanner:
         plan.solve_time_s = time.perf_counter() - start
         return plan
 
-    @property
-    def _general(self) -> Transcription | None:
-        if self._general_tr is None and self._general_spec is not None:
-            self._general_tr = Transcription(self.params, self._general_spec, max_iter=self._max_iter,
-                                             max_wall_time_s=self.max_wall_time_s)
-        return self._general_tr
+    def _transcription(self, spec: ProblemSpec) -> Transcription:
+        if spec not in self._transcriptions:
+            self._transcriptions[spec] = Transcription(self.params, spec, max_iter=self._max_iter,
+                                                       max_wall_time_s=self.max_wall_time_s)
+        return self._transcriptions[spec]
+
+    @staticmethod
+    def _engine_only(spec: ProblemSpec) -> ProblemSpec:
+        return ProblemSpec(mode=spec.mode, horizon_s=spec.horizon_s, phases=tuple(
+            PhaseSpec(n_points=ph.n_points, charging=ph.charging, engine_power_w=ph.engine_power_w,
+                      motor_power_w=(0.0, 0.0), max_accel_mps2=ph.max_accel_mps2) for ph in spec.phases))
+
+    def _starts(self, v: float, soc0: float):
+        """(name, [(label, spec), ...], guess) of each mechanism start, with its fallback chain.
+
+        The chain is tried in order until forward simulation confirms a point: first the pulse/glide
+        problem; then, in free mode, the same with the battery unused (at low speed the general optimum
+        lets the motor chatter, which two smooth phases cannot represent); last the paper's general
+        two-phase problem. A free-mode pulse that the CVT-ratio cap limits at its start gets a pulse split
+        in two phases, with a knot where the cap stops binding.
+        """
+        for name, guess in guesses.all_guesses(self.params, self.spec, v, soc0):
+            if self._custom:
+                yield name, [('', self.spec)], guess
+                continue
+            first = guess[0]
+            if self.mode == 'free' and (model.engine_power_cap_w(self.params, first.speed_mps[0])
+                                        < first.engine_power_w.max()):
+                capped_spec = pulse_glide_spec('free', self.horizon_s, self._nodes, pulse_phases=2)
+                capped = guesses.speed_pulse_and_glide(self.params, capped_spec, v, soc0,
+                                                       float(first.engine_power_w.max()))
+                if capped is not None:
+                    yield name, [('/capped', capped_spec),
+                                 ('/capped/engine_only', self._engine_only(capped_spec))], capped
+                    continue
+            chain = [('', self.spec)]
+            if self.mode == 'free':
+                chain.append(('/engine_only', self._engine_only(self.spec)))
+            chain.append(('/general', two_phase_spec(self.mode, self.horizon_s, self._nodes)))
+            yield name, chain, guess
+
+    def _exact_candidates(self, v: float, soc0: float, cs_power: float, cs_fuel: float):
+        yield 'cs', self._constant_speed_solution(v, soc0, cs_power, cs_fuel)
+        if self.mode == 'fixed' and not self._custom:
+            best = guesses.best_two_level_soc_cycle(self.params, v)
+            guess = guesses.soc_pulse_and_glide(self.params, self.spec, v, soc0, best[0]) if best else None
+            if guess is not None and all(self.params.battery.soc_min - 1e-12 <= ph.soc.min()
+                                         and ph.soc.max() <= self.params.battery.soc_max + 1e-12
+                                         for ph in guess):
+                yield 'soc_png_two_level', NLPSolution(
+                    phases=guess, knot_times_s=[guess[0].t_s[-1]], fuel_l_per_100km=best[1], success=True,
+                    status='exact', iterations=0, solve_time_s=0.0, x=np.empty(0), lam_x=np.empty(0),
+                    lam_g=np.empty(0), charging_modes=[True, False])
 
     def _constant_speed_solution(self, v: float, soc0: float, cs_power: float, cs_fuel: float) -> NLPSolution:
         """CS as a one-phase plan at LGL points: engine at the road-load power, battery unused."""

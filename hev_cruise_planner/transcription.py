@@ -94,17 +94,19 @@ def two_phase_spec(mode: str, horizon_s: float, n_points: int = 15) -> ProblemSp
                                PhaseSpec(n_points=n_points, charging=False)))
 
 
-def pulse_glide_spec(mode: str, horizon_s: float, n_points: int = 15) -> ProblemSpec:
+def pulse_glide_spec(mode: str, horizon_s: float, n_points: int = 15, pulse_phases: int = 1) -> ProblemSpec:
     """The planner's problem: the paper's two phases, with the engine off in the discharge phase.
 
     Phase 1 (charge mode, P_m <= 0) is the pulse, phase 2 (discharge mode, P_m >= 0) the glide with the
     engine shut down (P_e = 0). Every optimum the paper reports has this structure (Speed-PnG, SOC-PnG);
     fixing the engine off in phase 2 puts the engine switch on the knot, so that neither phase holds a
     discontinuity that the collocation could exploit. Constant speed is handled exactly on its own.
+    ``pulse_phases=2`` splits the pulse once more, for a pulse whose engine power has a kink (the CVT-ratio
+    cap binding at low speed): the knot then sits on the kink.
     """
+    pulse = tuple(PhaseSpec(n_points=n_points, charging=True) for _ in range(pulse_phases))
     return ProblemSpec(mode=mode, horizon_s=horizon_s,
-                       phases=(PhaseSpec(n_points=n_points, charging=True),
-                               PhaseSpec(n_points=n_points, charging=False, engine_power_w=(0.0, 0.0))))
+                       phases=pulse + (PhaseSpec(n_points=n_points, charging=False, engine_power_w=(0.0, 0.0)),))
 
 
 @dataclass
