@@ -19,7 +19,9 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
+import sys
 import threading
 import time
 
@@ -321,7 +323,7 @@ class CruisePlannerNode(Node):
             if self.context.ok():
                 self.get_logger().error(f'solve failed unexpectedly: {type(exc).__name__}: {exc}')
             else:
-                self.get_logger().info('shutting down: the plan being solved is discarded')
+                self.get_logger().debug('shutting down: the plan being solved is discarded')
             response.success = False
             reply = self._failure('internal', f'internal error: {type(exc).__name__}: {exc}', None, None, 0.0)
         finally:
@@ -410,8 +412,19 @@ def main(args=None) -> int:
         # A second Ctrl-C while cleaning up must not print a traceback either.
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         executor.shutdown(timeout_sec=1.0)
-        node.destroy_node()
+        abandoned = node.solving
+        if abandoned:   # (the context is already shut down: a logger that does not publish to /rosout)
+            rclpy.logging.get_logger('planner').info(
+                'exiting during a solve: its plan is discarded, nothing is published')
+        else:
+            node.destroy_node()
         rclpy.try_shutdown()
+    if abandoned:
+        # The solver cannot be interrupted; don't make a Ctrl-C or SIGTERM wait up to max_wall_time_s for
+        # a plan nobody will receive. Exit without joining the solver thread.
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
     return 0
 
 
