@@ -1,0 +1,196 @@
+"""Sweeps of the study as independent tasks, run serially or on any ``concurrent.futures`` executor.
+
+A :class:`Task` is one solve (a planner request, a fixed-power SOC-PnG variant, a Rule A / Rule B case, or
+a whole break-even search); :func:`run_task` executes it and returns a small JSON-ready dict. Each worker
+process (and thread) keeps its planners and transcriptions in caches, so a planner is built once per
+worker and (vehicle, mode, horizon, nodes), not once per speed.
+
+Executors: by default :func:`run_tasks` starts a ``ProcessPoolExecutor(max_workers=workers)``; pass
+``executor=`` to use your own, e.g. a ``ThreadPoolExecutor`` or, on a cluster, a Dask
+``distributed.Client`` (its ``client.get_executor()`` is a ``concurrent.futures.Executor``; a Client passed
+directly is converted that way). Tasks and results are plain picklable data.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import threading
+import time
+from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from dataclasses import dataclass, field
+import multiprocessing as mp
+
+from ..params import HEVParams
+from ..planner import CruisePlanner, InvalidRequest, PlanningError
+from .common import pulse_metrics
+from .rules import solve_rule_a, solve_rule_b
+from .variants import solve_soc_png_fixed_power
+
+# Per process *and* per thread: a CasADi solver must not be called from two threads at once, so a
+# ThreadPoolExecutor gets one planner per thread (a process pool, one per process).
+_LOCAL = threading.local()
+
+
+def planner_for(params: HEVParams, mode: str, horizon_s: float | None = None, nodes: int = 15) -> CruisePlanner:
+    """One CruisePlanner per process and (vehicle, mode, horizon, nodes)."""
+    cache = getattr(_LOCAL, 'planners', None)
+    if cache is None:
+        cache = _LOCAL.planners = {}
+    key = (params, mode, horizon_s, nodes)
+    planner = cache.get(key)
+    if planner is None:
+        planner = CruisePlanner(params, mode=mode, horizon_s=horizon_s, nodes_per_phase=nodes)
+        cache[key] = planner
+    return planner
+
+
+@dataclass(frozen=True)
+class Task:
+    """One unit of work. ``kind``: 'plan' (CruisePlanner in ``mode``), 'soc_fixed_power' (``value`` = pulse
+    power W), 'rule_a' / 'rule_b' (``value`` = acceleration cap m/s^2), or 'break_even' (``inner`` = the
+    kind searched, ``bracket`` = km/h interval with saving above / at-or-below the threshold)."""
+
+    kind: str
+    params: HEVParams
+    v_kmh: float = math.nan
+    mode: str = 'free'
+    value: float = math.nan
+    horizon_s: float | None = None
+    nodes: int = 15
+    tag: str = ''
+    inner: str = ''
+    bracket: tuple = ()
+    threshold_percent: float = 1e-3
+    xtol_kmh: float = 0.02
+    meta: dict = field(default_factory=dict, hash=False, compare=False)
+
+
+def _summary_from_plan(plan, params) -> dict:
+    m = pulse_metrics(params, plan.phases)
+    return {'success': True, 'strategy': plan.strategy, 'fuel_l_per_100km': plan.fuel_l_per_100km,
+            'cs_fuel_l_per_100km': plan.cs_fuel_l_per_100km, 'fuel_saving_percent': plan.fuel_saving_percent,
+            'pulse_engine_power_kw': plan.pulse_engine_power_kw, 'cs_engine_power_kw': plan.cs_engine_power_w / 1e3,
+            'mean_pulse_accel_mps2': m['mean_pulse_accel_mps2'], 'peak_pulse_accel_mps2': m['peak_pulse_accel_mps2'],
+            'pulse_fraction': m['pulse_fraction'], 'speed_swing_percent': plan.speed_swing_percent,
+            'soc_swing_percent': plan.soc_swing_percent, 'solve_time_s': plan.solve_time_s, 'start': plan.start,
+            'status': 'ok'}
+
+
+def evaluate(task: Task, v_kmh: float | None = None) -> dict:
+    """Solve one case (at ``v_kmh`` if given, else the task's speed); never raises for solver trouble."""
+    v_kmh = task.v_kmh if v_kmh is None else v_kmh
+    v = v_kmh / 3.6
+    p = task.params
+    base = {'kind': task.kind, 'tag': task.tag, 'v_kmh': float(v_kmh), 'mode': task.mode,
+            'value': task.value}
+    t0 = time.perf_counter()
+    try:
+        if task.kind == 'plan':
+            plan = planner_for(p, task.mode, task.horizon_s, task.nodes).solve(v)
+            base.update(_summary_from_plan(plan, p))
+        else:
+            if task.kind == 'soc_fixed_power':
+                res = solve_soc_png_fixed_power(p, v, task.value, keep_phases=False)
+            elif task.kind == 'rule_a':
+                res = solve_rule_a(p, v, task.value, keep_phases=False)
+            elif task.kind == 'rule_b':
+                res = solve_rule_b(p, v, task.value, keep_phases=False)
+            else:
+                raise ValueError(f'unknown task kind {task.kind!r}')
+            d = res.to_dict()
+            d.pop('name', None)
+            d.pop('target_speed_mps', None)
+            d.pop('target_speed_kmh', None)
+            base.update(d)
+    except (InvalidRequest, PlanningError, RuntimeError) as exc:
+        base.update({'success': False, 'status': f'{type(exc).__name__}: {exc}',
+                     'fuel_saving_percent': math.nan})
+    base['wall_time_s'] = time.perf_counter() - t0
+    return base
+
+
+def run_task(task: Task) -> dict:
+    """Worker entry point (module level, so it pickles)."""
+    if task.kind == 'break_even':
+        from .breakeven import refine_break_even
+        return refine_break_even(task)
+    return evaluate(task)
+
+
+def _quiet_worker() -> None:
+    """Worker initializer: silence CasADi's C-level warnings on stderr (results travel by pickle)."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, 2)
+    except OSError:
+        pass
+
+
+class Progress:
+    """A minimal stderr progress bar: ``label [#####.....] 12/40 3.1 s``."""
+
+    def __init__(self, total: int, label: str = '', enabled: bool = True, width: int = 30, stream=None):
+        self.total, self.label, self.width = max(total, 1), label, width
+        self.enabled = enabled
+        self.stream = stream or sys.stderr
+        self.done = 0
+        self.t0 = time.perf_counter()
+        self._draw()
+
+    def _draw(self):
+        if not self.enabled:
+            return
+        fill = int(self.width * self.done / self.total)
+        bar = '#' * fill + '.' * (self.width - fill)
+        end = '\n' if self.done >= self.total else ''
+        self.stream.write(f'\r{self.label:<28s} [{bar}] {self.done}/{self.total} '
+                          f'{time.perf_counter() - self.t0:6.1f} s{end}')
+        self.stream.flush()
+
+    def update(self, n: int = 1):
+        self.done += n
+        self._draw()
+
+
+def make_executor(workers: int | None = None) -> Executor:
+    """The default executor: worker processes (spawned, so no inherited solver state), quiet stderr."""
+    workers = workers or os.cpu_count() or 1
+    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context('spawn'),
+                               initializer=_quiet_worker)
+
+
+def run_tasks(tasks: list[Task], executor=None, workers: int | None = None, progress: bool = True,
+              label: str = 'solving') -> list[dict]:
+    """Run tasks, results in task order. ``workers == 1`` and no executor: in this process, serially."""
+    bar = Progress(len(tasks), label, enabled=progress)
+    if executor is None and workers == 1:
+        out = []
+        for t in tasks:
+            out.append(run_task(t))
+            bar.update()
+        return out
+    own = executor is None
+    if own:
+        executor = make_executor(workers)
+    elif hasattr(executor, 'get_executor') and not isinstance(executor, Executor):
+        executor = executor.get_executor()          # dask.distributed.Client
+    try:
+        futures = {executor.submit(run_task, t): i for i, t in enumerate(tasks)}
+        out = [None] * len(tasks)
+        for fut in as_completed(futures):
+            out[futures[fut]] = fut.result()
+            bar.update()
+        return out
+    finally:
+        if own:
+            executor.shutdown()
+
+
+def sweep(params: HEVParams, mode: str, speeds_kmh, executor=None, workers: int | None = None,
+          progress: bool = True, horizon_s: float | None = None, nodes: int = 15, tag: str = '') -> list[dict]:
+    """The planner over mean cruising speeds (km/h): one result dict per speed, in order."""
+    tasks = [Task('plan', params, float(v), mode=mode, horizon_s=horizon_s, nodes=nodes, tag=tag or mode)
+             for v in speeds_kmh]
+    return run_tasks(tasks, executor, workers, progress, label=f'sweep {tag or mode}')
