@@ -102,41 +102,172 @@ def shoot_on_off_cycle(p: HEVParams, speed_mps: float, horizon_s: float, pulse_p
     return float(sol.x[0]), float(sol.x[1])
 
 
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(24)
+
+
+class OnOffCycle:
+    """Periodic engine-on / engine-off cycle with the battery unused, computed semi-analytically.
+
+    Pulse from v_low to v_high with the engine at min(P, cap(v)) (cap: the CVT-ratio bound), then a glide
+    with the engine off back to v_low. The glide has a closed form (dv/dt = -(c v^2 + d) / M); the pulse
+    times, distances and fuel are integrals over speed, dt = M v dv / (eta_C P_e(v) - F_r(v) v), taken by
+    Gauss-Legendre quadrature with a break at the cap's kink. ``solve`` finds (v_low, v_high) such that
+    the cycle lasts ``horizon_s`` and covers ``speed_mps * horizon_s``. About a millisecond; the Runge-Kutta
+    shooting of :func:`shoot_on_off_cycle` is the slow independent check of the same cycle.
+    """
+
+    def __init__(self, p: HEVParams, pulse_power_w: float):
+        self.p = p
+        self.power = float(pulse_power_w)
+        veh = p.vehicle
+        self.c = 0.5 * veh.drag_coefficient * veh.air_density * veh.frontal_area
+        self.d = veh.mass * veh.gravity * veh.rolling_resistance
+        self.k = np.sqrt(self.d / self.c)
+        self.omega = np.sqrt(self.c * self.d) / veh.mass
+        # speed above which the cap no longer limits the engine
+        e = p.engine
+        w_needed = e.speed_at_zero_power + (e.speed_at_max_power - e.speed_at_zero_power) * self.power / e.power_max
+        self.v_kink = w_needed * veh.wheel_radius / (veh.cvt_ratio_max * veh.final_drive_ratio)
+        # lowest speed from which the (capped) engine can accelerate the vehicle at all
+        def net(v):
+            return veh.cvt_efficiency * self.engine_power(v) - model.cruise_wheel_power(p, v)
+        hi = max(self.v_kink, veh.min_speed)
+        self.v_accel_min = float(brentq(net, 1e-3, hi)) if net(hi) > 0 and net(1e-3) < 0 else 0.0
+
+    def engine_power(self, v):
+        return np.minimum(self.power, np.maximum(model.engine_power_cap_w(self.p, v), 0.0))
+
+    def _pulse_integrals(self, v_low: float, v_high: float):
+        """(time s, distance m, fuel l) of the pulse from v_low to v_high."""
+        edges = [v_low, v_high]
+        if v_low < self.v_kink < v_high:
+            edges = [v_low, self.v_kink, v_high]
+        t = s = fuel = 0.0
+        m = self.p.vehicle.mass
+        for a, b in zip(edges[:-1], edges[1:]):
+            v = 0.5 * (b - a) * _GL_X + 0.5 * (a + b)
+            w = 0.5 * (b - a) * _GL_W
+            pe = self.engine_power(v)
+            net = self.p.vehicle.cvt_efficiency * pe - model.cruise_wheel_power(self.p, v)
+            if np.any(net <= 0):
+                return np.inf, np.inf, np.inf
+            dt = m * v / net
+            t += np.dot(w, dt)
+            s += np.dot(w, dt * v)
+            fuel += np.dot(w, dt * model.fuel_rate_l_per_s(self.p, pe))
+        return t, s, fuel
+
+    def _glide(self, v_high: float, v_low: float):
+        th_h, th_l = np.arctan(v_high / self.k), np.arctan(v_low / self.k)
+        return (th_h - th_l) / self.omega, self.p.vehicle.mass / self.c * np.log(np.cos(th_l) / np.cos(th_h))
+
+    def glide_speed(self, v_high: float, t):
+        return self.k * np.tan(np.arctan(v_high / self.k) - self.omega * np.asarray(t))
+
+    def glide_distance(self, v_high: float, t):
+        th_h = np.arctan(v_high / self.k)
+        return self.p.vehicle.mass / self.c * np.log(np.cos(th_h - self.omega * np.asarray(t)) / np.cos(th_h))
+
+    def solve(self, speed_mps: float, horizon_s: float):
+        """(v_low, v_high, t_pulse, fuel l/100 km) of the cycle, or None if this power cannot sustain it."""
+        cs_power, _ = model.constant_speed_fuel(self.p, speed_mps)
+        if self.power <= 1.001 * cs_power:
+            return None
+        distance = speed_mps * horizon_s
+
+        def residual(z):
+            v_low, v_high = z
+            if not 0 < v_low < v_high:
+                return [1e3, 1e3]
+            t_p, s_p, _ = self._pulse_integrals(v_low, v_high)
+            t_g, s_g = self._glide(v_high, v_low)
+            if not np.isfinite(t_p):
+                return [1e3, 1e3]
+            return [(t_p + t_g) / horizon_s - 1.0, (s_p + s_g) / distance - 1.0]
+
+        from scipy.optimize import fsolve
+        # start: pulse fraction from the power ratio, glide deceleration at the target speed
+        t_glide = horizon_s * (1.0 - cs_power / self.power)
+        dv = t_glide * model.road_load_force(self.p, speed_mps) / self.p.vehicle.mass
+        v_floor = max(0.3 * speed_mps, 1.05 * self.v_accel_min, self.p.vehicle.min_speed)
+        z0 = [max(speed_mps - 0.5 * dv, v_floor), speed_mps + 0.5 * dv]
+        z, info, ier, _ = fsolve(residual, z0, full_output=True, xtol=1e-13)
+        if ier != 1 or np.max(np.abs(info['fvec'])) > 1e-9:
+            return None
+        v_low, v_high = map(float, z)
+        if v_low < self.p.vehicle.min_speed or v_high > self.p.max_speed:
+            return None
+        t_p, s_p, fuel_p = self._pulse_integrals(v_low, v_high)
+        return v_low, v_high, float(t_p), float(model.l_per_100km(fuel_p, distance))
+
+    def pulse_states(self, v_low: float, v_high: float, t):
+        """(distance m, speed m/s) at times t in the pulse, by inverting t(v) on a fine speed grid."""
+        grid = np.linspace(v_low, v_high, 801)
+        pe = self.engine_power(grid)
+        net = self.p.vehicle.cvt_efficiency * pe - model.cruise_wheel_power(self.p, grid)
+        dtdv = self.p.vehicle.mass * grid / np.maximum(net, 1e-9)
+        times = np.concatenate(([0.0], np.cumsum(0.5 * (dtdv[1:] + dtdv[:-1]) * np.diff(grid))))
+        dist = np.concatenate(([0.0], np.cumsum(0.5 * (dtdv[1:] * grid[1:] + dtdv[:-1] * grid[:-1])
+                                                 * np.diff(grid))))
+        times *= times[-1] and self._pulse_integrals(v_low, v_high)[0] / times[-1]   # exact end time
+        return np.interp(t, times, dist), np.interp(t, times, grid)
+
+
 def speed_pulse_and_glide(p: HEVParams, spec: ProblemSpec, speed_mps: float, soc0: float,
                           pulse_power_w: float | None = None) -> list[PhaseTrajectory] | None:
     """Speed-PnG start: engine at ``pulse_power_w`` (default: the sweet spot), then off in the last phase.
 
-    With three phases the pulse is split where the CVT-ratio cap on engine power stops binding
-    (``capped_pulse_time``), so that each phase is smooth; with two, phase 1 is the whole pulse.
+    With three phases the pulse is split where the CVT-ratio cap on engine power stops binding, so that
+    each phase is smooth; with two, phase 1 is the whole pulse.
     """
     if spec.mode != 'free' or len(spec.phases) not in (2, 3):
         return None
     if pulse_power_w is None:
         pulse_power_w = model.best_efficiency_point(p)[0]
-    cycle = shoot_on_off_cycle(p, speed_mps, spec.horizon_s, pulse_power_w)
-    if cycle is None:
-        return None
-    v0, t_pulse = cycle
-    rhs = _on_off_rhs(p, pulse_power_w, t_pulse)
-    dense = solve_ivp(rhs, (0.0, t_pulse), [0.0, v0], method='DOP853', rtol=1e-10, atol=1e-10,
-                      dense_output=True)
+    cycle = OnOffCycle(p, pulse_power_w)
+    solution = cycle.solve(speed_mps, spec.horizon_s)
+    if solution is not None:
+        v_low, v_high, t_pulse, _ = solution
+        t_cap = cycle._pulse_integrals(v_low, cycle.v_kink)[0] if v_low < cycle.v_kink < v_high else None
+        s_pulse_end = cycle._pulse_integrals(v_low, v_high)[1]
+
+        def states(q, t):
+            if q < len(spec.phases) - 1:
+                dist, speed = cycle.pulse_states(v_low, v_high, t)
+                return dist, speed, cycle.engine_power(speed)
+            return (s_pulse_end + cycle.glide_distance(v_high, t - t_pulse),
+                    cycle.glide_speed(v_high, t - t_pulse), np.zeros(t.size))
+    else:
+        # Near the lowest speeds the pulse starts where the capped engine can barely accelerate and the
+        # quadrature above is singular; Runge-Kutta shooting handles that (slowly).
+        shot = shoot_on_off_cycle(p, speed_mps, spec.horizon_s, pulse_power_w)
+        if shot is None:
+            return None
+        v0, t_pulse = shot
+        rhs = _on_off_rhs(p, pulse_power_w, t_pulse)
+        dense_pulse = solve_ivp(rhs, (0.0, t_pulse), [0.0, v0], method='DOP853', rtol=1e-10, atol=1e-10,
+                                dense_output=True).sol
+        dense_glide = solve_ivp(rhs, (t_pulse, spec.horizon_s), dense_pulse(t_pulse), method='DOP853',
+                                rtol=1e-10, atol=1e-10, dense_output=True).sol
+        t_cap = capped_pulse_time(p, dense_pulse, t_pulse, pulse_power_w)
+
+        def states(q, t):
+            if q < len(spec.phases) - 1:
+                dist, speed = dense_pulse(t)
+                return dist, speed, cycle.engine_power(speed)
+            dist, speed = dense_glide(t)
+            return dist, speed, np.zeros(t.size)
     knots = [t_pulse]
     if len(spec.phases) == 3:
-        t_cap = capped_pulse_time(p, dense.sol, t_pulse, pulse_power_w)
         knots = [t_cap if t_cap is not None else 0.5 * t_pulse, t_pulse]
-    fractions = [b / spec.horizon_s - a / spec.horizon_s for a, b in zip([0.0] + knots, knots + [spec.horizon_s])]
+    fractions = [(b - a) / spec.horizon_s for a, b in zip([0.0] + knots, knots + [spec.horizon_s])]
     for ph, frac in zip(spec.phases, fractions):
         if ph.duration_fraction is not None and abs(ph.duration_fraction - frac) > 1e-9:
             return None  # a phase of fixed length does not fit this cycle
-    times = _phase_times(spec, fractions)
-    out, y = [], [0.0, v0]
-    for q, t in enumerate(times):
-        sol = solve_ivp(rhs, (t[0], t[-1]), y, method='DOP853', rtol=1e-10, atol=1e-10, dense_output=True)
-        states = sol.sol(t)
-        y = sol.y[:, -1]
-        pe = (np.minimum(pulse_power_w, np.maximum(model.engine_power_cap_w(p, states[1]), 0.0))
-              if q < len(times) - 1 else np.zeros(t.size))
-        out.append(PhaseTrajectory(t, states[0], states[1], np.full(t.size, soc0), pe, np.zeros(t.size)))
+    out = []
+    for q, t in enumerate(_phase_times(spec, fractions)):
+        dist, speed, pe = states(q, t)
+        out.append(PhaseTrajectory(t, dist, speed, np.full(t.size, soc0), pe, np.zeros(t.size)))
     return out
 
 
@@ -239,19 +370,25 @@ def soc_pulse_and_glide(p: HEVParams, spec: ProblemSpec, speed_mps: float, soc0:
 def all_guesses(p: HEVParams, spec: ProblemSpec, speed_mps: float, soc0: float):
     """The mechanism-based starts for a pulse/glide problem, as (name, trajectory) pairs.
 
-    Free mode: Speed-PnG with the engine at the sweet spot (or, above the break-even speed, just above
-    the constant-speed power, so a start exists at every target). Fixed mode: the best two-level SOC-PnG
-    cycle. Constant speed needs no start: the planner adds the exact CS plan itself.
+    Free mode: Speed-PnG with the engine at the sweet spot. Fixed mode: the best two-level SOC-PnG cycle.
+    Each start is offered only if its own cycle already beats constant speed: this is the planner's cheap
+    check (Section V: above the break-even speed the mechanism's cycle cannot beat CS, and neither did the
+    optimiser in the dense and random-restart checks of test/test_global.py). Constant speed needs no
+    start: the planner adds the exact CS plan itself.
     """
+    _, cs_fuel = model.constant_speed_fuel(p, speed_mps)
     out = []
     if spec.mode == 'free':
-        cs_power, _ = model.constant_speed_fuel(p, speed_mps)
-        pulse = max(model.best_efficiency_point(p)[0], 1.05 * cs_power)
-        g = speed_pulse_and_glide(p, spec, speed_mps, soc0, min(pulse, p.engine.power_max))
-        if g is not None:
-            out.append(('speed_png', g))
+        sweet = model.best_efficiency_point(p)[0]
+        cycle = OnOffCycle(p, sweet).solve(speed_mps, spec.horizon_s)
+        if cycle is None or cycle[3] < cs_fuel:     # None: the fast solution failed; let the start decide
+            g = speed_pulse_and_glide(p, spec, speed_mps, soc0, sweet)
+            if g is not None:
+                out.append(('speed_png', g))
     elif len(spec.phases) >= 2:
-        g = soc_pulse_and_glide(p, spec, speed_mps, soc0)
-        if g is not None:
-            out.append(('soc_png', g))
+        best = best_two_level_soc_cycle(p, speed_mps)
+        if best is not None and best[1] < cs_fuel:
+            g = soc_pulse_and_glide(p, spec, speed_mps, soc0, best[0])
+            if g is not None:
+                out.append(('soc_png', g))
     return out

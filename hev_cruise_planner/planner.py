@@ -27,6 +27,8 @@ ENGINE_ON_THRESHOLD_W = 10.0          # P_e above this counts as "engine on" (of
 SPEED_PNG_MIN_SWING_PERCENT = 0.5     # classification thresholds (see Plan.strategy)
 SOC_PNG_MIN_SWING_PERCENT = 0.05
 STRATEGIES = ('speed_png', 'soc_png', 'cs')
+CAPPED_START_FRACTIONS = (1.0, 0.65)  # pulse powers (x sweet spot) tried where i_C caps the pulse
+FALLBACK = 'speed_png/fallback'                   # start used only if no other start was confirmed
 # A converged point is accepted only if forward simulation reproduces it this closely. At the paper's
 # settings the mismatch is ~1e-11; a point that exploits discretisation error misses by 1e-3 or more.
 VERIFY_FUEL_REL_TOL = 1e-5
@@ -264,8 +266,10 @@ class CruisePlanner:
         # if a forward simulation confirms it (a collocated solution can exploit discretisation error and
         # look cheaper than it is). If it does not, the same start is tried on the general two-phase
         # problem (engine free in both phases) before the start is given up.
-        for name, chain, guess in self._starts(v, soc0):
-            for label, spec in chain:
+        for name, chain in self._starts(v, soc0):
+            if name == FALLBACK and verified:
+                continue
+            for label, spec, guess in chain:
                 label = name + label
                 tr = self._transcription(spec)
                 self._check_time(start)
@@ -314,7 +318,7 @@ class CruisePlanner:
                       motor_power_w=(0.0, 0.0), max_accel_mps2=ph.max_accel_mps2) for ph in spec.phases))
 
     def _starts(self, v: float, soc0: float):
-        """(name, [(label, spec), ...], guess) of each mechanism start, with its fallback chain.
+        """(name, [(label, spec, guess), ...]) of each mechanism start, with its fallback chain.
 
         The chain is tried in order until forward simulation confirms a point: first the pulse/glide
         problem; then, in free mode, the same with the battery unused (at low speed the general optimum
@@ -324,23 +328,28 @@ class CruisePlanner:
         """
         for name, guess in guesses.all_guesses(self.params, self.spec, v, soc0):
             if self._custom:
-                yield name, [('', self.spec)], guess
+                yield name, [('', self.spec, guess)]
                 continue
             first = guess[0]
             if self.mode == 'free' and (model.engine_power_cap_w(self.params, first.speed_mps[0])
                                         < first.engine_power_w.max()):
+                # Low speed: the cap binds and the optimum is flat, with nearby local minima; solve the
+                # split-pulse problem from several pulse powers and keep the best confirmed point.
                 capped_spec = pulse_glide_spec('free', self.horizon_s, self._nodes, pulse_phases=2)
-                capped = guesses.speed_pulse_and_glide(self.params, capped_spec, v, soc0,
-                                                       float(first.engine_power_w.max()))
+                sweet = float(first.engine_power_w.max())
+                for fraction in CAPPED_START_FRACTIONS:
+                    capped = guesses.speed_pulse_and_glide(self.params, capped_spec, v, soc0, fraction * sweet)
+                    if capped is not None:
+                        yield f'{name}/capped@{fraction:g}', [('', capped_spec, capped)]
                 if capped is not None:
-                    yield name, [('/capped', capped_spec),
-                                 ('/capped/engine_only', self._engine_only(capped_spec))], capped
-                    continue
-            chain = [('', self.spec)]
+                    yield FALLBACK, [('/capped/engine_only', self._engine_only(capped_spec), capped),
+                                     ('/engine_only', self._engine_only(self.spec), guess)]
+                continue
+            chain = [('', self.spec, guess)]
             if self.mode == 'free':
-                chain.append(('/engine_only', self._engine_only(self.spec)))
-            chain.append(('/general', two_phase_spec(self.mode, self.horizon_s, self._nodes)))
-            yield name, chain, guess
+                chain.append(('/engine_only', self._engine_only(self.spec), guess))
+            chain.append(('/general', two_phase_spec(self.mode, self.horizon_s, self._nodes), guess))
+            yield name, chain
 
     def _exact_candidates(self, v: float, soc0: float, cs_power: float, cs_fuel: float):
         yield 'cs', self._constant_speed_solution(v, soc0, cs_power, cs_fuel)

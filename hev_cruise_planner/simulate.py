@@ -1,16 +1,24 @@
 """Forward simulation of a plan: the check that a collocated solution is a real trajectory.
 
 The controls of each phase are Lagrange-interpolated through their LGL values (eq. 18) and the plant
-ODEs (eqs. 4, 6) plus the fuel integral are integrated with a tight-tolerance Runge-Kutta method (DOP853)
-from the plan's initial state, phase after phase. The mismatch at the end of the horizon in speed, SOC and
-fuel is what the plan's users are told.
+ODEs (eqs. 4, 6) plus the fuel integral are integrated with a tight-tolerance integrator from the plan's
+initial state, phase after phase. The mismatch at the end of the horizon in speed, SOC and fuel is what the
+plan's users are told.
+
+:func:`forward_simulate` uses CasADi's CVODES (BDF/Adams with error control, rtol 1e-11), with the
+interpolating polynomial written in the Legendre basis; one integrator per (vehicle, points per phase) is
+built once and cached, so a check costs about a millisecond. :func:`forward_simulate_scipy` is an
+independent reference with SciPy's DOP853 (pure Python, ~10 ms), used by the tests to cross-check.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
+import casadi as ca
 import numpy as np
+from numpy.polynomial import legendre
 from scipy.integrate import solve_ivp
 
 from . import model
@@ -45,8 +53,72 @@ def planned_fuel_l(p: HEVParams, phases: list[PhaseTrajectory]) -> float:
     return total
 
 
-def forward_simulate(p: HEVParams, phases: list[PhaseTrajectory], rtol: float = 1e-12, atol: float = 1e-12) -> ForwardSimResult:
-    """Integrate the plant under the plan's interpolated controls; compare with the plan.
+def _result(p: HEVParams, phases: list[PhaseTrajectory], y) -> ForwardSimResult:
+    planned = planned_fuel_l(p, phases)
+    last = phases[-1]
+    return ForwardSimResult(
+        fuel_l=float(y[3]), distance_m=float(y[0]), final_speed_mps=float(y[1]), final_soc=float(y[2]),
+        fuel_rel_error=float((y[3] - planned) / planned) if planned > 0 else float(y[3]),
+        terminal_speed_error_mps=float(y[1] - last.speed_mps[-1]),
+        terminal_soc_error=float(y[2] - last.soc[-1]))
+
+
+@lru_cache(maxsize=32)
+def _casadi_phase_integrator(p: HEVParams, n_points: int, rtol: float):
+    """CVODES integrator of one phase; parameters: duration and the controls' Legendre coefficients.
+
+    The integrator's own time runs over [0, 1]; tau = -1 + 2 t' is carried as a fifth state.
+    Returns (integrator, inverse Legendre-Vandermonde matrix of the phase's LGL points).
+    """
+    tau_nodes = lgl_nodes(n_points)
+    vander_inv = np.linalg.inv(legendre.legvander(tau_nodes, n_points - 1))
+    x = ca.SX.sym('x', 5)                        # s, v, SOC, fuel, tau
+    duration = ca.SX.sym('duration')
+    ce = ca.SX.sym('ce', n_points)
+    cm = ca.SX.sym('cm', n_points)
+    tau = x[4]
+    basis = [1.0, tau]                           # Legendre polynomials by their recurrence
+    for k in range(1, n_points - 1):
+        basis.append(((2 * k + 1) * tau * basis[k] - k * basis[k - 1]) / (k + 1))
+    basis = ca.vertcat(*basis[:n_points])
+    pe = ca.fmax(ca.dot(ce, basis), 0.0)        # an engine delivers no negative power
+    pm = ca.dot(cm, basis)
+    v = x[1]
+    # battery power by the sign of the interpolated motor power (eqs. 7, 8), as the real plant does
+    pb = ca.if_else(pm < 0, model.battery_power_w(p, v, pm, True), model.battery_power_w(p, v, pm, False))
+    ode = duration * ca.vertcat(v, model.acceleration(p, v, pe, pm), model.soc_rate(p, pb),
+                                model.fuel_rate_l_per_s(p, pe), 2.0 / duration)
+    opts = {'abstol': rtol * 1e-3, 'reltol': rtol, 'max_num_steps': 50000}
+    integ = ca.integrator('phase_sim', 'cvodes', {'x': x, 'p': ca.vertcat(duration, ce, cm), 'ode': ode},
+                          0.0, 1.0, opts)
+    return integ, vander_inv
+
+
+def forward_simulate(p: HEVParams, phases: list[PhaseTrajectory], rtol: float = 1e-11) -> ForwardSimResult:
+    """Integrate the plant under the plan's interpolated controls (CVODES); compare with the plan.
+
+    The battery power takes the sign of the interpolated motor power (eqs. 7, 8), as the real plant does.
+    Raises RuntimeError if the integration fails (e.g. the speed collapses under a bad plan).
+    """
+    y = np.array([phases[0].distance_m[0], phases[0].speed_mps[0], phases[0].soc[0], 0.0])
+    for ph in phases:
+        duration = float(ph.t_s[-1] - ph.t_s[0])
+        if duration <= 0:
+            continue
+        integ, vander_inv = _casadi_phase_integrator(p, ph.t_s.size, rtol)
+        par = np.concatenate(([duration], vander_inv @ ph.engine_power_w, vander_inv @ ph.motor_power_w))
+        try:
+            out = integ(x0=np.concatenate((y, [-1.0])), p=par)
+        except RuntimeError as exc:
+            raise RuntimeError(f'forward simulation failed: {str(exc).splitlines()[0]}') from None
+        y = np.asarray(out['xf']).ravel()[:4]
+        if not np.all(np.isfinite(y)) or y[1] <= 0:
+            raise RuntimeError('forward simulation failed: the speed collapsed')
+    return _result(p, phases, y)
+
+
+def forward_simulate_scipy(p: HEVParams, phases: list[PhaseTrajectory], rtol: float = 1e-11) -> ForwardSimResult:
+    """Independent reference of :func:`forward_simulate`: SciPy DOP853 with a pure-Python right-hand side.
 
     The battery power takes the sign of the interpolated motor power (eqs. 7, 8), as the real plant does:
     between LGL points an interpolated P_m may cross zero by a few mW where the plan holds it at zero.
@@ -79,10 +151,4 @@ def forward_simulate(p: HEVParams, phases: list[PhaseTrajectory], rtol: float = 
         if not sol.success:
             raise RuntimeError(f'forward simulation failed: {sol.message}')
         y = sol.y[:, -1]
-    planned = planned_fuel_l(p, phases)
-    last = phases[-1]
-    return ForwardSimResult(
-        fuel_l=float(y[3]), distance_m=float(y[0]), final_speed_mps=float(y[1]), final_soc=float(y[2]),
-        fuel_rel_error=float((y[3] - planned) / planned) if planned > 0 else float(y[3]),
-        terminal_speed_error_mps=float(y[1] - last.speed_mps[-1]),
-        terminal_soc_error=float(y[2] - last.soc[-1]))
+    return _result(p, phases, y)

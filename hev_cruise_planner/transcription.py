@@ -273,7 +273,13 @@ class Transcription:
             'ipopt.max_iter': self.max_iter,
             'ipopt.max_wall_time': self.max_wall_time_s,
             'ipopt.tol': self.tol,
+            # stop at an "acceptable" point if progress stalls there: every point is checked by forward
+            # simulation afterwards, and the objective is then within ~1e-7 of the optimum
             'ipopt.acceptable_tol': 1e-7,
+            'ipopt.acceptable_iter': 5,
+            'ipopt.acceptable_constr_viol_tol': 1e-9,
+            'ipopt.acceptable_compl_inf_tol': 1e-7,
+            'ipopt.acceptable_dual_inf_tol': 1e-5,
             'ipopt.mu_strategy': 'adaptive',
             'ipopt.bound_relax_factor': 0.0,     # engine-off nodes exactly at P_e = 0, not slightly below
             'ipopt.linear_solver': 'mumps',
