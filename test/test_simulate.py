@@ -1,0 +1,50 @@
+"""Forward simulation (CVODES) against the independent SciPy reference, and the fast on/off cycle against
+Runge-Kutta shooting: two implementations of the same physics must agree."""
+
+import numpy as np
+import pytest
+
+from hev_cruise_planner import guesses, model
+from hev_cruise_planner.simulate import forward_simulate, forward_simulate_scipy
+
+
+@pytest.mark.parametrize('mode, speed_kmh', [('free', 20), ('free', 80), ('fixed', 20), ('fixed', 40)])
+def test_cvodes_and_scipy_agree(solved, params, mode, speed_kmh):
+    phases = solved(mode, speed_kmh).phases
+    fast, ref = forward_simulate(params, phases), forward_simulate_scipy(params, phases)
+    assert fast.fuel_l == pytest.approx(ref.fuel_l, rel=1e-9)
+    assert fast.final_speed_mps == pytest.approx(ref.final_speed_mps, abs=1e-8)
+    assert fast.final_soc == pytest.approx(ref.final_soc, abs=1e-11)
+    assert fast.distance_m == pytest.approx(ref.distance_m, rel=1e-9)   # CVODES: global error ~1e-10
+
+
+def test_simulation_detects_a_wrong_plan(solved, params):
+    phases = solved('free', 20).phases
+    import copy
+    bad = copy.deepcopy(phases)
+    bad[0].engine_power_w = bad[0].engine_power_w * 1.01      # 1 % more pulse power than planned
+    fs = forward_simulate(params, bad)
+    # the fuel follows the (perturbed) engine power, but the vehicle no longer ends where the plan says
+    assert fs.terminal_speed_error_mps > 1e-2
+    assert fs.distance_m - bad[-1].distance_m[-1] > 0.1
+
+
+@pytest.mark.parametrize('speed_kmh', [14, 20, 60, 100])
+def test_semi_analytic_cycle_matches_shooting(params, speed_kmh):
+    v = speed_kmh / 3.6
+    power = model.best_efficiency_point(params)[0]
+    fast = guesses.OnOffCycle(params, power).solve(v, 20.0)
+    shot = guesses.shoot_on_off_cycle(params, v, 20.0, power)
+    assert fast is not None and shot is not None
+    assert fast[0] == pytest.approx(shot[0], abs=1e-7)        # v_low = v(0)
+    assert fast[2] == pytest.approx(shot[1], abs=1e-7)        # pulse length
+    assert 0 < fast[3] < model.constant_speed_fuel(params, v)[1]
+
+
+def test_guess_states_are_consistent(params):
+    from hev_cruise_planner.transcription import pulse_glide_spec
+    spec = pulse_glide_spec('free', 20.0)
+    guess = guesses.speed_pulse_and_glide(params, spec, 30 / 3.6, 0.5)
+    assert guess[0].speed_mps[0] == pytest.approx(guess[-1].speed_mps[-1], abs=1e-6)   # periodic
+    assert guess[-1].distance_m[-1] == pytest.approx(30 / 3.6 * 20.0, rel=1e-6)        # mean speed
+    assert np.all(guess[-1].engine_power_w == 0.0)                                      # glide
