@@ -80,7 +80,7 @@ def rule_a_start(p: HEVParams, spec: ProblemSpec, v_mps: float, soc0: float, a: 
     already lets the whole sweet-spot power through (then the Speed-PnG start applies)."""
     ps, eta_c, mass = sweet_spot_w(p), p.vehicle.cvt_efficiency, p.vehicle.mass
     tf = spec.horizon_s
-    if a <= 0 or a >= full_accel_mps2(p, v_mps):
+    if a <= 0:
         return None
 
     def profile(t_p, n=401):
@@ -150,7 +150,10 @@ def solve_rule_a(params: HEVParams, v_mps: float, max_accel_mps2: float, soc0: f
     if sweet_spot_w(p) <= cs_power:
         return StrategyResult('rule_a', v_mps, False, math.nan, float(cs_fuel),
                               status='sweet-spot power below the constant-speed demand', settings=settings)
+    # the ramp at the cap and at 3/4 of it (near the cap at which the surplus vanishes, the ramp at the cap
+    # itself can start IPOPT where its restoration phase fails)
     starts = [('rule_a_ramp', _safe(rule_a_start, p, spec, v_mps, soc0, max_accel_mps2)),
+              ('rule_a_ramp_0.75', _safe(rule_a_start, p, spec, v_mps, soc0, 0.75 * max_accel_mps2)),
               ('speed_png', _safe(guesses.speed_pulse_and_glide, p, spec, v_mps, soc0, sweet_spot_w(p)))]
     res = solve_spec(p, spec, 'rule_a', v_mps, soc0, starts, settings, keep_phases)
     if res.success and max_accel_mps2 < full_accel_mps2(p, v_mps):
