@@ -31,6 +31,7 @@ import yaml
 from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType,
                                 SetParametersResult)
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -398,7 +399,7 @@ def main(args=None) -> int:
     rclpy.init(args=args)   # installs rclpy's SIGINT and SIGTERM handlers: they shut the context down
     try:
         node = CruisePlannerNode()
-    except ConfigError as exc:
+    except (ConfigError, ParameterException) as exc:   # a bad --params-file / -p value: say which, no traceback
         rclpy.logging.get_logger(NODE_NAME).fatal(f'cannot start: {exc}')
         rclpy.try_shutdown()
         return 1

@@ -49,9 +49,15 @@ def start_planner():
             node.destroy_node()
 
 
-def solve_ok(driver, speed_mps, soc):
-    driver.publish_inputs(speed_mps, soc)
-    success, reply = driver.solve()
+def solve_ok(driver, speed_mps, soc, attempts=5):
+    # Discovery is asymmetric: the driver may see the planner's subscription before the planner has
+    # matched the driver's publisher, and a volatile reader drops samples from a writer it does not know
+    # yet. A 'no_input' answer publishes nothing, so publishing again and repeating is harmless.
+    for _ in range(attempts):
+        driver.publish_inputs(speed_mps, soc)
+        success, reply = driver.solve()
+        if reply.get('error_kind') != 'no_input':
+            break
     assert success, reply
     assert reply['target_speed_mps'] == speed_mps and reply['soc0'] == soc
     return reply, driver.wait_for_plan(reply['plan_id'])

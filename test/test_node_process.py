@@ -101,13 +101,18 @@ def test_sigterm_during_a_solve_exits_cleanly(planner_process):
     assert 'exiting during a solve' in err or future.done(), err
 
 
-def test_bad_configuration_at_start_up_is_a_clear_error():
-    proc = NodeProcess([script('planner'), '--ros-args', '-p', 'vehicle_config:=/nonexistent/vehicle.yaml'],
-                       ros_env(process_domain_id()))
+@pytest.mark.parametrize('override, reason', [
+    ('vehicle_config:=/nonexistent/vehicle.yaml', 'cannot be loaded'),
+    ('mode:=bogus', "'free' or 'fixed'"),
+    ('nodes_per_phase:=2', 'out of range'),
+    ('horizon_s:=30', 'horizon_s'),             # an integer for a double parameter
+])
+def test_bad_configuration_at_start_up_is_a_clear_error(override, reason):
+    proc = NodeProcess([script('planner'), '--ros-args', '-p', override], ros_env(process_domain_id()))
     assert wait_until(lambda: proc.proc.poll() is not None, 30.0)
     rc, out, err = proc.stop()
     assert_clean_exit(rc, err, expected=1)
-    assert 'cannot start' in err and 'cannot be loaded' in err
+    assert 'cannot start' in err and reason in err, err
 
 
 def test_colcon_build_and_the_installed_planner_executable(tmp_path, planner_process):
