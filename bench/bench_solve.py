@@ -1,10 +1,12 @@
-"""Median solve time per scenario over repeats (a benchmark, not a test).
+"""Solve-time benchmark: cold plans per scenario and warm re-plans after a small change (not a test).
 
-    python bench/bench_solve.py [--repeats 7] [--nodes 15]
+    python bench/bench_solve.py [--repeats 11] [--nodes 15]
 
-Each scenario is solved by one CruisePlanner built beforehand (build time is reported separately); the
-times include every start, the exact candidates and the forward-simulation checks, i.e. what one request
-costs. Medians over repeats; the machine is shared, so compare ratios from one run.
+Cold: ``solve(..., warm_start=False)``, i.e. every mechanism start, the cheap check, the exact candidates
+and the forward-simulation checks: what a first request costs. Warm: the target moved by +-2 km/h or the
+SOC by +-2 points since the previous request (the planner re-plans from its last optimum). Each planner
+is built beforehand (build time reported). Medians over repeats; the machine is shared and noisy, so
+compare the figures of one run with each other.
 """
 
 import argparse
@@ -18,13 +20,22 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'
 from hev_cruise_planner.params import load_params  # noqa: E402
 from hev_cruise_planner.planner import CruisePlanner  # noqa: E402
 
-SCENARIOS = [('free', v) for v in (10, 20, 40, 60, 80, 100, 120, 140)] + \
-            [('fixed', v) for v in (10, 20, 40, 60, 80, 100, 120, 140)]
+SPEEDS = (10, 15, 20, 30, 40, 50, 60, 70, 80, 90, 100, 110, 120, 130, 140)
+
+
+def median_ms(fn, repeats):
+    times = []
+    result = None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        result = fn()
+        times.append((time.perf_counter() - t0) * 1e3)
+    return statistics.median(times), max(times), result
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--repeats', type=int, default=7)
+    ap.add_argument('--repeats', type=int, default=11)
     ap.add_argument('--nodes', type=int, default=15)
     args = ap.parse_args()
     params = load_params()
@@ -33,21 +44,26 @@ def main():
         t0 = time.perf_counter()
         planners[mode] = CruisePlanner(params, mode=mode, nodes_per_phase=args.nodes)
         print(f'build {mode:5s} planner: {(time.perf_counter() - t0) * 1e3:7.1f} ms')
-    print(f'\n{"mode":5s} {"km/h":>5s} {"strategy":>9s} {"l/100km":>8s} {"median ms":>10s} {"min ms":>8s} '
-          f'{"max ms":>8s}  start')
-    all_medians = []
-    for mode, v in SCENARIOS:
-        times, plan = [], None
-        for _ in range(args.repeats):
-            t0 = time.perf_counter()
-            plan = planners[mode].solve(v / 3.6, 0.5)
-            times.append((time.perf_counter() - t0) * 1e3)
-        med = statistics.median(times)
-        all_medians.append(med)
-        print(f'{mode:5s} {v:5d} {plan.strategy:>9s} {plan.fuel_l_per_100km:8.4f} {med:10.1f} {min(times):8.1f} '
-              f'{max(times):8.1f}  {plan.start}')
-    print(f'\nmedian over scenarios of the per-scenario medians: {statistics.median(all_medians):.1f} ms; '
-          f'worst scenario median: {max(all_medians):.1f} ms ({args.repeats} repeats, {args.nodes} points/phase)')
+    print(f'\n{"mode":5s} {"km/h":>5s} {"strategy":>9s} {"l/100km":>8s} {"cold med":>9s} {"cold max":>9s} '
+          f'{"warm dv":>8s} {"warm dSOC":>10s}   (ms)  winner')
+    cold_all, warm_all = [], []
+    for mode in ('free', 'fixed'):
+        planner = planners[mode]
+        for v in SPEEDS:
+            cold, cold_max, plan = median_ms(lambda: planner.solve(v / 3.6, 0.5, warm_start=False), args.repeats)
+            step = iter([2.0, -2.0] * args.repeats)
+            planner.solve(v / 3.6, 0.5)
+            warm_v, _, _ = median_ms(lambda: planner.solve((v + next(step)) / 3.6, 0.5), args.repeats)
+            dsoc = iter([0.02, -0.02] * args.repeats)
+            planner.solve(v / 3.6, 0.5)
+            warm_s, _, _ = median_ms(lambda: planner.solve(v / 3.6, 0.5 + next(dsoc)), args.repeats)
+            cold_all.append(cold)
+            warm_all += [warm_v, warm_s]
+            print(f'{mode:5s} {v:5d} {plan.strategy:>9s} {plan.fuel_l_per_100km:8.4f} {cold:9.1f} {cold_max:9.1f} '
+                  f'{warm_v:8.1f} {warm_s:10.1f}         {plan.start}')
+    print(f'\ncold: median of scenario medians {statistics.median(cold_all):.1f} ms, worst {max(cold_all):.1f} ms; '
+          f'warm: median {statistics.median(warm_all):.1f} ms, worst {max(warm_all):.1f} ms '
+          f'({args.repeats} repeats, {args.nodes} points/phase)')
 
 
 if __name__ == '__main__':

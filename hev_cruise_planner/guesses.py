@@ -301,7 +301,7 @@ def soc_cycle_pulse_limit_w(p: HEVParams, speed_mps: float) -> float:
     return float(min(limit, (wheel + pm_max) / p.vehicle.cvt_efficiency))
 
 
-def two_level_soc_cycle(p: HEVParams, speed_mps: float, pulse_power_w: float):
+def two_level_soc_cycle(p: HEVParams, speed_mps: float, pulse_power_w: float, limit_w: float | None = None):
     """Charge-balanced two-level SOC-PnG cycle at a fixed speed (eqs. 28-31 with the real losses).
 
     Engine at ``pulse_power_w`` while the generator charges, then off while the motor drives.
@@ -311,7 +311,9 @@ def two_level_soc_cycle(p: HEVParams, speed_mps: float, pulse_power_w: float):
     """
     wheel = model.cruise_wheel_power(p, speed_mps)
     pm_charge = wheel - p.vehicle.cvt_efficiency * pulse_power_w
-    if pm_charge >= 0 or pulse_power_w > soc_cycle_pulse_limit_w(p, speed_mps) * (1 + 1e-12):
+    if limit_w is None:
+        limit_w = soc_cycle_pulse_limit_w(p, speed_mps)
+    if pm_charge >= 0 or pulse_power_w > limit_w * (1 + 1e-12):
         return np.inf, np.nan
     i_charge = model.battery_current_a(p, model.battery_power_w(p, speed_mps, pm_charge, True))
     i_glide = model.battery_current_a(p, model.battery_power_w(p, speed_mps, wheel, False))
@@ -326,12 +328,12 @@ def best_two_level_soc_cycle(p: HEVParams, speed_mps: float):
     limit = soc_cycle_pulse_limit_w(p, speed_mps)
     if limit <= cs_power * 1.001:
         return None
-    res = minimize_scalar(lambda x: two_level_soc_cycle(p, speed_mps, x)[0],
+    res = minimize_scalar(lambda x: two_level_soc_cycle(p, speed_mps, x, limit)[0],
                           bounds=(cs_power * 1.001, limit), method='bounded', options={'xatol': 1e-3})
     power = float(res.x)
-    if two_level_soc_cycle(p, speed_mps, limit)[0] < res.fun:   # optimum on the limit
+    if two_level_soc_cycle(p, speed_mps, limit, limit)[0] < res.fun:   # optimum on the limit
         power = limit
-    fuel, fraction = two_level_soc_cycle(p, speed_mps, power)
+    fuel, fraction = two_level_soc_cycle(p, speed_mps, power, limit)
     return power, float(fuel), float(fraction)
 
 
@@ -367,6 +369,23 @@ def soc_pulse_and_glide(p: HEVParams, spec: ProblemSpec, speed_mps: float, soc0:
     return out
 
 
+def mechanism_beats_cs(p: HEVParams, spec: ProblemSpec, speed_mps: float) -> bool:
+    """The planner's cheap check: does the mechanism's own cycle (Section V) beat constant speed?
+
+    Free mode: the on/off cycle at the sweet spot (True also when its fast solution fails, so that the
+    optimiser decides). Fixed mode: the best two-level SOC cycle.
+    """
+    cs_power, cs_fuel = model.constant_speed_fuel(p, speed_mps)
+    if spec.mode == 'free':
+        sweet = model.best_efficiency_point(p)[0]
+        if sweet <= 1.001 * cs_power:
+            return False
+        cycle = OnOffCycle(p, sweet).solve(speed_mps, spec.horizon_s)
+        return cycle is None or cycle[3] < cs_fuel
+    best = best_two_level_soc_cycle(p, speed_mps)
+    return best is not None and best[1] < cs_fuel
+
+
 def all_guesses(p: HEVParams, spec: ProblemSpec, speed_mps: float, soc0: float):
     """The mechanism-based starts for a pulse/glide problem, as (name, trajectory) pairs.
 
@@ -376,19 +395,16 @@ def all_guesses(p: HEVParams, spec: ProblemSpec, speed_mps: float, soc0: float):
     optimiser in the dense and random-restart checks of test/test_global.py). Constant speed needs no
     start: the planner adds the exact CS plan itself.
     """
-    _, cs_fuel = model.constant_speed_fuel(p, speed_mps)
     out = []
+    if not mechanism_beats_cs(p, spec, speed_mps):
+        return out
     if spec.mode == 'free':
-        sweet = model.best_efficiency_point(p)[0]
-        cycle = OnOffCycle(p, sweet).solve(speed_mps, spec.horizon_s)
-        if cycle is None or cycle[3] < cs_fuel:     # None: the fast solution failed; let the start decide
-            g = speed_pulse_and_glide(p, spec, speed_mps, soc0, sweet)
-            if g is not None:
-                out.append(('speed_png', g))
+        g = speed_pulse_and_glide(p, spec, speed_mps, soc0, model.best_efficiency_point(p)[0])
+        if g is not None:
+            out.append(('speed_png', g))
     elif len(spec.phases) >= 2:
         best = best_two_level_soc_cycle(p, speed_mps)
-        if best is not None and best[1] < cs_fuel:
-            g = soc_pulse_and_glide(p, spec, speed_mps, soc0, best[0])
-            if g is not None:
-                out.append(('soc_png', g))
+        g = soc_pulse_and_glide(p, spec, speed_mps, soc0, best[0])
+        if g is not None:
+            out.append(('soc_png', g))
     return out

@@ -11,6 +11,8 @@ as an argument and stay smooth inside a phase; the kink at P_m = 0 is exactly wh
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from .params import HEVParams
@@ -76,6 +78,7 @@ def engine_power_cap_w(p: HEVParams, speed_mps):
     return (w_max - e.speed_at_zero_power) * e.power_max / (e.speed_at_max_power - e.speed_at_zero_power)
 
 
+@lru_cache(maxsize=16)
 def best_efficiency_point(p: HEVParams):
     """(power W, efficiency) of the sweet spot of the best-BSFC line, by a fine search and refinement."""
     grid = np.linspace(max(p.engine.power_min, 1.0), p.engine.power_max, 6001)

@@ -29,6 +29,8 @@ SOC_PNG_MIN_SWING_PERCENT = 0.05
 STRATEGIES = ('speed_png', 'soc_png', 'cs')
 CAPPED_START_FRACTIONS = (1.0, 0.65)  # pulse powers (x sweet spot) tried where i_C caps the pulse
 FALLBACK = 'speed_png/fallback'                   # start used only if no other start was confirmed
+WARM_START_SPEED_REL = 0.1    # re-plan from the last optimum if the target moved by at most 10 % ...
+WARM_START_SOC = 0.05         # ... and the SOC by at most 5 points
 # A converged point is accepted only if forward simulation reproduces it this closely. At the paper's
 # settings the mismatch is ~1e-11; a point that exploits discretisation error misses by 1e-3 or more.
 VERIFY_FUEL_REL_TOL = 1e-5
@@ -229,6 +231,7 @@ class CruisePlanner:
         self._nodes = int(nodes_per_phase)
         self._max_iter = max_iter
         self._transcriptions = {self.spec: self.transcription}
+        self._last = None     # (spec, target, SOC, NLPSolution) of the last plan that came from an NLP
         self.min_target_speed_mps = min_target_speed(self.params)
         self.max_target_speed_mps = self.params.max_speed
 
@@ -254,26 +257,36 @@ class CruisePlanner:
             raise InvalidRequest(f'SOC {s} is outside its limits [{b.soc_min}, {b.soc_max}] (a fraction, not %)')
         return v, s
 
-    def solve(self, target_speed_mps: float, soc0: float = 0.5) -> Plan:
-        """Plan for a target speed (m/s) and initial SOC (fraction). Raises InvalidRequest/PlanningError."""
+    def solve(self, target_speed_mps: float, soc0: float = 0.5, warm_start: bool = True) -> Plan:
+        """Plan for a target speed (m/s) and initial SOC (fraction). Raises InvalidRequest/PlanningError.
+
+        ``warm_start``: a request close to the previous one first re-plans from the previous optimum
+        (see :meth:`_warm_start`); False always runs the cold starts.
+        """
         v, soc0 = self.validate(target_speed_mps, soc0)
         start = time.perf_counter()
         p = self.params
         cs_power, cs_fuel = model.constant_speed_fuel(p, v)
         candidates, rejected, verified = {}, {}, []
         total_iter = 0
+        # Warm re-plan: a request close to the last one starts from the last optimum (primal and dual) on
+        # the same transcription, if the mechanism's cheap check still says pulse-and-glide pays.
+        warm = (self._warm_start(v, soc0) if warm_start and guesses.mechanism_beats_cs(p, self.spec, v)
+                else None)
         # Each mechanism start is solved on the pulse/glide transcription; a converged point counts only
         # if a forward simulation confirms it (a collocated solution can exploit discretisation error and
-        # look cheaper than it is). If it does not, the same start is tried on the general two-phase
-        # problem (engine free in both phases) before the start is given up.
-        for name, chain in self._starts(v, soc0):
+        # look cheaper than it is). If it does not, the start's fallback chain is tried in turn.
+        for name, chain in ([warm] if warm else []) + list(self._starts(v, soc0, skip=warm is not None)):
             if name == FALLBACK and verified:
                 continue
             for label, spec, guess in chain:
                 label = name + label
                 tr = self._transcription(spec)
                 self._check_time(start)
-                sol = tr.solve(v, soc0, guess)
+                if isinstance(guess, tuple):        # warm start: (x, lam_x, lam_g)
+                    sol = tr.solve(v, soc0, x0=guess[0], lam_x0=guess[1], lam_g0=guess[2])
+                else:
+                    sol = tr.solve(v, soc0, guess)
                 total_iter += sol.iterations
                 if not (sol.success and self._finite(sol.phases)):
                     candidates[label] = None
@@ -282,17 +295,20 @@ class CruisePlanner:
                 candidates[label] = sol.fuel_l_per_100km
                 check, problem = self._verify(sol, v)
                 if problem is None:
-                    verified.append((sol.fuel_l_per_100km, label, sol, check))
+                    verified.append((sol.fuel_l_per_100km, label, sol, check, spec))
                     break
                 rejected[label] = problem
+            if warm and name == warm[0] and verified:
+                break       # the warm re-plan was confirmed: no cold starts needed
         # Exact candidates: constant speed, and in fixed mode the best two-level SOC cycle (constant
         # controls in each phase, SOC linear): both satisfy the collocated dynamics exactly, so the planner
         # never returns worse than CS, nor worse than the mechanism's own cycle.
         for name, exact in self._exact_candidates(v, soc0, float(cs_power), float(cs_fuel)):
             candidates[name] = exact.fuel_l_per_100km
-            verified.append((exact.fuel_l_per_100km, name, exact, None))
+            verified.append((exact.fuel_l_per_100km, name, exact, None, None))
         self._check_time(start)
-        fuel, name, sol, check = min(verified, key=lambda item: item[0])
+        fuel, name, sol, check, spec = min(verified, key=lambda item: item[0])
+        self._last = (spec, v, soc0, sol) if spec is not None else None
         if self.verify and check is None:
             check = forward_simulate(p, sol.phases)
         plan = Plan(mode=self.mode, strategy='cs', target_speed_mps=v, soc0=soc0, horizon_s=self.horizon_s,
@@ -317,7 +333,21 @@ class CruisePlanner:
             PhaseSpec(n_points=ph.n_points, charging=ph.charging, engine_power_w=ph.engine_power_w,
                       motor_power_w=(0.0, 0.0), max_accel_mps2=ph.max_accel_mps2) for ph in spec.phases))
 
-    def _starts(self, v: float, soc0: float):
+    def _warm_start(self, v: float, soc0: float):
+        """('warm', [(label, spec, (x, lam_x, lam_g))]) if the last plan came from an NLP and this request
+        is close to it (within WARM_START_SPEED_REL of the speed and WARM_START_SOC of the SOC)."""
+        if self._last is None:
+            return None
+        spec, v_last, soc_last, sol = self._last
+        if abs(v - v_last) > WARM_START_SPEED_REL * v_last or abs(soc0 - soc_last) > WARM_START_SOC:
+            return None
+        return 'warm', [('', spec, (sol.x, sol.lam_x, sol.lam_g))]
+
+    def _starts(self, v: float, soc0: float, skip: bool = False):
+        if skip:
+            # a warm start is tried first; the cold starts follow only if it is not confirmed
+            yield from self._starts(v, soc0)
+            return
         """(name, [(label, spec, guess), ...]) of each mechanism start, with its fallback chain.
 
         The chain is tried in order until forward simulation confirms a point: first the pulse/glide

@@ -8,7 +8,7 @@ dynamics are collocated with the differentiation matrix (eq. 20), the fuel is in
 
 The NLP is built once per (problem structure, vehicle) with the target speed and the initial SOC as
 CasADi parameters, so one solver object serves every request. Internally the variables are scaled:
-s / (v_e t_f), v / v_e, (SOC - SOC_0) x 100 and powers / 10 kW, and the phase durations are fractions of
+s / (v_e t_f), v / 10 m/s (free mode; v / v_e in fixed mode), SOC in per cent and powers / 10 kW, with the
 t_f. Nothing here imports ROS.
 """
 
@@ -25,7 +25,8 @@ from .lgl import lgl_diff_matrix, lgl_nodes, lgl_weights
 from .params import HEVParams
 
 POWER_SCALE_W = 1.0e4      # decision variables hold power / 10 kW
-SOC_SCALE = 100.0          # decision variables hold (SOC - SOC_0) in percentage points
+SOC_SCALE = 100.0          # decision variables hold the SOC in per cent
+SPEED_REF_MPS = 10.0       # free mode: decision variables hold v / 10 m/s (fixed mode: v / v_e = 1)
 MIN_PHASE_FRACTION = 0.005  # a free phase lasts at least 0.5 % of the horizon
 
 
@@ -188,9 +189,12 @@ class Transcription:
             n = ph.n_points
             sl = {}
             s_q, sl['s'] = add_var(f's_{q}', n, -np.inf, np.inf)
-            v_lo, v_hi = (1.0, 1.0) if spec.mode == 'fixed' else (0.0, np.inf)
-            v_q, sl['v'] = add_var(f'v_{q}', n, v_lo, v_hi)
-            d_q, sl['soc'] = add_var(f'dsoc_{q}', n, -np.inf, np.inf)
+            if spec.mode == 'fixed':      # v / v_e, fixed at 1 (IPOPT removes fixed variables)
+                v_q, sl['v'] = add_var(f'v_{q}', n, 1.0, 1.0)
+            else:                         # v / V_REF, with the speed limits as plain bounds
+                v_q, sl['v'] = add_var(f'v_{q}', n, p.vehicle.min_speed / SPEED_REF_MPS,
+                                       p.max_speed / SPEED_REF_MPS)
+            d_q, sl['soc'] = add_var(f'soc_{q}', n, p.battery.soc_min * SOC_SCALE, p.battery.soc_max * SOC_SCALE)
             pe_lo_q, pe_hi_q = 0.0, pe_hi
             if ph.engine_power_w is not None:
                 pe_lo_q = max(pe_lo_q, ph.engine_power_w[0] / POWER_SCALE_W)
@@ -210,8 +214,7 @@ class Transcription:
             phase_vars.append((s_q, v_q, d_q, pe_q, pm_q, th_q))
 
             # physical values
-            speed = v_q * target
-            soc = soc0 + d_q / SOC_SCALE
+            speed = v_q * (target if spec.mode == 'fixed' else SPEED_REF_MPS)
             pe = pe_q * POWER_SCALE_W
             pm = pm_q * POWER_SCALE_W
             half_dt = th_q * tf / 2.0                                   # Delta T_q of eq. (20)
@@ -219,16 +222,13 @@ class Transcription:
             acc = model.acceleration(p, speed, pe, pm)
             pb = model.battery_power_w(p, speed, pm, ph.charging)
             # eq. (20), scaled
-            add_con(ca.mtimes(D, s_q) - half_dt / tf * v_q, 0.0, 0.0)
+            add_con(ca.mtimes(D, s_q) - half_dt / tf * speed / target, 0.0, 0.0)
             if spec.mode == 'free':
-                add_con(ca.mtimes(D, v_q) - half_dt * acc / target, 0.0, 0.0)
+                add_con(ca.mtimes(D, v_q) - half_dt * acc / SPEED_REF_MPS, 0.0, 0.0)
             else:
                 add_con(acc, 0.0, 0.0)                                 # v = v_e: wheel power = road load
             add_con(ca.mtimes(D, d_q) - half_dt * SOC_SCALE * model.soc_rate(p, pb), 0.0, 0.0)
-            # path constraints (eq. 12)
-            add_con(soc, p.battery.soc_min, p.battery.soc_max)
-            if spec.mode == 'free':
-                add_con(speed, p.vehicle.min_speed, p.max_speed)
+            # path constraints (eq. 12); SOC and (free mode) speed limits are variable bounds
             add_con(pe - model.engine_power_cap_w(p, speed), -np.inf, 0.0)     # i_C <= i_C,max
             torque_room = model.motor_power_limit_w(p, speed) / POWER_SCALE_W
             add_con(pm_q + torque_room if ph.charging else pm_q - torque_room,
@@ -244,8 +244,8 @@ class Transcription:
         s_first, v_first, d_first = phase_vars[0][0], phase_vars[0][1], phase_vars[0][2]
         s_last, v_last, d_last = phase_vars[-1][0], phase_vars[-1][1], phase_vars[-1][2]
         add_con(s_first[0], 0.0, 0.0)
-        add_con(d_first[0], 0.0, 0.0)                                  # SOC(0) = SOC_0
-        add_con(d_last[-1], 0.0, 0.0)                                  # SOC(t_f) = SOC(0), eq. (14)
+        add_con(d_first[0] - SOC_SCALE * soc0, 0.0, 0.0)               # SOC(0) = SOC_0
+        add_con(d_last[-1] - SOC_SCALE * soc0, 0.0, 0.0)               # SOC(t_f) = SOC(0), eq. (14)
         if spec.mode == 'free':
             add_con(v_first[0] - v_last[-1], 0.0, 0.0)                 # eq. (13)
             add_con(s_last[-1], 1.0, 1.0)                              # s_f / t_f = v_e, eq. (25)
@@ -284,7 +284,21 @@ class Transcription:
             'ipopt.bound_relax_factor': 0.0,     # engine-off nodes exactly at P_e = 0, not slightly below
             'ipopt.linear_solver': 'mumps',
         }
-        self.solver = ca.nlpsol('hev_lgl', 'ipopt', {'x': w, 'f': objective, 'g': g, 'p': par}, opts)
+        self._nlp = {'x': w, 'f': objective, 'g': g, 'p': par}
+        self._opts = opts
+        self.solver = ca.nlpsol('hev_lgl', 'ipopt', self._nlp, opts)
+        self._warm_solver = None
+
+    @property
+    def warm_solver(self):
+        """IPOPT set up for a warm start from a previous primal-dual point (built on first use)."""
+        if self._warm_solver is None:
+            opts = dict(self._opts)
+            opts.update({'ipopt.warm_start_init_point': 'yes', 'ipopt.mu_init': 1e-6,
+                         'ipopt.warm_start_bound_push': 1e-9, 'ipopt.warm_start_mult_bound_push': 1e-9,
+                         'ipopt.warm_start_slack_bound_push': 1e-9})
+            self._warm_solver = ca.nlpsol('hev_lgl_warm', 'ipopt', self._nlp, opts)
+        return self._warm_solver
 
     # --- packing -------------------------------------------------------------------------------------
 
@@ -301,8 +315,8 @@ class Transcription:
         scale = target_speed_mps * tf
         for sl, ph, tr in zip(self._slices, self.spec.phases, guess):
             x[sl['s']] = tr.distance_m / scale
-            x[sl['v']] = tr.speed_mps / target_speed_mps
-            x[sl['soc']] = (tr.soc - soc0) * SOC_SCALE
+            x[sl['v']] = tr.speed_mps / (target_speed_mps if self.spec.mode == 'fixed' else SPEED_REF_MPS)
+            x[sl['soc']] = tr.soc * SOC_SCALE
             x[sl['pe']] = tr.engine_power_w / POWER_SCALE_W
             x[sl['pm']] = tr.motor_power_w / POWER_SCALE_W
             if sl['theta'] is not None:
@@ -319,8 +333,8 @@ class Transcription:
             out.append(PhaseTrajectory(
                 t_s=t0 + (tau + 1.0) * dur / 2.0,                        # inverse of eq. (16)
                 distance_m=x[sl['s']] * scale,
-                speed_mps=x[sl['v']] * target_speed_mps,
-                soc=soc0 + x[sl['soc']] / SOC_SCALE,
+                speed_mps=x[sl['v']] * (target_speed_mps if self.spec.mode == 'fixed' else SPEED_REF_MPS),
+                soc=x[sl['soc']] / SOC_SCALE,
                 engine_power_w=x[sl['pe']] * POWER_SCALE_W,
                 motor_power_w=x[sl['pm']] * POWER_SCALE_W,
             ))
@@ -331,6 +345,8 @@ class Transcription:
 
     def solve(self, target_speed_mps: float, soc0: float, guess: list[PhaseTrajectory] | None = None,
               x0: np.ndarray | None = None, lam_x0=None, lam_g0=None) -> NLPSolution:
+        """Solve from a guess (SI trajectories), or from a scaled point x0; with both multipliers given,
+        the warm-start solver is used. Target speed in m/s, SOC as a fraction."""
         if x0 is None:
             x0 = self.pack(guess, target_speed_mps, soc0)
         args = dict(x0=x0, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg, ubg=self._ubg,
@@ -339,10 +355,11 @@ class Transcription:
             args['lam_x0'] = lam_x0
         if lam_g0 is not None:
             args['lam_g0'] = lam_g0
+        solver = self.warm_solver if (lam_x0 is not None and lam_g0 is not None) else self.solver
         start = time.perf_counter()
-        res = self.solver(**args)
+        res = solver(**args)
         elapsed = time.perf_counter() - start
-        stats = self.solver.stats()
+        stats = solver.stats()
         x = np.asarray(res['x']).ravel()
         phases = self.unpack(x, target_speed_mps, soc0)
         knots = [ph.t_s[-1] for ph in phases[:-1]]
