@@ -137,10 +137,17 @@ _GROUPS = {'vehicle': Vehicle, 'engine': Engine, 'fuel': Fuel, 'battery': Batter
 
 
 def load_params(path: str | None = None) -> HEVParams:
-    """Load and validate a vehicle file. Raises ``ValueError`` with the offending key on bad content."""
+    """Load and validate a vehicle file.
+
+    Raises ``ValueError`` naming the offending key on bad content (including YAML syntax errors), and
+    ``OSError`` if the file cannot be read.
+    """
     path = path or default_config_path()
     with open(path, encoding='utf-8') as stream:
-        raw = yaml.safe_load(stream)
+        try:
+            raw = yaml.safe_load(stream)
+        except yaml.YAMLError as exc:
+            raise ValueError(f'{path}: not valid YAML: {str(exc).splitlines()[0]}') from None
     if not isinstance(raw, dict):
         raise ValueError(f'{path}: expected a mapping of parameter groups')
     groups = {}

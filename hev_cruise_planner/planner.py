@@ -68,6 +68,7 @@ class Plan:
     candidates: dict = field(default_factory=dict)   # start name -> l/100 km (None if not converged)
     forward_sim: ForwardSimResult | None = None
     rejected: dict = field(default_factory=dict)     # start name -> why its cheaper point was not used
+    _engine_power_max_w: float = 60e3                 # for clipping resampled setpoints
 
     # --- derived figures -------------------------------------------------------------------------------
 
@@ -133,7 +134,7 @@ class Plan:
             interp = lagrange_interpolate(lgl_nodes(ph.t_s.size), values, tau)
             for j, key in enumerate(('speed_mps', 'soc', 'engine_power_w', 'motor_power_w')):
                 out[key][sel] = interp[:, j]
-        out['engine_power_w'] = np.clip(out['engine_power_w'], 0.0, None)
+        out['engine_power_w'] = np.clip(out['engine_power_w'], 0.0, self._engine_power_max_w)
         out['t_s'] = t
         return out
 
@@ -153,7 +154,7 @@ class Plan:
             'cs_engine_power_kw': self.cs_engine_power_w / 1e3,
             'speed_swing_percent': self.speed_swing_percent,
             'soc_swing_percent': self.soc_swing_percent,
-            'knot_times_s': list(self.knot_times_s),
+            'knot_times_s': [float(t) for t in self.knot_times_s],
             'converged': self.converged,
             'solve_time_s': self.solve_time_s,
             'iterations': self.iterations,
@@ -316,7 +317,8 @@ class CruisePlanner:
                     cs_engine_power_w=float(cs_power), knot_times_s=list(sol.knot_times_s), converged=True,
                     solve_time_s=0.0, phases=sol.phases,
                     charging_modes=sol.charging_modes, start=name,
-                    iterations=total_iter, candidates=candidates, forward_sim=check, rejected=rejected)
+                    iterations=total_iter, candidates=candidates, forward_sim=check, rejected=rejected,
+                    _engine_power_max_w=p.engine.power_max)
         plan.strategy = classify(plan.speed_swing_percent, plan.soc_swing_percent)
         plan.solve_time_s = time.perf_counter() - start
         return plan
