@@ -3,8 +3,9 @@
     python bench/bench_solve.py [--repeats 11] [--nodes 15]
 
 Cold: ``solve(..., warm_start=False)``, i.e. every mechanism start, the cheap check, the exact candidates
-and the forward-simulation checks: what a first request costs. Warm: the target moved by +-2 km/h or the
-SOC by +-2 points since the previous request (the planner re-plans from its last optimum). Each planner
+and the forward-simulation checks: what a first request costs. Warm: each request differs from the
+previous one by 2 km/h in target (``warm dv``) or by 2 SOC points (``warm dSOC``); the planner re-plans
+from its last optimum. Each planner
 is built beforehand (build time reported). Medians over repeats; the machine is shared and noisy, so
 compare the figures of one run with each other.
 """
@@ -51,10 +52,11 @@ def main():
         planner = planners[mode]
         for v in SPEEDS:
             cold, cold_max, plan = median_ms(lambda: planner.solve(v / 3.6, 0.5, warm_start=False), args.repeats)
-            step = iter([2.0, -2.0] * args.repeats)
+            # each request differs from the previous one by 2 km/h (or 2 SOC points): v+2, v, v+2, ...
+            step = iter([2.0, 0.0] * args.repeats)
             planner.solve(v / 3.6, 0.5)
             warm_v, _, _ = median_ms(lambda: planner.solve((v + next(step)) / 3.6, 0.5), args.repeats)
-            dsoc = iter([0.02, -0.02] * args.repeats)
+            dsoc = iter([0.02, 0.0] * args.repeats)
             planner.solve(v / 3.6, 0.5)
             warm_s, _, _ = median_ms(lambda: planner.solve(v / 3.6, 0.5 + next(dsoc)), args.repeats)
             cold_all.append(cold)

@@ -30,6 +30,7 @@ STRATEGIES = ('speed_png', 'soc_png', 'cs')
 CAPPED_START_FRACTIONS = (1.0, 0.65)  # pulse powers (x sweet spot) tried where i_C caps the pulse
 FALLBACK = 'speed_png/fallback'                   # start used only if no other start was confirmed
 WARM_START_SPEED_REL = 0.1    # re-plan from the last optimum if the target moved by at most 10 % ...
+WARM_START_SPEED_ABS_MPS = 1.0  # ... or 1 m/s (3.6 km/h), whichever is larger, ...
 WARM_START_SOC = 0.05         # ... and the SOC by at most 5 points
 # A converged point is accepted only if forward simulation reproduces it this closely. At the paper's
 # settings the mismatch is ~1e-11; a point that exploits discretisation error misses by 1e-3 or more.
@@ -337,11 +338,12 @@ class CruisePlanner:
 
     def _warm_start(self, v: float, soc0: float):
         """('warm', [(label, spec, (x, lam_x, lam_g))]) if the last plan came from an NLP and this request
-        is close to it (within WARM_START_SPEED_REL of the speed and WARM_START_SOC of the SOC)."""
+        is close to it (see WARM_START_SPEED_REL, WARM_START_SPEED_ABS_MPS and WARM_START_SOC)."""
         if self._last is None:
             return None
         spec, v_last, soc_last, sol = self._last
-        if abs(v - v_last) > WARM_START_SPEED_REL * v_last or abs(soc0 - soc_last) > WARM_START_SOC:
+        if (abs(v - v_last) > max(WARM_START_SPEED_REL * v_last, WARM_START_SPEED_ABS_MPS)
+                or abs(soc0 - soc_last) > WARM_START_SOC):
             return None
         return 'warm', [('', spec, (sol.x, sol.lam_x, sol.lam_g))]
 
