@@ -2,8 +2,10 @@
 
     python bench/bench_solve.py [--repeats 11] [--nodes 15]
 
-Cold: ``solve(..., warm_start=False)``, i.e. every mechanism start, the cheap check, the exact candidates
-and the forward-simulation checks: what a first request costs. Warm: each request differs from the
+Cold: ``solve(..., warm_start=False)``: the first request at a target, i.e. the cheap check, a start from the
+nearest optimum of the seed library (or the mechanism starts), the exact candidates and the forward-
+simulation checks. ``no seeds``: the same with a planner built with ``seed_speeds_kmh=()``, so every start
+comes from the mechanism. Warm: each request differs from the
 previous one by 2 km/h in target (``warm dv``) or by 2 SOC points (``warm dSOC``); the planner re-plans
 from its last optimum. Each planner
 is built beforehand (build time reported). Medians over repeats; the machine is shared and noisy, so
@@ -21,7 +23,8 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'
 from hev_cruise_planner.params import load_params  # noqa: E402
 from hev_cruise_planner.planner import CruisePlanner  # noqa: E402
 
-SPEEDS = (10, 15, 20, 30, 40, 50, 60, 70, 80, 90, 100, 110, 120, 130, 140)
+# targets half-way between the seed library's speeds (the worst case for a seeded start), plus 10 km/h
+SPEEDS = (10, 12, 17, 25, 35, 45, 55, 65, 75, 85, 95, 105, 115, 125, 135)
 
 
 def median_ms(fn, repeats):
@@ -40,18 +43,25 @@ def main():
     ap.add_argument('--nodes', type=int, default=15)
     args = ap.parse_args()
     params = load_params()
-    planners = {}
+    planners, bare = {}, {}
     for mode in ('free', 'fixed'):
         t0 = time.perf_counter()
         planners[mode] = CruisePlanner(params, mode=mode, nodes_per_phase=args.nodes)
-        print(f'build {mode:5s} planner: {(time.perf_counter() - t0) * 1e3:7.1f} ms')
+        t1 = time.perf_counter()
+        bare[mode] = CruisePlanner(params, mode=mode, nodes_per_phase=args.nodes, seed_speeds_kmh=())
+        print(f'build {mode:5s} planner: {(t1 - t0) * 1e3:7.1f} ms with its seed library, '
+              f'{(time.perf_counter() - t1) * 1e3:7.1f} ms without')
     print(f'\n{"mode":5s} {"km/h":>5s} {"strategy":>9s} {"l/100km":>8s} {"cold med":>9s} {"cold max":>9s} '
-          f'{"warm dv":>8s} {"warm dSOC":>10s}   (ms)  winner')
-    cold_all, warm_all = [], []
+          f'{"no seeds":>9s} {"warm dv":>8s} {"warm dSOC":>10s}   (ms)  winner')
+    cold_all, bare_all, warm_all = [], [], []
     for mode in ('free', 'fixed'):
         planner = planners[mode]
         for v in SPEEDS:
             cold, cold_max, plan = median_ms(lambda: planner.solve(v / 3.6, 0.5, warm_start=False), args.repeats)
+            no_seed, _, plan_bare = median_ms(lambda: bare[mode].solve(v / 3.6, 0.5, warm_start=False),
+                                              args.repeats)
+            assert abs(plan_bare.fuel_l_per_100km - plan.fuel_l_per_100km) <= 1e-6 * plan.fuel_l_per_100km, \
+                (mode, v, plan.fuel_l_per_100km, plan_bare.fuel_l_per_100km)
             # each request differs from the previous one by 2 km/h (or 2 SOC points): v+2, v, v+2, ...
             step = iter([2.0, 0.0] * args.repeats)
             planner.solve(v / 3.6, 0.5)
@@ -60,10 +70,12 @@ def main():
             planner.solve(v / 3.6, 0.5)
             warm_s, _, _ = median_ms(lambda: planner.solve(v / 3.6, 0.5 + next(dsoc)), args.repeats)
             cold_all.append(cold)
+            bare_all.append(no_seed)
             warm_all += [warm_v, warm_s]
             print(f'{mode:5s} {v:5d} {plan.strategy:>9s} {plan.fuel_l_per_100km:8.4f} {cold:9.1f} {cold_max:9.1f} '
-                  f'{warm_v:8.1f} {warm_s:10.1f}         {plan.start}')
+                  f'{no_seed:9.1f} {warm_v:8.1f} {warm_s:10.1f}         {plan.start}')
     print(f'\ncold: median of scenario medians {statistics.median(cold_all):.1f} ms, worst {max(cold_all):.1f} ms; '
+          f'no seeds: median {statistics.median(bare_all):.1f} ms, worst {max(bare_all):.1f} ms; '
           f'warm: median {statistics.median(warm_all):.1f} ms, worst {max(warm_all):.1f} ms '
           f'({args.repeats} repeats, {args.nodes} points/phase)')
 

@@ -192,8 +192,8 @@ class OnOffCycle:
         v_floor = max(0.3 * speed_mps, 1.05 * self.v_accel_min, self.p.vehicle.min_speed)
         z0 = [max(speed_mps - 0.5 * dv, v_floor), speed_mps + 0.5 * dv]
         z, info, ier, _ = fsolve(residual, z0, full_output=True, xtol=1e-13)
-        if ier != 1 or np.max(np.abs(info['fvec'])) > 1e-9:
-            return None
+        if np.max(np.abs(info['fvec'])) > 1e-9:      # judged by the residual (ier may only say that
+            return None                              # the last steps made little progress)
         v_low, v_high = map(float, z)
         if v_low < self.p.vehicle.min_speed or v_high > self.p.max_speed:
             return None
@@ -369,21 +369,29 @@ def soc_pulse_and_glide(p: HEVParams, spec: ProblemSpec, speed_mps: float, soc0:
     return out
 
 
-def mechanism_beats_cs(p: HEVParams, spec: ProblemSpec, speed_mps: float) -> bool:
-    """The planner's cheap check: does the mechanism's own cycle (Section V) beat constant speed?
-
-    Free mode: the on/off cycle at the sweet spot (True also when its fast solution fails, so that the
-    optimiser decides). Fixed mode: the best two-level SOC cycle.
-    """
-    cs_power, cs_fuel = model.constant_speed_fuel(p, speed_mps)
+def mechanism_fuel(p: HEVParams, spec: ProblemSpec, speed_mps: float) -> float | None:
+    """Fuel (l/100 km) of the mechanism's own cycle (Section V), a feasible plan and so an upper bound on
+    the optimum: free mode, the engine-on/off cycle at the sweet spot; fixed mode, the best two-level SOC
+    cycle. inf if the cycle does not exist (the sweet spot cannot sustain the speed; no two-level cycle),
+    None if it exists but its fast solution failed (the optimiser must decide)."""
+    cs_power, _ = model.constant_speed_fuel(p, speed_mps)
     if spec.mode == 'free':
         sweet = model.best_efficiency_point(p)[0]
         if sweet <= 1.001 * cs_power:
-            return False
+            return np.inf
         cycle = OnOffCycle(p, sweet).solve(speed_mps, spec.horizon_s)
-        return cycle is None or cycle[3] < cs_fuel
+        return None if cycle is None else float(cycle[3])
     best = best_two_level_soc_cycle(p, speed_mps)
-    return best is not None and best[1] < cs_fuel
+    return np.inf if best is None else float(best[1])
+
+
+def mechanism_beats_cs(p: HEVParams, spec: ProblemSpec, speed_mps: float) -> bool:
+    """The planner's cheap check: does the mechanism's own cycle (Section V) beat constant speed?
+
+    True also when the cycle's fast solution fails, so that the optimiser decides.
+    """
+    fuel = mechanism_fuel(p, spec, speed_mps)
+    return fuel is None or fuel < model.constant_speed_fuel(p, speed_mps)[1]
 
 
 def all_guesses(p: HEVParams, spec: ProblemSpec, speed_mps: float, soc0: float):

@@ -8,6 +8,7 @@ exact constant-speed baseline, then checks the winner by forward simulation. Pur
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 from dataclasses import dataclass, field
@@ -32,6 +33,12 @@ FALLBACK = 'speed_png/fallback'                   # start used only if no other 
 WARM_START_SPEED_REL = 0.1    # re-plan from the last optimum if the target moved by at most 10 % ...
 WARM_START_SPEED_ABS_MPS = 1.0  # ... or 1 m/s (3.6 km/h), whichever is larger, ...
 WARM_START_SOC = 0.05         # ... and the SOC by at most 5 points
+# Seed library: in free mode, where Speed-PnG pays (below the break-even speed), one optimum every 10 km/h.
+# None in fixed mode: its mechanism start (the two-level cycle) is already within a few iterations of the
+# optimum, while a seed 5 km/h away sometimes lands in a worse local minimum and costs a cold solve more.
+DEFAULT_SEEDS_KMH = {'free': (15.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0, 100.0), 'fixed': ()}
+SEED_RADIUS_MPS = 6.0 / 3.6   # a seed serves requests within 6 km/h of it
+SEED_SOC = 0.5
 # A converged point is accepted only if forward simulation reproduces it this closely. At the paper's
 # settings the mismatch is ~1e-11; a point that exploits discretisation error misses by 1e-3 or more.
 VERIFY_FUEL_REL_TOL = 1e-5
@@ -204,11 +211,16 @@ class CruisePlanner:
         Forward-simulate the winning plan (adds a few ms to tens of ms).
     spec : ProblemSpec, optional
         A custom phase structure (e.g. the compromise rules); overrides mode/horizon/nodes.
+    seed_speeds_kmh : tuple of float, optional
+        Targets (km/h, at SOC 0.5) solved at construction, cold and fully guarded, whose optima then serve
+        as warm starts for requests within SEED_RADIUS_MPS; default DEFAULT_SEEDS_KMH of the mode (about
+        0.2 s of build time); ``()`` for none.
     """
 
     def __init__(self, params: HEVParams | None = None, *, mode: str = 'free', horizon_s: float | None = None,
                  nodes_per_phase: int = 15, max_iter: int = 3000, max_wall_time_s: float = 30.0,
-                 verify: bool = True, spec: ProblemSpec | None = None):
+                 verify: bool = True, spec: ProblemSpec | None = None,
+                 seed_speeds_kmh: tuple[float, ...] | None = None):
         if mode not in DEFAULT_HORIZON_S:
             raise InvalidRequest(f"mode must be 'free' or 'fixed', got {mode!r}")
         if isinstance(nodes_per_phase, bool) or int(nodes_per_phase) != nodes_per_phase or nodes_per_phase < 3:
@@ -234,8 +246,11 @@ class CruisePlanner:
         self._max_iter = max_iter
         self._transcriptions = {self.spec: self.transcription}
         self._last = None     # (spec, target, SOC, NLPSolution) of the last plan that came from an NLP
+        self._seeds = []      # (target, SOC, spec, NLPSolution): the seed library
         self.min_target_speed_mps = min_target_speed(self.params)
         self.max_target_speed_mps = self.params.max_speed
+        if not self._custom:
+            self._build_seeds(DEFAULT_SEEDS_KMH[self.mode] if seed_speeds_kmh is None else seed_speeds_kmh)
 
     # --- requests ------------------------------------------------------------------------------------
 
@@ -273,12 +288,20 @@ class CruisePlanner:
         total_iter = 0
         # Warm re-plan: a request close to the last one starts from the last optimum (primal and dual) on
         # the same transcription, if the mechanism's cheap check still says pulse-and-glide pays.
-        warm = (self._warm_start(v, soc0) if warm_start and guesses.mechanism_beats_cs(p, self.spec, v)
-                else None)
+        # Warm start: a request close to the last one starts from the last optimum (primal and dual);
+        # otherwise the nearest optimum of the seed library built at construction. Used only if the
+        # mechanism's cheap check still says pulse-and-glide pays, and accepted without the cold starts
+        # only if it is confirmed and no worse than the mechanism's own cycle (an upper bound on the
+        # optimum), so a warm start cannot settle in a worse local minimum unnoticed.
+        bound = guesses.mechanism_fuel(p, self.spec, v)
+        pays = bound is None or bound < cs_fuel
+        warm = None
+        if pays and bound is not None and not self._custom:
+            warm = (self._warm_start(v, soc0) if warm_start else None) or self._seed_start(v, soc0)
         # Each mechanism start is solved on the pulse/glide transcription; a converged point counts only
         # if a forward simulation confirms it (a collocated solution can exploit discretisation error and
         # look cheaper than it is). If it does not, the start's fallback chain is tried in turn.
-        for name, chain in ([warm] if warm else []) + list(self._starts(v, soc0, skip=warm is not None)):
+        for name, chain in itertools.chain([warm] if warm else [], self._starts(v, soc0)):
             if name == FALLBACK and verified:
                 continue
             for label, spec, guess in chain:
@@ -300,8 +323,8 @@ class CruisePlanner:
                     verified.append((sol.fuel_l_per_100km, label, sol, check, spec))
                     break
                 rejected[label] = problem
-            if warm and name == warm[0] and verified:
-                break       # the warm re-plan was confirmed: no cold starts needed
+            if warm and name == warm[0] and verified and verified[-1][0] <= bound * (1 + 1e-9):
+                break       # the warm start was confirmed and beats the mechanism: no cold starts needed
         # Exact candidates: constant speed, and in fixed mode the best two-level SOC cycle (constant
         # controls in each phase, SOC linear): both satisfy the collocated dynamics exactly, so the planner
         # never returns worse than CS, nor worse than the mechanism's own cycle.
@@ -345,13 +368,38 @@ class CruisePlanner:
         if (abs(v - v_last) > max(WARM_START_SPEED_REL * v_last, WARM_START_SPEED_ABS_MPS)
                 or abs(soc0 - soc_last) > WARM_START_SOC):
             return None
-        return 'warm', [('', spec, (sol.x, sol.lam_x, sol.lam_g))]
+        return 'warm', [('', spec, self._shifted(spec, sol, soc0 - soc_last))]
 
-    def _starts(self, v: float, soc0: float, skip: bool = False):
-        if skip:
-            # a warm start is tried first; the cold starts follow only if it is not confirmed
-            yield from self._starts(v, soc0)
-            return
+    def _seed_start(self, v: float, soc0: float):
+        """('seed@<km/h>', ...) from the nearest optimum of the seed library, within SEED_RADIUS_MPS."""
+        if not self._seeds:
+            return None
+        v_seed, soc_seed, spec, sol = min(self._seeds, key=lambda item: abs(item[0] - v))
+        if abs(v_seed - v) > SEED_RADIUS_MPS:
+            return None
+        return f'seed@{v_seed * 3.6:.0f}', [('', spec, self._shifted(spec, sol, soc0 - soc_seed))]
+
+    def _shifted(self, spec: ProblemSpec, sol: NLPSolution, dsoc: float):
+        """(x, lam_x, lam_g) of a previous optimum with its SOC trajectory moved by dsoc."""
+        return self._transcription(spec).shift_soc(sol.x, dsoc), sol.lam_x, sol.lam_g
+
+    def _build_seeds(self, speeds_kmh) -> None:
+        """Solve (cold, fully guarded) at a few speeds and keep the NLP optima as warm starts."""
+        for speed_kmh in speeds_kmh:
+            v = speed_kmh / 3.6
+            if not self.min_target_speed_mps <= v <= self.max_target_speed_mps:
+                continue
+            try:
+                self.solve(v, SEED_SOC, warm_start=False)
+            except (InvalidRequest, PlanningError):
+                continue
+            if self._last is not None and abs(self._last[1] - v) < 1e-12:
+                spec, _, soc_seed, sol = self._last
+                if spec == self.spec:          # only plain pulse/glide optima make good seeds
+                    self._seeds.append((v, soc_seed, spec, sol))
+        self._last = None
+
+    def _starts(self, v: float, soc0: float):
         """(name, [(label, spec, guess), ...]) of each mechanism start, with its fallback chain.
 
         The chain is tried in order until forward simulation confirms a point: first the pulse/glide

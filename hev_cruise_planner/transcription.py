@@ -323,6 +323,13 @@ class Transcription:
                 x[sl['theta']] = (tr.t_s[-1] - tr.t_s[0]) / tf
         return np.clip(x, self._lbw, self._ubw)
 
+    def shift_soc(self, x: np.ndarray, dsoc: float) -> np.ndarray:
+        """Copy of a decision vector with every SOC value moved by dsoc (a fraction)."""
+        x = np.array(x, dtype=float)
+        for sl in self._slices:
+            x[sl['soc']] += dsoc * SOC_SCALE
+        return x
+
     def unpack(self, x: np.ndarray, target_speed_mps: float, soc0: float) -> list[PhaseTrajectory]:
         tf = self.spec.horizon_s
         scale = target_speed_mps * tf
