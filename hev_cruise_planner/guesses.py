@@ -144,9 +144,18 @@ class OnOffCycle:
             edges = [v_low, self.v_kink, v_high]
         t = s = fuel = 0.0
         m = self.p.vehicle.mass
-        for a, b in zip(edges[:-1], edges[1:]):
-            v = 0.5 * (b - a) * _GL_X + 0.5 * (a + b)
-            w = 0.5 * (b - a) * _GL_W
+        va = self.v_accel_min
+        for i, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+            if i == 0 and 0 < va < a:
+                # the net power vanishes at v_accel_min (a simple zero), so dt/dv has a pole just below
+                # the start of the pulse: integrate in u = ln(v - v_accel_min), where the integrand is smooth
+                ua, ub = np.log(a - va), np.log(b - va)
+                u = 0.5 * (ub - ua) * _GL_X + 0.5 * (ua + ub)
+                v = va + np.exp(u)
+                w = 0.5 * (ub - ua) * _GL_W * np.exp(u)
+            else:
+                v = 0.5 * (b - a) * _GL_X + 0.5 * (a + b)
+                w = 0.5 * (b - a) * _GL_W
             pe = self.engine_power(v)
             net = self.p.vehicle.cvt_efficiency * pe - model.cruise_wheel_power(self.p, v)
             if np.any(net <= 0):
@@ -175,8 +184,13 @@ class OnOffCycle:
             return None
         distance = speed_mps * horizon_s
 
+        va = self.v_accel_min
+
+        def lows(z):      # v_low from the first unknown: v_accel_min + exp(z0) keeps it above the pole
+            return va + np.exp(z[0]) if va > 0 else z[0]
+
         def residual(z):
-            v_low, v_high = z
+            v_low, v_high = lows(z), z[1]
             if not 0 < v_low < v_high:
                 return [1e3, 1e3]
             t_p, s_p, _ = self._pulse_integrals(v_low, v_high)
@@ -190,11 +204,12 @@ class OnOffCycle:
         t_glide = horizon_s * (1.0 - cs_power / self.power)
         dv = t_glide * model.road_load_force(self.p, speed_mps) / self.p.vehicle.mass
         v_floor = max(0.3 * speed_mps, 1.05 * self.v_accel_min, self.p.vehicle.min_speed)
-        z0 = [max(speed_mps - 0.5 * dv, v_floor), speed_mps + 0.5 * dv]
+        low0 = max(speed_mps - 0.5 * dv, v_floor)
+        z0 = [np.log(low0 - va) if va > 0 else low0, speed_mps + 0.5 * dv]
         z, info, ier, _ = fsolve(residual, z0, full_output=True, xtol=1e-13)
         if np.max(np.abs(info['fvec'])) > 1e-9:      # judged by the residual (ier may only say that
             return None                              # the last steps made little progress)
-        v_low, v_high = map(float, z)
+        v_low, v_high = float(lows(z)), float(z[1])
         if v_low < self.p.vehicle.min_speed or v_high > self.p.max_speed:
             return None
         t_p, s_p, fuel_p = self._pulse_integrals(v_low, v_high)

@@ -33,10 +33,11 @@ FALLBACK = 'speed_png/fallback'                   # start used only if no other 
 WARM_START_SPEED_REL = 0.1    # re-plan from the last optimum if the target moved by at most 10 % ...
 WARM_START_SPEED_ABS_MPS = 1.0  # ... or 1 m/s (3.6 km/h), whichever is larger, ...
 WARM_START_SOC = 0.05         # ... and the SOC by at most 5 points
-# Seed library: in free mode, where Speed-PnG pays (below the break-even speed), one optimum every 10 km/h.
+# Seed library: in free mode, where Speed-PnG pays (below the break-even speed), one optimum every 10 km/h
+# (from 20 km/h: below it the CVT-ratio cap makes the optimum slow to compute, so to build at start-up).
 # None in fixed mode: its mechanism start (the two-level cycle) is already within a few iterations of the
 # optimum, while a seed 5 km/h away sometimes lands in a worse local minimum and costs a cold solve more.
-DEFAULT_SEEDS_KMH = {'free': (15.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0, 100.0), 'fixed': ()}
+DEFAULT_SEEDS_KMH = {'free': (20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0, 100.0), 'fixed': ()}
 SEED_RADIUS_MPS = 6.0 / 3.6   # a seed serves requests within 6 km/h of it
 SEED_SOC = 0.5
 # A converged point is accepted only if forward simulation reproduces it this closely. At the paper's
@@ -385,6 +386,7 @@ class CruisePlanner:
 
     def _build_seeds(self, speeds_kmh) -> None:
         """Solve (cold, fully guarded) at a few speeds and keep the NLP optima as warm starts."""
+        seeds = []
         for speed_kmh in speeds_kmh:
             v = speed_kmh / 3.6
             if not self.min_target_speed_mps <= v <= self.max_target_speed_mps:
@@ -395,8 +397,9 @@ class CruisePlanner:
                 continue
             if self._last is not None and abs(self._last[1] - v) < 1e-12:
                 spec, _, soc_seed, sol = self._last
-                if spec == self.spec:          # only plain pulse/glide optima make good seeds
-                    self._seeds.append((v, soc_seed, spec, sol))
+                seeds.append((v, soc_seed, spec, sol))   # on whichever problem of the chain won
+                self._transcription(spec).warm_solver    # build it now, not on the first request
+        self._seeds = seeds       # only now: each seed is solved from the mechanism, not from another seed
         self._last = None
 
     def _starts(self, v: float, soc0: float):
