@@ -116,3 +116,25 @@ def test_engine_power_within_limits(solved, params):
         cap = model.engine_power_cap_w(params, np.asarray(traj['speed_mps']))
         on = np.asarray(traj['engine_power_w']) > 1.0
         assert np.all(np.asarray(traj['engine_power_w'])[on] <= cap[on] + 1e-3)    # i_C <= 4.2
+
+
+def test_pure_core_imports_without_ros():
+    import subprocess
+    import sys
+    code = ('import sys; import hev_cruise_planner.planner, hev_cruise_planner.cli, hev_cruise_planner.analysis, '
+            'hev_cruise_planner.figures, hev_cruise_planner.simulate; '
+            'assert "rclpy" not in sys.modules, "the core imported rclpy"')
+    out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+
+
+def test_warm_and_seeded_plans_equal_cold_plans(params, free_planner):
+    bare = CruisePlanner(params, mode='free', seed_speeds_kmh=())
+    for v_kmh in (25.0, 47.0, 83.0):
+        seeded = free_planner.solve(v_kmh / 3.6, 0.5, warm_start=False)
+        cold = bare.solve(v_kmh / 3.6, 0.5, warm_start=False)
+        warm = free_planner.solve((v_kmh + 2.0) / 3.6, 0.52)           # re-plan from the previous optimum
+        reference = bare.solve((v_kmh + 2.0) / 3.6, 0.52, warm_start=False)
+        assert seeded.start.startswith('seed@') and warm.start == 'warm'
+        assert seeded.fuel_l_per_100km == pytest.approx(cold.fuel_l_per_100km, rel=1e-7)
+        assert warm.fuel_l_per_100km == pytest.approx(reference.fuel_l_per_100km, rel=1e-7)
