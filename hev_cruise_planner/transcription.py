@@ -294,7 +294,10 @@ class Transcription:
         """IPOPT set up for a warm start from a previous primal-dual point (built on first use)."""
         if self._warm_solver is None:
             opts = dict(self._opts)
-            opts.update({'ipopt.warm_start_init_point': 'yes', 'ipopt.mu_init': 1e-6,
+            # monotone barrier from a small mu: from a nearby optimum this takes 5-7 iterations, where the
+            # adaptive strategy sometimes wanders for 10 or more (bench/bench_solve.py, 2 km/h steps)
+            opts.update({'ipopt.warm_start_init_point': 'yes', 'ipopt.mu_init': 1e-8,
+                         'ipopt.mu_strategy': 'monotone',
                          'ipopt.warm_start_bound_push': 1e-9, 'ipopt.warm_start_mult_bound_push': 1e-9,
                          'ipopt.warm_start_slack_bound_push': 1e-9})
             self._warm_solver = ca.nlpsol('hev_lgl_warm', 'ipopt', self._nlp, opts)
