@@ -2,11 +2,12 @@
 
 The cruising problem is non-convex: from a constant-speed start IPOPT stays at constant speed, and a
 poor on/off start falls into a local minimum. The guesses here are feasible (or nearly so) trajectories of
-the three candidate strategies, so that each IPOPT run starts in the basin of the optimum it represents:
+the two pulse-and-glide strategies, so that each IPOPT run starts in the basin of the optimum it represents
+(constant speed needs no start: the planner adds the exact CS plan itself):
 
-* ``constant_speed``: engine only at the road-load power (CS).
 * ``speed_pulse_and_glide``: engine at a pulse power (the sweet spot) then off, battery unused; v(0) and the
-  pulse length found by shooting so that v(0) = v(t_f) and s(t_f) = v_e t_f (Speed-PnG, Section IV-A).
+  pulse length such that v(0) = v(t_f) and s(t_f) = v_e t_f (Speed-PnG, Section IV-A), from the
+  semi-analytic :class:`OnOffCycle` (or Runge-Kutta shooting where that fails).
 * ``soc_pulse_and_glide``: constant speed, engine at the pulse power of the charge-balanced two-level
   cycle (eqs. 28-33 with the real losses), then off while the motor drives (SOC-PnG, Section IV-B).
 """
@@ -46,16 +47,6 @@ def _fractions_for(spec: ProblemSpec, first_fraction: float) -> list[float]:
     remaining = 1.0 - first - sum(f for f in fixed[1:] if f is not None)
     out = [first] + [fixed[i] if fixed[i] is not None else remaining / max(len(rest_free), 1)
                      for i in range(1, n)]
-    return out
-
-
-def constant_speed(p: HEVParams, spec: ProblemSpec, speed_mps: float, soc0: float) -> list[PhaseTrajectory]:
-    engine_power, _ = model.constant_speed_fuel(p, speed_mps)
-    out = []
-    for t in _phase_times(spec, _fractions_for(spec, 0.5)):
-        n = t.size
-        out.append(PhaseTrajectory(t, speed_mps * t, np.full(n, speed_mps), np.full(n, soc0),
-                                   np.full(n, engine_power), np.zeros(n)))
     return out
 
 

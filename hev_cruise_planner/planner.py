@@ -27,7 +27,6 @@ DEFAULT_HORIZON_S = {'free': 20.0, 'fixed': 100.0}   # paper Sections IV-A and I
 ENGINE_ON_THRESHOLD_W = 10.0          # P_e above this counts as "engine on" (off is ~1e-6 W after IPOPT)
 SPEED_PNG_MIN_SWING_PERCENT = 0.5     # classification thresholds (see Plan.strategy)
 SOC_PNG_MIN_SWING_PERCENT = 0.05
-STRATEGIES = ('speed_png', 'soc_png', 'cs')
 CAPPED_START_FRACTIONS = (1.0, 0.65)  # pulse powers (x sweet spot) tried where i_C caps the pulse
 FALLBACK = 'speed_png/fallback'                   # start used only if no other start was confirmed
 WARM_START_SPEED_REL = 0.1    # re-plan from the last optimum if the target moved by at most 10 % ...
