@@ -71,6 +71,13 @@ def _pyplot():
     return plt
 
 
+def _save(plt, fig, path) -> None:
+    """Lay out, write (at DPI) and close a figure."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=DPI)
+    plt.close(fig)
+
+
 def _json_safe(obj):
     """NaN/inf -> None, numpy -> Python, recursively (strict JSON)."""
     if isinstance(obj, dict):
@@ -117,9 +124,7 @@ def fig2b(p: HEVParams, path: str) -> dict:
     ax.set_ylim(0, 42)
     ax.grid(alpha=0.3)
     ax.legend(loc='lower right', fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
+    _save(plt, fig, path)
     return {'power_kw': power[::10] / 1e3, 'efficiency': eta[::10], 'sweet_spot_kw': ps / 1e3,
             'sweet_spot_eta': es, 'eta_at_zero_power': float(model.engine_efficiency(p, 0.0))}
 
@@ -142,9 +147,7 @@ def fig3(p: HEVParams, path: str) -> dict:
     ax.set_ylabel('motor torque $|T_m|$ (N m)')
     ax.set_title('Fig. 3: motor/generator efficiency (model; same for $\\pm T_m$, eq. 11)', fontsize=10)
     ax.legend(loc='upper right', fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
+    _save(plt, fig, path)
     return {'speed_radps': W[0, ::10], 'torque_nm': T[::10, 0], 'efficiency': eta[::10, ::10],
             'peak_efficiency': float(np.nanmax(eta))}
 
@@ -195,9 +198,7 @@ def fig_profiles(plans: list, path: str, title: str, show_speed: bool) -> dict:
     for ax in axes:
         ax.grid(alpha=0.3)
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
+    _save(plt, fig, path)
     for rec in records:   # keep the JSON small: nodes in full, the dense curves every 3rd sample
         rec['dense'] = {k: np.asarray(v)[::3] for k, v in rec['dense'].items()}
     return {'cases': records}
@@ -231,9 +232,7 @@ def fig5(rows, be, be_mech, path) -> dict:
     for ax in (a1, a2):
         ax.grid(alpha=0.3)
     fig.suptitle('Fig. 5: Speed-PnG (free-speed cruising)', fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
+    _save(plt, fig, path)
     return {'rows': _saving_rows(rows), 'break_even_kmh': be, 'mechanism_break_even_kmh': be_mech}
 
 
@@ -282,9 +281,7 @@ def fig7(rows_opt, rows_sweet, rows_12, be, mech_rows, path) -> dict:
     for ax in (a1, a2):
         ax.grid(alpha=0.3)
     fig.suptitle('Fig. 7: SOC-PnG (fixed-speed cruising)', fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
+    _save(plt, fig, path)
     return {'optimum': _saving_rows(rows_opt), 'sweet_spot_pinned': _saving_rows(rows_sweet),
             'pinned_12kw': _saving_rows(rows_12), 'break_even_kmh': be}
 
@@ -313,9 +310,7 @@ def fig8(rows_free, rows_fixed, rows_ideal, path) -> dict:
     for ax in (a1, a2):
         ax.grid(alpha=0.3)
     fig.suptitle('Fig. 8: Speed-PnG against SOC-PnG (real and ideal)', fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
+    _save(plt, fig, path)
     return {'speed_png': _saving_rows(rows_free), 'soc_png_real': _saving_rows(rows_fixed),
             'soc_png_ideal': _saving_rows(rows_ideal)}
 
@@ -404,9 +399,7 @@ def fig9(p, mech, rows_free, rows_fixed, rows_ideal, be_mech, path) -> dict:
     a2.grid(alpha=0.3)
     fig.suptitle('Fig. 9: fuel-saving mechanism, computed from the model '
                  f'(Speed-PnG break-even predicted at {be_mech:.1f} km/h)', fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
+    _save(plt, fig, path)
     return {'curves': mech, 'full_optimisation': {
         'free_demand_kw': pd_free, 'free_efficiency': eff_free, 'fixed_demand_kw': pd_fixed,
         'fixed_efficiency': eff_fixed, 'ideal_demand_kw': pd_ideal, 'ideal_efficiency': eff_ideal}}
@@ -464,9 +457,7 @@ def fig10(rows_a, rows_b, speeds, accels, path) -> dict:
          levels, 'fuel-saving rate $\\eta_F$ (%)')
     fig.suptitle(f'Fig. 10: fuel saving of the compromise rules (free-speed cruising, $t_f$ = {RULE_HORIZON_S:g} s; '
                  'black line: saving = 0)', fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
+    _save(plt, fig, path)
     return {'speeds_kmh': speeds, 'accels_mps2': accels, 'rule_a_saving_percent': za, 'rule_b_saving_percent': zb,
             'rule_a_mean_pulse_accel_mps2': _grid(rows_a, speeds, accels, 'mean_pulse_accel_mps2'),
             'rule_b_mean_pulse_accel_mps2': _grid(rows_b, speeds, accels, 'mean_pulse_accel_mps2'),
@@ -485,9 +476,7 @@ def fig11(d10, path) -> dict:
          'A minus B (> 0, blue: Rule A saves more; < 0, red: Rule B saves more)', 'RdBu', levels,
          'saving of Rule A minus Rule B (percentage points)')
     fig.suptitle('Fig. 11: comparison of Rule A and Rule B', fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
+    _save(plt, fig, path)
     return {'speeds_kmh': d10['speeds_kmh'], 'accels_mps2': d10['accels_mps2'], 'a_minus_b_percent_points': diff}
 
 
