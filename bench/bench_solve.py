@@ -20,6 +20,7 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
 
+from hev_cruise_planner import guesses  # noqa: E402
 from hev_cruise_planner.params import load_params  # noqa: E402
 from hev_cruise_planner.planner import CruisePlanner  # noqa: E402
 
@@ -35,6 +36,23 @@ def median_ms(fn, repeats):
         result = fn()
         times.append((time.perf_counter() - t0) * 1e3)
     return statistics.median(times), max(times), result
+
+
+def forget_cycles():
+    """Forget the memoised mechanism cycles, so that a repeated target costs what a new one would."""
+    guesses.on_off_cycle_solution.cache_clear()
+    guesses.best_two_level_soc_cycle.cache_clear()
+
+
+def cold_solve(planner, v_kmh):
+    """A first request at this target: no warm start, nothing memoised."""
+    forget_cycles()
+    return planner.solve(v_kmh / 3.6, 0.5, warm_start=False)
+
+
+def warm_solve(planner, v_kmh, soc0):
+    forget_cycles()
+    return planner.solve(v_kmh / 3.6, soc0)
 
 
 def main():
@@ -57,18 +75,17 @@ def main():
     for mode in ('free', 'fixed'):
         planner = planners[mode]
         for v in SPEEDS:
-            cold, cold_max, plan = median_ms(lambda: planner.solve(v / 3.6, 0.5, warm_start=False), args.repeats)
-            no_seed, _, plan_bare = median_ms(lambda: bare[mode].solve(v / 3.6, 0.5, warm_start=False),
-                                              args.repeats)
+            cold, cold_max, plan = median_ms(lambda: cold_solve(planner, v), args.repeats)
+            no_seed, _, plan_bare = median_ms(lambda: cold_solve(bare[mode], v), args.repeats)
             assert abs(plan_bare.fuel_l_per_100km - plan.fuel_l_per_100km) <= 1e-6 * plan.fuel_l_per_100km, \
                 (mode, v, plan.fuel_l_per_100km, plan_bare.fuel_l_per_100km)
             # each request differs from the previous one by 2 km/h (or 2 SOC points): v+2, v, v+2, ...
             step = iter([2.0, 0.0] * args.repeats)
             planner.solve(v / 3.6, 0.5)
-            warm_v, _, _ = median_ms(lambda: planner.solve((v + next(step)) / 3.6, 0.5), args.repeats)
+            warm_v, _, _ = median_ms(lambda: warm_solve(planner, v + next(step), 0.5), args.repeats)
             dsoc = iter([0.02, 0.0] * args.repeats)
             planner.solve(v / 3.6, 0.5)
-            warm_s, _, _ = median_ms(lambda: planner.solve(v / 3.6, 0.5 + next(dsoc)), args.repeats)
+            warm_s, _, _ = median_ms(lambda: warm_solve(planner, v, 0.5 + next(dsoc)), args.repeats)
             cold_all.append(cold)
             bare_all.append(no_seed)
             warm_all += [warm_v, warm_s]

@@ -14,6 +14,8 @@ the two pulse-and-glide strategies, so that each IPOPT run starts in the basin o
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq, least_squares, minimize_scalar
@@ -219,6 +221,13 @@ class OnOffCycle:
         return np.interp(t, times, dist), np.interp(t, times, grid)
 
 
+@lru_cache(maxsize=256)
+def on_off_cycle_solution(p: HEVParams, pulse_power_w: float, speed_mps: float, horizon_s: float):
+    """:meth:`OnOffCycle.solve`, memoised: one request asks for the same cycle in the cheap check and
+    when it builds its start."""
+    return OnOffCycle(p, pulse_power_w).solve(speed_mps, horizon_s)
+
+
 def speed_pulse_and_glide(p: HEVParams, spec: ProblemSpec, speed_mps: float, soc0: float,
                           pulse_power_w: float | None = None) -> list[PhaseTrajectory] | None:
     """Speed-PnG start: engine at ``pulse_power_w`` (default: the sweet spot), then off in the last phase.
@@ -231,7 +240,7 @@ def speed_pulse_and_glide(p: HEVParams, spec: ProblemSpec, speed_mps: float, soc
     if pulse_power_w is None:
         pulse_power_w = model.best_efficiency_point(p)[0]
     cycle = OnOffCycle(p, pulse_power_w)
-    solution = cycle.solve(speed_mps, spec.horizon_s)
+    solution = on_off_cycle_solution(p, float(pulse_power_w), float(speed_mps), float(spec.horizon_s))
     if solution is not None:
         v_low, v_high, t_pulse, _ = solution
         t_cap = cycle._pulse_integrals(v_low, cycle.v_kink)[0] if v_low < cycle.v_kink < v_high else None
@@ -328,8 +337,12 @@ def two_level_soc_cycle(p: HEVParams, speed_mps: float, pulse_power_w: float, li
     return model.l_per_100km(fuel_per_s, speed_mps), fraction
 
 
+@lru_cache(maxsize=256)
 def best_two_level_soc_cycle(p: HEVParams, speed_mps: float):
-    """Pulse power minimising the two-level SOC-PnG cycle's fuel: (power W, l/100 km, pulse fraction)."""
+    """Pulse power minimising the two-level SOC-PnG cycle's fuel: (power W, l/100 km, pulse fraction).
+
+    Memoised: one request asks for it in the cheap check, for its start and for its exact candidate.
+    """
     cs_power, _ = model.constant_speed_fuel(p, speed_mps)
     limit = soc_cycle_pulse_limit_w(p, speed_mps)
     if limit <= cs_power * 1.001:
@@ -385,7 +398,7 @@ def mechanism_fuel(p: HEVParams, spec: ProblemSpec, speed_mps: float) -> float |
         sweet = model.best_efficiency_point(p)[0]
         if sweet <= 1.001 * cs_power:
             return np.inf
-        cycle = OnOffCycle(p, sweet).solve(speed_mps, spec.horizon_s)
+        cycle = on_off_cycle_solution(p, sweet, float(speed_mps), float(spec.horizon_s))
         return None if cycle is None else float(cycle[3])
     best = best_two_level_soc_cycle(p, speed_mps)
     return np.inf if best is None else float(best[1])

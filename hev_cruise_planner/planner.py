@@ -286,17 +286,14 @@ class CruisePlanner:
         cs_power, cs_fuel = model.constant_speed_fuel(p, v)
         candidates, rejected, verified = {}, {}, []
         total_iter = 0
-        # Warm re-plan: a request close to the last one starts from the last optimum (primal and dual) on
-        # the same transcription, if the mechanism's cheap check still says pulse-and-glide pays.
         # Warm start: a request close to the last one starts from the last optimum (primal and dual);
         # otherwise the nearest optimum of the seed library built at construction. Used only if the
         # mechanism's cheap check still says pulse-and-glide pays, and accepted without the cold starts
         # only if it is confirmed and no worse than the mechanism's own cycle (an upper bound on the
         # optimum), so a warm start cannot settle in a worse local minimum unnoticed.
         bound = guesses.mechanism_fuel(p, self.spec, v)
-        pays = bound is None or bound < cs_fuel
         warm = None
-        if pays and bound is not None and not self._custom:
+        if bound is not None and bound < cs_fuel and not self._custom:
             warm = (self._warm_start(v, soc0) if warm_start else None) or self._seed_start(v, soc0)
         # Each mechanism start is solved on the pulse/glide transcription; a converged point counts only
         # if a forward simulation confirms it (a collocated solution can exploit discretisation error and
