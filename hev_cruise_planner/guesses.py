@@ -21,7 +21,7 @@ from scipy.optimize import brentq
 from . import model
 from .lgl import lgl_nodes
 from .params import HEVParams
-from .physics import (OnOffCycle, best_two_level_soc_cycle, mechanism_beats_cs, on_off_cycle_solution,
+from .physics import (best_two_level_soc_cycle, mechanism_beats_cs, on_off_cycle, on_off_cycle_solution,
                       on_off_rhs, shoot_on_off_cycle, two_level_soc_cycle)
 from .problem import PhaseTrajectory, ProblemSpec
 
@@ -64,7 +64,7 @@ def speed_pulse_and_glide(p: HEVParams, spec: ProblemSpec, speed_mps: float, soc
         return None
     if pulse_power_w is None:
         pulse_power_w = model.best_efficiency_point(p)[0]
-    cycle = OnOffCycle(p, pulse_power_w)
+    cycle = on_off_cycle(p, float(pulse_power_w))
     solution = on_off_cycle_solution(p, float(pulse_power_w), float(speed_mps), float(spec.horizon_s))
     if solution is not None:
         v_low, v_high, t_pulse, _ = solution

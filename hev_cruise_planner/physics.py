@@ -18,6 +18,7 @@ calibration script. Nothing here imports CasADi or ROS.
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 from typing import TYPE_CHECKING
 
@@ -185,14 +186,52 @@ class OnOffCycle:
         v_floor = max(0.3 * speed_mps, 1.05 * self.v_accel_min, self.p.vehicle.min_speed)
         low0 = max(speed_mps - 0.5 * dv, v_floor)
         z0 = [np.log(low0 - va) if va > 0 else low0, speed_mps + 0.5 * dv]
-        z, info, ier, _ = fsolve(residual, z0, full_output=True, xtol=1e-13)
-        if np.max(np.abs(info['fvec'])) > 1e-9:      # judged by the residual (ier may only say that
-            return None                              # the last steps made little progress)
+        z = self._newton(residual, lows, z0, horizon_s, distance)
+        if z is None:       # Newton's method did not converge: SciPy's hybrid method from the same start
+            z, info, ier, _ = fsolve(residual, z0, full_output=True, xtol=1e-13)
+            if np.max(np.abs(info['fvec'])) > 1e-9:      # judged by the residual (ier may only say that
+                return None                              # the last steps made little progress)
         v_low, v_high = float(lows(z)), float(z[1])
         if v_low < self.p.vehicle.min_speed or v_high > self.p.max_speed:
             return None
         t_p, s_p, fuel_p = self._pulse_integrals(v_low, v_high)
         return v_low, v_high, float(t_p), float(model.l_per_100km(fuel_p, distance))
+
+    def _newton(self, residual, lows, z0, horizon_s: float, distance: float, max_steps: int = 30):
+        """Newton's method on the two cycle conditions with their exact Jacobian: the pulse integrals'
+        derivatives in their end speeds are the integrands there, the glide's are closed-form. About six
+        steps from the start of :meth:`solve` (SciPy's fsolve needs 16 evaluations); None if it fails."""
+        m, eta, k, omega, c = self.p.vehicle.mass, self.p.vehicle.cvt_efficiency, self.k, self.omega, self.c
+        z = np.array(z0, dtype=float)
+        r = np.asarray(residual(z))
+        for _ in range(max_steps):
+            norm = max(abs(r[0]), abs(r[1]))
+            if norm <= 1e-13:
+                return z
+            v_low, v_high = float(lows(z)), float(z[1])
+            dlow_dz = (v_low - self.v_accel_min) if self.v_accel_min > 0 else 1.0
+            dtdv_l, dtdv_h = (m * v / (eta * float(self.engine_power(v)) - float(model.cruise_wheel_power(self.p, v)))
+                              for v in (v_low, v_high))
+            dth_l, dth_h = (1.0 / (k * (1.0 + (v / k) ** 2)) for v in (v_low, v_high))
+            # d(time)/d(v_low, v_high) and d(distance)/d(v_low, v_high): pulse plus glide
+            a11 = (-dtdv_l - dth_l / omega) * dlow_dz / horizon_s
+            a12 = (dtdv_h + dth_h / omega) / horizon_s
+            a21 = (-dtdv_l * v_low - m / c * (v_low / k) * dth_l) * dlow_dz / distance
+            a22 = (dtdv_h * v_high + m / c * (v_high / k) * dth_h) / distance
+            det = a11 * a22 - a12 * a21
+            if not (math.isfinite(det) and det != 0.0):
+                return None
+            step = np.array([(a22 * r[0] - a12 * r[1]) / det, (a11 * r[1] - a21 * r[0]) / det])
+            for _ in range(20):                  # halve the step until the residual is defined and smaller
+                trial = z - step
+                r_trial = np.asarray(residual(trial))
+                if max(abs(r_trial[0]), abs(r_trial[1])) < norm:
+                    break
+                step = 0.5 * step
+            else:
+                return None
+            z, r = trial, r_trial
+        return z if max(abs(r[0]), abs(r[1])) <= 1e-13 else None
 
     def pulse_states(self, v_low: float, v_high: float, t):
         """(distance m, speed m/s) at times t in the pulse, by inverting t(v) on a fine speed grid."""
@@ -207,11 +246,20 @@ class OnOffCycle:
         return np.interp(t, times, dist), np.interp(t, times, grid)
 
 
+@lru_cache(maxsize=64)
+def on_off_cycle(p: HEVParams, pulse_power_w: float) -> OnOffCycle:
+    """The :class:`OnOffCycle` of a vehicle and pulse power, made once: it does not depend on the speed,
+    and making it costs a root search (the lowest speed the pulse can accelerate from). Each
+    :meth:`~OnOffCycle.solve` starts from the same start whatever was solved before, so that its result
+    never depends on the order of the requests."""
+    return OnOffCycle(p, pulse_power_w)
+
+
 @lru_cache(maxsize=256)
 def on_off_cycle_solution(p: HEVParams, pulse_power_w: float, speed_mps: float, horizon_s: float):
     """:meth:`OnOffCycle.solve`, memoised: one request asks for the same cycle in the cheap check and
     when it builds its start."""
-    return OnOffCycle(p, pulse_power_w).solve(speed_mps, horizon_s)
+    return on_off_cycle(p, float(pulse_power_w)).solve(speed_mps, horizon_s)
 
 
 def soc_cycle_pulse_limit_w(p: HEVParams, speed_mps: float) -> float:
