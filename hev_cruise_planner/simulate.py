@@ -104,15 +104,90 @@ def _casadi_phase_integrator(p: HEVParams, n_points: int, rtol: float, grade_sam
     return integ, vander_inv
 
 
+# Dormand-Prince 5(4) (the tableau of MATLAB's ode45 and SciPy's RK45)
+_DP_C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0])
+_DP_A = [[], [1 / 5], [3 / 40, 9 / 40], [44 / 45, -56 / 15, 32 / 9],
+         [19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729],
+         [9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656],
+         [35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84]]
+_DP_B5 = np.array([35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0.0])
+_DP_B4 = np.array([5179 / 57600, 0.0, 7571 / 16695, 393 / 640, -92097 / 339200, 187 / 2100, 1 / 40])
+FAST_SIM_STEPS = 12             # Dormand-Prince steps per phase of the fast path of forward_simulate
+# The fast path's result is used only if its error estimate is below these (else CVODES): fuel relative,
+# SOC absolute, speed relative to the start speed. Measured at 20-95 km/h (both modes): the estimate is
+# 1e-12..1e-10 and bounds the difference from CVODES at rtol 1e-11 (1e-14..5e-11); at 12 km/h in free
+# mode it is 2e-9, and CVODES is used.
+FAST_SIM_TOL = {'fuel': 1e-9, 'soc': 1e-9, 'speed': 1e-8}
+
+
+@lru_cache(maxsize=8)
+def _dopri_step(p: HEVParams) -> ca.Function:
+    """One Dormand-Prince step: (state, h, P_e and P_m at the 7 stages) -> (5th-order state, |5th - 4th|)."""
+    y = ca.SX.sym('y', 4)
+    h = ca.SX.sym('h')
+    pe, pm = ca.SX.sym('pe', 7), ca.SX.sym('pm', 7)
+
+    def rate(state, j):
+        v = state[1]
+        # battery power by the sign of the interpolated motor power (eqs. 7, 8), as the real plant does
+        pb = ca.if_else(pm[j] < 0, model.battery_power_w(p, v, pm[j], True),
+                        model.battery_power_w(p, v, pm[j], False))
+        return ca.vertcat(v, model.acceleration(p, v, pe[j], pm[j]), model.soc_rate(p, pb),
+                          model.fuel_rate_l_per_s(p, pe[j]))
+
+    k = []
+    for j in range(7):
+        k.append(rate(y + h * sum((a * kk for a, kk in zip(_DP_A[j], k)), ca.SX.zeros(4)), j))
+    y5 = y + h * sum((b * kk for b, kk in zip(_DP_B5, k)), ca.SX.zeros(4))
+    err = ca.fabs(h * sum(((b5 - b4) * kk for b5, b4, kk in zip(_DP_B5, _DP_B4, k)), ca.SX.zeros(4)))
+    with CASADI_BUILD_LOCK:
+        return ca.Function('dopri_step', [y, h, pe, pm], [y5, err])
+
+
+@lru_cache(maxsize=32)
+def _dopri_phase_function(p: HEVParams, n_points: int, steps: int = FAST_SIM_STEPS):
+    """Dormand-Prince 5(4) with ``steps`` equal steps over one phase on a flat road, as one CasADi
+    function: (start state s, v, SOC, fuel; duration; P_e and P_m at the LGL points) -> (end state by the
+    5th-order solution, sum of |5th - 4th order| over the steps per state: the error estimate).
+
+    The controls are the Lagrange interpolants through the LGL values (eq. 18); the stage times are fixed
+    fractions of the phase, so the interpolation is a constant matrix.
+    """
+    tau_nodes = lgl_nodes(n_points)
+    stage_tau = (-1.0 + 2.0 * (np.arange(steps)[:, None] + _DP_C[None, :]) / steps).ravel()
+    interp = ca.DM(lagrange_interpolate(tau_nodes, np.eye(n_points), stage_tau))
+    step = _dopri_step(p)
+    y0 = ca.SX.sym('y0', 4)
+    duration = ca.SX.sym('duration')
+    pe_nodes, pm_nodes = ca.SX.sym('pe', n_points), ca.SX.sym('pm', n_points)
+    pe_all = ca.fmax(ca.mtimes(interp, pe_nodes), 0.0)      # an engine delivers no negative power
+    pm_all = ca.mtimes(interp, pm_nodes)
+    h = duration / steps
+    y, err = y0, ca.SX.zeros(4)
+    for i in range(steps):          # each call inlines the step's expression (built once, in C++)
+        y, e = step(y, h, pe_all[7 * i:7 * i + 7], pm_all[7 * i:7 * i + 7])
+        err = err + e
+    with CASADI_BUILD_LOCK:
+        return ca.Function('phase_dopri', [y0, duration, pe_nodes, pm_nodes], [y, err])
+
+
 def forward_simulate(p: HEVParams, phases: list[PhaseTrajectory], rtol: float = 1e-11,
                      grade: GradePreview | None = None) -> ForwardSimResult:
-    """Integrate the plant under the plan's interpolated controls (CVODES); compare with the plan.
+    """Integrate the plant under the plan's interpolated controls; compare with the plan.
+
+    On a flat road at the default tolerance, a fixed-step Dormand-Prince 5(4) integration is tried first
+    (:func:`_forward_simulate_fast`, several times cheaper) and used if its own error estimate is within
+    FAST_SIM_TOL; otherwise, and on a grade, CVODES with error control.
 
     The battery power takes the sign of the interpolated motor power (eqs. 7, 8), as the real plant does.
     ``grade``: the road ahead of the plan's start (distance 0), as the closed-loop NLP sees it
     (:func:`~.road.preview_grade`); None: flat. Raises RuntimeError if the integration fails (e.g. the
     speed collapses under a bad plan).
     """
+    if grade is None and rtol == 1e-11:
+        fast = _forward_simulate_fast(p, phases)
+        if fast is not None:
+            return fast
     y = np.array([phases[0].distance_m[0], phases[0].speed_mps[0], phases[0].soc[0], 0.0])
     if grade is not None and grade.s0_m != 0.0:
         raise ValueError('forward_simulate: the grade preview must start at the plan (s0_m = 0)')
@@ -132,6 +207,25 @@ def forward_simulate(p: HEVParams, phases: list[PhaseTrajectory], rtol: float = 
         if not np.all(np.isfinite(y)) or y[1] <= 0:
             raise RuntimeError('forward simulation failed: the speed collapsed')
     return _result(p, phases, y)
+
+
+def _forward_simulate_fast(p: HEVParams, phases: list[PhaseTrajectory]) -> ForwardSimResult | None:
+    """The fast path of :func:`forward_simulate`, or None if its error estimate is too large."""
+    y = np.array([phases[0].distance_m[0], phases[0].speed_mps[0], phases[0].soc[0], 0.0])
+    err = np.zeros(4)
+    for ph in phases:
+        duration = float(ph.t_s[-1] - ph.t_s[0])
+        if duration <= 0:
+            continue
+        end, estimate = _dopri_phase_function(p, ph.t_s.size)(y, duration, ph.engine_power_w, ph.motor_power_w)
+        y = np.asarray(end).ravel()
+        err += np.asarray(estimate).ravel()
+        if not np.all(np.isfinite(y)) or y[1] <= 0:
+            return None
+    if (err[3] <= FAST_SIM_TOL['fuel'] * abs(y[3]) and err[2] <= FAST_SIM_TOL['soc']
+            and err[1] <= FAST_SIM_TOL['speed'] * phases[0].speed_mps[0]):
+        return _result(p, phases, y)
+    return None
 
 
 def forward_simulate_scipy(p: HEVParams, phases: list[PhaseTrajectory], rtol: float = 1e-11) -> ForwardSimResult:
