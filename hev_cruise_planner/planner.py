@@ -19,6 +19,7 @@ from .lgl import lagrange_interpolate, lgl_nodes, lgl_weights
 from .params import HEVParams, load_params
 from .problem import (PhaseTrajectory, ProblemSpec, battery_unused, pulse_glide_spec,
                       two_phase_spec)
+from .newton import NEWTON_STATUS
 from .simulate import ForwardSimResult, confirm, forward_simulate
 from .transcription import NLPSolution, Transcription
 
@@ -47,6 +48,10 @@ SEED_SOC = 0.5
 # A plan whose fuel falls below physics.fuel_lower_bound_l_per_100km by more than this is refused: it can only
 # be an artefact (of a horizon too short for the SOC tolerance, or of a vehicle file without physical sense).
 LOWER_BOUND_REL_TOL = 1e-6
+# A warm or seeded re-plan first tries Newton's method on the KKT system from the previous optimum
+# (:mod:`.newton`); a point it finds in more than this many steps gets a fresh linearisation when it is
+# next used as a start, so the factorisation follows the requests.
+NEWTON_REFRESH_STEPS = 10
 
 
 class InvalidRequest(ValueError):
@@ -204,11 +209,13 @@ def classify(speed_swing_percent: float, soc_swing_percent: float) -> str:
 
 @dataclass(frozen=True)
 class WarmPoint:
-    """A previous NLP optimum (scaled primal point and multipliers), to start IPOPT warm from."""
+    """A previous NLP optimum (scaled primal point and multipliers), to start Newton's method or IPOPT
+    warm from; ``source`` is that optimum's solution (it holds the linearisation Newton's method uses)."""
 
     x: np.ndarray
     lam_x: np.ndarray
     lam_g: np.ndarray
+    source: NLPSolution | None = None
 
 
 @dataclass(frozen=True)
@@ -406,7 +413,7 @@ class CruisePlanner:
         for attempt in chain.attempts:
             label = chain.name + attempt.label
             self._check_time(request)
-            sol = self._solve_attempt(attempt, v, soc0, request.deadline)
+            sol = self._solve_attempt(attempt, v, soc0, request.deadline, request.rejected, label)
             request.iterations += sol.iterations
             if not sol.success:
                 request.candidates[label] = None
@@ -419,12 +426,46 @@ class CruisePlanner:
             request.rejected[label] = problem
         return None
 
-    def _solve_attempt(self, attempt: Attempt, v: float, soc0: float, deadline: float) -> NLPSolution:
+    def _solve_attempt(self, attempt: Attempt, v: float, soc0: float, deadline: float,
+                       rejected: dict | None = None, label: str = '') -> NLPSolution:
+        """IPOPT from the attempt's start; from a warm point, Newton's method first (why it failed is
+        noted in ``rejected`` under ``<label>/newton``)."""
         tr = self._transcription(attempt.spec)
         if isinstance(attempt.start, WarmPoint):
             w = attempt.start
+            sol = self._solve_newton(tr, w, v, soc0, deadline)
+            if sol is not None:
+                return sol
+            if rejected is not None and w.source is not None:
+                rejected[f'{label}/newton'] = (tr.newton.last_failure if w.source.linearization
+                                               else 'no linearisation')
             return tr.solve(v, soc0, x0=w.x, lam_x0=w.lam_x, lam_g0=w.lam_g, deadline=deadline)
         return tr.solve(v, soc0, attempt.start, deadline=deadline)
+
+    def _solve_newton(self, tr: Transcription, w: WarmPoint, v: float, soc0: float,
+                      deadline: float) -> NLPSolution | None:
+        """Newton's method from a warm point on its source's linearisation (made on first use), or None."""
+        source = w.source
+        if source is None:
+            return None
+        if source.linearization is None:
+            lin = tr.linearize(source, *self._source_request(source))
+            source.linearization = lin if lin is not None else False
+        lin = source.linearization
+        if lin is False:
+            return None
+        sol = tr.solve_newton(lin, v, soc0, w.x, lam_g0=w.lam_g if source.status == NEWTON_STATUS else None,
+                              deadline=deadline)
+        if sol is not None:
+            sol.linearization = lin if sol.iterations <= NEWTON_REFRESH_STEPS else None
+        return sol
+
+    def _source_request(self, source: NLPSolution) -> tuple[float, float]:
+        """The (target speed, SOC_0) an optimum of the last plan or the seed library was solved for."""
+        for optimum in [self._last] + self._seeds:
+            if optimum is not None and optimum.solution is source:
+                return optimum.target_speed_mps, optimum.soc0
+        raise LookupError('warm point of an unknown optimum')
 
     def _check_time(self, request: _Request) -> None:
         elapsed = time.perf_counter() - request.started
@@ -489,7 +530,7 @@ class CruisePlanner:
         """A previous optimum as a warm point, its SOC trajectory moved to start at ``soc0``."""
         tr = self._transcription(optimum.spec)
         sol = optimum.solution
-        return WarmPoint(tr.shift_soc(sol.x, soc0 - optimum.soc0), sol.lam_x, sol.lam_g)
+        return WarmPoint(tr.shift_soc(sol.x, soc0 - optimum.soc0), sol.lam_x, sol.lam_g, sol)
 
     def _build_seeds(self, speeds_kmh) -> None:
         """Solve (cold, fully guarded) at a few speeds and keep the NLP optima as warm starts."""
@@ -504,7 +545,10 @@ class CruisePlanner:
                 continue
             if self._last is not None and abs(self._last.target_speed_mps - v) < 1e-12:
                 seeds.append(self._last)                       # on whichever problem of the chain won
-                self._transcription(self._last.spec).warm_solver   # build it now, not on the first request
+                tr = self._transcription(self._last.spec)
+                tr.warm_solver                                 # build it now, not on the first request
+                lin = tr.linearize(self._last.solution, v, SEED_SOC)   # and Newton's factorisation
+                self._last.solution.linearization = lin if lin is not None else False
         self._seeds = seeds       # only now: each seed is solved from the mechanism, not from another seed
         self._last = None
 

@@ -33,6 +33,7 @@ import numpy as np
 
 from . import model
 from .lgl import lgl_diff_matrix, lgl_nodes, lgl_weights
+from .newton import NEWTON_STATUS, KKTNewton, Linearization
 from .params import HEVParams
 from .problem import CLOSED_LOOP_PARAMETERS, PhaseSpec, PhaseTrajectory, ProblemSpec
 from .road import preview_grade
@@ -65,11 +66,15 @@ class NLPSolution:
     lam_x: np.ndarray = field(repr=False)
     lam_g: np.ndarray = field(repr=False)
     charging_modes: list[bool] = field(default_factory=list)
+    # the factorised KKT matrix at (or near) this point, for Newton re-plans from it (planner's cache):
+    # None = not made yet, False = could not be made
+    linearization: object = field(default=None, repr=False)
 
     @property
     def converged(self) -> bool:
-        """IPOPT met its full tolerance (not only the acceptable level), or the plan is exact."""
-        return self.status in ('Solve_Succeeded', 'exact')
+        """IPOPT met its full tolerance (not only the acceptable level), Newton's method on the KKT system
+        met its (:mod:`.newton`), or the plan is exact."""
+        return self.status in ('Solve_Succeeded', NEWTON_STATUS, 'exact')
 
 
 class _Deadline(ca.Callback):
@@ -400,6 +405,7 @@ class Transcription:
         with CASADI_BUILD_LOCK:
             self.solver = ca.nlpsol('hev_lgl', 'ipopt', self._nlp, self._opts)
         self._warm_solver = None
+        self._newton = None
 
     @property
     def warm_solver(self):
@@ -415,6 +421,14 @@ class Transcription:
             with CASADI_BUILD_LOCK:
                 self._warm_solver = ca.nlpsol('hev_lgl_warm', 'ipopt', self._nlp, opts)
         return self._warm_solver
+
+    @property
+    def newton(self) -> KKTNewton:
+        """Newton's method on this NLP's KKT system (:mod:`.newton`), built on first use (~0.1 s)."""
+        if self._newton is None:
+            with CASADI_BUILD_LOCK:
+                self._newton = KKTNewton(self._nlp, self._lbw, self._ubw, self._lbg, self._ubg)
+        return self._newton
 
     # --- packing -------------------------------------------------------------------------------------
 
@@ -476,13 +490,7 @@ class Transcription:
         preview (per cent)."""
         if x0 is None:
             x0 = self.pack(guess, target_speed_mps, soc0)
-        p = [target_speed_mps, soc0]
-        if self.spec.closed_loop is not None:
-            extra = np.asarray(parameters, dtype=float).ravel()
-            if extra.size != self.spec.closed_loop.n_parameters:
-                raise ValueError(f'closed-loop NLP needs {self.spec.closed_loop.n_parameters} parameters, '
-                                 f'got {extra.size}')
-            p = p + extra.tolist()
+        p = self.parameter_vector(target_speed_mps, soc0, parameters)
         args = dict(x0=x0, lbx=self._lbw, ubx=self._ubw, lbg=self._lbg, ubg=self._ubg, p=p)
         if lam_x0 is not None:
             args['lam_x0'] = lam_x0
@@ -494,12 +502,45 @@ class Transcription:
         res = solver(**args)
         elapsed = time.perf_counter() - start
         stats = solver.stats()
-        x = np.asarray(res['x']).ravel()
+        return self._solution(np.asarray(res['x']).ravel(), float(res['f']), bool(stats.get('success', False)),
+                              str(stats.get('return_status', '')), int(stats.get('iter_count', -1)), elapsed,
+                              np.asarray(res['lam_x']).ravel(), np.asarray(res['lam_g']).ravel(),
+                              target_speed_mps, soc0)
+
+    def parameter_vector(self, target_speed_mps: float, soc0: float, parameters=None) -> list[float]:
+        """The NLP's parameter values: target speed, SOC_0 and (closed loop) CLOSED_LOOP_PARAMETERS then
+        the grade preview."""
+        p = [float(target_speed_mps), float(soc0)]
+        if self.spec.closed_loop is not None:
+            extra = np.asarray(parameters, dtype=float).ravel()
+            if extra.size != self.spec.closed_loop.n_parameters:
+                raise ValueError(f'closed-loop NLP needs {self.spec.closed_loop.n_parameters} parameters, '
+                                 f'got {extra.size}')
+            p = p + extra.tolist()
+        return p
+
+    def linearize(self, sol: NLPSolution, target_speed_mps: float, soc0: float,
+                  parameters=None) -> Linearization | None:
+        """The factorised KKT matrix at an optimum ``sol`` of this NLP (:meth:`KKTNewton.linearize`)."""
+        return self.newton.linearize(sol.x, sol.lam_x, sol.lam_g,
+                                     self.parameter_vector(target_speed_mps, soc0, parameters))
+
+    def solve_newton(self, lin: Linearization, target_speed_mps: float, soc0: float, x0: np.ndarray,
+                     lam_g0=None, deadline: float = float('inf'), parameters=None) -> NLPSolution | None:
+        """Newton's method from a nearby optimum's point ``x0`` on its linearisation ``lin``
+        (:meth:`KKTNewton.solve`): the optimum as an NLPSolution, or None (then solve with IPOPT)."""
+        start = time.perf_counter()
+        res = self.newton.solve(lin, x0, self.parameter_vector(target_speed_mps, soc0, parameters),
+                                lam_g0=lam_g0, deadline=deadline)
+        if res is None:
+            return None
+        return self._solution(res.x, res.f, True, NEWTON_STATUS, res.steps, time.perf_counter() - start,
+                              res.lam_x, res.lam_g, target_speed_mps, soc0)
+
+    def _solution(self, x, f, success, status, iterations, elapsed, lam_x, lam_g, target_speed_mps, soc0):
         phases = self.unpack(x, target_speed_mps, soc0)
         knots = [ph.t_s[-1] for ph in phases[:-1]]
         return NLPSolution(
-            phases=phases, knot_times_s=knots, fuel_l_per_100km=float(res['f']),
-            success=bool(stats.get('success', False)), status=str(stats.get('return_status', '')),
-            iterations=int(stats.get('iter_count', -1)), solve_time_s=elapsed, x=x,
-            lam_x=np.asarray(res['lam_x']).ravel(), lam_g=np.asarray(res['lam_g']).ravel(),
+            phases=phases, knot_times_s=knots, fuel_l_per_100km=float(f), success=success, status=status,
+            iterations=iterations, solve_time_s=elapsed, x=x, lam_x=lam_x, lam_g=lam_g,
             charging_modes=[ph.charging for ph in self.spec.phases])

@@ -1,0 +1,305 @@
+"""Warm re-plans by Newton's method on the KKT conditions of a transcription, its active set held fixed.
+
+A re-plan near a previous optimum (the target moved by a few km/h, the SOC by a few points, a seed of the
+library nearby) has the same active set as that optimum: the same engine-off and battery-unused bounds, the
+same binding path constraints. On that active set the KKT conditions are a square system of equations in
+the free variables and the multipliers of the active constraints,
+
+    grad f(x; p) + J_A(x; p)^T lam_A = 0        (stationarity in the free variables)
+    g_A(x; p) = b_A                            (active constraints at their bounds)
+
+which Newton's method solves in a few steps, without an interior-point method's barrier. Here it is a chord
+method: the KKT matrix is factorised once, at a previous optimum (:meth:`KKTNewton.linearize`, about as
+costly as one IPOPT iteration), and that factorisation serves every later re-plan near it; each step costs
+one evaluation of the residual and one back-substitution. The first step from the previous optimum at the
+new parameters is the tangential predictor (the parametric sensitivity of the KKT point times the change of
+the parameters); the following ones correct it. The steps converge to the KKT point of the exact NLP (the
+residual is always the exact one; only the matrix is from the linearisation point), to 1e-10.
+
+The result is accepted only as a KKT point of the full problem: every inactive bound and constraint must
+hold, and every active multiplier must have the sign of a minimum. Anything else (the active set changed,
+slow contraction, a deadline) gives ``None`` and the caller solves with IPOPT as before; the planner then
+checks the point like any other (forward simulation, the mechanism's bound). The active constraints
+of this problem are often linearly dependent (a phase whose battery is unused has its SOC fixed by both the
+defects and the boundary conditions); the linearisation keeps a largest independent subset (QR with column
+pivoting of their Jacobian) and checks the others at the end like the inactive ones. A regularised matrix
+(IPOPT's remedy) would do for full Newton steps but not for a chord method: its inverse amplifies every
+change of the Jacobian in the dependent directions by 1/delta, and the steps stall.
+
+Pure CasADi/NumPy/SciPy, no ROS.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+import scipy.linalg
+
+NEWTON_STATUS = 'Newton_Converged'   # NLPSolution.status of a point found here
+# convergence (IPOPT's tolerance here): max |residual| of stationarity and active constraints (scaled units)
+KKT_TOL = 1e-9
+FEASIBILITY_TOL = 1e-9      # inactive bounds and constraints must hold to this (scaled units)
+MULTIPLIER_ACTIVE = 1e-8    # at the linearisation point, |multiplier| above this marks a bound as active
+MULTIPLIER_SIGN_TOL = 1e-9  # an active multiplier may have the wrong sign by at most this
+DEPENDENT_REL_TOL = 1e-9    # a constraint row whose QR pivot is below this x the largest is dependent
+# Multiplier directions along which the active constraints' Jacobian (in the free variables) is smaller than
+# this x its largest singular value are not determined by the point: a change of x by 1e-8 moves them by
+# 1e3 (seen at 60 km/h: singular values 5.6e-6 and 1e-17 x the largest, then 4.9e-4). Their components are
+# taken from the linearisation point before the signs are checked.
+NEAR_NULL_REL = 1e-4
+MAX_STEPS = 20
+MAX_GROWTH = 2.0            # give up when a step multiplies the residual by more than this (divergence)
+
+
+@dataclass
+class Linearization:
+    """A factorised KKT matrix at a previous optimum, with the active set it was formed on."""
+
+    free: np.ndarray          # indices of the variables not held at a bound
+    held: np.ndarray          # indices of the variables held at a bound (fixed or active)
+    held_values: np.ndarray   # the bound each held variable is at
+    active: np.ndarray        # indices of the active constraints (equalities and binding inequalities)
+    active_bound: np.ndarray  # the bound each active constraint is at
+    dependent: np.ndarray     # active constraints left out as linearly dependent (checked at the end)
+    lower_held: np.ndarray    # held at its lower bound (bool over ``held``); fixed variables excluded from signs
+    sign_checked: np.ndarray  # bool over ``held``: not a fixed variable (its multiplier has a sign)
+    lower_active: np.ndarray  # bool over ``all_active``: at its lower bound
+    sign_checked_g: np.ndarray  # bool over ``all_active``: an inequality (its multiplier has a sign)
+    inverse: np.ndarray       # inverse of the reduced KKT matrix (free variables, kept active constraints)
+    lam_g: np.ndarray         # the multipliers at the linearisation point (inactive ones zero); the
+    #                           dependent rows keep theirs in every solve
+    all_active: np.ndarray    # kept and dependent active constraints
+    null_basis: np.ndarray    # multiplier directions over all_active that leave stationarity unchanged
+    null_held: np.ndarray     # how the held variables' multipliers change along them
+    signed_reference: np.ndarray  # the signed multipliers at the linearisation point (see _accept)
+    signed_pinv: np.ndarray   # pseudo-inverse of their change along the null directions
+
+
+@dataclass
+class NewtonResult:
+    x: np.ndarray
+    lam_x: np.ndarray
+    lam_g: np.ndarray
+    f: float
+    steps: int
+
+
+class KKTNewton:
+    """Newton's method on the KKT system of one NLP ``{'x', 'f', 'g', 'p'}`` (SX) with bounds.
+
+    Built once per transcription (about 0.1 s: the Hessian of the Lagrangian, symbolically); thread-safe
+    only as far as one call at a time per object (the evaluation buffers are shared), like the solvers.
+    """
+
+    def __init__(self, nlp: dict, lbx: np.ndarray, ubx: np.ndarray, lbg: np.ndarray, ubg: np.ndarray):
+        w, p, f, g = nlp['x'], nlp['p'], nlp['f'], nlp['g']
+        self.n, self.m, self.n_p = int(w.numel()), int(g.numel()), int(p.numel())
+        self.lbx, self.ubx = np.asarray(lbx, float), np.asarray(ubx, float)
+        self.lbg, self.ubg = np.asarray(lbg, float), np.asarray(ubg, float)
+        lam = ca.SX.sym('lam_g', self.m)
+        lagrangian = f + ca.dot(lam, g)
+        grad = ca.gradient(lagrangian, w)
+        hess = ca.hessian(lagrangian, w)[0]
+        jac = ca.jacobian(g, w)
+        self._hess_rc = _rows_cols(hess.sparsity())
+        self._jac_rc = _rows_cols(jac.sparsity())
+        residual = ca.Function('kkt_residual', [w, lam, p], [f, grad, g])
+        matrices = ca.Function('kkt_matrices', [w, lam, p], [hess, jac])
+        # zero-copy evaluation into NumPy arrays (FunctionBuffer): a call costs the arithmetic only
+        self._x, self._lam, self._p = np.zeros(self.n), np.zeros(self.m), np.zeros(self.n_p)
+        self._f, self._grad, self._g = np.zeros(1), np.zeros(self.n), np.zeros(self.m)
+        self._hess_nz, self._jac_nz = np.zeros(hess.nnz()), np.zeros(jac.nnz())
+        self._residual = _bind(residual, (self._x, self._lam, self._p), (self._f, self._grad, self._g))
+        self._matrices = _bind(matrices, (self._x, self._lam, self._p), (self._hess_nz, self._jac_nz))
+        self._keep = (residual, matrices)        # the buffers refer to these Functions
+        self.last_failure = ''                   # why the last solve gave None
+
+    # --- the linearisation ------------------------------------------------------------------------------
+
+    def linearize(self, x, lam_x, lam_g, p) -> Linearization | None:
+        """Factorise the KKT matrix at a KKT point (x, lam_x, lam_g) of parameters p; None if singular."""
+        x, lam_x, lam_g = (np.asarray(a, float).ravel() for a in (x, lam_x, lam_g))
+        fixed = self.lbx == self.ubx
+        held_mask = fixed | (np.abs(lam_x) > MULTIPLIER_ACTIVE)
+        upper_x = lam_x > 0
+        equality = self.lbg == self.ubg
+        active_mask = equality | (np.abs(lam_g) > MULTIPLIER_ACTIVE)
+        upper_g = lam_g > 0
+        free, held = np.flatnonzero(~held_mask), np.flatnonzero(held_mask)
+        active = np.flatnonzero(active_mask)
+        held_values = np.where(upper_x[held] & ~fixed[held], self.ubx[held], self.lbx[held])
+        active_bound = np.where(upper_g[active] & ~equality[active], self.ubg[active], self.lbg[active])
+        if not (np.all(np.isfinite(held_values)) and np.all(np.isfinite(active_bound))):
+            return None
+        hess, jac = self._evaluate_matrices(x, np.where(active_mask, lam_g, 0.0), p)
+        if not (np.all(np.isfinite(hess)) and np.all(np.isfinite(jac))):
+            return None
+        ja = jac[np.ix_(active, free)]
+        null_basis = _left_null_space(ja)
+        null_held = jac[np.ix_(active, held)].T @ null_basis
+        all_active = active
+        sign_checked, sign_checked_g = ~fixed[held], ~equality[all_active]
+        signed_reference = np.concatenate([lam_x[held][sign_checked], lam_g[all_active][sign_checked_g]])
+        signed_pinv = np.linalg.pinv(np.vstack([-null_held[sign_checked], null_basis[sign_checked_g]]))
+        independent = _independent_rows(ja)
+        keep = np.zeros(active.size, bool)
+        keep[independent] = True
+        dependent = active[~keep]
+        active, active_bound, ja = active[keep], active_bound[keep], ja[keep]
+        nf, na = free.size, active.size
+        kkt = np.zeros((nf + na, nf + na))
+        kkt[:nf, :nf] = hess[np.ix_(free, free)]
+        kkt[:nf, nf:] = ja.T
+        kkt[nf:, :nf] = ja
+        try:
+            inverse = np.linalg.inv(kkt)
+        except np.linalg.LinAlgError:
+            return None
+        if not np.all(np.isfinite(inverse)):
+            return None
+        # the dependent rows keep the multipliers they have here, as constants: the multipliers of a dependent
+        # set are not unique, and these (IPOPT's) are the ones whose bound multipliers have the right signs
+        lam = np.where(active_mask, lam_g, 0.0)
+        return Linearization(free=free, held=held, held_values=held_values, active=active,
+                             active_bound=active_bound, dependent=dependent,
+                             lower_held=~upper_x[held] | fixed[held], sign_checked=sign_checked,
+                             lower_active=~upper_g[all_active], sign_checked_g=sign_checked_g,
+                             inverse=inverse, lam_g=lam, all_active=all_active, null_basis=null_basis,
+                             null_held=null_held, signed_reference=signed_reference, signed_pinv=signed_pinv)
+
+    # --- solving ----------------------------------------------------------------------------------------
+
+    def solve(self, lin: Linearization, x0, p, lam_g0=None, deadline: float = float('inf')) -> NewtonResult | None:
+        """Chord-Newton steps from x0 at parameters p on ``lin``'s active set; the KKT point of the full
+        problem, or None (no convergence, the active set changed, the deadline passed). ``lam_g0``: start
+        multipliers of a point found on the same linearisation (default: the linearisation point's); only
+        the active constraints' are taken."""
+        # the iterates live in the evaluation buffers themselves: a step costs one evaluation, one
+        # matrix-vector product and a few indexed updates
+        x, lam_g = self._x, self._lam
+        x[:] = np.asarray(x0, float).ravel()
+        x[lin.held] = lin.held_values
+        lam_g[:] = lin.lam_g
+        if lam_g0 is not None:
+            lam_g[lin.all_active] = np.asarray(lam_g0, float).ravel()[lin.all_active]
+        self._p[:] = np.asarray(p, float).ravel()
+        free, active, nf = lin.free, lin.active, lin.free.size
+        r = np.empty(nf + active.size)
+        first = None
+        for step in range(MAX_STEPS + 1):
+            self._residual()
+            np.take(self._grad, free, out=r[:nf])
+            np.subtract(np.take(self._g, active), lin.active_bound, out=r[nf:])
+            norm = float(np.max(np.abs(r))) if r.size else 0.0
+            if not np.isfinite(norm):
+                return self._fail('non-finite residual')
+            if norm <= KKT_TOL:
+                return self._accept(lin, x.copy(), lam_g.copy(), self._f[0], self._grad.copy(), self._g.copy(),
+                                    step)
+            first = norm if first is None else first
+            if step == MAX_STEPS or norm > MAX_GROWTH * first:
+                return self._fail(f'no convergence: residual {norm:.1e} after {step} steps')
+            if time.perf_counter() > deadline:
+                return self._fail('deadline')
+            d = lin.inverse @ r
+            x[free] -= d[:nf]
+            lam_g[active] -= d[nf:]
+        return None
+
+    def _accept(self, lin, x, lam_g, f, grad, g, steps) -> NewtonResult | None:
+        """The converged point, if it is a KKT point of the full problem (else None)."""
+        tol = FEASIBILITY_TOL
+        xf = x[lin.free]
+        violation = max(np.max(self.lbx[lin.free] - xf, initial=0.0), np.max(xf - self.ubx[lin.free], initial=0.0))
+        if violation > tol:
+            return self._fail(f'a free variable left its bounds by {violation:.1e}')
+        inactive = np.ones(self.m, bool)      # the inactive constraints and the dependent active ones
+        inactive[lin.active] = False
+        violation = max(np.max(self.lbg[inactive] - g[inactive], initial=0.0),
+                        np.max(g[inactive] - self.ubg[inactive], initial=0.0))
+        if violation > tol:
+            return self._fail(f'an inactive constraint is violated by {violation:.1e}')
+        # The multipliers of dependent constraints are not unique: of the family lam + N c (N: null_basis),
+        # take the one whose signed multipliers (held bounds, active inequalities) are nearest those at the
+        # linearisation point, whose signs were right; the held variables' multipliers follow from
+        # stationarity in them.
+        held_lam = -grad[lin.held]
+        signed = np.concatenate([held_lam[lin.sign_checked], lam_g[lin.all_active][lin.sign_checked_g]])
+        c = lin.signed_pinv @ (lin.signed_reference - signed)
+        lam_g[lin.all_active] += lin.null_basis @ c
+        lam_x = np.zeros(self.n)
+        lam_x[lin.held] = held_lam - lin.null_held @ c
+        held_lam = lam_x[lin.held]
+        wrong = np.where(lin.lower_held, held_lam > MULTIPLIER_SIGN_TOL, held_lam < -MULTIPLIER_SIGN_TOL)
+        if np.any(wrong & lin.sign_checked):
+            return self._fail(f'{int(np.sum(wrong & lin.sign_checked))} bound multipliers changed sign')
+        act_lam = lam_g[lin.all_active]
+        wrong_g = np.where(lin.lower_active, act_lam > MULTIPLIER_SIGN_TOL, act_lam < -MULTIPLIER_SIGN_TOL)
+        if np.any(wrong_g & lin.sign_checked_g):
+            return self._fail(f'{int(np.sum(wrong_g & lin.sign_checked_g))} constraint multipliers changed sign')
+        np.clip(x, self.lbx, self.ubx, out=x)
+        return NewtonResult(x=x, lam_x=lam_x, lam_g=lam_g, f=float(f), steps=steps)
+
+    def _fail(self, why: str) -> None:
+        self.last_failure = why
+        return None
+
+    # --- evaluations ------------------------------------------------------------------------------------
+
+    def _load(self, x, lam_g, p) -> None:
+        self._x[:] = x
+        self._lam[:] = lam_g
+        self._p[:] = np.asarray(p, float).ravel()
+
+    def _evaluate_matrices(self, x, lam_g, p):
+        self._load(x, lam_g, p)
+        self._matrices()
+        hess = np.zeros((self.n, self.n))
+        hess[self._hess_rc] = self._hess_nz
+        jac = np.zeros((self.m, self.n))
+        jac[self._jac_rc] = self._jac_nz
+        return hess, jac
+
+
+def _independent_rows(a: np.ndarray) -> np.ndarray:
+    """Indices of a largest linearly independent set of the rows of ``a`` (QR with column pivoting)."""
+    if a.shape[0] == 0:
+        return np.zeros(0, dtype=np.intp)
+    r, piv = scipy.linalg.qr(a.T, mode='r', pivoting=True, check_finite=False)
+    diag = np.abs(np.diag(r))
+    rank = int(np.sum(diag > DEPENDENT_REL_TOL * diag[0])) if diag.size and diag[0] > 0 else 0
+    return np.sort(piv[:rank])
+
+
+def _left_null_space(a: np.ndarray) -> np.ndarray:
+    """Orthonormal basis (columns) of the directions y along which |a^T y| < NEAR_NULL_REL x the largest
+    singular value of ``a`` (its left null space and the nearly null directions)."""
+    if a.shape[0] == 0:
+        return np.zeros((0, 0))
+    u, sv, _ = np.linalg.svd(a, full_matrices=True)
+    rank = int(np.sum(sv > NEAR_NULL_REL * sv[0])) if sv.size and sv[0] > 0 else 0
+    return u[:, rank:]
+
+
+def _rows_cols(sp: ca.Sparsity) -> tuple[np.ndarray, np.ndarray]:
+    """Row and column of each structural nonzero, in CasADi's (column-major) order."""
+    rows = np.asarray(sp.row(), dtype=np.intp)
+    cols = np.repeat(np.arange(sp.size2(), dtype=np.intp), np.diff(np.asarray(sp.colind())))
+    return rows, cols
+
+
+def _bind(function: ca.Function, inputs, outputs):
+    """A no-argument callable that evaluates ``function`` from and into the given NumPy arrays."""
+    buf, evaluate = function.buffer()
+    for i, a in enumerate(inputs):
+        buf.set_arg(i, memoryview(a))
+    for i, a in enumerate(outputs):
+        buf.set_res(i, memoryview(a))
+
+    def call():
+        evaluate()
+    call.buffer = buf          # keep the buffer alive as long as the callable
+    return call
