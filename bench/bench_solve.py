@@ -1,6 +1,6 @@
 """Solve-time benchmark: cold plans per scenario and warm re-plans after a small change (not a test).
 
-    python bench/bench_solve.py [--repeats 11] [--nodes 15]
+    python bench/bench_solve.py [--repeats 11] [--nodes 15] [--fuel-json FILE]
 
 Cold: ``solve(..., warm_start=False)``: the first request at a target, i.e. the cheap check, a start from the
 nearest optimum of the seed library (or the mechanism starts), the exact candidates and the forward-
@@ -8,8 +8,13 @@ simulation checks. ``no seeds``: the same with a planner built with ``seed_speed
 comes from the mechanism. Warm: each request differs from the
 previous one by 2 km/h in target (``warm dv``) or by 2 SOC points (``warm dSOC``); the planner re-plans
 from its last optimum. Each planner
-is built beforehand (build time reported). Medians over repeats; the machine is shared and noisy, so
-compare the figures of one run with each other.
+is built beforehand (build time reported). ``plain``: one plain IPOPT solve of the same problem in the
+same run (the planner's transcription, built apart with tolerance 1e-10, from the mechanism's start, no
+guard, no check): the ratios ``cold/plain`` and ``warm/plain`` (the slower of the two warm columns) are the
+figures to compare across machines. Where constant speed is optimal there is no pulse to start from and
+no plain solve ('-'). Medians over repeats; the machine is shared and noisy, so compare the figures of one
+run with each other. ``--fuel-json``: the fuel of every plan (cold, no seeds, each warm request), to compare
+two versions of the code point by point.
 """
 
 import argparse
@@ -20,9 +25,10 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
 
-from hev_cruise_planner import physics  # noqa: E402
+from hev_cruise_planner import guesses, jsonio, physics  # noqa: E402
 from hev_cruise_planner.params import load_params  # noqa: E402
 from hev_cruise_planner.planner import CruisePlanner  # noqa: E402
+from hev_cruise_planner.transcription import Transcription  # noqa: E402
 
 # targets half-way between the seed library's speeds (the worst case for a seeded start), plus 10 km/h
 SPEEDS = (10, 12, 17, 25, 35, 45, 55, 65, 75, 85, 95, 105, 115, 125, 135)
@@ -55,10 +61,25 @@ def warm_solve(planner, v_kmh, soc0):
     return planner.solve(v_kmh / 3.6, soc0)
 
 
+def plain_ipopt(transcription, params, v_kmh, repeats):
+    """Median ms of one plain IPOPT solve from the mechanism's start, or None where there is none."""
+    start = guesses.all_guesses(params, transcription.spec, v_kmh / 3.6, 0.5)
+    if not start:
+        return None
+    guess = start[0][1]
+    ms, _, sol = median_ms(lambda: transcription.solve(v_kmh / 3.6, 0.5, guess), repeats)
+    return ms if sol.success else None
+
+
+def ratio(a, b):
+    return f'{a / b:6.2f}' if b else '     -'
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--repeats', type=int, default=11)
     ap.add_argument('--nodes', type=int, default=15)
+    ap.add_argument('--fuel-json', help='write the fuel of every plan to this file')
     args = ap.parse_args()
     params = load_params()
     planners, bare = {}, {}
@@ -69,9 +90,13 @@ def main():
         bare[mode] = CruisePlanner(params, mode=mode, nodes_per_phase=args.nodes, seed_speeds_kmh=())
         print(f'build {mode:5s} planner: {(t1 - t0) * 1e3:7.1f} ms with its seed library, '
               f'{(time.perf_counter() - t1) * 1e3:7.1f} ms without')
+    plain = {mode: Transcription(params, planners[mode].spec, tol=1e-10) for mode in planners}
     print(f'\n{"mode":5s} {"km/h":>5s} {"strategy":>9s} {"l/100km":>8s} {"cold med":>9s} {"cold max":>9s} '
-          f'{"no seeds":>9s} {"warm dv":>8s} {"warm dSOC":>10s}   (ms)  winner')
+          f'{"no seeds":>9s} {"warm dv":>8s} {"warm dSOC":>10s} {"plain":>7s}   (ms) {"cold/plain":>10s} '
+          f'{"warm/plain":>10s}  winner')
     cold_all, bare_all, warm_all = [], [], []
+    cold_ratios, warm_ratios = [], []
+    fuels = []
     for mode in ('free', 'fixed'):
         planner = planners[mode]
         for v in SPEEDS:
@@ -80,21 +105,42 @@ def main():
             assert abs(plan_bare.fuel_l_per_100km - plan.fuel_l_per_100km) <= 1e-6 * plan.fuel_l_per_100km, \
                 (mode, v, plan.fuel_l_per_100km, plan_bare.fuel_l_per_100km)
             # each request differs from the previous one by 2 km/h (or 2 SOC points): v+2, v, v+2, ...
+            warm_fuels = []
+
+            def recorded(plan):
+                warm_fuels.append(plan.fuel_l_per_100km)
+                return plan
             step = iter([2.0, 0.0] * args.repeats)
             planner.solve(v / 3.6, 0.5)
-            warm_v, _, _ = median_ms(lambda: warm_solve(planner, v + next(step), 0.5), args.repeats)
+            warm_v, _, _ = median_ms(lambda: recorded(warm_solve(planner, v + next(step), 0.5)), args.repeats)
             dsoc = iter([0.02, 0.0] * args.repeats)
             planner.solve(v / 3.6, 0.5)
-            warm_s, _, _ = median_ms(lambda: warm_solve(planner, v, 0.5 + next(dsoc)), args.repeats)
+            warm_s, _, _ = median_ms(lambda: recorded(warm_solve(planner, v, 0.5 + next(dsoc))), args.repeats)
+            one = plain_ipopt(plain[mode], params, v, args.repeats)
             cold_all.append(cold)
             bare_all.append(no_seed)
             warm_all += [warm_v, warm_s]
-            print(f'{mode:5s} {v:5d} {plan.strategy:>9s} {plan.fuel_l_per_100km:8.4f} {cold:9.1f} {cold_max:9.1f} '
-                  f'{no_seed:9.1f} {warm_v:8.1f} {warm_s:10.1f}         {plan.start}')
+            if one:
+                cold_ratios.append(cold / one)
+                warm_ratios.append(max(warm_v, warm_s) / one)
+            fuels.append({'mode': mode, 'speed_kmh': v, 'cold': plan.fuel_l_per_100km,
+                          'no_seeds': plan_bare.fuel_l_per_100km, 'warm': warm_fuels})
+            plain_text = f'{one:7.2f}' if one else '      -'
+            print(f'{mode:5s} {v:5d} {plan.strategy:>9s} {plan.fuel_l_per_100km:8.4f} {cold:9.2f} {cold_max:9.2f} '
+                  f'{no_seed:9.2f} {warm_v:8.2f} {warm_s:10.2f} {plain_text}        {ratio(cold, one):>10s} '
+                  f'{ratio(max(warm_v, warm_s), one):>10s}  {plan.start}')
     print(f'\ncold: median of scenario medians {statistics.median(cold_all):.1f} ms, worst {max(cold_all):.1f} ms; '
           f'no seeds: median {statistics.median(bare_all):.1f} ms, worst {max(bare_all):.1f} ms; '
           f'warm: median {statistics.median(warm_all):.1f} ms, worst {max(warm_all):.1f} ms '
           f'({args.repeats} repeats, {args.nodes} points/phase)')
+    if cold_ratios:
+        print('against one plain IPOPT solve, where there is one: '
+              f'cold/plain median {statistics.median(cold_ratios):.2f}, '
+              f'worst {max(cold_ratios):.2f}; warm/plain median {statistics.median(warm_ratios):.2f}, '
+              f'worst {max(warm_ratios):.2f}')
+    if args.fuel_json:
+        with open(args.fuel_json, 'w') as fh:
+            fh.write(jsonio.dumps(fuels))
 
 
 if __name__ == '__main__':
