@@ -449,7 +449,7 @@ class CruisePlanner:
         if source is None:
             return None
         if source.linearization is None:
-            lin = tr.linearize(source, *self._source_request(source))
+            lin = tr.linearize(source)
             source.linearization = lin if lin is not None else False
         lin = source.linearization
         if lin is False:
@@ -459,13 +459,6 @@ class CruisePlanner:
         if sol is not None:
             sol.linearization = lin if sol.iterations <= NEWTON_REFRESH_STEPS else None
         return sol
-
-    def _source_request(self, source: NLPSolution) -> tuple[float, float]:
-        """The (target speed, SOC_0) an optimum of the last plan or the seed library was solved for."""
-        for optimum in [self._last] + self._seeds:
-            if optimum is not None and optimum.solution is source:
-                return optimum.target_speed_mps, optimum.soc0
-        raise LookupError('warm point of an unknown optimum')
 
     def _check_time(self, request: _Request) -> None:
         elapsed = time.perf_counter() - request.started
@@ -547,7 +540,7 @@ class CruisePlanner:
                 seeds.append(self._last)                       # on whichever problem of the chain won
                 tr = self._transcription(self._last.spec)
                 tr.warm_solver                                 # build it now, not on the first request
-                lin = tr.linearize(self._last.solution, v, SEED_SOC)   # and Newton's factorisation
+                lin = tr.linearize(self._last.solution)        # and Newton's factorisation
                 self._last.solution.linearization = lin if lin is not None else False
         self._seeds = seeds       # only now: each seed is solved from the mechanism, not from another seed
         self._last = None

@@ -66,6 +66,7 @@ class NLPSolution:
     lam_x: np.ndarray = field(repr=False)
     lam_g: np.ndarray = field(repr=False)
     charging_modes: list[bool] = field(default_factory=list)
+    parameters: np.ndarray | None = field(default=None, repr=False)   # the NLP's parameter values
     # the factorised KKT matrix at (or near) this point, for Newton re-plans from it (planner's cache):
     # None = not made yet, False = could not be made
     linearization: object = field(default=None, repr=False)
@@ -505,7 +506,7 @@ class Transcription:
         return self._solution(np.asarray(res['x']).ravel(), float(res['f']), bool(stats.get('success', False)),
                               str(stats.get('return_status', '')), int(stats.get('iter_count', -1)), elapsed,
                               np.asarray(res['lam_x']).ravel(), np.asarray(res['lam_g']).ravel(),
-                              target_speed_mps, soc0)
+                              target_speed_mps, soc0, p)
 
     def parameter_vector(self, target_speed_mps: float, soc0: float, parameters=None) -> list[float]:
         """The NLP's parameter values: target speed, SOC_0 and (closed loop) CLOSED_LOOP_PARAMETERS then
@@ -519,28 +520,27 @@ class Transcription:
             p = p + extra.tolist()
         return p
 
-    def linearize(self, sol: NLPSolution, target_speed_mps: float, soc0: float,
-                  parameters=None) -> Linearization | None:
-        """The factorised KKT matrix at an optimum ``sol`` of this NLP (:meth:`KKTNewton.linearize`)."""
-        return self.newton.linearize(sol.x, sol.lam_x, sol.lam_g,
-                                     self.parameter_vector(target_speed_mps, soc0, parameters))
+    def linearize(self, sol: NLPSolution) -> Linearization | None:
+        """The factorised KKT matrix at an optimum ``sol`` of this NLP, at the parameters it was solved for
+        (:meth:`KKTNewton.linearize`)."""
+        return self.newton.linearize(sol.x, sol.lam_x, sol.lam_g, sol.parameters)
 
     def solve_newton(self, lin: Linearization, target_speed_mps: float, soc0: float, x0: np.ndarray,
                      lam_g0=None, deadline: float = float('inf'), parameters=None) -> NLPSolution | None:
         """Newton's method from a nearby optimum's point ``x0`` on its linearisation ``lin``
         (:meth:`KKTNewton.solve`): the optimum as an NLPSolution, or None (then solve with IPOPT)."""
         start = time.perf_counter()
-        res = self.newton.solve(lin, x0, self.parameter_vector(target_speed_mps, soc0, parameters),
-                                lam_g0=lam_g0, deadline=deadline)
+        p = self.parameter_vector(target_speed_mps, soc0, parameters)
+        res = self.newton.solve(lin, x0, p, lam_g0=lam_g0, deadline=deadline)
         if res is None:
             return None
         return self._solution(res.x, res.f, True, NEWTON_STATUS, res.steps, time.perf_counter() - start,
-                              res.lam_x, res.lam_g, target_speed_mps, soc0)
+                              res.lam_x, res.lam_g, target_speed_mps, soc0, p)
 
-    def _solution(self, x, f, success, status, iterations, elapsed, lam_x, lam_g, target_speed_mps, soc0):
+    def _solution(self, x, f, success, status, iterations, elapsed, lam_x, lam_g, target_speed_mps, soc0, p):
         phases = self.unpack(x, target_speed_mps, soc0)
         knots = [ph.t_s[-1] for ph in phases[:-1]]
         return NLPSolution(
             phases=phases, knot_times_s=knots, fuel_l_per_100km=float(f), success=success, status=status,
             iterations=iterations, solve_time_s=elapsed, x=x, lam_x=lam_x, lam_g=lam_g,
-            charging_modes=[ph.charging for ph in self.spec.phases])
+            charging_modes=[ph.charging for ph in self.spec.phases], parameters=np.asarray(p, float))

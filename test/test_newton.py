@@ -20,7 +20,7 @@ def _optimum(params, mode, speed_kmh):
 def test_newton_finds_ipopts_optimum(params, mode, speed_kmh, dv_kmh, dsoc):
     _, tr, last = _optimum(params, mode, speed_kmh)
     sol = last.solution
-    lin = tr.linearize(sol, last.target_speed_mps, last.soc0)
+    lin = tr.linearize(sol)
     assert lin is not None
     v, soc0 = last.target_speed_mps + dv_kmh / 3.6, last.soc0 + dsoc
     x0 = tr.shift_soc(sol.x, dsoc)
@@ -39,7 +39,7 @@ def test_newton_finds_ipopts_optimum(params, mode, speed_kmh, dv_kmh, dsoc):
 def test_degenerate_active_constraints_are_handled(params):
     """At 60 km/h the battery is unused in both phases and the SOC conditions are linearly dependent."""
     _, tr, last = _optimum(params, 'free', 60)
-    lin = tr.linearize(last.solution, last.target_speed_mps, last.soc0)
+    lin = tr.linearize(last.solution)
     assert lin.dependent.size > 0
     assert lin.null_basis.shape[1] >= lin.dependent.size
 
@@ -49,7 +49,7 @@ def test_newton_refuses_when_the_active_set_changes(params):
     gives nothing; IPOPT then finds the optimum."""
     _, tr, last = _optimum(params, 'fixed', 30)
     sol = last.solution
-    lin = tr.linearize(sol, last.target_speed_mps, last.soc0)
+    lin = tr.linearize(sol)
     soc0 = params.battery.soc_max - 0.001
     x0 = tr.shift_soc(sol.x, soc0 - last.soc0)
     assert tr.solve_newton(lin, last.target_speed_mps, soc0, x0) is None
