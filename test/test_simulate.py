@@ -1,10 +1,11 @@
-"""Forward simulation (CVODES) against the independent SciPy reference, and the fast on/off cycle against
-Runge-Kutta shooting: two implementations of the same physics must agree."""
+"""Forward simulation (its Dormand-Prince fast path and CVODES) against the independent SciPy reference, and
+the fast on/off cycle against Runge-Kutta shooting: two implementations of the same physics must agree."""
 
 import numpy as np
 import pytest
 
 from hev_cruise_planner import guesses, model, physics
+from hev_cruise_planner import simulate
 from hev_cruise_planner.simulate import forward_simulate, forward_simulate_scipy
 
 
@@ -16,6 +17,32 @@ def test_cvodes_and_scipy_agree(solved, params, mode, speed_kmh):
     assert fast.final_speed_mps == pytest.approx(ref.final_speed_mps, abs=1e-8)
     assert fast.final_soc == pytest.approx(ref.final_soc, abs=1e-11)
     assert fast.distance_m == pytest.approx(ref.distance_m, rel=1e-9)   # CVODES: global error ~1e-10
+
+
+@pytest.mark.parametrize('mode, speed_kmh', [('free', 20), ('free', 80), ('fixed', 20), ('fixed', 40)])
+def test_fast_path_agrees_with_cvodes(solved, params, mode, speed_kmh):
+    """The fixed-step fast path is used here (its error estimate is small) and matches CVODES."""
+    phases = solved(mode, speed_kmh).phases
+    fast = simulate._forward_simulate_fast(params, phases)
+    assert fast is not None
+    cvodes = forward_simulate(params, phases, rtol=1e-12)          # not the default tolerance: CVODES
+    assert fast.fuel_l == pytest.approx(cvodes.fuel_l, rel=1e-9)
+    assert fast.final_speed_mps == pytest.approx(cvodes.final_speed_mps, abs=1e-8)
+    assert fast.final_soc == pytest.approx(cvodes.final_soc, abs=1e-11)
+
+
+def test_fast_path_declines_when_its_estimate_is_large(solved, params):
+    """With too few steps the estimate exceeds FAST_SIM_TOL and forward_simulate falls back to CVODES."""
+    phases = solved('free', 20).phases
+    y = np.array([0.0, phases[0].speed_mps[0], phases[0].soc[0], 0.0])
+    err = np.zeros(4)
+    for ph in phases:
+        end, est = simulate._dopri_phase_function(params, ph.t_s.size, 2)(
+            y, ph.t_s[-1] - ph.t_s[0], ph.engine_power_w, ph.motor_power_w)
+        y, err = np.asarray(end).ravel(), err + np.asarray(est).ravel()
+    assert err[3] > simulate.FAST_SIM_TOL['fuel'] * y[3]          # 2 steps per phase: too coarse
+    reference = forward_simulate_scipy(params, phases)
+    assert abs(y[3] - reference.fuel_l) <= err[3] + 1e-12              # and the estimate bounds its error
 
 
 def test_simulation_detects_a_wrong_plan(solved, params):
