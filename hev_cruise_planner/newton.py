@@ -37,6 +37,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 import scipy.linalg
+import scipy.optimize
 
 NEWTON_STATUS = 'Newton_Converged'   # NLPSolution.status of a point found here
 # convergence (IPOPT's tolerance here): max |residual| of stationarity and active constraints (scaled units)
@@ -45,11 +46,6 @@ FEASIBILITY_TOL = 1e-9      # inactive bounds and constraints must hold to this 
 MULTIPLIER_ACTIVE = 1e-8    # at the linearisation point, |multiplier| above this marks a bound as active
 MULTIPLIER_SIGN_TOL = 1e-9  # an active multiplier may have the wrong sign by at most this
 DEPENDENT_REL_TOL = 1e-9    # a constraint row whose QR pivot is below this x the largest is dependent
-# Multiplier directions along which the active constraints' Jacobian (in the free variables) is smaller than
-# this x its largest singular value are not determined by the point: a change of x by 1e-8 moves them by
-# 1e3 (seen at 60 km/h: singular values 5.6e-6 and 1e-17 x the largest, then 4.9e-4). Their components are
-# taken from the linearisation point before the signs are checked.
-NEAR_NULL_REL = 1e-4
 MAX_STEPS = 20
 MAX_GROWTH = 2.0            # give up when a step multiplies the residual by more than this (divergence)
 
@@ -75,7 +71,9 @@ class Linearization:
     null_basis: np.ndarray    # multiplier directions over all_active that leave stationarity unchanged
     null_held: np.ndarray     # how the held variables' multipliers change along them
     signed_reference: np.ndarray  # the signed multipliers at the linearisation point (see _accept)
-    signed_pinv: np.ndarray   # pseudo-inverse of their change along the null directions
+    signed_change: np.ndarray  # their change along the null directions (rows: signed multipliers)
+    signed_pinv: np.ndarray   # its pseudo-inverse
+    signed_sense: np.ndarray  # -1 where a signed multiplier must be <= 0 (lower bound), +1 where >= 0
 
 
 @dataclass
@@ -143,7 +141,9 @@ class KKTNewton:
         all_active = active
         sign_checked, sign_checked_g = ~fixed[held], ~equality[all_active]
         signed_reference = np.concatenate([lam_x[held][sign_checked], lam_g[all_active][sign_checked_g]])
-        signed_pinv = np.linalg.pinv(np.vstack([-null_held[sign_checked], null_basis[sign_checked_g]]))
+        signed_change = np.vstack([-null_held[sign_checked], null_basis[sign_checked_g]])
+        signed_sense = np.concatenate([np.where(upper_x[held] & ~fixed[held], 1.0, -1.0)[sign_checked],
+                                       np.where(upper_g[all_active], 1.0, -1.0)[sign_checked_g]])
         independent = _independent_rows(ja)
         keep = np.zeros(active.size, bool)
         keep[independent] = True
@@ -168,15 +168,18 @@ class KKTNewton:
                              lower_held=~upper_x[held] | fixed[held], sign_checked=sign_checked,
                              lower_active=~upper_g[all_active], sign_checked_g=sign_checked_g,
                              inverse=inverse, lam_g=lam, all_active=all_active, null_basis=null_basis,
-                             null_held=null_held, signed_reference=signed_reference, signed_pinv=signed_pinv)
+                             null_held=null_held, signed_reference=signed_reference, signed_change=signed_change,
+                             signed_pinv=np.linalg.pinv(signed_change), signed_sense=signed_sense)
 
     # --- solving ----------------------------------------------------------------------------------------
 
-    def solve(self, lin: Linearization, x0, p, lam_g0=None, deadline: float = float('inf')) -> NewtonResult | None:
+    def solve(self, lin: Linearization, x0, p, lam_g0=None, lam_x0=None,
+              deadline: float = float('inf')) -> NewtonResult | None:
         """Chord-Newton steps from x0 at parameters p on ``lin``'s active set; the KKT point of the full
         problem, or None (no convergence, the active set changed, the deadline passed). ``lam_g0``: start
         multipliers of a point found on the same linearisation (default: the linearisation point's); only
-        the active constraints' are taken."""
+        the active constraints' are taken; ``lam_x0``: that point's bound multipliers (with ``lam_g0``, the
+        signs of the result are judged against them, see :meth:`_accept`)."""
         # the iterates live in the evaluation buffers themselves: a step costs one evaluation, one
         # matrix-vector product and a few indexed updates
         x, lam_g = self._x, self._lam
@@ -186,6 +189,10 @@ class KKTNewton:
         if lam_g0 is not None:
             lam_g[lin.all_active] = np.asarray(lam_g0, float).ravel()[lin.all_active]
         self._p[:] = np.asarray(p, float).ravel()
+        reference = lin.signed_reference
+        if lam_g0 is not None and lam_x0 is not None:
+            reference = np.concatenate([np.asarray(lam_x0, float).ravel()[lin.held][lin.sign_checked],
+                                        lam_g[lin.all_active][lin.sign_checked_g]])
         free, active, nf = lin.free, lin.active, lin.free.size
         r = np.empty(nf + active.size)
         first = None
@@ -198,7 +205,7 @@ class KKTNewton:
                 return self._fail('non-finite residual')
             if norm <= KKT_TOL:
                 return self._accept(lin, x.copy(), lam_g.copy(), self._f[0], self._grad.copy(), self._g.copy(),
-                                    step)
+                                    step, reference)
             first = norm if first is None else first
             if step == MAX_STEPS or norm > MAX_GROWTH * first:
                 return self._fail(f'no convergence: residual {norm:.1e} after {step} steps')
@@ -209,7 +216,7 @@ class KKTNewton:
             lam_g[active] -= d[nf:]
         return None
 
-    def _accept(self, lin, x, lam_g, f, grad, g, steps) -> NewtonResult | None:
+    def _accept(self, lin, x, lam_g, f, grad, g, steps, reference) -> NewtonResult | None:
         """The converged point, if it is a KKT point of the full problem (else None)."""
         tol = FEASIBILITY_TOL
         xf = x[lin.free]
@@ -222,24 +229,20 @@ class KKTNewton:
                         np.max(g[inactive] - self.ubg[inactive], initial=0.0))
         if violation > tol:
             return self._fail(f'an inactive constraint is violated by {violation:.1e}')
-        # The multipliers of dependent constraints are not unique: of the family lam + N c (N: null_basis),
-        # take the one whose signed multipliers (held bounds, active inequalities) are nearest those at the
-        # linearisation point, whose signs were right; the held variables' multipliers follow from
-        # stationarity in them.
+        # The multipliers of dependent constraints are not unique: any of lam + N c (N: null_basis) is as
+        # good. Take the one whose signed multipliers (held bounds, active inequalities) are nearest the
+        # reference's (the start point's, whose signs were right); if some sign is still wrong, look for
+        # any c with all signs right (a linear programme in the few null directions).
         held_lam = -grad[lin.held]
         signed = np.concatenate([held_lam[lin.sign_checked], lam_g[lin.all_active][lin.sign_checked_g]])
-        c = lin.signed_pinv @ (lin.signed_reference - signed)
+        c = lin.signed_pinv @ (reference - signed)
+        if np.min(lin.signed_sense * (signed + lin.signed_change @ c), initial=np.inf) < -MULTIPLIER_SIGN_TOL:
+            c = _sign_feasible(signed, lin.signed_change, lin.signed_sense)
+            if c is None:
+                return self._fail('no multipliers with the signs of a minimum: the active set changed')
         lam_g[lin.all_active] += lin.null_basis @ c
         lam_x = np.zeros(self.n)
         lam_x[lin.held] = held_lam - lin.null_held @ c
-        held_lam = lam_x[lin.held]
-        wrong = np.where(lin.lower_held, held_lam > MULTIPLIER_SIGN_TOL, held_lam < -MULTIPLIER_SIGN_TOL)
-        if np.any(wrong & lin.sign_checked):
-            return self._fail(f'{int(np.sum(wrong & lin.sign_checked))} bound multipliers changed sign')
-        act_lam = lam_g[lin.all_active]
-        wrong_g = np.where(lin.lower_active, act_lam > MULTIPLIER_SIGN_TOL, act_lam < -MULTIPLIER_SIGN_TOL)
-        if np.any(wrong_g & lin.sign_checked_g):
-            return self._fail(f'{int(np.sum(wrong_g & lin.sign_checked_g))} constraint multipliers changed sign')
         np.clip(x, self.lbx, self.ubx, out=x)
         return NewtonResult(x=x, lam_x=lam_x, lam_g=lam_g, f=float(f), steps=steps)
 
@@ -264,6 +267,21 @@ class KKTNewton:
         return hess, jac
 
 
+def _sign_feasible(signed: np.ndarray, change: np.ndarray, sense: np.ndarray) -> np.ndarray | None:
+    """c with sense * (signed + change c) >= 0 everywhere, the largest margin (up to 1), or None.
+
+    Linear programme: maximise t subject to sense_i (signed_i + change_i c) >= t, t <= 1."""
+    k = change.shape[1]
+    if k == 0:
+        return None
+    res = scipy.optimize.linprog(np.r_[np.zeros(k), -1.0], A_ub=np.hstack([-(sense[:, None] * change),
+                                                                           np.ones((sense.size, 1))]),
+                                 b_ub=sense * signed, bounds=[(None, None)] * k + [(None, 1.0)], method='highs')
+    if res.status != 0 or -res.fun < -MULTIPLIER_SIGN_TOL:
+        return None
+    return res.x[:k]
+
+
 def _independent_rows(a: np.ndarray) -> np.ndarray:
     """Indices of a largest linearly independent set of the rows of ``a`` (QR with column pivoting)."""
     if a.shape[0] == 0:
@@ -275,12 +293,11 @@ def _independent_rows(a: np.ndarray) -> np.ndarray:
 
 
 def _left_null_space(a: np.ndarray) -> np.ndarray:
-    """Orthonormal basis (columns) of the directions y along which |a^T y| < NEAR_NULL_REL x the largest
-    singular value of ``a`` (its left null space and the nearly null directions)."""
+    """Orthonormal basis (columns) of {y : a^T y = 0}, rank decided like :func:`_independent_rows`."""
     if a.shape[0] == 0:
         return np.zeros((0, 0))
     u, sv, _ = np.linalg.svd(a, full_matrices=True)
-    rank = int(np.sum(sv > NEAR_NULL_REL * sv[0])) if sv.size and sv[0] > 0 else 0
+    rank = int(np.sum(sv > DEPENDENT_REL_TOL * sv[0])) if sv.size and sv[0] > 0 else 0
     return u[:, rank:]
 
 

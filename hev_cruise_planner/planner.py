@@ -454,8 +454,9 @@ class CruisePlanner:
         lin = source.linearization
         if lin is False:
             return None
-        sol = tr.solve_newton(lin, v, soc0, w.x, lam_g0=w.lam_g if source.status == NEWTON_STATUS else None,
-                              deadline=deadline)
+        from_newton = source.status == NEWTON_STATUS     # its multipliers belong to this linearisation
+        sol = tr.solve_newton(lin, v, soc0, w.x, lam_g0=w.lam_g if from_newton else None,
+                              lam_x0=w.lam_x if from_newton else None, deadline=deadline)
         if sol is not None:
             sol.linearization = lin if sol.iterations <= NEWTON_REFRESH_STEPS else None
         return sol

@@ -526,12 +526,13 @@ class Transcription:
         return self.newton.linearize(sol.x, sol.lam_x, sol.lam_g, sol.parameters)
 
     def solve_newton(self, lin: Linearization, target_speed_mps: float, soc0: float, x0: np.ndarray,
-                     lam_g0=None, deadline: float = float('inf'), parameters=None) -> NLPSolution | None:
+                     lam_g0=None, lam_x0=None, deadline: float = float('inf'),
+                     parameters=None) -> NLPSolution | None:
         """Newton's method from a nearby optimum's point ``x0`` on its linearisation ``lin``
         (:meth:`KKTNewton.solve`): the optimum as an NLPSolution, or None (then solve with IPOPT)."""
         start = time.perf_counter()
         p = self.parameter_vector(target_speed_mps, soc0, parameters)
-        res = self.newton.solve(lin, x0, p, lam_g0=lam_g0, deadline=deadline)
+        res = self.newton.solve(lin, x0, p, lam_g0=lam_g0, lam_x0=lam_x0, deadline=deadline)
         if res is None:
             return None
         return self._solution(res.x, res.f, True, NEWTON_STATUS, res.steps, time.perf_counter() - start,

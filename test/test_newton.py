@@ -4,6 +4,7 @@ the active set changes, and its use by the planner. Real CasADi/IPOPT solves thr
 import numpy as np
 import pytest
 
+from hev_cruise_planner import newton as newton_module
 from hev_cruise_planner.newton import NEWTON_STATUS
 from hev_cruise_planner.planner import CruisePlanner
 
@@ -65,3 +66,25 @@ def test_planner_replans_warm_by_newton(params):
     fresh = CruisePlanner(params, mode='free', seed_speeds_kmh=()).solve(62 / 3.6, 0.5, warm_start=False)
     assert plan.fuel_l_per_100km == pytest.approx(fresh.fuel_l_per_100km, rel=1e-7)
     assert plan.converged and plan.forward_sim is not None
+
+
+@pytest.mark.parametrize('speed_kmh, to_kmh', [(80, 85), (20, 25), (90, 95)])
+def test_newton_from_a_seed_five_kmh_away(params, speed_kmh, to_kmh):
+    """A seed 5 km/h away: the nearest multipliers in the dependent directions have a wrong sign here, and
+    the linear programme finds ones with the signs of a minimum; the point is IPOPT's."""
+    _, tr, last = _optimum(params, 'free', speed_kmh)
+    sol = last.solution
+    lin = tr.linearize(sol)
+    newton = tr.solve_newton(lin, to_kmh / 3.6, 0.5, sol.x)
+    assert newton is not None, tr.newton.last_failure
+    ipopt = tr.solve(to_kmh / 3.6, 0.5, x0=sol.x, lam_x0=sol.lam_x, lam_g0=sol.lam_g)
+    assert newton.fuel_l_per_100km == pytest.approx(ipopt.fuel_l_per_100km, rel=1e-8)
+
+
+def test_sign_feasible_linear_programme():
+    # two signed multipliers that must be <= 0, one null direction moving them oppositely
+    signed, change, sense = np.array([0.5, -2.0]), np.array([[-1.0], [1.0]]), np.array([-1.0, -1.0])
+    c = newton_module._sign_feasible(signed, change, sense)
+    assert c is not None and np.all(sense * (signed + change @ c) >= 0)
+    # no direction can make both non-positive
+    assert newton_module._sign_feasible(np.array([0.5, 0.5]), np.array([[1.0], [1.0]]) * 0, sense) is None
