@@ -39,6 +39,8 @@ import numpy as np
 import scipy.linalg
 import scipy.optimize
 
+from . import codegen
+
 NEWTON_STATUS = 'Newton_Converged'   # NLPSolution.status of a point found here
 # convergence (IPOPT's tolerance here): max |residual| of stationarity and active constraints (scaled units)
 KKT_TOL = 1e-9
@@ -110,10 +112,20 @@ class KKTNewton:
         self._x, self._lam, self._p = np.zeros(self.n), np.zeros(self.m), np.zeros(self.n_p)
         self._f, self._grad, self._g = np.zeros(1), np.zeros(self.n), np.zeros(self.m)
         self._hess_nz, self._jac_nz = np.zeros(hess.nnz()), np.zeros(jac.nnz())
-        self._residual = _bind(residual, (self._x, self._lam, self._p), (self._f, self._grad, self._g))
         self._matrices = _bind(matrices, (self._x, self._lam, self._p), (self._hess_nz, self._jac_nz))
         self._keep = (residual, matrices)        # the buffers refer to these Functions
+        # the residual is what every step evaluates: its compiled copy when there is one (:mod:`.codegen`;
+        # compiled in the background on first use and swapped in at the start of a later solve)
+        self._pending = None
+        self._bind_residual(codegen.compiled(residual, on_ready=self._compiled_ready) or residual)
         self.last_failure = ''                   # why the last solve gave None
+
+    def _bind_residual(self, function: ca.Function) -> None:
+        self._residual = _bind(function, (self._x, self._lam, self._p), (self._f, self._grad, self._g))
+        self.residual_function = function       # the virtual machine's or the compiled one
+
+    def _compiled_ready(self, function: ca.Function) -> None:
+        self._pending = function                # from the compiling thread; taken by the next solve
 
     # --- the linearisation ------------------------------------------------------------------------------
 
@@ -180,6 +192,9 @@ class KKTNewton:
         multipliers of a point found on the same linearisation (default: the linearisation point's); only
         the active constraints' are taken; ``lam_x0``: that point's bound multipliers (with ``lam_g0``, the
         signs of the result are judged against them, see :meth:`_accept`)."""
+        if self._pending is not None:
+            self._bind_residual(self._pending)
+            self._pending = None
         # the iterates live in the evaluation buffers themselves: a step costs one evaluation, one
         # matrix-vector product and a few indexed updates
         x, lam_g = self._x, self._lam

@@ -170,11 +170,14 @@ class OnOffCycle:
         def lows(z):      # v_low from the first unknown: v_accel_min + exp(z0) keeps it above the pole
             return va + np.exp(z[0]) if va > 0 else z[0]
 
+        last = []           # [v_low, v_high, pulse integrals] of the last residual
+
         def residual(z):
             v_low, v_high = lows(z), z[1]
             if not 0 < v_low < v_high:
                 return [1e3, 1e3]
-            t_p, s_p, _ = self._pulse_integrals(v_low, v_high)
+            last[:] = [v_low, v_high, self._pulse_integrals(v_low, v_high)]
+            t_p, s_p, _ = last[2]
             t_g, s_g = self._glide(v_high, v_low)
             if not np.isfinite(t_p):
                 return [1e3, 1e3]
@@ -194,7 +197,8 @@ class OnOffCycle:
         v_low, v_high = float(lows(z)), float(z[1])
         if v_low < self.p.vehicle.min_speed or v_high > self.p.max_speed:
             return None
-        t_p, s_p, fuel_p = self._pulse_integrals(v_low, v_high)
+        # the last residual's integrals if they are of this point (they are after Newton's last step)
+        t_p, s_p, fuel_p = last[2] if last and last[:2] == [v_low, v_high] else self._pulse_integrals(v_low, v_high)
         return v_low, v_high, float(t_p), float(model.l_per_100km(fuel_p, distance))
 
     def _newton(self, residual, lows, z0, horizon_s: float, distance: float, max_steps: int = 30):

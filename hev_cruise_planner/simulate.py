@@ -15,6 +15,7 @@ closed-loop plans); without it the road is flat, as in the paper, and nothing ch
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -23,12 +24,12 @@ import numpy as np
 from numpy.polynomial import legendre
 from scipy.integrate import solve_ivp
 
-from . import model
+from . import codegen, model
 from .lgl import lagrange_interpolate, lgl_nodes, lgl_weights
 from .params import HEVParams
 from .problem import PhaseTrajectory
 from .road import GradePreview, preview_grade
-from .transcription import CASADI_BUILD_LOCK
+from .build_lock import CASADI_BUILD_LOCK
 
 
 @dataclass
@@ -209,6 +210,55 @@ def forward_simulate(p: HEVParams, phases: list[PhaseTrajectory], rtol: float = 
     return _result(p, phases, y)
 
 
+class _PhaseEvaluator:
+    """:func:`_dopri_phase_function` bound to NumPy buffers (CasADi's FunctionBuffer): a call costs the
+    arithmetic, not the conversion of its arguments (110 us against 310 us for a 15-point phase). One per
+    thread, as the buffers are shared state."""
+
+    def __init__(self, function: ca.Function, n_points: int):
+        self.function = function
+        self.y, self.duration = np.zeros(4), np.zeros(1)
+        self.pe, self.pm = np.zeros(n_points), np.zeros(n_points)
+        self.end, self.estimate = np.zeros(4), np.zeros(4)
+        self.buffer, self._evaluate = function.buffer()
+        for i, a in enumerate((self.y, self.duration, self.pe, self.pm)):
+            self.buffer.set_arg(i, memoryview(a))
+        for i, a in enumerate((self.end, self.estimate)):
+            self.buffer.set_res(i, memoryview(a))
+
+    def __call__(self, y, duration, pe, pm):
+        self.y[:], self.duration[0], self.pe[:], self.pm[:] = y, duration, pe, pm
+        self._evaluate()
+        return self.end.copy(), self.estimate.copy()
+
+
+_EVALUATORS = threading.local()
+_COMPILED: dict = {}        # the phase function -> its compiled copy (:mod:`.codegen`), once there is one
+
+
+def _phase_function(p: HEVParams, n_points: int) -> ca.Function:
+    """:func:`_dopri_phase_function`, compiled when a compiled copy is ready (asked for on first use)."""
+    function = _dopri_phase_function(p, n_points)
+    if function not in _COMPILED:
+        _COMPILED[function] = None
+        ready = codegen.compiled(function, on_ready=lambda compiled: _COMPILED.__setitem__(function, compiled))
+        if ready is not None:
+            _COMPILED[function] = ready
+    return _COMPILED[function] or function
+
+
+def _phase_evaluator(p: HEVParams, n_points: int) -> _PhaseEvaluator:
+    cache = getattr(_EVALUATORS, 'cache', None)
+    if cache is None:
+        cache = _EVALUATORS.cache = {}
+    function = _phase_function(p, n_points)
+    key = (p, n_points)
+    evaluator = cache.get(key)
+    if evaluator is None or evaluator.function is not function:
+        evaluator = cache[key] = _PhaseEvaluator(function, n_points)
+    return evaluator
+
+
 def _forward_simulate_fast(p: HEVParams, phases: list[PhaseTrajectory]) -> ForwardSimResult | None:
     """The fast path of :func:`forward_simulate`, or None if its error estimate is too large."""
     y = np.array([phases[0].distance_m[0], phases[0].speed_mps[0], phases[0].soc[0], 0.0])
@@ -217,9 +267,8 @@ def _forward_simulate_fast(p: HEVParams, phases: list[PhaseTrajectory]) -> Forwa
         duration = float(ph.t_s[-1] - ph.t_s[0])
         if duration <= 0:
             continue
-        end, estimate = _dopri_phase_function(p, ph.t_s.size)(y, duration, ph.engine_power_w, ph.motor_power_w)
-        y = np.asarray(end).ravel()
-        err += np.asarray(estimate).ravel()
+        y, estimate = _phase_evaluator(p, ph.t_s.size)(y, duration, ph.engine_power_w, ph.motor_power_w)
+        err += estimate
         if not np.all(np.isfinite(y)) or y[1] <= 0:
             return None
     if (err[3] <= FAST_SIM_TOL['fuel'] * abs(y[3]) and err[2] <= FAST_SIM_TOL['soc']

@@ -24,7 +24,6 @@ duration, and the cost fuel - r_ref T (+ the start penalties), r_ref being the p
 
 from __future__ import annotations
 
-import threading
 import time
 from dataclasses import dataclass, field
 
@@ -32,6 +31,7 @@ import casadi as ca
 import numpy as np
 
 from . import model
+from .build_lock import CASADI_BUILD_LOCK
 from .lgl import lgl_diff_matrix, lgl_nodes, lgl_weights
 from .newton import NEWTON_STATUS, KKTNewton, Linearization
 from .params import HEVParams
@@ -47,10 +47,6 @@ DEADLINE_STATUS = 'User_Requested_Stop'   # IPOPT's status when the deadline cal
 # its budget by at most ~10 ms. Each check re-enters Python and needs the GIL: checked at every iteration, a
 # node whose executor thread is busy with a flood of input messages made solves 6x slower (1.3x this way).
 DEADLINE_CHECK_EVERY = 10
-# Building CasADi solvers (nlpsol, the plugin it loads on first use, Callback objects) is not safe from two
-# threads at once: two first builds in the threads of a sweep crashed the process (segmentation fault in
-# nlpsol). Builds are rare and take ~0.2 s, so they are serialised; solving is not.
-CASADI_BUILD_LOCK = threading.Lock()
 
 
 @dataclass

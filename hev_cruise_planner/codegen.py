@@ -1,0 +1,124 @@
+"""Compiled copies of CasADi functions, cached on disk and built in the background.
+
+CasADi evaluates an SX function in its virtual machine at about 8 ns an instruction; the same function as
+C code compiled with gcc -O1 runs about twice as fast (the KKT residual of :mod:`.newton`: 31 us against
+57 us). Compiling takes seconds, which start-up cannot afford, so :func:`compiled` works like a cache:
+
+- the function's C source (``casadi.CodeGenerator``, ~0.05 s) names the entry: the SHA-256 of the source,
+  the compiler command and the CasADi version;
+- if ``<cache>/<hash>.so`` exists, it is loaded (``casadi.external``) and returned;
+- otherwise ``None`` is returned at once (the caller keeps the virtual machine) and a background thread
+  compiles the source with ``nice -n 19 gcc -O1`` into the cache, then hands the loaded function to
+  ``on_ready`` (called from that thread: the caller swaps it in at its next safe point).
+
+The cache is ``$HEV_CRUISE_PLANNER_CACHE``, else ``$XDG_CACHE_HOME/hev_cruise_planner``, else
+``~/.cache/hev_cruise_planner``. ``HEV_CRUISE_PLANNER_CODEGEN=0`` turns compiling off. Without a compiler,
+or a writable cache, nothing is compiled and everything runs as before. Files are written under temporary
+names and renamed, so several processes may share the cache; a compile folder that a process left behind
+when it ended mid-compile is removed after an hour. Pure Python and CasADi, no ROS.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+import threading
+import time
+
+import casadi as ca
+
+from .build_lock import CASADI_BUILD_LOCK     # loading a library is a CasADi build
+
+COMPILER = ('gcc', '-O1', '-shared', '-fPIC')
+_LOAD_LOCK = threading.Lock()
+_PENDING: set[str] = set()      # entries being compiled by this process
+
+
+def cache_dir() -> str:
+    explicit = os.environ.get('HEV_CRUISE_PLANNER_CACHE')
+    if explicit:
+        return explicit
+    base = os.environ.get('XDG_CACHE_HOME') or os.path.join(os.path.expanduser('~'), '.cache')
+    return os.path.join(base, 'hev_cruise_planner')
+
+
+def enabled() -> bool:
+    return os.environ.get('HEV_CRUISE_PLANNER_CODEGEN', '1') != '0' and shutil.which(COMPILER[0]) is not None
+
+
+def compiled(function: ca.Function, on_ready=None) -> ca.Function | None:
+    """The compiled copy of ``function`` from the cache, or None (then one is compiled in the background and
+    passed to ``on_ready``, if given, when it is loaded)."""
+    if not enabled():
+        return None
+    gen = ca.CodeGenerator(f'{function.name()}.c', {'with_header': False})
+    gen.add(function)
+    source = gen.dump()
+    key = hashlib.sha256('\n'.join([source, ' '.join(COMPILER), ca.__version__]).encode()).hexdigest()[:32]
+    folder = cache_dir()
+    library = os.path.join(folder, f'{key}.so')
+    if os.path.exists(library):
+        return _load(function.name(), library)
+    with _LOAD_LOCK:
+        if key in _PENDING:
+            return None
+        _PENDING.add(key)
+    _remove_stale(folder)
+    threading.Thread(target=_compile, args=(function.name(), source, folder, key, on_ready),
+                     name=f'codegen-{function.name()}', daemon=True).start()
+    return None
+
+
+STALE_S = 3600.0     # a compile folder older than this was left by a process that ended while compiling
+
+
+def _remove_stale(folder: str) -> None:
+    try:
+        entries = os.listdir(folder)
+    except OSError:
+        return
+    now = time.time()
+    for entry in entries:
+        path = os.path.join(folder, entry)
+        try:
+            if entry.startswith('tmp') and os.path.isdir(path) and now - os.path.getmtime(path) > STALE_S:
+                shutil.rmtree(path, ignore_errors=True)
+        except OSError:
+            pass
+
+
+def _load(name: str, library: str) -> ca.Function | None:
+    try:
+        with CASADI_BUILD_LOCK:
+            return ca.external(name, library)
+    except RuntimeError:
+        return None
+
+
+def _compile(name: str, source: str, folder: str, key: str, on_ready) -> None:
+    try:
+        os.makedirs(folder, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=folder) as tmp:
+            src = os.path.join(tmp, f'{key}.c')
+            with open(src, 'w') as fh:
+                fh.write(source)
+            out = os.path.join(tmp, f'{key}.so')
+            command = list(COMPILER) + ['-o', out, src]
+            if shutil.which('nice'):
+                command = ['nice', '-n', '19'] + command
+            done = subprocess.run(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=600)
+            if done.returncode != 0 or not os.path.exists(out):
+                return
+            library = os.path.join(folder, f'{key}.so')
+            os.replace(out, library)
+        function = _load(name, library)
+        if function is not None and on_ready is not None:
+            on_ready(function)
+    except (OSError, subprocess.SubprocessError):
+        return
+    finally:
+        with _LOAD_LOCK:
+            _PENDING.discard(key)
