@@ -1,6 +1,7 @@
-"""Command line: ``python -m hev_cruise_planner solve ...``, ``figures`` (see :mod:`.study`) and
+"""Command line: ``python -m hev_cruise_planner solve ...``, ``figures`` (see :mod:`.study`),
 ``closed-loop`` (a drive under the receding-horizon planner against the baseline cruise control, see
-docs/closed_loop.md).
+docs/closed_loop.md) and ``closed-loop-study`` (many such drives on the study's executors,
+:mod:`.study.closed_loop`).
 
 ``solve`` prints a readable summary, or with ``--json`` one JSON object (the contract in the README; strict
 JSON by :func:`hev_cruise_planner.jsonio.dumps`). Bad arguments, paths and vehicle files exit with status 2
@@ -14,6 +15,8 @@ import argparse
 import math
 import os
 import sys
+import time
+from collections import Counter
 
 from . import jsonio
 from .params import load_params
@@ -44,6 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     solve.add_argument('--plot', default=None, metavar='FILE.png',
                        help='draw speed, SOC and engine power (like Fig. 4 / 6)')
     _add_closed_loop_parser(sub)
+    _add_closed_loop_study_parser(sub)
     figs = sub.add_parser('figures', help="regenerate the paper's figures (Sections IV to VI)")
     figs.add_argument('--out', required=True, help='output folder for PNG files and the data table')
     figs.add_argument('--quick', action='store_true', help='coarse grids, fast (used by the tests)')
@@ -149,10 +153,10 @@ def _add_closed_loop_parser(sub) -> None:
     cl.add_argument('--plot', default=None, metavar='FILE.png', help='speed, SOC, grade and powers over distance')
 
 
-def _closed_loop_inputs(args):
-    """(road, error) after checking every argument; nothing is simulated before this passes."""
+def _closed_loop_case(args):
+    """(case, None) after checking every argument, or (None, one-line reason); nothing is simulated before."""
     from .plant import MAX_MASS_ERROR_PERCENT
-    from .road import GradeProfile
+    from .study.closed_loop import ClosedLoopCase
     for name, value in (('--speed-kmh', args.speed_kmh), ('--duration-s', args.duration_s),
                         ('--replan-period-s', args.replan_period_s)):
         if not (math.isfinite(value) and value > 0):
@@ -169,124 +173,47 @@ def _closed_loop_inputs(args):
         return None, f'--mass-error-percent must be within +-{MAX_MASS_ERROR_PERCENT:g}, got {args.mass_error_percent}'
     if args.plot and (problem := check_output_file(args.plot, '--plot')):
         return None, problem
-    if args.grade_file is None:
-        return GradeProfile.flat(), None
-    try:
-        return GradeProfile.from_csv(args.grade_file), None
-    except ValueError as exc:
-        return None, f'--grade-file: {exc}'
-
-
-def _engine_starts(engine_power_w) -> int:
-    from .planner import ENGINE_ON_THRESHOLD_W
-    import numpy as np
-    on = np.asarray(engine_power_w) > ENGINE_ON_THRESHOLD_W
-    return int(np.sum(on[1:] & ~on[:-1]))
-
-
-def closed_loop_report(args, result, baseline, periodic_fuel, planner, controller) -> dict:
-    """The JSON object of ``closed-loop`` (keys documented in docs/closed_loop.md)."""
-    from collections import Counter
-
-    from .horizon import kinetic_fuel_equivalent_l
-    saving = ((baseline.corrected_fuel_l_per_100km - result.corrected_fuel_l_per_100km)
-              / baseline.corrected_fuel_l_per_100km * 100.0)
-    starts = _engine_starts(result.traces['engine_power_w'])
-    base_starts = _engine_starts(baseline.traces['engine_power_w'])
-    penalty = planner.start_penalty_l
-
-    def with_starts(r, n):
-        return (r.fuel_l + r.soc_fuel_equivalent_l + n * penalty) / r.distance_m * 1e5
-    base_with_starts = with_starts(baseline, base_starts)
-    saving_starts = (base_with_starts - with_starts(result, starts)) / base_with_starts * 100
-
-    def with_energy(r):
-        """SOC and kinetic energy both put back to the start's: a drive that ends mid-pulse, faster than it
-        started, has bought speed it did not use (horizon.kinetic_fuel_equivalent_l)."""
-        v_start, v_end = float(r.traces['speed_mps'][0]), float(r.traces['speed_mps'][-1])
-        ke = kinetic_fuel_equivalent_l(planner.params, v_end, v_start)
-        return (r.fuel_l + r.soc_fuel_equivalent_l + ke) / r.distance_m * 1e5
-    energy, base_energy = with_energy(result), with_energy(baseline)
-    return {
-        'mode': args.mode, 'target_speed_mps': args.speed_kmh / 3.6, 'duration_s': result.duration_s,
-        'replan_period_s': args.replan_period_s, 'horizon_s': planner.horizon_s, 'road': result.road,
-        'mass_error_percent': args.mass_error_percent,
-        'fuel_l_per_100km': result.corrected_fuel_l_per_100km,
-        'baseline_fuel_l_per_100km': baseline.corrected_fuel_l_per_100km,
-        'fuel_saving_percent': saving,
-        'burnt_fuel_l_per_100km': result.fuel_l_per_100km,
-        'baseline_burnt_fuel_l_per_100km': baseline.fuel_l_per_100km,
-        'soc_fuel_equivalent_l': result.soc_fuel_equivalent_l,
-        'baseline_soc_fuel_equivalent_l': baseline.soc_fuel_equivalent_l,
-        'soc_correction': 'fuel_l_per_100km = (fuel burnt + fuel equivalent of SOC_initial - SOC_final) / distance; '
-                          'the equivalent is the chemical energy of the SOC difference at the sweet-spot efficiency '
-                          'and the charging-path efficiency (drive.soc_fuel_equivalent_l)',
-        'periodic_optimum_fuel_l_per_100km': periodic_fuel,
-        'mean_speed_mps': result.mean_speed_mps, 'speed_min_mps': result.speed_min_mps,
-        'speed_max_mps': result.speed_max_mps, 'soc_initial': result.soc_initial, 'soc_final': result.soc_final,
-        'plans': result.plans, 'plan_failures': result.plan_failures, 'replan_time_ms': result.replan_time_ms,
-        'plan_kinds': dict(Counter(p.kind for p in controller.plans)),
-        'engine_starts': starts, 'baseline_engine_starts': base_starts, 'start_penalty_l': penalty,
-        'fuel_saving_with_start_penalty_percent': saving_starts,
-        'energy_corrected_fuel_l_per_100km': energy, 'baseline_energy_corrected_fuel_l_per_100km': base_energy,
-        'energy_corrected_saving_percent': (base_energy - energy) / base_energy * 100.0,
-        'final_speed_mps': float(result.traces['speed_mps'][-1]),
-        'distance_m': result.distance_m, 'brake_energy_j': result.brake_energy_j,
-        'baseline': {'mean_speed_mps': baseline.mean_speed_mps, 'speed_min_mps': baseline.speed_min_mps,
-                     'speed_max_mps': baseline.speed_max_mps, 'soc_final': baseline.soc_final,
-                     'distance_m': baseline.distance_m, 'brake_energy_j': baseline.brake_energy_j},
-        'wall_time_s': result.wall_time_s + baseline.wall_time_s,
-    }
-
-
-def run_closed_loop(args) -> int:
-    from .drive import BaselineCruiseController, drive
-    from .horizon import DEFAULT_HORIZON_S, HorizonController, HorizonPlanner
-    from .plant import PlantError
-    road, problem = _closed_loop_inputs(args)
-    if problem:
-        return _fail(problem)
     try:
         params = load_params()
     except ValueError as exc:
-        return _fail(f'cannot load vehicle config: {exc}')
-    target = args.speed_kmh / 3.6
-    v0 = target if args.initial_speed_kmh is None else args.initial_speed_kmh / 3.6
+        return None, f'cannot load vehicle config: {exc}'
+    from .horizon import DEFAULT_HORIZON_S
+    case = ClosedLoopCase(args.mode, args.speed_kmh, args.duration_s, args.replan_period_s,
+                          initial_speed_kmh=v0, soc=args.soc, grade_file=args.grade_file,
+                          mass_error_percent=args.mass_error_percent,
+                          horizon_s=DEFAULT_HORIZON_S if args.horizon_s is None else args.horizon_s, params=params)
     try:
-        planner = HorizonPlanner(params, args.mode, DEFAULT_HORIZON_S if args.horizon_s is None else args.horizon_s)
-        planner._validate(v0, args.soc, target)
+        case.road()
+    except ValueError as exc:
+        return None, f'--grade-file: {exc}'
+    return case, None
+
+
+def run_closed_loop(args) -> int:
+    from .plant import PlantError
+    from .study.closed_loop import drive_case, plot_run
+    case, problem = _closed_loop_case(args)
+    if problem:
+        return _fail(problem)
+    try:
+        run = drive_case(case)
     except InvalidRequest as exc:
         return _fail(str(exc).replace('horizon_s', '--horizon-s').replace('measured speed', '--initial-speed-kmh'))
-    controller = HorizonController(planner, target)
-    common = dict(duration_s=args.duration_s, initial_speed_mps=v0, soc0=args.soc, road=road,
-                  mass_error_percent=args.mass_error_percent)
-    try:
-        result = drive(params, controller, replan_period_s=args.replan_period_s,
-                       preview_m=planner.preview_length_m(target) + 2 * planner.preview_step_m, **common)
-        baseline = drive(params, BaselineCruiseController(params, target), **common)
     except (PlantError, PlanningError) as exc:
         return _fail(f'drive failed: {exc}', code=1)
     except ValueError as exc:
         return _fail(str(exc))
-    try:
-        periodic = CruisePlanner(params, mode=args.mode).solve(target, min(max(args.soc, params.battery.soc_min),
-                                                                             params.battery.soc_max))
-        periodic_fuel = periodic.fuel_l_per_100km
-    except (InvalidRequest, PlanningError):
-        periodic_fuel = None
-    report = closed_loop_report(args, result, baseline, periodic_fuel, planner, controller)
+    report, result = run.report, run.result
     if args.plot:
-        from .plotting import plot_drive
         try:
-            plot_drive([result, baseline], args.plot,
-                       title=f'{args.mode} mode, {args.speed_kmh:g} km/h, {result.road}, '
-                             f'mass error {args.mass_error_percent:+g} %')
+            plot_run(run, args.plot)
         except (OSError, ValueError) as exc:
             return _fail(f'--plot {args.plot}: cannot write the figure: {exc}')
     if args.json:
         print(jsonio.dumps(report))
     else:
         ms = report['replan_time_ms']
+        periodic_fuel = report['periodic_optimum_fuel_l_per_100km']
         print(f"closed loop, {args.mode} mode at {args.speed_kmh:g} km/h for {result.duration_s:g} s on {result.road}"
               f" (mass error {args.mass_error_percent:+g} %)\n"
               f"  receding horizon {report['fuel_l_per_100km']:.4f} l/100 km, baseline "
@@ -297,8 +224,150 @@ def run_closed_loop(args) -> int:
               f"{report['speed_min_mps'] * 3.6:.1f}-{report['speed_max_mps'] * 3.6:.1f} km/h, SOC "
               f"{report['soc_initial']:.3f} -> {report['soc_final']:.3f}\n"
               f"  {report['plans']} plans {report['plan_kinds']}, re-plan median {ms['median']:.0f} ms, "
-              f"p99 {ms['p99']:.0f} ms, max {ms['max']:.0f} ms; {report['engine_starts']} engine starts")
+              f"p99 {ms['p99']:.0f} ms, max {ms['max']:.0f} ms ({report['replans_out_of_time']} out of time); "
+              f"{report['engine_starts']} engine starts")
     return 0
+
+
+# --- closed-loop-study: drives across speeds, roads, mass errors and modes (study.closed_loop) ------------
+
+def _add_closed_loop_study_parser(sub) -> None:
+    """The ``closed-loop-study`` sub-command; lists are comma-separated, numbers are checked by
+    :func:`_study_arguments` (so that a bad one gets one line, not argparse's usage)."""
+    from .horizon import DEFAULT_HORIZON_S, DEFAULT_MAX_WALL_TIME_S
+    from .study.closed_loop import HILLS_WAVELENGTH_M
+    st = sub.add_parser('closed-loop-study',
+                        help='closed-loop drives across speeds, roads, mass errors and modes, on the study executors')
+    st.add_argument('--speeds-kmh', required=True, metavar='V1,V2,...', help='target (mean) speeds, km/h')
+    st.add_argument('--hills-percent', default='0', metavar='A1,A2,...',
+                    help='roads: rolling-hills grade amplitudes, per cent (0 = flat; default 0)')
+    st.add_argument('--hills-wavelength-m', default=str(HILLS_WAVELENGTH_M), metavar='L',
+                    help=f'length of one hill (rise and descent), m (default {HILLS_WAVELENGTH_M:g})')
+    st.add_argument('--mass-errors-percent', default='0', metavar='E1,E2,...',
+                    help='the plant is this much heavier than the model, per cent (default 0)')
+    st.add_argument('--modes', default='free,fixed', help='free, fixed or both (default free,fixed)')
+    st.add_argument('--duration-s', default='600', help='length of each drive, s (default 600)')
+    st.add_argument('--replan-period-s', default='1', help='time between re-plans, s (default 1)')
+    st.add_argument('--replan-budget-s', default=str(DEFAULT_MAX_WALL_TIME_S),
+                    help=f'wall-time budget of a re-plan, s (default {DEFAULT_MAX_WALL_TIME_S:g})')
+    st.add_argument('--horizon-s', default=str(DEFAULT_HORIZON_S),
+                    help=f'nominal plan horizon, s (default {DEFAULT_HORIZON_S:g})')
+    st.add_argument('--soc', default='0.5', help='initial SOC, fraction (default 0.5), also sustained')
+    st.add_argument('--workers', default=None, help='worker processes (default: the CPU count)')
+    st.add_argument('--scheduler', default=None, metavar='ADDR',
+                    help='run the drives on the Dask scheduler at ADDR (e.g. tcp://host:8786) instead')
+    st.add_argument('--config', default=None, help='vehicle YAML file (default: bundled config)')
+    st.add_argument('--json', default=None, metavar='FILE', help='write the settings and every drive as JSON')
+    st.add_argument('--plot', default=None, metavar='FILE.png', help='draw the saving against speed')
+    st.add_argument('--no-progress', action='store_true', help='no progress bar on stderr')
+
+
+class _BadArgument(ValueError):
+    pass
+
+
+def _number(option: str, text: str, *, low: float, high: float, low_open: bool = False) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise _BadArgument(f'{option}: not a number: {text!r}') from None
+    if not (math.isfinite(x) and (x > low if low_open else x >= low) and x <= high):
+        raise _BadArgument(f"{option} must be within {'(' if low_open else '['}{low:g}, {high:g}], got {text}")
+    return x
+
+
+def _numbers(option: str, text: str, **limits) -> tuple:
+    items = [t.strip() for t in str(text).split(',')]
+    if not items or any(t == '' for t in items):
+        raise _BadArgument(f'{option}: give comma-separated numbers, e.g. 40,60,80; got {text!r}')
+    values = tuple(_number(option, t, **limits) for t in items)
+    twice = [v for v, n in Counter(values).items() if n > 1]
+    if twice:
+        raise _BadArgument(f'{option} lists {twice[0]:g} more than once')
+    return values
+
+
+def _study_arguments(args) -> dict:
+    """Every argument checked (nothing is driven before this passes); _BadArgument with a one-line reason."""
+    from .physics import cruise_speed_range_mps
+    from .plant import MAX_MASS_ERROR_PERCENT
+    from .study.closed_loop import MAX_DURATION_S, MAX_HILLS_PERCENT
+    try:
+        params = load_params(args.config)
+    except (OSError, ValueError) as exc:
+        raise _BadArgument(f'cannot load vehicle config: {exc}') from None
+    lo, hi = (x * 3.6 for x in cruise_speed_range_mps(params))
+    speeds = _numbers('--speeds-kmh', args.speeds_kmh, low=lo, high=hi)
+    hills = _numbers('--hills-percent', args.hills_percent, low=0.0, high=MAX_HILLS_PERCENT)
+    wavelength = _number('--hills-wavelength-m', args.hills_wavelength_m, low=100.0, high=1e5)
+    errors = _numbers('--mass-errors-percent', args.mass_errors_percent, low=-MAX_MASS_ERROR_PERCENT,
+                      high=MAX_MASS_ERROR_PERCENT)
+    modes = tuple(m.strip() for m in str(args.modes).split(','))
+    if not modes or any(m not in ('free', 'fixed') for m in modes) or len(set(modes)) != len(modes):
+        raise _BadArgument(f'--modes must be free, fixed or free,fixed; got {args.modes!r}')
+    duration = _number('--duration-s', args.duration_s, low=0.0, high=MAX_DURATION_S, low_open=True)
+    period = _number('--replan-period-s', args.replan_period_s, low=0.0, high=duration, low_open=True)
+    budget = _number('--replan-budget-s', args.replan_budget_s, low=0.0, high=600.0, low_open=True)
+    horizon = _number('--horizon-s', args.horizon_s, low=5.0, high=600.0)
+    b = params.battery
+    soc = _number('--soc', args.soc, low=b.soc_min, high=b.soc_max)
+    workers = None
+    if args.workers is not None:
+        if args.scheduler is not None:
+            raise _BadArgument('--workers does not apply with --scheduler (the cluster has its workers)')
+        try:
+            workers = int(args.workers)
+        except ValueError:
+            raise _BadArgument(f'--workers must be a whole number, got {args.workers!r}') from None
+        if workers < 1:
+            raise _BadArgument(f'--workers must be at least 1, got {workers}')
+    for option, path in (('--json', args.json), ('--plot', args.plot)):
+        if path and (problem := check_output_file(path, option)):
+            raise _BadArgument(problem)
+    return dict(params=params, speeds=speeds, hills=hills, errors=errors, modes=modes, workers=workers,
+                duration_s=duration, options=dict(replan_period_s=period, replan_budget_s=budget, horizon_s=horizon,
+                                                  soc=soc, hills_wavelength_m=wavelength))
+
+
+def run_closed_loop_study(args) -> int:
+    """CLI entry point (``python -m hev_cruise_planner closed-loop-study``): run, print the table, write."""
+    from .study.closed_loop import plot_study, run_study, study_cases, study_table
+    from .study.compute import ExecutorError
+    started = time.perf_counter()
+    try:
+        a = _study_arguments(args)
+    except _BadArgument as exc:
+        return _fail(str(exc))
+    cases, skipped = study_cases(a['speeds'], a['hills'], a['errors'], a['modes'], params=a['params'],
+                                 duration_s=a['duration_s'], **a['options'])
+    executor = (f"Dask scheduler {args.scheduler}" if args.scheduler else
+                'this process' if a['workers'] == 1 else
+                f"process pool of {a['workers'] or os.cpu_count()} workers")
+    print(f'{len(cases)} closed-loop drive pairs on {executor}'
+          + (f'; {len(skipped)} (mode, speed) pairs skipped' if skipped else ''), flush=True)
+    try:
+        rows = run_study(cases, workers=a['workers'], scheduler=args.scheduler, progress=not args.no_progress)
+    except ExecutorError as exc:
+        return _fail(str(exc))
+    wall = time.perf_counter() - started
+    for line in study_table(rows):
+        print(line)
+    for s in skipped:
+        print(f"skipped: {s['mode']} at {s['speed_kmh']:g} km/h: {s['reason']}")
+    failed = sum(not r['success'] for r in rows)
+    if args.json:
+        data = {'settings': {'speeds_kmh': a['speeds'], 'hills_percent': a['hills'],
+                             'mass_errors_percent': a['errors'], 'modes': a['modes'], 'executor': executor,
+                             'duration_s': a['duration_s'], **a['options'], 'config': a['params'].source_path},
+                'drives': rows, 'skipped': skipped, 'wall_time_s': wall}
+        with open(args.json, 'w', encoding='utf-8') as fh:
+            fh.write(jsonio.dumps(data) + '\n')
+        print(f'wrote {args.json}')
+    if args.plot and rows:
+        plot_study(rows, args.plot, skipped)
+        print(f'drew {args.plot}')
+    print(f'{len(rows)} drive pairs ({failed} failed) in {wall:.1f} s')
+    return 1 if failed else 0
 
 
 def main(argv=None) -> int:
@@ -307,6 +376,8 @@ def main(argv=None) -> int:
         return run_solve(args)
     if args.command == 'closed-loop':
         return run_closed_loop(args)
+    if args.command == 'closed-loop-study':
+        return run_closed_loop_study(args)
     from .study import run_figures
     return run_figures(args)
 

@@ -43,7 +43,7 @@ from .plant import PlantError, VehiclePlant
 from .problem import CLOSED_LOOP_PARAMETERS, PhaseTrajectory, ProblemSpec, horizon_spec
 from .road import GradePreview
 from .simulate import confirm, planned_fuel_l
-from .transcription import Transcription
+from .transcription import DEADLINE_STATUS, Transcription
 
 # Engine starts (docs/closed_loop.md): a warm restart of a conventional car with its starter costs about
 # the fuel of 10 s of idling (US DOE Vehicle Technologies Office, Fact of the Week #1239, 2022, after
@@ -78,6 +78,9 @@ SOC_END_STEP = 0.1                   # a plan ends at the SOC reference, at most
 HOLD_STEP_S = 1.0                    # step of the hold candidate's simulation, s
 SPEED_AT_TARGET_MPS = 0.05           # fixed mode: closer than this to the target needs no speed transient
 GAP_LIMIT_S = 10.0                   # the gap to the virtual vehicle is clipped to this many seconds at target
+NO_TIME_LEFT = 'no time left'        # an NLP start not tried: the plan's budget was spent
+# rejections that depend on the wall clock: a plan with one of them may come out otherwise on another machine
+OUT_OF_TIME_REASONS = (NO_TIME_LEFT, f'IPOPT: {DEADLINE_STATUS}', 'IPOPT: Maximum_WallTime_Exceeded')
 
 
 @dataclass(frozen=True)
@@ -373,6 +376,12 @@ class HorizonPlan:
         return model.l_per_100km(self.corrected_fuel_l, self.distance_m)
 
     @property
+    def out_of_time(self) -> bool:
+        """An NLP start was stopped by, or not tried for, the wall-time budget: the plan depends on the
+        machine's speed and load. A drive none of whose plans ran out of time is deterministic."""
+        return any(reason in OUT_OF_TIME_REASONS for reason in self.rejected.values())
+
+    @property
     def hold_corrected_l_per_100km(self) -> float:
         return model.l_per_100km(self.hold_corrected_fuel_l, self.hold_distance_m)
 
@@ -606,7 +615,7 @@ class HorizonPlanner:
         for i, (label, guess) in enumerate(starts):
             now = time.perf_counter()
             if now > deadline:
-                rejected[label] = 'no time left'
+                rejected[label] = NO_TIME_LEFT
                 continue
             # an attempt but the last gets half of what is left, so that a stalled one leaves time for the next
             attempt_deadline = deadline if i == len(starts) - 1 else now + 0.5 * (deadline - now)
@@ -661,6 +670,10 @@ class HorizonPlanner:
             rejected[label] = 'no cheaper than holding the target'
         return HorizonPlan(kind='hold', corrected_fuel_l=hold_cost, distance_m=hold.distance_m,
                            engine_starts=hold.starts, start='hold', converged=True, **common)
+
+    def validate(self, v0_mps: float, soc0: float, target_speed_mps: float) -> None:
+        """Raise :class:`~.planner.InvalidRequest` if :meth:`plan` would refuse this state and target."""
+        self._validate(v0_mps, soc0, target_speed_mps)
 
     def _validate(self, v0, soc0, target):
         try:

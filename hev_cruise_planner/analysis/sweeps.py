@@ -187,14 +187,16 @@ def make_executor(workers: int | None = None) -> Executor:
                                initializer=_quiet_worker)
 
 
-def run_tasks(tasks: list[Task], executor=None, workers: int | None = None, progress: bool = True,
-              label: str = 'solving') -> list[dict]:
-    """Run tasks, results in task order. ``workers == 1`` and no executor: in this process, serially."""
+def run_tasks(tasks: list, executor=None, workers: int | None = None, progress: bool = True,
+              label: str = 'solving', function=run_task) -> list[dict]:
+    """Run ``function(task)`` for every task, results in task order. ``workers == 1`` and no executor: in
+    this process, serially. ``function``: :func:`run_task` for the study's :class:`Task` objects, or any
+    module-level function of one picklable argument (it is sent to the workers by reference)."""
     bar = Progress(len(tasks), label, enabled=progress)
     if executor is None and workers == 1:
         out = []
         for t in tasks:
-            out.append(run_task(t))
+            out.append(function(t))
             bar.update()
         return out
     own = executor is None
@@ -203,7 +205,7 @@ def run_tasks(tasks: list[Task], executor=None, workers: int | None = None, prog
     elif hasattr(executor, 'get_executor') and not isinstance(executor, Executor):
         executor = executor.get_executor()          # dask.distributed.Client
     try:
-        futures = {executor.submit(run_task, t): i for i, t in enumerate(tasks)}
+        futures = {executor.submit(function, t): i for i, t in enumerate(tasks)}
         out = [None] * len(tasks)
         for fut in as_completed(futures):
             out[futures[fut]] = fut.result()

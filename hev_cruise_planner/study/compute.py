@@ -9,7 +9,8 @@ explicitly to the steps that reuse them.
 
 Sweeps run as independent :class:`~hev_cruise_planner.analysis.Task` objects on one executor for the
 whole study (:class:`Runner`): a process pool of ``workers`` processes by default, or any
-``concurrent.futures`` executor or Dask ``distributed.Client`` given by the caller.
+``concurrent.futures`` executor or Dask ``distributed.Client`` given by the caller, or the address of a Dask
+scheduler. The closed-loop study (:mod:`.closed_loop`) runs its drives on the same Runner.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import numpy as np
 from .. import model
 from ..analysis import mechanism
 from ..analysis.rules import RULE_HORIZON_S
-from ..analysis.sweeps import Task, break_even_tasks, make_executor, planner_for, run_tasks
+from ..analysis.sweeps import Task, break_even_tasks, make_executor, planner_for, run_task, run_tasks
 from ..jsonio import to_jsonable
 from ..params import HEVParams, load_params
 from ..planner import DEFAULT_HORIZON_S
@@ -42,30 +43,66 @@ PROFILE_SAVED_EVERY = 3              # ... of which every 3rd sample is saved wi
 PROFILE_DRAWN_KEYS = ('t_s', 'speed_mps', 'soc', 'engine_power_w', 'motor_power_w')   # saved in full, drawn
 
 
+SCHEDULER_TIMEOUT_S = 10.0           # how long a Runner waits for a Dask scheduler to answer, s
+
+
+class ExecutorError(RuntimeError):
+    """The executor asked for cannot be had: Dask is not installed, or no scheduler answers at the address."""
+
+
+def connect_scheduler(address: str, timeout_s: float = SCHEDULER_TIMEOUT_S):
+    """A Dask ``distributed.Client`` of the scheduler at ``address`` (e.g. ``tcp://host:8786``).
+
+    Its workers must be able to import this package (the same environment). Raises :class:`ExecutorError`
+    with a one-line reason if Dask is missing or the scheduler does not answer within ``timeout_s``.
+    """
+    try:
+        from dask.distributed import Client
+    except ImportError:
+        raise ExecutorError('a Dask scheduler needs dask[distributed] (the optional extra: pip install .[dask])') \
+            from None
+    try:
+        return Client(address, timeout=timeout_s)
+    except (OSError, TimeoutError, ValueError, TypeError) as exc:
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise ExecutorError(f'cannot connect to the Dask scheduler at {address}: {reason}') from None
+
+
 class Runner:
-    """Runs lists of Tasks, results in task order, on one executor for the whole study.
+    """Runs lists of tasks, results in task order, on one executor for the whole study.
 
     ``executor``: any ``concurrent.futures.Executor`` or a Dask ``distributed.Client`` (used, not shut
-    down). Without one: ``workers == 1`` runs everything in this process; otherwise a process pool of
-    ``workers`` processes (default: the CPU count) is started on entering and shut down on leaving.
+    down). ``scheduler``: the address of a Dask scheduler, connected on entering and closed on leaving
+    (:func:`connect_scheduler`). Without either: ``workers == 1`` runs everything in this process; otherwise
+    a process pool of ``workers`` processes (default: the CPU count) is started on entering and shut down on
+    leaving.
     """
 
-    def __init__(self, executor=None, workers: int | None = None, progress: bool = True):
-        self.executor, self.workers, self.progress = executor, workers, progress
-        self._own = executor is None and workers != 1
+    def __init__(self, executor=None, workers: int | None = None, progress: bool = True,
+                 scheduler: str | None = None):
+        if executor is not None and scheduler is not None:
+            raise ValueError('give an executor or a scheduler address, not both')
+        self.executor, self.workers, self.progress, self.scheduler = executor, workers, progress, scheduler
+        self._own = executor is None and scheduler is None and workers != 1
 
     def __enter__(self) -> 'Runner':
-        if self._own:
+        if self.scheduler is not None:
+            self.executor = connect_scheduler(self.scheduler)
+        elif self._own:
             self.executor = make_executor(self.workers)
         return self
 
     def __exit__(self, *exc) -> None:
-        if self._own:
+        if self.scheduler is not None:
+            self.executor.close()
+            self.executor = None
+        elif self._own:
             self.executor.shutdown()
             self.executor = None
 
-    def run(self, tasks: list[Task], label: str) -> list[dict]:
-        return run_tasks(tasks, self.executor, self.workers, self.progress, label) if tasks else []
+    def run(self, tasks: list, label: str, function=run_task) -> list[dict]:
+        """``function(task)`` for every task (default: the study's :func:`~..analysis.sweeps.run_task`)."""
+        return run_tasks(tasks, self.executor, self.workers, self.progress, label, function) if tasks else []
 
 
 def _break_evens(runner: Runner, templates: list[Task], rows_by_tag: dict, xtol_kmh: float, label: str):
@@ -256,11 +293,12 @@ def settings_entry(p: HEVParams, grids: StudyGrids, quick: bool) -> dict:
 
 
 def compute_study(params: HEVParams | None = None, quick: bool = False, grids: StudyGrids | None = None,
-                  executor=None, workers: int | None = None, progress: bool = True, log=None) -> dict:
+                  executor=None, workers: int | None = None, progress: bool = True, log=None,
+                  scheduler: str | None = None) -> dict:
     """Run the whole study and return its results dictionary (the content of ``figures_data.json``).
 
     ``grids`` default to :meth:`StudyGrids.quick` or :meth:`StudyGrids.full` by ``quick``; ``executor``,
-    ``workers``: see :class:`Runner`; ``log(message)`` gets one line per figure (default: stderr).
+    ``workers``, ``scheduler``: see :class:`Runner`; ``log(message)`` gets one line per figure (default: stderr).
     ``timings_s`` holds the compute time of each figure's step, s.
     """
     log = log or _log_to_stderr
@@ -270,7 +308,7 @@ def compute_study(params: HEVParams | None = None, quick: bool = False, grids: S
     data = {'settings': settings_entry(p, grids, quick), 'timings_s': {}}
     timings = data['timings_s']
 
-    with Runner(executor, workers, progress) as runner:
+    with Runner(executor, workers, progress, scheduler) as runner:
         with _timed(timings, log, 'fig2b'):
             data['fig2b'] = engine_curve(p)
         with _timed(timings, log, 'fig3'):
