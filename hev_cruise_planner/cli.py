@@ -52,6 +52,8 @@ def build_parser() -> argparse.ArgumentParser:
     figs.add_argument('--out', required=True, help='output folder for PNG files and the data table')
     figs.add_argument('--quick', action='store_true', help='coarse grids, fast (used by the tests)')
     figs.add_argument('--workers', type=int, default=None, help='worker processes (default: CPU count)')
+    figs.add_argument('--scheduler', default=None, metavar='ADDR',
+                      help='run the sweeps on the Dask scheduler at ADDR (e.g. tcp://host:8786) instead')
     figs.add_argument('--config', default=None, help='vehicle YAML file (default: bundled config)')
     figs.add_argument('--from-data', default=None, metavar='FILE',
                       help='redraw the figures from a saved figures_data.json, without solving')

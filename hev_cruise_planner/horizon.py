@@ -264,8 +264,12 @@ def shifted_start(old: list[PhaseTrajectory], old_spec: ProblemSpec, spec: Probl
         kept = kept[1:]
     if not kept:
         return None
-    out = [_restrict(old[q], elapsed_s, spec.phases[i + (1 if new_kinds[0][0] and not engine[kept[0]][0] else 0)]
-                     .n_points, elapsed_s, s_now) for i, q in enumerate(kept)]
+    offset = 1 if new_kinds[0][0] and not engine[kept[0]][0] else 0      # room for a transient of a moment
+    # no more phases than the new structure has: the old plan may have more (e.g. it still glides where
+    # the engine runs now, and the new structure starts with the pulse); the kinds below then disagree
+    kept = kept[:len(spec.phases) - offset]
+    out = [_restrict(old[q], elapsed_s, spec.phases[i + offset].n_points, elapsed_s, s_now)
+           for i, q in enumerate(kept)]
     kinds = [engine[q] for q in kept]
     if new_kinds[0][0] and not engine[kept[0]][0]:        # a transient of a moment at the start
         first = out[0]

@@ -161,3 +161,15 @@ def test_dask_cluster_gives_the_process_pools_results(quick_data):
     assert len(set(pids.values())) == 2 and os.getpid() not in pids.values()
     assert list(ran_tasks.values()) == [True, True]           # both worker processes ran study tasks
     _assert_same_results(data, quick_data)
+
+
+def test_scheduler_arguments_are_checked_before_any_work(tmp_path, capsys):
+    # --scheduler is connected before the output folder is made: an address with no scheduler (nothing
+    # listens on port 9 here) is one line and leaves nothing behind; --workers does not go with it
+    out = tmp_path / 'figures'
+    for extra, reason in ((['--scheduler', 'tcp://127.0.0.1:9'], 'cannot connect to the Dask scheduler at'),
+                          (['--scheduler', 'tcp://127.0.0.1:9', '--workers', '2'], '--workers does not apply')):
+        assert main(['figures', '--out', str(out), '--quick', *extra]) == 2, extra
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith('error: ') and reason in lines[0], lines
+        assert not out.exists()

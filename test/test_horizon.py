@@ -134,6 +134,23 @@ def test_warm_re_plan_from_the_shifted_plan(free_planner):
     assert second.plan.knot_times_s[0] == pytest.approx(first.plan.knot_times_s[0] - t, abs=0.3)
 
 
+def test_shifted_start_from_a_plan_with_more_phases_than_the_new_structure(params):
+    # The old plan glides first (engine off: glide + cycles, one phase more than engine on); if the engine
+    # runs at the next re-plan while the old plan is still in its glide, the warm start does not fit and is
+    # refused (None), not an IndexError (seen in a 600 s drive of the closed-loop study).
+    target = 60 * KMH
+    planner = H.HorizonPlanner(params, 'free', 60.0)
+    cycle = planner.cycle(target)
+    off, on = planner.spec(target, engine_on=False), planner.spec(target, engine_on=True)
+    assert len(off.phases) == len(on.phases) + 1
+    old = H.mechanism_start(params, off, cycle, target, 0.5, 0.5)
+    assert old[0].t_s[-1] > 0.5
+    assert H.shifted_start(old, off, on, 0.5, cycle) is None
+    same = H.shifted_start(old, off, off, 0.5, cycle)                      # the structure it was made for fits
+    assert same is not None and len(same) == len(off.phases)
+    assert same[0].t_s[0] == pytest.approx(0.0) and same[-1].t_s[-1] == pytest.approx(old[-1].t_s[-1] - 0.5)
+
+
 def test_grade_makes_the_optimiser_pulse_uphill_and_glide_downhill(params):
     """Rolling hills ahead, 750 m of rise then the descent: nothing in the planner knows about hills but the
     dynamics. A cold plan on a grade can need more than a re-plan's budget (the drive plans warm): 30 s here."""

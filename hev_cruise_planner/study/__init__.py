@@ -8,11 +8,13 @@ the shape of the results dictionary and its file.
 
 Command line::
 
-    python -m hev_cruise_planner figures --out DIR [--quick] [--workers N] [--config FILE]
+    python -m hev_cruise_planner figures --out DIR [--quick] [--workers N | --scheduler ADDR] [--config FILE]
     python -m hev_cruise_planner figures --out DIR --from-data DIR0/figures_data.json
 
 From Python: ``generate(out_dir, executor=...)`` with any ``concurrent.futures`` executor or a Dask
-``distributed.Client``; ``compute_study(...)`` alone for the data, ``draw_all(data, out_dir)`` to draw.
+``distributed.Client`` (or ``scheduler=`` a Dask scheduler's address); ``compute_study(...)`` alone for the
+data, ``draw_all(data, out_dir)`` to draw. :mod:`.closed_loop` is the closed-loop study (drives under the
+receding-horizon planner), on the same executors.
 """
 
 from __future__ import annotations
@@ -24,23 +26,25 @@ import tempfile
 import time
 
 from ..params import HEVParams, load_params
-from .compute import compute_study
+from .compute import ExecutorError, compute_study, connect_scheduler
 from .data import StudyDataError, load_data, write_data
 from .draw import draw_all
 from .settings import DATA_FILE, FIGURE_FILES, StudyGrids
 
-__all__ = ['DATA_FILE', 'FIGURE_FILES', 'StudyDataError', 'StudyGrids', 'compute_study', 'draw_all', 'generate',
-           'key_numbers', 'load_data', 'redraw', 'run_figures', 'write_data']
+__all__ = ['DATA_FILE', 'ExecutorError', 'FIGURE_FILES', 'StudyDataError', 'StudyGrids', 'compute_study', 'draw_all',
+           'generate', 'key_numbers', 'load_data', 'redraw', 'run_figures', 'write_data']
 
 
 def generate(out_dir: str, params: HEVParams | None = None, quick: bool = False, workers: int | None = None,
-             executor=None, progress: bool = True, log=None) -> dict:
+             executor=None, progress: bool = True, log=None, scheduler: str | None = None) -> dict:
     """Compute the study, write ``figures_data.json`` and every PNG into ``out_dir``; return the data.
 
-    ``executor``: any ``concurrent.futures.Executor`` (or a Dask ``distributed.Client``); default: a process
-    pool of ``workers`` processes (``workers=1``: everything in this process).
+    ``executor``: any ``concurrent.futures.Executor`` (or a Dask ``distributed.Client``), or ``scheduler``:
+    the address of a Dask scheduler; default: a process pool of ``workers`` processes (``workers=1``:
+    everything in this process). See :class:`.compute.Runner`.
     """
-    data = compute_study(params, quick=quick, executor=executor, workers=workers, progress=progress, log=log)
+    data = compute_study(params, quick=quick, executor=executor, workers=workers, progress=progress, log=log,
+                         scheduler=scheduler)
     write_data(data, out_dir)
     draw_all(data, out_dir, log=log)
     return data
@@ -108,6 +112,7 @@ def run_figures(args) -> int:
         return _fail(f'--out {args.out} exists and is not a folder')
     if from_data is not None:
         extra = [flag for flag, given in (('--quick', args.quick), ('--workers', args.workers is not None),
+                                          ('--scheduler', args.scheduler is not None),
                                           ('--config', args.config is not None)) if given]
         if extra:
             return _fail(f'--from-data redraws a saved study; {", ".join(extra)} does not apply')
@@ -120,18 +125,30 @@ def run_figures(args) -> int:
         return 0
     if args.workers is not None and args.workers < 1:
         return _fail('--workers must be at least 1')
+    if args.workers is not None and args.scheduler is not None:
+        return _fail('--workers does not apply with --scheduler (the cluster has its workers)')
     try:
         params = load_params(args.config)
     except (OSError, ValueError) as exc:
         return _fail(f'cannot load vehicle config: {exc}')
-    try:                                   # the output folder must be usable before the study is run
-        os.makedirs(args.out, exist_ok=True)
-        probe = tempfile.TemporaryFile(dir=args.out)
-        probe.close()
-    except OSError as exc:
-        return _fail(f'cannot write to --out {args.out}: {exc.strerror or exc}')
-    data = generate(args.out, params, quick=args.quick, workers=args.workers,
-                    progress=not getattr(args, 'no_progress', False))
+    client = None
+    if args.scheduler is not None:          # connected before anything is written
+        try:
+            client = connect_scheduler(args.scheduler)
+        except ExecutorError as exc:
+            return _fail(str(exc))
+    try:
+        try:                               # the output folder must be usable before the study is run
+            os.makedirs(args.out, exist_ok=True)
+            probe = tempfile.TemporaryFile(dir=args.out)
+            probe.close()
+        except OSError as exc:
+            return _fail(f'cannot write to --out {args.out}: {exc.strerror or exc}')
+        data = generate(args.out, params, quick=args.quick, workers=args.workers, executor=client,
+                        progress=not getattr(args, 'no_progress', False))
+    finally:
+        if client is not None:
+            client.close()
     for line in key_numbers(data):
         print(line)
     print(f'wrote {len(FIGURE_FILES)} figures and {DATA_FILE} to {args.out} in {time.perf_counter() - t0:.1f} s')

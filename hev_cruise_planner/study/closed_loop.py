@@ -6,7 +6,8 @@ error) driven for ``duration_s`` on the case's road, once under :class:`~..horiz
 :class:`~..drive.BaselineCruiseController`. :func:`drive_case` runs it in this process and returns both
 drives and the report (:func:`closed_loop_report`, the JSON object of ``python -m hev_cruise_planner
 closed-loop``, which is one case). :func:`run_case` is the same as a study task: case in, a JSON-ready dict
-out (the report, the case's settings, ``success``/``status``), never raising for a failed drive.
+out (the report, the case's settings, ``success``/``status``), never raising for a failed drive (an
+unexpected exception, a bug, is kept in ``status`` with the file and line where it was raised).
 
 The **study** (:func:`study_cases`, :func:`run_study`) is the grid of target speeds x roads (flat, or
 rolling hills of an amplitude: :func:`~..road.rolling_hills`, grade A sin(2 pi s / wavelength)) x mass
@@ -32,6 +33,7 @@ from __future__ import annotations
 import math
 import os
 import time
+import traceback
 from collections import Counter
 from dataclasses import asdict, dataclass, field
 
@@ -229,6 +231,10 @@ def run_case(case: ClosedLoopCase) -> dict:
         run = drive_case(case)
     except (InvalidRequest, PlantError, PlanningError, ValueError) as exc:
         row.update({'success': False, 'status': f'{type(exc).__name__}: {exc}'})
+    except Exception as exc:       # a bug: kept with where it happened, so that one drive does not end a study
+        frame = traceback.extract_tb(exc.__traceback__)[-1]
+        row.update({'success': False, 'status': f'unexpected {type(exc).__name__}: {exc} '
+                                                f'({os.path.basename(frame.filename)}:{frame.lineno})'})
     else:
         row.update(run.report)
         row.update({'success': True, 'status': 'ok'})
