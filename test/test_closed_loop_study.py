@@ -2,10 +2,11 @@
 real dask.distributed.LocalCluster of two worker processes, and the ``closed-loop-study`` command's checks.
 
 The study is small: 30 km/h and 60 km/h x plant mass +0 % and +5 % x free and fixed mode on a flat road,
-30 s drives re-planned every 3 s (fixed mode at 60 km/h is skipped: SOC-PnG does not pay there), five drive
+30 s drives re-planned every 3 s (fixed mode at 60 km/h is skipped: SOC-PnG does not pay there), six drive
 pairs. The re-plan budget is 30 s instead of the default 0.8 s, so that no re-plan runs out of time on a
 loaded machine: then a drive depends on nothing but its case, and the two executors must give the same rows.
-About 10 s on the process pool and 15 s on the cluster (with its start) on two quiet cores.
+The whole file: 45 to 73 s in three runs in a row on the two shared cores (load average 2.2 to 3.3),
+of which 10 s waiting for an unreachable scheduler.
 """
 
 import json
