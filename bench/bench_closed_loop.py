@@ -65,6 +65,8 @@ def main() -> int:
     args = ap.parse_args()
     os.chdir(ROOT)                       # the hills file by its repository path (workers start here too)
     duration = 120.0 if args.quick else 600.0
+    if args.plot_dir:
+        os.makedirs(args.plot_dir, exist_ok=True)
     chosen = [(i, s) for i, s in enumerate(SCENARIOS) if args.only is None or i == args.only]
     cases = [ClosedLoopCase(mode, speed, duration, replan_period_s=1.0,
                             plot_path=(os.path.join(os.path.abspath(args.plot_dir), f'closed_loop_{i}.png')
