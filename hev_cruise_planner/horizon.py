@@ -319,6 +319,8 @@ class HoldCandidate:
     final_speed_mps: float
     final_soc: float
     starts: int
+    speed_mps: np.ndarray | None = None      # the model's speed and SOC at the start of each step
+    soc: np.ndarray | None = None
 
 
 def hold_candidate(p: HEVParams, v0: float, soc0: float, target_speed_mps: float, soc_end: float,
@@ -330,10 +332,11 @@ def hold_candidate(p: HEVParams, v0: float, soc0: float, target_speed_mps: float
                          max_substep_s=HOLD_STEP_S)
     ctrl = BaselineCruiseController(p, target_speed_mps, soc_reference=soc_end)
     n = max(1, int(math.ceil(duration_s / HOLD_STEP_S)))
-    pe, pm = np.empty(n), np.empty(n)
+    pe, pm, speed, soc = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     starts, on = 0, engine_on
     for k in range(n):
         st = plant.state
+        speed[k], soc[k] = st.speed_mps, st.soc
         meas = Measurement(st.t_s, st.distance_m, st.speed_mps, st.soc)
         applied = plant.step(*ctrl.command(meas, plant.grade_percent(), HOLD_STEP_S), HOLD_STEP_S)
         pe[k], pm[k] = applied.engine_power_w, applied.motor_power_w + applied.brake_power_w
@@ -341,7 +344,7 @@ def hold_candidate(p: HEVParams, v0: float, soc0: float, target_speed_mps: float
         starts += int(now_on and not on)
         on = now_on
     st = plant.state
-    return HoldCandidate(HOLD_STEP_S, pe, pm, st.fuel_l, st.distance_m, st.speed_mps, st.soc, starts)
+    return HoldCandidate(HOLD_STEP_S, pe, pm, st.fuel_l, st.distance_m, st.speed_mps, st.soc, starts, speed, soc)
 
 
 # --- the planner ------------------------------------------------------------------------------------------
@@ -367,6 +370,7 @@ class HorizonPlan:
     hold: HoldCandidate | None = None
     rejected: dict = field(default_factory=dict)
     spec: ProblemSpec | None = None
+    params: HEVParams | None = field(default=None, repr=False)   # the model's vehicle (engine speed, CVT)
 
     @property
     def corrected_l_per_100km(self) -> float:
@@ -377,15 +381,25 @@ class HorizonPlan:
         return model.l_per_100km(self.hold_corrected_fuel_l, self.hold_distance_m)
 
     def resample(self, period_s: float) -> dict:
-        """Setpoints on t_k = k period_s from the measurement (``t_s``, ``engine_power_w``, ``motor_power_w``,
-        and for an NLP plan also the planned ``speed_mps`` and ``soc``), as :meth:`~.planner.Plan.resample`."""
+        """Setpoints on t_k = k period_s from the measurement, the keys of :meth:`~.planner.Plan.resample`
+        (``t_s``, ``engine_power_w``, ``motor_power_w``, ``speed_mps``, ``soc``, ``engine_speed_radps``,
+        ``cvt_ratio``). A hold plan's powers are held over each of its steps; its speed and SOC are the
+        model's at the start of the step (piecewise constant, exact at the step boundaries)."""
         if self.plan is not None:
             return self.plan.resample(period_s)
         h = self.hold
         n = int(math.floor(h.step_s * h.engine_power_w.size / period_s + 1e-9)) + 1
         t = np.arange(n) * period_s
         k = np.minimum((t / h.step_s + 1e-9).astype(int), h.engine_power_w.size - 1)
-        return {'t_s': t, 'engine_power_w': h.engine_power_w[k], 'motor_power_w': h.motor_power_w[k]}
+        out = {'t_s': t, 'engine_power_w': h.engine_power_w[k], 'motor_power_w': h.motor_power_w[k]}
+        if h.speed_mps is not None:
+            p = self.params or load_params()
+            pe, v = out['engine_power_w'], h.speed_mps[k]
+            on = pe > ENGINE_ON_THRESHOLD_W
+            out.update(speed_mps=v, soc=h.soc[k],
+                       engine_speed_radps=np.where(on, model.engine_speed_radps(p, pe), 0.0),
+                       cvt_ratio=np.where(on, model.cvt_ratio(p, v, pe), 0.0))
+        return out
 
 
 @dataclass(frozen=True)
@@ -638,7 +652,7 @@ class HorizonPlanner:
                                      hold.final_speed_mps, target)
         common = dict(target_speed_mps=target, horizon_s=horizon, hold_corrected_fuel_l=hold_cost,
                       hold_distance_m=hold.distance_m, solve_time_s=0.0, iterations=iterations, hold=hold,
-                      rejected=rejected)
+                      rejected=rejected, params=p)
         if candidate is not None:
             label, spec, phases, sol, check = candidate
             last = phases[-1]
@@ -721,6 +735,16 @@ class HorizonController(RecedingHorizonController):
         changes = np.flatnonzero(on[1:k_prev + 1] != on[:k_prev])
         since = t0 + (changes[-1] + 1) * self.setpoint_period_s if changes.size else self._switch_t
         return state, t - since
+
+    def checkpoint(self) -> tuple:
+        """What :meth:`plan` changes in the controller and its planner (the setpoints being followed, when
+        they started, the engine's last switch, the warm-start point), for :meth:`restore`."""
+        return self._setpoints, self._last_t, self._switch_t, self.planner._last
+
+    def restore(self, checkpoint: tuple) -> None:
+        """Back to a :meth:`checkpoint`: for a vehicle that keeps following the previous plan instead of the
+        one just made (the next plan then starts warm from the plan being followed)."""
+        self._setpoints, self._last_t, self._switch_t, self.planner._last = checkpoint
 
     def plan(self, measurement: Measurement, road_ahead: GradePreview) -> dict:
         t = measurement.t_s
