@@ -23,3 +23,15 @@ hev_cruise_planner:
     # Inputs older than this (s) are refused as stale_input; /diagnostics reports ERROR when no valid
     # input arrived for this long. 0.0 = off. Range [0, 3600].
     max_input_age_s: 5.0
+    # Closed loop (docs/node.md, "Closed loop"). Re-plan every this many seconds of node time (ROS time:
+    # /clock with use_sim_time) from the latest vehicle_speed and soc, publishing each plan; 0.0 = off
+    # (plan only on ~/solve, the periodic problem). Range [0, 3600].
+    replan_period_s: 0.0
+    # Closed loop: nominal plan horizon, s; the plan holds round(horizon / period) pulse-glide cycles of
+    # the periodic orbit after the current phase (free mode: 0.5..2 x this). Range [5, 600].
+    replan_horizon_s: 60.0
+    # Closed loop: LGL collocation points per phase. Range [3, 60].
+    replan_nodes_per_phase: 8
+    # Closed loop: constant road grade, per cent (positive uphill), used while no road_grade preview younger
+    # than max_input_age_s is at hand (a fresh preview wins). Range [-30, 30].
+    road_grade_percent: 0.0

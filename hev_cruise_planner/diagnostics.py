@@ -8,7 +8,7 @@ The level rule (documented in docs/node.md):
   (``target_speed`` and ``soc`` both inside their limits) has arrived for ``max_input_age_s`` seconds
   (0 turns that check off);
 - WARN after a refused or invalid request (``busy``, ``no_input``, ``stale_input``, ``invalid_request``,
-  ``inactive``), or while the lifecycle node is not active;
+  ``inactive``, ``plan_kept``), or while the lifecycle node is not active;
 - OK after a good plan, and before the first request.
 """
 
@@ -40,18 +40,27 @@ class Health:
         self.last_valid_input = None     # clock() when the latest valid input pair was complete
         self.active = True
         self._solve_times_s = collections.deque(maxlen=SOLVE_WINDOW)
+        # the closed loop (replan_period_s > 0)
+        self.replan_period_s = 0.0
+        self.replans = 0                 # plans made by the re-plan timer
+        self.replan_failures = 0         # timer ticks that gave no plan (no input, stale input, solver)
+        self.replans_kept = 0            # timer re-plans not published: the plan being followed stays (plan_kept)
+        self.replan_ticks_skipped = 0    # timer ticks that came while a solve ran (skipped, not queued)
+        self.last_replan_stamp_s: float | None = None   # node clock (s) of the latest closed-loop plan's start
+        self.closed_loop_target_mps: float | None = None
+        self.grade_source = ''           # 'road_grade' or 'road_grade_percent' at the latest closed-loop plan
 
     def valid_input(self) -> None:
         self.last_valid_input = self._clock()
 
-    def record(self, kind: str, message: str, solve_time_s: float | None = None) -> None:
-        """One answered request: ``kind`` is 'plan' or the reply's error_kind."""
-        self.requests += 1
+    def record(self, kind: str, message: str, solve_time_s: float | None = None, request: bool = True) -> None:
+        """One answered request (``request``) or re-plan: ``kind`` is 'plan' or the reply's error_kind."""
+        self.requests += int(request)
         self.last_kind = kind
         self.last_message = message
         if kind == 'plan':
             self.plans_published += 1
-        else:
+        elif request:
             self.requests_refused += 1
         if solve_time_s is not None:
             self.last_solve_time_s = solve_time_s
@@ -64,8 +73,9 @@ class Health:
     def level_and_message(self, max_input_age_s: float) -> tuple[bytes, str]:
         if max_input_age_s > 0 and self.input_age_s() > max_input_age_s:
             what = 'no valid input yet' if self.last_valid_input is None else 'no valid input'
+            needed = 'target_speed, soc and vehicle_speed' if self.replan_period_s > 0 else 'target_speed and soc'
             return DiagnosticStatus.ERROR, (f'{what} for {self.input_age_s():.1f} s (max_input_age_s '
-                                            f'{max_input_age_s:g} s): publish target_speed and soc')
+                                            f'{max_input_age_s:g} s): publish {needed}')
         if not self.active:
             return DiagnosticStatus.WARN, 'inactive: activate the lifecycle node to plan'
         if self.last_kind in ERROR_KINDS:
@@ -87,6 +97,15 @@ class Health:
             'mode': self.mode,
             'uptime_s': f'{self._clock() - self.started:.1f}',
             'input_age_s': f'{self.input_age_s():.2f}',
+            'replan_period_s': f'{self.replan_period_s:g}',
+            'replans': self.replans,
+            'replan_failures': self.replan_failures,
+            'replans_kept': self.replans_kept,
+            'replan_ticks_skipped': self.replan_ticks_skipped,
+            'last_replan_stamp_s': '' if self.last_replan_stamp_s is None else f'{self.last_replan_stamp_s:.3f}',
+            'closed_loop_target_mps': ('' if self.closed_loop_target_mps is None
+                                       else f'{self.closed_loop_target_mps:.3f}'),
+            'grade_source': self.grade_source,
         }
 
 

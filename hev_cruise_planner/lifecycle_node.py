@@ -22,9 +22,9 @@ from .node import NODE_NAME, ConfigError, PlannerInterfaceMixin, run
 class CruisePlannerLifecycleNode(PlannerInterfaceMixin, LifecycleNode):
     """Lifecycle variant; starts unconfigured. ``planner_factory`` and ``**kwargs`` as for the plain node."""
 
-    def __init__(self, node_name: str = NODE_NAME, planner_factory=None, **kwargs):
+    def __init__(self, node_name: str = NODE_NAME, planner_factory=None, horizon_factory=None, **kwargs):
         super().__init__(node_name, **kwargs)
-        self._init_interface(planner_factory)
+        self._init_interface(planner_factory, horizon_factory)
         self._active = False
         self.get_logger().info('unconfigured: configure, then activate, through ~/change_state')
 
@@ -40,6 +40,7 @@ class CruisePlannerLifecycleNode(PlannerInterfaceMixin, LifecycleNode):
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._active = True
         self.get_logger().info(f'active: call {self.resolve_service_name("~/solve")}')
+        self._maybe_prepare()
         return super().on_activate(state)
 
     def on_deactivate(self, state: LifecycleState) -> TransitionCallbackReturn:

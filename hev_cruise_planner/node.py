@@ -2,9 +2,14 @@
 
 A thin adapter over :class:`hev_cruise_planner.planner.CruisePlanner` (see ``docs/node.md``):
 
-- subscribes ``target_speed`` (std_msgs/Float64, m/s) and ``soc`` (std_msgs/Float64, fraction 0..1);
+- subscribes ``target_speed`` (std_msgs/Float64, m/s) and ``soc`` (std_msgs/Float64, fraction 0..1), and
+  for the closed loop ``vehicle_speed`` (std_msgs/Float64, m/s, the measured speed) and ``road_grade``
+  (std_msgs/Float64MultiArray, per cent over distance ahead, :func:`hev_cruise_planner.road.layout_label`);
 - serves ``~/solve`` (std_srvs/Trigger): plans for the latest target speed and SOC; ``success`` says
   whether a new plan was published, ``message`` is one line of strict JSON (:func:`jsonio.dumps`);
+- with ``replan_period_s`` > 0, re-plans on a timer (node clock) from the latest measured speed and SOC with
+  the receding-horizon planner (:class:`hev_cruise_planner.horizon.HorizonController`) and publishes each
+  plan without a service call; ``~/solve`` then makes a closed-loop plan at once;
 - publishes the plan resampled every ``setpoint_period_s`` seconds from the plan's start on the six
   sequence topics of :data:`SEQUENCES` (std_msgs/Float64MultiArray, one dimension labelled by
   :func:`layout_label`, with the plan's start time ``stamp_ns``) and ``~/plan_info`` (std_msgs/String,
@@ -49,9 +54,16 @@ from std_srvs.srv import Trigger
 
 from . import jsonio
 from .diagnostics import Health, to_array, to_status
+from .drive import Measurement
+from .horizon import DEFAULT_HORIZON_S as CLOSED_LOOP_HORIZON_S
+from .horizon import DEFAULT_MAX_WALL_TIME_S as CLOSED_LOOP_MAX_WALL_TIME_S
+from .horizon import DEFAULT_NODES as CLOSED_LOOP_NODES
+from .horizon import HorizonController, HorizonPlanner
+from .model import constant_speed_fuel
 from .params import default_config_path, load_params
 from .planner import (DEFAULT_HORIZON_S, HORIZON_RANGE_S, NODES_PER_PHASE_RANGE, CruisePlanner, InvalidRequest,
                       PlanningError)
+from .road import MAX_GRADE_PERCENT, GradeProfile, parse_layout_label
 
 NODE_NAME = 'hev_cruise_planner'
 
@@ -91,6 +103,11 @@ WARN_THROTTLE_S = 5.0        # bad-input warnings are logged at most this often
 
 # Parameters that change the CruisePlanner (rebuilt when one of them changes).
 PLANNER_PARAMETERS = ('mode', 'vehicle_config', 'horizon_s', 'nodes_per_phase', 'max_iter', 'max_wall_time_s')
+# Parameters that change the closed-loop HorizonPlanner (rebuilt, and the closed loop restarted, when one changes).
+HORIZON_PARAMETERS = ('mode', 'vehicle_config', 'replan_horizon_s', 'replan_nodes_per_phase', 'max_iter',
+                      'max_wall_time_s', 'replan_period_s')
+REPLAN_HORIZON_RANGE_S = (5.0, 600.0)      # HorizonPlanner's own range
+REPLAN_BUDGET_FRACTION = 0.8               # a re-plan's wall-time budget: this share of the period, <= max_wall_time_s
 # Keys every ~/solve reply carries (null when there is no plan).
 REPLY_KEYS = ('strategy', 'fuel_l_per_100km', 'cs_fuel_l_per_100km', 'fuel_saving_percent', 'solve_time_s')
 
@@ -177,6 +194,21 @@ PARAMETERS = {
     'max_input_age_s': (5.0, _descriptor(
         'Inputs older than this (s, steady clock) are refused as stale_input, and /diagnostics reports '
         'ERROR when no valid input arrived for this long. 0 = off.', float_range=(0.0, 3600.0))),
+    'replan_period_s': (0.0, _descriptor(
+        'Closed loop: re-plan every this many seconds of node time (ROS time, use_sim_time honoured) from the '
+        'latest vehicle_speed and soc with the receding-horizon planner and publish each plan; ~/solve then '
+        'makes a closed-loop plan at once. 0 = off: plan only on ~/solve, the periodic problem.',
+        float_range=(0.0, 3600.0))),
+    'replan_horizon_s': (CLOSED_LOOP_HORIZON_S, _descriptor(
+        'Closed loop: nominal plan horizon, s (the plan holds round(horizon / period) pulse-glide cycles of '
+        'the periodic orbit after the current phase; free mode lets it run 0.5..2 x this).',
+        float_range=REPLAN_HORIZON_RANGE_S)),
+    'replan_nodes_per_phase': (CLOSED_LOOP_NODES, _descriptor(
+        'Closed loop: LGL collocation points per phase.', int_range=NODES_PER_PHASE_RANGE)),
+    'road_grade_percent': (0.0, _descriptor(
+        'Closed loop: constant road grade, per cent (positive uphill), used while no fresh road_grade '
+        'preview is at hand (a preview wins while it is younger than max_input_age_s).',
+        float_range=(-MAX_GRADE_PERCENT, MAX_GRADE_PERCENT))),
 }
 
 
@@ -197,16 +229,48 @@ def check_config(cfg: dict) -> None:
     if samples > MAX_SAMPLES:
         raise ConfigError(f'horizon {horizon:g} s / setpoint_period_s {period:g} s gives {samples} samples, '
                           f'more than {MAX_SAMPLES}; raise setpoint_period_s or shorten horizon_s')
+    if float(cfg['replan_period_s']) > 0:
+        longest = 2.0 * float(cfg['replan_horizon_s'])      # a free-mode plan may run 2 x the nominal horizon
+        samples = math.floor(longest / period + 1e-9) + 1
+        if samples > MAX_SAMPLES:
+            raise ConfigError(f'closed-loop plans up to {longest:g} s / setpoint_period_s {period:g} s give {samples} '
+                              f'samples, more than {MAX_SAMPLES}; raise setpoint_period_s or shorten replan_horizon_s')
+
+
+def _load_vehicle(cfg: dict):
+    path = cfg['vehicle_config']
+    try:
+        return load_params(path or default_config_path())
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"vehicle_config {path or '(bundled)'!r} cannot be loaded: {exc}") from None
+
+
+def replan_budget_s(cfg: dict) -> float:
+    """Wall-time budget of one closed-loop plan, s: REPLAN_BUDGET_FRACTION of the re-plan period (the
+    horizon planner's own 0.8 s when re-planning is off), at most max_wall_time_s. On time: when the budget
+    runs out the planner returns its hold plan, so a re-plan always gives setpoints."""
+    period = float(cfg['replan_period_s'])
+    share = REPLAN_BUDGET_FRACTION * period if period > 0 else CLOSED_LOOP_MAX_WALL_TIME_S
+    return min(float(cfg['max_wall_time_s']), share)
+
+
+def build_horizon_planner(cfg: dict) -> HorizonPlanner:
+    """The closed-loop HorizonPlanner from node parameter values (cheap: its NLPs are built per target
+    speed by :class:`ClosedLoop`); :class:`ConfigError` with a reason if they do not work."""
+    check_config(cfg)
+    vehicle = _load_vehicle(cfg)
+    try:
+        return HorizonPlanner(vehicle, cfg['mode'], float(cfg['replan_horizon_s']),
+                              nodes_per_phase=int(cfg['replan_nodes_per_phase']), max_iter=int(cfg['max_iter']),
+                              max_wall_time_s=replan_budget_s(cfg))
+    except InvalidRequest as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def build_planner(cfg: dict) -> CruisePlanner:
     """A CruisePlanner from node parameter values; :class:`ConfigError` with a reason if they do not work."""
     check_config(cfg)
-    path = cfg['vehicle_config']
-    try:
-        vehicle = load_params(path or default_config_path())
-    except (OSError, ValueError) as exc:
-        raise ConfigError(f"vehicle_config {path or '(bundled)'!r} cannot be loaded: {exc}") from None
+    vehicle = _load_vehicle(cfg)
     try:
         return CruisePlanner(vehicle, mode=cfg['mode'], horizon_s=float(cfg['horizon_s']) or None,
                              nodes_per_phase=int(cfg['nodes_per_phase']), max_iter=int(cfg['max_iter']),
@@ -280,8 +344,138 @@ def plan_job(planner: CruisePlanner, target: float, soc: float, period_s: float,
     messages = {key: to_multiarray(samples[key], period_s, plan_id, unit, stamp_ns)
                 for key, (_topic, unit) in SEQUENCES.items()}
     info = plan.to_dict(include_trajectory=False)
-    info.update({'plan_id': plan_id, 'setpoint_period_s': period_s, 'num_samples': int(samples['t_s'].size),
-                 'stamp_s': stamp_ns * 1e-9, 'stamp_ns': stamp_ns, 'topics': topics})
+    info.update({'family': 'periodic', 'plan_id': plan_id, 'setpoint_period_s': period_s,
+                 'num_samples': int(samples['t_s'].size), 'stamp_s': stamp_ns * 1e-9, 'stamp_ns': stamp_ns,
+                 'topics': topics})
+    return Outcome('plan', elapsed_s=time.perf_counter() - start, messages=messages, info=info,
+                   info_json=jsonio.dumps(info))
+
+
+# --- the closed loop (worker thread) -------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class ClosedLoopRequest:
+    """What the executor thread hands to a closed-loop plan: the inputs as taken, SI units.
+
+    ``measurement``: time (node clock, s) and odometer distance of the latest ``vehicle_speed``, that speed,
+    the latest SOC. ``road``: the grade in absolute odometer distance (a received preview placed where the
+    vehicle was when it arrived, or the constant ``road_grade_percent``); ``generation`` changes when the
+    closed loop must start afresh (new target, planner rebuilt, clock went backwards).
+    """
+
+    planner: HorizonPlanner
+    periodic: CruisePlanner
+    target_speed_mps: float
+    measurement: Measurement
+    road: GradeProfile
+    grade_source: str
+    generation: int
+    period_s: float
+    plan_id: int
+    stamp_ns: int
+    topics: dict
+    trigger: str                     # 'timer' or 'service'
+
+
+NO_CHEAPER = 'no cheaper than holding the target'    # horizon.HorizonPlanner's reason for a chosen hold plan
+
+
+class PlanKept(Exception):
+    """A re-plan found no pulse-and-glide plan in its budget, and the plan being followed still runs."""
+
+
+class ClosedLoop:
+    """The receding-horizon controller of the node, used only in the worker thread.
+
+    One :class:`~.horizon.HorizonController` per (planner, target speed, generation): it keeps what a vehicle
+    controller knows between re-plans (the engine state it commanded and since when, the SOC to sustain, the
+    virtual vehicle at the target that the gap is measured to) and warm-starts each plan from the last one.
+    Making one builds its NLPs (about a second per structure): :meth:`prepare`.
+    """
+
+    def __init__(self):
+        self.controller: HorizonController | None = None
+        self.key = None
+        self.build_time_s = 0.0
+        self.following: tuple[float, str] | None = None    # (end on the node clock s, kind) of the last plan
+
+    def prepare(self, planner: HorizonPlanner, target: float, generation: int, period_s: float) -> bool:
+        """Make the controller for this key if it is not the current one; True if one was made."""
+        key = (id(planner), float(target), generation, float(period_s))
+        if self.key == key:
+            return False
+        self.controller, self.key, self.following = None, None, None
+        controller = HorizonController(planner, target, period_s)
+        self.controller, self.key, self.build_time_s = controller, key, controller.build_time_s
+        return True
+
+    def plan(self, req: ClosedLoopRequest):
+        """(HorizonPlan, setpoints dict, built now) for one request; raises InvalidRequest, PlanningError or
+        :class:`PlanKept`.
+
+        A hold plan that the planner fell back to (no pulse-and-glide point confirmed in its budget: IPOPT
+        or the forward simulation refused every start, or time ran out) is not published while the
+        pulse-and-glide plan being followed still runs: switching to cruise-control powers would be a jump
+        that only the computer's speed caused. The controller is put back on the plan being followed, and
+        the next re-plan starts warm from it. A hold plan chosen because it is cheaper is published.
+        """
+        req.periodic.validate(req.target_speed_mps, req.measurement.soc)     # target and SOC in range
+        built = self.prepare(req.planner, req.target_speed_mps, req.generation, req.period_s)
+        planner, controller, t = req.planner, self.controller, req.measurement.t_s
+        length = planner.preview_length_m(req.target_speed_mps) + 2.0 * planner.preview_step_m
+        ahead = req.road.preview(req.measurement.distance_m, length)
+        checkpoint = controller.checkpoint()
+        samples = controller.plan(req.measurement, ahead)
+        result = controller.plans[-1]
+        del controller.plans[:-1]               # the controller keeps every plan of a drive; the node the last
+        fallback = result.kind == 'hold' and bool(result.rejected) and NO_CHEAPER not in result.rejected.values()
+        finite = all(key in samples and np.all(np.isfinite(samples[key])) for key in SEQUENCES)
+        if (fallback or not finite) and self.following is not None and self.following[1] == 'pulse_glide' \
+                and t < self.following[0]:
+            controller.restore(checkpoint)
+            why = '; '.join(f'{k}: {v}' for k, v in result.rejected.items()) if finite else 'non-finite samples'
+            raise PlanKept(f'no pulse-and-glide plan confirmed within {planner.max_wall_time_s:g} s ({why}); '
+                           'the plan being followed stays')
+        if not finite:
+            controller.restore(checkpoint)
+            raise PlanningError('the plan has missing or non-finite samples; nothing published')
+        self.following = (t + float(samples['t_s'][-1]), result.kind)
+        return result, samples, built
+
+
+def closed_loop_job(loop: ClosedLoop, req: ClosedLoopRequest) -> Outcome:
+    """One closed-loop plan, resampled, with every message built (pure computation: no rcl call)."""
+    start = time.perf_counter()
+    try:
+        result, samples, built = loop.plan(req)
+    except InvalidRequest as exc:
+        return Outcome('invalid_request', str(exc), time.perf_counter() - start)
+    except PlanningError as exc:
+        return Outcome('planning_error', f'{exc}; the last plan stays latched', time.perf_counter() - start)
+    except PlanKept as exc:
+        return Outcome('plan_kept', str(exc), time.perf_counter() - start)
+    m = req.measurement
+    messages = {key: to_multiarray(samples[key], req.period_s, req.plan_id, unit, req.stamp_ns)
+                for key, (_topic, unit) in SEQUENCES.items()}
+    if result.plan is not None:
+        info = result.plan.to_dict(include_trajectory=False)
+    else:                                   # holding the target was cheaper: cruise-control powers
+        cs_fuel = float(constant_speed_fuel(req.planner.params, req.target_speed_mps)[1])
+        fuel = result.hold.fuel_l / result.hold.distance_m * 1e5
+        info = {'mode': req.planner.mode, 'strategy': 'hold', 'target_speed_mps': req.target_speed_mps,
+                'target_speed_kmh': req.target_speed_mps * 3.6, 'soc0': m.soc, 'horizon_s': result.horizon_s,
+                'fuel_l_per_100km': fuel, 'cs_fuel_l_per_100km': cs_fuel,
+                'fuel_saving_percent': (cs_fuel - fuel) / cs_fuel * 100.0, 'converged': True,
+                'iterations': result.iterations, 'start': 'hold'}
+    info.update({
+        'family': 'closed_loop', 'trigger': req.trigger, 'plan_kind': result.kind,
+        'solve_time_s': result.solve_time_s, 'build_time_s': loop.build_time_s if built else 0.0,
+        'measured_speed_mps': m.speed_mps, 'measured_soc': m.soc, 'odometer_m': m.distance_m,
+        'corrected_fuel_l_per_100km': result.corrected_l_per_100km,
+        'hold_corrected_fuel_l_per_100km': result.hold_corrected_l_per_100km,
+        'engine_starts': result.engine_starts, 'grade_source': req.grade_source,
+        'plan_id': req.plan_id, 'setpoint_period_s': req.period_s, 'num_samples': int(samples['t_s'].size),
+        'stamp_s': req.stamp_ns * 1e-9, 'stamp_ns': req.stamp_ns, 'topics': req.topics})
     return Outcome('plan', elapsed_s=time.perf_counter() - start, messages=messages, info=info,
                    info_json=jsonio.dumps(info))
 
@@ -354,13 +548,29 @@ class PlannerInterfaceMixin:
     :meth:`_open` (build the planner, create the ROS entities) and :meth:`_close` (release them).
     """
 
-    def _init_interface(self, planner_factory=None) -> None:
+    def _init_interface(self, planner_factory=None, horizon_factory=None) -> None:
         self._planner_factory = planner_factory or build_planner
+        self._horizon_factory = horizon_factory or build_horizon_planner
         for name, (default, descriptor) in PARAMETERS.items():
             self.declare_parameter(name, default, descriptor)
         self._cfg = {name: self.get_parameter(name).value for name in PARAMETERS}
         self._planner: CruisePlanner | None = None
         self._pending_planner: CruisePlanner | None = None
+        self._horizon: HorizonPlanner | None = None
+        self._pending_horizon: HorizonPlanner | None = None
+        # closed loop: the latest measured speed (node clock at arrival, ns), the odometer (integral of the
+        # measured speed over the node clock, m), the latest road_grade preview (a profile in odometer
+        # distance), the controller (worker thread only) and its generation
+        self._speed_mps: float | None = None
+        self._speed_at = None
+        self._speed_stamp_ns: int | None = None
+        self._odometer_m = 0.0
+        self._grade: GradeProfile | None = None
+        self._grade_at = None
+        self._loop = ClosedLoop()
+        self._generation = 0
+        self._prepared = None              # (planner id, target, generation) the last preparation was for
+        self._replan_timer = None
         self._state_lock = threading.Lock()   # latest inputs and configuration (read by tests from outside)
         self._target_speed_mps: float | None = None
         self._soc: float | None = None
@@ -380,7 +590,9 @@ class PlannerInterfaceMixin:
     def _open(self) -> None:
         """Build the planner (ConfigError if the parameters do not work) and create the ROS entities."""
         self._planner = guarded_build(self._planner_factory, dict(self._cfg))
+        self._horizon = guarded_build(self._horizon_factory, dict(self._cfg))
         self.health = Health(self._cfg['mode'])
+        self.health.replan_period_s = float(self._cfg['replan_period_s'])
         # One executor thread runs everything; the group is reentrant so that the ~/solve callback awaiting
         # the worker does not lock out the inputs, the wake-up, the timer or a second (busy) request, as a
         # mutually exclusive group would for the whole solve.
@@ -390,7 +602,11 @@ class PlannerInterfaceMixin:
         inputs = InputGroup(lambda: self._solving)
         self._subs = [self.create_subscription(Float64, 'target_speed', self._on_target_speed, INPUT_QOS,
                                                callback_group=inputs),
-                      self.create_subscription(Float64, 'soc', self._on_soc, INPUT_QOS, callback_group=inputs)]
+                      self.create_subscription(Float64, 'soc', self._on_soc, INPUT_QOS, callback_group=inputs),
+                      self.create_subscription(Float64, 'vehicle_speed', self._on_vehicle_speed, INPUT_QOS,
+                                               callback_group=inputs),
+                      self.create_subscription(Float64MultiArray, 'road_grade', self._on_road_grade, INPUT_QOS,
+                                               callback_group=inputs)]
         self._publishers_by_key = {key: self.create_publisher(Float64MultiArray, topic, PLAN_QOS)
                                    for key, (topic, _unit) in SEQUENCES.items()}
         self._info_pub = self.create_publisher(String, PLAN_INFO_TOPIC, PLAN_QOS)
@@ -402,6 +618,17 @@ class PlannerInterfaceMixin:
                                              clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._topics = {key: self.resolve_topic_name(topic) for key, (topic, _unit) in SEQUENCES.items()}
         self._diag_name = f'{NODE_NAME}: {self.get_fully_qualified_name()}'
+        self._group = group
+        self._set_replan_timer()
+
+    def _set_replan_timer(self) -> None:
+        """(Re)create the re-plan timer for replan_period_s (node clock: /clock with use_sim_time); none if 0."""
+        if self._replan_timer is not None:
+            self.destroy_timer(self._replan_timer)
+            self._replan_timer = None
+        period = float(self._cfg['replan_period_s'])
+        if period > 0:
+            self._replan_timer = self.create_timer(period, self._on_replan_tick, callback_group=self._group)
 
     def _close(self) -> None:
         if self._worker is not None:
@@ -415,14 +642,30 @@ class PlannerInterfaceMixin:
             self.destroy_publisher(pub)
         self.destroy_service(self._service)
         self.destroy_timer(self._diag_timer)
+        if self._replan_timer is not None:
+            self.destroy_timer(self._replan_timer)
+            self._replan_timer = None
         self.destroy_guard_condition(self._wake)
-        self._planner = None
+        self._planner = self._horizon = None
+        self._loop = ClosedLoop()
+        self._prepared = None
 
     @property
     def latest_inputs(self) -> tuple[float | None, float | None]:
         """(target speed m/s, SOC) as last received, None if nothing yet; may be invalid values."""
         with self._state_lock:
             return self._target_speed_mps, self._soc
+
+    @property
+    def latest_measurement(self) -> tuple[float | None, float]:
+        """(measured speed m/s as last accepted, None if nothing yet; odometer m)."""
+        with self._state_lock:
+            return self._speed_mps, self._odometer_m
+
+    @property
+    def replanning(self) -> bool:
+        """True when replan_period_s > 0 (closed loop)."""
+        return float(self._cfg['replan_period_s']) > 0
 
     @property
     def solving(self) -> bool:
@@ -447,6 +690,11 @@ class PlannerInterfaceMixin:
         return (v is not None and planner.min_target_speed_mps <= v <= planner.max_target_speed_mps,
                 s is not None and b.soc_min <= s <= b.soc_max)     # NaN compares False
 
+    def _note_valid_input(self) -> None:
+        """A valid input set is complete: target speed and SOC, and in the closed loop a measured speed."""
+        if not self.replanning or self._speed_mps is not None:
+            self.health.valid_input()
+
     def _on_target_speed(self, msg: Float64) -> None:
         # The latest value is kept even if it is bad: planning for an older target than the one asked for
         # would be wrong. The next solve then fails with the reason (warned here already).
@@ -460,8 +708,10 @@ class PlannerInterfaceMixin:
             self._warn_throttled('target_speed', (
                 f'target_speed {msg.data} m/s is outside [{planner.min_target_speed_mps:.3f}, '
                 f'{planner.max_target_speed_mps:.3f}] m/s; solves fail until a valid one arrives'))
-        elif s_ok:
-            self.health.valid_input()
+            return
+        if s_ok:
+            self._note_valid_input()
+        self._maybe_prepare()
 
     def _on_soc(self, msg: Float64) -> None:
         with self._state_lock:
@@ -475,13 +725,61 @@ class PlannerInterfaceMixin:
             self._warn_throttled('soc', f'soc {msg.data} is outside [{b.soc_min}, {b.soc_max}] (a fraction, not %); '
                                         'solves fail until a valid one arrives')
         elif v_ok:
+            self._note_valid_input()
+
+    def _on_vehicle_speed(self, msg: Float64) -> None:
+        """The measured speed: a bad value is refused (warned, nothing changes); a good one also advances the
+        odometer (trapezoidal integral of the measured speed over the node clock)."""
+        v = msg.data
+        p = self._planner.params
+        if not (math.isfinite(v) and p.vehicle.min_speed < v <= p.max_speed):
+            self._warn_throttled('vehicle_speed', f'vehicle_speed {v} m/s refused: outside ({p.vehicle.min_speed:g}, '
+                                                  f'{p.max_speed:.3f}] m/s, the vehicle\'s range; the last '
+                                                  'measured speed stays')
+            return
+        now_ns = self.get_clock().now().nanoseconds
+        with self._state_lock:
+            if self._speed_stamp_ns is not None:
+                if now_ns < self._speed_stamp_ns:    # the clock went backwards (a simulation restarted)
+                    self._odometer_m = 0.0
+                    self._generation += 1
+                    self._grade = None
+                else:
+                    self._odometer_m += 0.5 * (v + self._speed_mps) * (now_ns - self._speed_stamp_ns) * 1e-9
+            self._speed_mps, self._speed_stamp_ns, self._speed_at = v, now_ns, time.monotonic()
+            self.inputs_taken += 1
+        if all(self._inputs_valid(self._planner)):
             self.health.valid_input()
+
+    def _on_road_grade(self, msg: Float64MultiArray) -> None:
+        """A grade preview ahead of the vehicle (per cent, road.layout_label); kept as a profile in odometer
+        distance, placed where the vehicle is now. A bad array is refused (warned) and changes nothing."""
+        try:
+            if len(msg.layout.dim) != 1:
+                raise ValueError(f'expected one dimension, got {len(msg.layout.dim)}')
+            dim = msg.layout.dim[0]
+            values = np.asarray(msg.data, dtype=float)[msg.layout.data_offset:]
+            if values.size != dim.size:
+                raise ValueError(f'dimension size {dim.size} but {values.size} values')
+            if values.size < 2:
+                raise ValueError(f'need at least two samples, got {values.size}')
+            preview = parse_layout_label(dim.label, values)
+            with self._state_lock:
+                origin = self._odometer_m
+            profile = preview.to_profile(origin)
+        except ValueError as exc:
+            self._warn_throttled('road_grade', f'road_grade refused, the grade in use is unchanged: '
+                                               f'{" ".join(str(exc).split())}')
+            return
+        with self._state_lock:
+            self._grade, self._grade_at = profile, time.monotonic()
+            self.inputs_taken += 1
 
     # --- parameters ----------------------------------------------------------------------------------
 
     def _validate_parameters(self, parameters) -> SetParametersResult:
         """On-set: types and ranges were checked by rclpy from the descriptors; check the rest by building
-        the planner the new values would give (only the cheap checks while no planner is configured).
+        the planners the new values would give (only the cheap checks while no planner is configured).
         Applied in :meth:`_apply_parameters`. Never raises: any failure is a rejected change."""
         names = ', '.join(p.name for p in parameters)
         try:
@@ -489,18 +787,23 @@ class PlannerInterfaceMixin:
             for p in parameters:
                 if p.name in cfg:
                     cfg[p.name] = p.value
-            self._pending_planner = None
-            if self._planner is None or not any(p.name in PLANNER_PARAMETERS for p in parameters):
-                check_config(cfg)
-            else:
-                self._pending_planner = guarded_build(self._planner_factory, cfg)
+            self._pending_planner = self._pending_horizon = None
+            changed = {p.name for p in parameters}
+            check_config(cfg)
+            if self._planner is not None:
+                if changed & set(PLANNER_PARAMETERS):
+                    self._pending_planner = guarded_build(self._planner_factory, cfg)
+                if changed & set(HORIZON_PARAMETERS):
+                    self._pending_horizon = guarded_build(self._horizon_factory, cfg)
         except Exception as exc:  # noqa: BLE001 - ConfigError, or a value the checks did not foresee
+            self._pending_planner = self._pending_horizon = None
             reason = str(exc) if isinstance(exc, ConfigError) else f'{type(exc).__name__}: {exc}'
             self.get_logger().warning(f'rejected parameter change ({names}): {reason}')
             return SetParametersResult(successful=False, reason=reason)
         return SetParametersResult(successful=True)
 
     def _apply_parameters(self, parameters) -> None:
+        old_period = float(self._cfg['replan_period_s'])
         with self._state_lock:
             for p in parameters:
                 if p.name in self._cfg:
@@ -508,9 +811,68 @@ class PlannerInterfaceMixin:
             if self._pending_planner is not None:
                 self._planner = self._pending_planner
                 self._pending_planner = None
+            if self._pending_horizon is not None:
+                self._horizon = self._pending_horizon      # a new planner: the closed loop starts afresh
+                self._pending_horizon = None
+                self._generation += 1
         self.health.mode = self._cfg['mode']
+        self.health.replan_period_s = float(self._cfg['replan_period_s'])
+        if self._planner is not None and float(self._cfg['replan_period_s']) != old_period:
+            self._set_replan_timer()
         changes = ', '.join(f'{p.name}={p.value!r}' for p in parameters)
         self.get_logger().info(f'parameters set: {changes}; they take effect for the next solve')
+        self._maybe_prepare()
+
+    # --- closed loop: preparation and the re-plan timer -------------------------------------------
+
+    def _maybe_prepare(self) -> None:
+        """In the closed loop, build the controller for a new valid target speed in the worker (its NLPs
+        take about a second each) so that the first re-plan does not pay for it. Skipped while a solve
+        runs (the next plan then builds it)."""
+        if not (self.replanning and self._active and self._planner is not None) or self._solving:
+            return
+        with self._state_lock:
+            target, horizon, generation = self._target_speed_mps, self._horizon, self._generation
+            period = float(self._cfg['setpoint_period_s'])
+        if not self._inputs_valid(self._planner)[0]:
+            return
+        key = (id(horizon), float(target), generation, period)
+        if key == self._prepared or self.executor is None:
+            return
+        self._prepared = key
+        self.executor.create_task(self._prepare, horizon, float(target), generation, period)
+
+    async def _prepare(self, horizon, target, generation, period) -> None:
+        if self._solving:
+            self._prepared = None
+            return
+        self._solving = True
+        try:
+            started = time.perf_counter()
+            outcome = await self._worker.submit(lambda: self._loop.prepare(horizon, target, generation, period))
+        finally:
+            self._solving = False
+        if isinstance(outcome, Outcome):          # the worker's report of an exception
+            self._prepared = None
+            self.get_logger().error(f'closed loop: preparing for {target:.3f} m/s failed: {outcome.error}')
+            return
+        self.health.closed_loop_target_mps = target
+        self.get_logger().info(f'closed loop ready for {target:.3f} m/s ({time.perf_counter() - started:.2f} s)')
+
+    async def _on_replan_tick(self) -> None:
+        """Timer: a closed-loop plan from the latest measurement, published without a request. A tick while
+        a solve (or a preparation) runs is skipped and counted, not queued."""
+        if not self._active:
+            return
+        if self._solving:
+            self.health.replan_ticks_skipped += 1
+            return
+        self._solving = True
+        try:
+            outcome, target, soc = await self._solve_closed_loop('timer')
+        finally:
+            self._solving = False
+        self._conclude(outcome, target, soc, request=False)
 
     # --- solve ---------------------------------------------------------------------------------------
 
@@ -521,65 +883,138 @@ class PlannerInterfaceMixin:
             return self._refuse(response, 'busy', BUSY_ERROR)
         self._solving = True
         try:
-            outcome, target, soc = await self._solve()
+            if self.replanning:
+                outcome, target, soc = await self._solve_closed_loop('service')
+            else:
+                outcome, target, soc = await self._solve()
         finally:
             self._solving = False
+        response.success, response.message = self._conclude(outcome, target, soc, request=True)
+        return response
+
+    def _conclude(self, outcome: Outcome, target, soc, request: bool) -> tuple[bool, str]:
+        """Publish a plan or report why there is none; log, health, diagnostics. -> (success, reply JSON)."""
+        closed_loop = outcome.info is not None and outcome.info.get('family') == 'closed_loop'
         if outcome.kind != 'plan':
-            if outcome.kind in ('planning_error', 'internal'):
-                self.get_logger().error(f'no plan published ({outcome.kind}): {outcome.error}')
-            else:
-                self.get_logger().warning(f'no plan published ({outcome.kind}): {outcome.error}')
+            text = f'no plan published ({outcome.kind}): {outcome.error}'
+            # one log call site per severity: rclpy refuses a call site at two severities
+            if request and outcome.kind in ('planning_error', 'internal'):
+                self.get_logger().error(text)
+            elif request:
+                self.get_logger().warning(text)
+            else:                                # a timer failing every period would flood the log
+                self._warn_throttled(f'replan:{outcome.kind}', f're-plan: {text}')
+                if outcome.kind == 'plan_kept':
+                    self.health.replans_kept += 1
+                else:
+                    self.health.replan_failures += 1
             reply = self._failure(outcome.kind, outcome.error, target, soc, outcome.elapsed_s)
-            self.health.record(outcome.kind, f'last request failed ({outcome.kind}): {outcome.error}',
-                               outcome.elapsed_s if outcome.kind == 'planning_error' else None)
-            response.success, response.message = False, jsonio.dumps(reply)
+            self.health.record(outcome.kind, f'last {"request" if request else "re-plan"} failed ({outcome.kind}): '
+                                             f'{outcome.error}',
+                               outcome.elapsed_s if outcome.kind == 'planning_error' else None, request=request)
+            self.publish_diagnostics()
+            return False, jsonio.dumps(reply)
+        info = outcome.info
+        self._plan_id = info['plan_id']
+        for key, pub in self._publishers_by_key.items():
+            pub.publish(outcome.messages[key])
+        self._info_pub.publish(String(data=outcome.info_json))
+        if closed_loop:
+            self.health.replans += not request
+            self.health.last_replan_stamp_s = info['stamp_s']
+            self.health.closed_loop_target_mps = target
+            text = (f"plan {info['plan_id']} ({info['trigger']}, closed loop, {info['plan_kind']}): "
+                    f"{info['corrected_fuel_l_per_100km']:.3f} l/100km corrected (hold "
+                    f"{info['hold_corrected_fuel_l_per_100km']:.3f}) for {target:.3f} m/s from "
+                    f"{info['measured_speed_mps']:.3f} m/s, SOC {soc:.3f}; solved in {info['solve_time_s']:.3f} s")
+            if request:
+                self.get_logger().info(text)
+            else:
+                self.get_logger().debug(text)
         else:
-            info = outcome.info
-            self._plan_id = info['plan_id']
-            for key, pub in self._publishers_by_key.items():
-                pub.publish(outcome.messages[key])
-            self._info_pub.publish(String(data=outcome.info_json))
             self.get_logger().info(
                 f"plan {info['plan_id']}: {info['strategy']} {info['fuel_l_per_100km']:.3f} l/100km "
                 f"(CS {info['cs_fuel_l_per_100km']:.3f}, saving {info['fuel_saving_percent']:.1f} %) for "
                 f"{target:.3f} m/s, SOC {soc:.3f}; solved in {info['solve_time_s']:.3f} s; "
                 f"{info['num_samples']} samples every {info['setpoint_period_s']:g} s")
-            self.health.record('plan', f"plan {info['plan_id']} published: {info['strategy']}, "
-                                       f"{info['fuel_l_per_100km']:.3f} l/100km", info['solve_time_s'])
-            response.success, response.message = True, outcome.info_json
+        self.health.record('plan', f"plan {info['plan_id']} published: {info['strategy']}, "
+                                   f"{info['fuel_l_per_100km']:.3f} l/100km", info['solve_time_s'], request=request)
         self.publish_diagnostics()
-        return response
+        return True, outcome.info_json
+
+    def _take_inputs(self):
+        """(target, soc, Outcome of a refusal or None): the checks that need no solver."""
+        now = time.monotonic()
+        with self._state_lock:
+            target, soc = self._target_speed_mps, self._soc
+            ages = {'target_speed': self._target_at, 'soc': self._soc_at}
+            if self.replanning:
+                ages['vehicle_speed'] = self._speed_at
+            max_age = float(self._cfg['max_input_age_s'])
+        units = {'target_speed': 'm/s', 'soc': 'fraction 0..1', 'vehicle_speed': 'm/s, the measured speed'}
+        words = {'target_speed': 'target speed', 'soc': 'SOC', 'vehicle_speed': 'measured vehicle speed'}
+        for name, at in ages.items():
+            if at is None:
+                return target, soc, Outcome('no_input', f"no {words[name]} received yet: publish "
+                                                        f"std_msgs/Float64 ({units[name]}) on "
+                                                        f"{self.resolve_topic_name(name)} first")
+        if max_age > 0:
+            which = min(ages, key=ages.get)
+            age = now - ages[which]
+            if age > max_age:
+                return target, soc, Outcome('stale_input', f'the latest {which} is {age:.2f} s old, more than '
+                                                           f'max_input_age_s = {max_age:g} s: publish fresh inputs')
+        return target, soc, None
 
     async def _solve(self):
         """Take the inputs, refuse what needs no solver, else await the worker. -> (Outcome, target, soc)."""
-        now = time.monotonic()
         stamp = self.get_clock().now()
+        target, soc, refusal = self._take_inputs()
+        if refusal is not None:
+            return refusal, target, soc
         with self._state_lock:
-            target, soc, planner = self._target_speed_mps, self._soc, self._planner
-            target_at, soc_at = self._target_at, self._soc_at
+            planner = self._planner
             period = float(self._cfg['setpoint_period_s'])
-            max_age = float(self._cfg['max_input_age_s'])
-        if target is None:
-            return Outcome('no_input', f"no target speed received yet: publish std_msgs/Float64 (m/s) on "
-                                       f"{self.resolve_topic_name('target_speed')} first"), target, soc
-        if soc is None:
-            return Outcome('no_input', f"no SOC received yet: publish std_msgs/Float64 (fraction 0..1) on "
-                                       f"{self.resolve_topic_name('soc')} first"), target, soc
-        if max_age > 0:
-            age = now - min(target_at, soc_at)
-            if age > max_age:
-                which = 'target_speed' if target_at <= soc_at else 'soc'
-                return Outcome('stale_input', f'the latest {which} is {age:.2f} s old, more than max_input_age_s '
-                                              f'= {max_age:g} s: publish fresh inputs'), target, soc
-        if stamp.nanoseconds == 0:
-            self._warn_throttled('clock', 'the node clock reads 0 (use_sim_time is true and no /clock received?): '
-                                          'plans are stamped stamp_ns=0')
+        self._warn_clock_zero(stamp.nanoseconds)
         outcome = await self._worker.submit(
             lambda: plan_job(planner, target, soc, period, self._plan_id + 1, stamp.nanoseconds, self._topics))
-        if outcome.kind == 'plan' and stamp.nanoseconds == 0:
+        return self._mark_clock_zero(outcome, stamp.nanoseconds), target, soc
+
+    async def _solve_closed_loop(self, trigger: str):
+        """The closed-loop plan from the latest measurement (its arrival time is the plan's stamp)."""
+        target, soc, refusal = self._take_inputs()
+        if refusal is not None:
+            return refusal, target, soc
+        with self._state_lock:
+            measurement = Measurement(self._speed_stamp_ns * 1e-9, self._odometer_m, self._speed_mps, soc)
+            stamp_ns = self._speed_stamp_ns
+            max_age = float(self._cfg['max_input_age_s'])
+            fresh = self._grade is not None and (max_age == 0 or time.monotonic() - self._grade_at <= max_age)
+            constant = float(self._cfg['road_grade_percent'])
+            road, source = ((self._grade, 'road_grade') if fresh else
+                            (GradeProfile.constant(constant), 'road_grade_percent'))
+            req = ClosedLoopRequest(self._horizon, self._planner, float(target), measurement, road, source,
+                                    self._generation, float(self._cfg['setpoint_period_s']), self._plan_id + 1,
+                                    stamp_ns, self._topics, trigger)
+        if self._grade is not None and not fresh:
+            self._warn_throttled('grade_stale', f'the latest road_grade is older than max_input_age_s = {max_age:g} s: '
+                                                f'planning on road_grade_percent = {constant:g} %')
+        self.health.grade_source = source
+        self._warn_clock_zero(stamp_ns)
+        outcome = await self._worker.submit(lambda: closed_loop_job(self._loop, req))
+        return self._mark_clock_zero(outcome, stamp_ns), target, soc
+
+    def _warn_clock_zero(self, stamp_ns: int) -> None:
+        if stamp_ns == 0:
+            self._warn_throttled('clock', 'the node clock reads 0 (use_sim_time is true and no /clock received?): '
+                                          'plans are stamped stamp_ns=0')
+
+    @staticmethod
+    def _mark_clock_zero(outcome: Outcome, stamp_ns: int) -> Outcome:
+        if outcome.kind == 'plan' and stamp_ns == 0:
             outcome.info['warning'] = 'node clock is 0 (use_sim_time without /clock): stamp_ns is 0'
             outcome.info_json = jsonio.dumps(outcome.info)
-        return outcome, target, soc
+        return outcome
 
     def _refuse(self, response, kind: str, error: str):
         self.get_logger().warning(f'solve request refused ({kind})')
@@ -608,15 +1043,16 @@ class PlannerInterfaceMixin:
 
 class CruisePlannerNode(PlannerInterfaceMixin, Node):
     """ROS 2 adapter of :class:`CruisePlanner`. ``planner_factory(cfg) -> CruisePlanner`` replaces
-    :func:`build_planner` (tests use it to gate a real planner); ``**kwargs`` go to
+    :func:`build_planner` and ``horizon_factory(cfg) -> HorizonPlanner`` :func:`build_horizon_planner`
+    (tests use them to gate a real planner); ``**kwargs`` go to
     :class:`rclpy.node.Node` (``context``, ``namespace``, ``parameter_overrides``, ``cli_args``...).
 
     Raises :class:`ConfigError` if the initial parameters do not make a working planner.
     """
 
-    def __init__(self, node_name: str = NODE_NAME, planner_factory=None, **kwargs):
+    def __init__(self, node_name: str = NODE_NAME, planner_factory=None, horizon_factory=None, **kwargs):
         super().__init__(node_name, **kwargs)
-        self._init_interface(planner_factory)
+        self._init_interface(planner_factory, horizon_factory)
         self._open()
         self.get_logger().info(
             f"ready: mode={self._cfg['mode']} horizon={self._planner.horizon_s:g} s "
