@@ -56,7 +56,8 @@ class Feeder:
         while not self.stop_event.wait(0.05):
             target, soc, speed = self.values
             self.driver.publish_inputs(target, soc)
-            self.driver.vehicle_speed_pub.publish(Float64(data=float(speed)))
+            if speed is not None:                     # None: the measured speed stops coming
+                self.driver.vehicle_speed_pub.publish(Float64(data=float(speed)))
 
     def stop(self):
         self.stop_event.set()
@@ -208,6 +209,11 @@ def test_bad_closed_loop_inputs_are_refused_and_change_nothing(start):
         wait_until(lambda: False, 1.0)
         success, reply = solve_when_free(driver)
         assert success and reply['grade_source'] == 'road_grade_percent', (reply.get('error_kind'), reply.get('error'))
+        # a measured speed that stops coming goes stale like the other inputs
+        feeder.values[2] = None
+        wait_until(lambda: False, 1.0)
+        success, reply = solve_when_free(driver)
+        assert not success and reply['error_kind'] == 'stale_input' and 'vehicle_speed' in reply['error'], reply
     finally:
         feeder.stop()
 
