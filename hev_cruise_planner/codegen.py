@@ -15,7 +15,8 @@ The cache is ``$HEV_CRUISE_PLANNER_CACHE``, else ``$XDG_CACHE_HOME/hev_cruise_pl
 ``~/.cache/hev_cruise_planner``. ``HEV_CRUISE_PLANNER_CODEGEN=0`` turns compiling off. Without a compiler,
 or a writable cache, nothing is compiled and everything runs as before. Files are written under temporary
 names and renamed, so several processes may share the cache; a compile folder that a process left behind
-when it ended mid-compile is removed after an hour. Pure Python and CasADi, no ROS.
+when it ended mid-compile is removed after an hour, and at most MAX_ENTRIES libraries are kept (the least
+recently used go). Pure Python and CasADi, no ROS.
 """
 
 from __future__ import annotations
@@ -73,6 +74,7 @@ def compiled(function: ca.Function, on_ready=None) -> ca.Function | None:
 
 
 STALE_S = 3600.0     # a compile folder older than this was left by a process that ended while compiling
+MAX_ENTRIES = 200    # compiled libraries kept (100-200 KB each); the least recently used go first
 
 
 def _remove_stale(folder: str) -> None:
@@ -81,11 +83,19 @@ def _remove_stale(folder: str) -> None:
     except OSError:
         return
     now = time.time()
+    libraries = []
     for entry in entries:
         path = os.path.join(folder, entry)
         try:
             if entry.startswith('tmp') and os.path.isdir(path) and now - os.path.getmtime(path) > STALE_S:
                 shutil.rmtree(path, ignore_errors=True)
+            elif entry.endswith('.so'):
+                libraries.append((os.path.getatime(path), path))
+        except OSError:
+            pass
+    for _, path in sorted(libraries)[:max(0, len(libraries) - MAX_ENTRIES + 1)]:
+        try:
+            os.remove(path)
         except OSError:
             pass
 

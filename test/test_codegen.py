@@ -79,3 +79,12 @@ def test_newton_takes_the_compiled_residual(params, tmp_path, monkeypatch):
     assert result is not None and reference is not None
     assert result.f == pytest.approx(reference.f, rel=1e-13)
     np.testing.assert_allclose(result.x, reference.x, rtol=0, atol=1e-12)
+
+
+def test_cache_keeps_at_most_max_entries(tmp_path, monkeypatch):
+    monkeypatch.setenv('HEV_CRUISE_PLANNER_CACHE', str(tmp_path))
+    monkeypatch.setattr(codegen, 'MAX_ENTRIES', 3)
+    for i in range(5):
+        (tmp_path / f'old{i}.so').write_bytes(b'')
+    _compile(_function('cg_prune'))
+    assert len(list(tmp_path.glob('*.so'))) == 3
