@@ -597,6 +597,7 @@ class HorizonPlanner:
         values = {'v0_mps': req.v0, 'soc_end': req.soc_end, 'gap_m': req.gap_m, 'first_min_s': req.first_min_s,
                   'ref_rate_l_per_s': cycle.rate_l_per_s, 'v_min_mps': lo, 'v_max_mps': hi,
                   'v_end_mps': cycle.v_low_mps, 'v_end_max_mps': cycle.v_high_mps,
+                  'transient_direction': float(np.sign(req.target - req.v0)) if spec.phases[0].free_speed else 0.0,
                   'soc_low': b.soc_min, 'soc_high': b.soc_max}
         if self.mode == 'fixed':     # the orbit's SOC swing from SOC_end, with a margin, and room for now
             margin = SOC_BAND_MARGIN * cycle.soc_swing

@@ -82,7 +82,15 @@ CLOSED_LOOP_PARAMETERS = (
     'v_end_mps',           # free mode: lowest v(T), the speed at which the periodic cycle's pulse starts
     'v_end_max_mps',       # free mode: highest v(T) (the cycle's top speed): the terminal set's speed range
     'soc_low', 'soc_high',     # the SOC band of the plan (fixed mode: the orbit's SOC swing around SOC_end)
+    'transient_direction',     # fixed mode's speed transient: +1 accelerate to the target, -1 slow to it, 0 none
 )
+# Fixed mode's speed transient moves the speed towards the target at least this fast, m/s^2. Without it the
+# optimiser coasted away from the target first (the fixed-mode problem has no distance condition, and a
+# slower car spends less): with a plant 5 % heavier than the model, every re-plan found the car a little
+# slow, planned to coast and catch up at the end of a long transient, and the car fell from 40 to 30 km/h
+# before the catch-up came. 0.05 m/s^2 is well below what coasting (0.11-0.13 m/s^2 at 20-40 km/h) and the
+# motor can do, so the transient stays feasible; it lasts at most |v0 - v_e| / 0.05 s.
+TRANSIENT_MIN_ACCEL_MPS2 = 0.05
 
 
 @dataclass(frozen=True)

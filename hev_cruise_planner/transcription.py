@@ -35,7 +35,7 @@ from .build_lock import CASADI_BUILD_LOCK
 from .lgl import lgl_diff_matrix, lgl_nodes, lgl_weights
 from .newton import NEWTON_STATUS, KKTNewton, Linearization
 from .params import HEVParams
-from .problem import CLOSED_LOOP_PARAMETERS, PhaseSpec, PhaseTrajectory, ProblemSpec
+from .problem import CLOSED_LOOP_PARAMETERS, TRANSIENT_MIN_ACCEL_MPS2, PhaseSpec, PhaseTrajectory, ProblemSpec
 from .road import preview_grade
 
 POWER_SCALE_W = 1.0e4      # decision variables hold power / 10 kW
@@ -293,6 +293,8 @@ class Transcription:
         nlp.constraint(phase.battery_power_w / model.battery_power_limit_w(p), -1.0, 1.0)
         if ph.max_accel_mps2 is not None:
             nlp.constraint(phase.accel_mps2, -np.inf, ph.max_accel_mps2)
+        if extra is not None and ph.free_speed:                    # fixed mode's transient: towards the target
+            nlp.constraint(extra['transient_direction'] * phase.accel_mps2 - TRANSIENT_MIN_ACCEL_MPS2, 0.0, np.inf)
         if extra is not None and (self.spec.mode == 'free' or ph.free_speed):
             nlp.constraint((speed - extra['v_min_mps']) / SPEED_REF_MPS, 0.0, np.inf)
             nlp.constraint((extra['v_max_mps'] - speed) / SPEED_REF_MPS, 0.0, np.inf)

@@ -109,3 +109,16 @@ def test_cli_bad_grade_file(tmp_path):
                   '--grade-file', str(bad), timeout=60)
     assert out.returncode == 2 and 'distance_m,grade_percent' in out.stderr
     assert len(out.stderr.strip().splitlines()) == 1
+
+
+def test_fixed_mode_holds_the_speed_with_a_heavier_plant(params):
+    """Fixed mode, 40 km/h, a plant 5 % heavier than the model: the glides fall behind, and each re-plan's
+    speed transient must bring the speed back (before TRANSIENT_MIN_ACCEL_MPS2 it coasted first, and the car
+    fell to 30 km/h within two minutes)."""
+    target = 40 * KMH
+    planner = HorizonPlanner(params, 'fixed', 60.0, max_wall_time_s=30.0)
+    r = drive(params, HorizonController(planner, target), duration_s=120.0, initial_speed_mps=target,
+              replan_period_s=1.0, mass_error_percent=5.0)
+    assert r.plan_failures == 0
+    assert r.speed_min_mps > target - 0.5 * KMH, r.speed_min_mps * 3.6
+    assert abs(r.mean_speed_mps - target) < 0.005 * target

@@ -58,7 +58,7 @@ def test_closed_loop_nlp_meets_its_start_terminal_set_and_mean_speed(params):
     v0, gap = 58 * KMH, 25.0
     values = dict(v0_mps=v0, soc_end=0.5, gap_m=gap, first_min_s=1.0, ref_rate_l_per_s=cycle.rate_l_per_s,
                   v_min_mps=1.0, v_max_mps=40.0, v_end_mps=cycle.v_low_mps, v_end_max_mps=cycle.v_low_mps,
-                  soc_low=0.4, soc_high=0.8)
+                  soc_low=0.4, soc_high=0.8, transient_direction=0.0)
     guess = H.mechanism_start(params, spec, cycle, v0, 0.5, 0.5)
     sol = tr.solve(target, 0.5, guess, parameters=[values[k] for k in CLOSED_LOOP_PARAMETERS])
     assert sol.success, sol.status
