@@ -62,9 +62,7 @@ class Linearization:
     active: np.ndarray        # indices of the active constraints (equalities and binding inequalities)
     active_bound: np.ndarray  # the bound each active constraint is at
     dependent: np.ndarray     # active constraints left out as linearly dependent (checked at the end)
-    lower_held: np.ndarray    # held at its lower bound (bool over ``held``); fixed variables excluded from signs
     sign_checked: np.ndarray  # bool over ``held``: not a fixed variable (its multiplier has a sign)
-    lower_active: np.ndarray  # bool over ``all_active``: at its lower bound
     sign_checked_g: np.ndarray  # bool over ``all_active``: an inequality (its multiplier has a sign)
     inverse: np.ndarray       # inverse of the reduced KKT matrix (free variables, kept active constraints)
     lam_g: np.ndarray         # the multipliers at the linearisation point (inactive ones zero); the
@@ -177,8 +175,7 @@ class KKTNewton:
         lam = np.where(active_mask, lam_g, 0.0)
         return Linearization(free=free, held=held, held_values=held_values, active=active,
                              active_bound=active_bound, dependent=dependent,
-                             lower_held=~upper_x[held] | fixed[held], sign_checked=sign_checked,
-                             lower_active=~upper_g[all_active], sign_checked_g=sign_checked_g,
+                             sign_checked=sign_checked, sign_checked_g=sign_checked_g,
                              inverse=inverse, lam_g=lam, all_active=all_active, null_basis=null_basis,
                              null_held=null_held, signed_reference=signed_reference, signed_change=signed_change,
                              signed_pinv=np.linalg.pinv(signed_change), signed_sense=signed_sense)

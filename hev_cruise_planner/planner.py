@@ -446,13 +446,8 @@ class CruisePlanner:
                       deadline: float) -> NLPSolution | None:
         """Newton's method from a warm point on its source's linearisation (made on first use), or None."""
         source = w.source
-        if source is None:
-            return None
-        if source.linearization is None:
-            lin = tr.linearize(source)
-            source.linearization = lin if lin is not None else False
-        lin = source.linearization
-        if lin is False:
+        lin = tr.linearization(source) if source is not None else None
+        if lin is None:
             return None
         from_newton = source.status == NEWTON_STATUS     # its multipliers belong to this linearisation
         sol = tr.solve_newton(lin, v, soc0, w.x, lam_g0=w.lam_g if from_newton else None,
@@ -541,8 +536,7 @@ class CruisePlanner:
                 seeds.append(self._last)                       # on whichever problem of the chain won
                 tr = self._transcription(self._last.spec)
                 tr.warm_solver                                 # build it now, not on the first request
-                lin = tr.linearize(self._last.solution)        # and Newton's factorisation
-                self._last.solution.linearization = lin if lin is not None else False
+                tr.linearization(self._last.solution)          # and Newton's factorisation
         self._seeds = seeds       # only now: each seed is solved from the mechanism, not from another seed
         self._last = None
 

@@ -523,6 +523,13 @@ class Transcription:
         (:meth:`KKTNewton.linearize`)."""
         return self.newton.linearize(sol.x, sol.lam_x, sol.lam_g, sol.parameters)
 
+    def linearization(self, sol: NLPSolution) -> Linearization | None:
+        """``sol.linearization``, made by :meth:`linearize` on first use and kept on ``sol`` (False there
+        if it cannot be made, so that it is tried once); None if there is none."""
+        if sol.linearization is None:
+            sol.linearization = self.linearize(sol) or False
+        return sol.linearization or None
+
     def solve_newton(self, lin: Linearization, target_speed_mps: float, soc0: float, x0: np.ndarray,
                      lam_g0=None, lam_x0=None, deadline: float = float('inf'),
                      parameters=None) -> NLPSolution | None:
