@@ -87,6 +87,35 @@ class Spinner:
         self.thread.join(timeout=10.0)
 
 
+@contextlib.contextmanager
+def node_starter(node_class, driver_class, ready_message: str | None = None):
+    """Yield ``start(parameters, **node_kwargs) -> (node, driver)``: a ``node_class`` in a fresh namespace
+    with ``parameters`` (a dict) as overrides, spun by a SingleThreadedExecutor (as in production), and a
+    ``driver_class(ctx, namespace)`` for it (waited for with ``ready_message`` if given). ``start.ctx`` is
+    the Context; everything started is closed in reverse order afterwards."""
+    with ros_context() as ctx:
+        started = []
+
+        def start(parameters: dict, **node_kwargs):
+            ns = unique_namespace()
+            node = node_class(context=ctx, namespace=ns, **node_kwargs,
+                              parameter_overrides=[Parameter(k, value=v) for k, v in parameters.items()])
+            spinner = Spinner(ctx, node)
+            driver = driver_class(ctx, ns)
+            started.append((spinner, node, driver))
+            if ready_message is not None:
+                assert driver.wait_ready(), ready_message
+            return node, driver
+        start.ctx = ctx
+        try:
+            yield start
+        finally:
+            for spinner, node, driver in reversed(started):
+                driver.close()
+                spinner.stop()
+                node.destroy_node()
+
+
 def wait_until(predicate, timeout_s: float, period_s: float = 0.01) -> bool:
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:

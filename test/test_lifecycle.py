@@ -6,11 +6,10 @@ Driven through the standard lifecycle service ``~/change_state`` over real DDS, 
 import pytest
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
-from rclpy.parameter import Parameter
 
 from hev_cruise_planner.lifecycle_node import CruisePlannerLifecycleNode
 
-from ros_helpers import Driver, Spinner, ros_context, unique_namespace, wait_until
+from ros_helpers import Driver, node_starter, wait_until
 from test_node import KMH, check_sequences, solve_ok
 
 
@@ -32,22 +31,10 @@ def state(driver) -> str:
 
 @pytest.fixture
 def lifecycle():
-    with ros_context() as ctx:
-        started = []
-
-        def start(**parameters):
-            ns = unique_namespace()
-            node = CruisePlannerLifecycleNode(context=ctx, namespace=ns, parameter_overrides=[
-                Parameter(k, value=v) for k, v in parameters.items()])
-            spinner = Spinner(ctx, node)
-            driver = Driver(ctx, ns)
-            started.append((spinner, node, driver))
-            return node, driver
-        yield start
-        for spinner, node, driver in reversed(started):
-            driver.close()
-            spinner.stop()
-            node.destroy_node()
+    with node_starter(CruisePlannerLifecycleNode, Driver) as start:
+        def start_lifecycle(**parameters):
+            return start(parameters)
+        yield start_lifecycle
 
 
 def test_lifecycle_configure_activate_plan_deactivate_cleanup(lifecycle):

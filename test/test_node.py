@@ -12,7 +12,6 @@ import time
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rclpy.parameter import Parameter
 from std_msgs.msg import Float64MultiArray
 
 from hev_cruise_planner import model
@@ -20,7 +19,7 @@ from hev_cruise_planner.node import (BUSY_ERROR, MAX_SAMPLES, REPLY_KEYS, SEQUEN
                                      build_planner, layout_label, parse_layout, to_multiarray)
 from hev_cruise_planner.params import default_config_path, load_params
 
-from ros_helpers import Driver, Spinner, ros_context, unique_namespace, wait_until
+from ros_helpers import Driver, node_starter, wait_until
 
 KMH = 1 / 3.6
 PARAMS = load_params()
@@ -50,25 +49,11 @@ class GatedPlanner:
 def start_planner():
     """start_planner(planner_factory=None, **parameters) -> (node, driver): a planner in a fresh namespace
     on a SingleThreadedExecutor (as in production), and a driver for it."""
-    with ros_context() as ctx:
-        started = []
-
-        def start(planner_factory=None, **parameters):
-            ns = unique_namespace()
-            node = CruisePlannerNode(context=ctx, namespace=ns, planner_factory=planner_factory,
-                                     parameter_overrides=[Parameter(k, value=v) for k, v in parameters.items()])
-            spinner = Spinner(ctx, node)
-            driver = Driver(ctx, ns)
-            started.append((spinner, node, driver))
-            assert driver.wait_ready(), 'planner services/subscriptions not discovered'
-            return node, driver
-
-        start.ctx = ctx
-        yield start
-        for spinner, node, driver in reversed(started):
-            driver.close()
-            spinner.stop()
-            node.destroy_node()
+    with node_starter(CruisePlannerNode, Driver, 'planner services/subscriptions not discovered') as start:
+        def start_planner(planner_factory=None, **parameters):
+            return start(parameters, planner_factory=planner_factory)
+        start_planner.ctx = start.ctx
+        yield start_planner
 
 
 def same(a, b):

@@ -7,7 +7,6 @@ import threading
 import time
 
 import pytest
-from rclpy.parameter import Parameter
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
 from hev_cruise_planner.horizon import HorizonPlanner
@@ -15,7 +14,7 @@ from hev_cruise_planner.node import INPUT_QOS, CruisePlannerNode, build_horizon_
 from hev_cruise_planner.params import load_params
 from hev_cruise_planner.road import layout_label
 
-from ros_helpers import Driver, Spinner, ros_context, unique_namespace, wait_until
+from ros_helpers import Driver, node_starter, wait_until
 
 KMH = 1 / 3.6
 PARAMS = load_params()
@@ -78,24 +77,10 @@ def solve_when_free(driver, timeout_s=120.0):
 @pytest.fixture
 def start():
     """start(horizon_factory=None, **parameters) -> (node, driver): a planner on a SingleThreadedExecutor."""
-    with ros_context() as ctx:
-        started = []
-
+    with node_starter(CruisePlannerNode, ClosedLoopDriver, 'planner not discovered') as start_node:
         def make(horizon_factory=None, **parameters):
-            ns = unique_namespace()
-            node = CruisePlannerNode(context=ctx, namespace=ns, horizon_factory=horizon_factory,
-                                     parameter_overrides=[Parameter(k, value=v) for k, v in parameters.items()])
-            spinner = Spinner(ctx, node)
-            driver = ClosedLoopDriver(ctx, ns)
-            started.append((spinner, node, driver))
-            assert driver.wait_ready(), 'planner not discovered'
-            return node, driver
-
+            return start_node(parameters, horizon_factory=horizon_factory)
         yield make
-        for spinner, node, driver in reversed(started):
-            driver.close()
-            spinner.stop()
-            node.destroy_node()
 
 
 def test_the_timer_re_plans_from_the_measured_speed_without_requests(start):
