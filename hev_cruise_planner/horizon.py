@@ -60,6 +60,13 @@ DEFAULT_HORIZON_S = 60.0             # nominal plan length: the number of cycles
 DEFAULT_NODES = 8                    # LGL points per phase
 DEFAULT_PREVIEW_STEP_M = 40.0        # grade samples of the NLP's preview
 DEFAULT_MAX_WALL_TIME_S = 0.8        # per plan (all attempts), s
+# The NLP's grade joins its samples with the corners rounded over this many steps (road.preview_grade); the
+# samples' piecewise-linear kinks made IPOPT cycle where collocation points crossed them. Chosen once, on 60
+# cold re-plans from a 300 s drive on the 3 % rolling hills at 60 km/h (every fifth request; 0 = linear ->
+# 0.1 / 0.3 / 1 step): IPOPT iterations median 65 -> 75 / 75 / 50, 90th percentile 184 -> 166 / 126 / 108,
+# starts stopped at 300 iterations 5 -> 1 / 1 / 0. At 1 step the grade differs from the linear one by at
+# most r / 2 x its change of slope per step (0.02 % on those hills). A flat preview is unaffected.
+GRADE_ROUNDING_STEPS = 1.0
 # SOC tolerance of a plan's forward simulation (simulate.confirm; fuel and speed keep theirs): on hills the
 # motor regenerates and drives by turns, and between LGL points an interpolated P_m near zero crosses its
 # sign, which moves the simulated SOC by up to a few 1e-4 over a plan; a plan is followed for one re-plan
@@ -520,7 +527,8 @@ class HorizonPlanner:
                             pulse_min_power_w=floor,
                             min_on_s=self.min_on_s, min_off_s=self.min_off_s, max_accel_mps2=self.max_accel_mps2,
                             start_penalty_l=self.start_penalty_l, preview_samples=n_grade,
-                            preview_step_m=self.preview_step_m, min_horizon_fraction=lo, max_horizon_fraction=hi)
+                            preview_step_m=self.preview_step_m, preview_rounding_steps=GRADE_ROUNDING_STEPS,
+                            min_horizon_fraction=lo, max_horizon_fraction=hi)
         return spec
 
     def transcription(self, spec: ProblemSpec) -> Transcription:
@@ -626,7 +634,8 @@ class HorizonPlanner:
         spec = self.spec(req.target, req.engine_on, transient)
         tr = self.transcription(spec)
         parameters = self._parameters(req, spec, grade_preview)
-        grade = GradePreview(self.preview_step_m, 0.0, parameters[len(CLOSED_LOOP_PARAMETERS):])
+        grade = GradePreview(self.preview_step_m, 0.0, parameters[len(CLOSED_LOOP_PARAMETERS):],
+                             spec.closed_loop.preview_rounding_steps)
         flat = not np.any(grade.values)
         tolerances = {'soc_tol': PLAN_SOC_TOL, **({} if flat else {'speed_rel_tol': PLAN_GRADE_SPEED_REL_TOL})}
         starts = self._starts(req, spec, elapsed_s)

@@ -112,6 +112,8 @@ class ClosedLoopSpec:
         Grade samples of the preview (parameters); 0: flat road, no grade in the dynamics.
     preview_step_m : float
         Spacing of the grade samples, m.
+    preview_rounding_steps : float
+        How the NLP joins the samples: 0 linearly, r > 0 with its corners rounded (:func:`~.road.preview_grade`).
     """
 
     current_phase: int = 0
@@ -121,6 +123,7 @@ class ClosedLoopSpec:
     max_horizon_fraction: float = 3.0
     preview_samples: int = 0
     preview_step_m: float = 20.0
+    preview_rounding_steps: float = 0.0
 
     @property
     def n_parameters(self) -> int:
@@ -251,8 +254,8 @@ def fixed_power_spec(pulse_power_w: float, horizon_s: float, n_points: int = 15)
 def horizon_spec(mode: str, horizon_s: float, cycles: int, *, engine_on: bool, transient: bool = False,
                  n_points: int = 10, min_on_s: float = 0.0, min_off_s: float = 0.0, pulse_min_power_w: float = 0.0,
                  max_accel_mps2: float | None = None, start_penalty_l: float = 0.0, preview_samples: int = 0,
-                 preview_step_m: float = 20.0, min_horizon_fraction: float = 0.25,
-                 max_horizon_fraction: float = 3.0) -> ProblemSpec:
+                 preview_step_m: float = 20.0, preview_rounding_steps: float = 0.0,
+                 min_horizon_fraction: float = 0.25, max_horizon_fraction: float = 3.0) -> ProblemSpec:
     """The closed-loop problem: from the measured state, ``cycles`` pulse/glide cycles, ending on the orbit.
 
     Phases (P: pulse, charge mode, engine free; G: glide, discharge mode, engine off), after an optional
@@ -302,5 +305,6 @@ def horizon_spec(mode: str, horizon_s: float, cycles: int, *, engine_on: bool, t
     closed = ClosedLoopSpec(current_phase=current, engine_on_at_start=bool(engine_on),
                             start_penalty_l=float(start_penalty_l), min_horizon_fraction=float(min_horizon_fraction),
                             max_horizon_fraction=float(max_horizon_fraction), preview_samples=int(preview_samples),
-                            preview_step_m=float(preview_step_m))
+                            preview_step_m=float(preview_step_m),
+                            preview_rounding_steps=float(preview_rounding_steps))
     return ProblemSpec(mode=mode, horizon_s=float(horizon_s), phases=tuple(phases), closed_loop=closed)

@@ -26,10 +26,19 @@ and a parameter vector ``g`` it is ``sum_k g[k] * max(0, 1 - |(s - s0_m) / step_
 :meth:`GradePreview.grade_percent` over the samples (outside them it falls linearly to 0 over one step,
 where NumPy steps to 0: the expression stays continuous; make the preview reach beyond the horizon);
 with :func:`hev_cruise_planner.model.road_load_force` (argument ``grade_percent``) it gives the dynamics
-on the grade. The hat sum costs n terms per evaluation point; for long previews CasADi's parametric
-linear interpolant, ``ca.interpolant('grade', 'linear', [s0_m + step_m * arange(n)], 1)`` called as
-``f(s, g)``, gives the same values between the samples at O(log n) per point (it extrapolates linearly
-outside them; ``test/test_road.py`` checks both). Pure Python with NumPy and CasADi, no ROS.
+on the grade. The hat sum costs n terms per evaluation point. (CasADi's parametric linear interpolant gives
+the same values at O(log n) per point, but inside an SX graph each call costs microseconds: no faster here.)
+
+**Rounded corners.** A piecewise-linear grade has a kink at every sample, and so have the dynamics: an NLP
+whose collocation points cross samples from one iteration to the next sees its gradients jump, and IPOPT can
+cycle for hundreds of iterations. With ``rounding_steps = r > 0`` (a :class:`GradePreview` field, and an
+argument of :func:`preview_grade`) the interpolant is written as a sum of ramps, ``L(u) = sum_j c_j max(0,
+u - j)`` over j = -1..n (u = (s - s0_m) / step_m, c_j the second differences of the samples padded with a
+zero either side), and each ramp is replaced by the smooth ``(x + sqrt(x^2 + r^2)) / 2``. The result is
+smooth and within about ``r / 2 x |c_j|`` of ``L`` at sample j (for the 3 % rolling hills sampled every
+40 m and r = 1: 0.02 % grade); away from a corner its effect falls off as ``r^2 |c_j| / (4 |x|)``. A flat
+preview stays exactly 0.
+Pure Python with NumPy and CasADi, no ROS.
 """
 
 from __future__ import annotations
@@ -201,11 +210,19 @@ class GradePreview:
     step_m: float
     s0_m: float
     values: np.ndarray
+    rounding_steps: float = 0.0       # 0: linear between samples; r > 0: corners rounded (module docstring)
 
     def grade_percent(self, relative_distance_m):
-        """Linear between samples, flat (0 %) outside them; same as :func:`preview_grade`."""
-        out = np.interp(relative_distance_m, self.s0_m + self.step_m * np.arange(self.values.size), self.values,
-                        left=0.0, right=0.0)
+        """Linear between samples, flat (0 %) outside them, or with its corners rounded
+        (``rounding_steps`` > 0); the same as :func:`preview_grade`."""
+        if self.rounding_steps > 0.0:
+            u = (np.asarray(relative_distance_m, dtype=float) - self.s0_m) / self.step_m
+            c = _second_differences(self.values)
+            x = u[..., None] - np.arange(-1, self.values.size + 1)
+            out = np.sum(c * _smooth_ramp(x, self.rounding_steps), axis=-1)
+        else:
+            out = np.interp(relative_distance_m, self.s0_m + self.step_m * np.arange(self.values.size),
+                            self.values, left=0.0, right=0.0)
         return float(out) if np.ndim(out) == 0 else out
 
     @property
@@ -216,22 +233,49 @@ class GradePreview:
         return layout_label(self.step_m, self.s0_m)
 
     def to_profile(self, origin_m: float = 0.0) -> GradeProfile:
-        """The preview as a profile in absolute distance, the vehicle being at ``origin_m``."""
+        """The preview as a profile in absolute distance, the vehicle being at ``origin_m`` (linear between
+        the samples; rounded corners are not carried over)."""
         return GradeProfile.from_samples(self.values, self.step_m, origin_m + self.s0_m, source='preview')
 
 
-def preview_grade(values, step_m: float, relative_distance_m, s0_m: float = 0.0):
+def _second_differences(values):
+    """c_j = g[j+1] - 2 g[j] + g[j-1] for j = -1..n, the samples padded with zeros: the weights of the ramps
+    max(0, u - j) whose sum is the piecewise-linear interpolant (zero before the first sample and flat 0
+    from one step beyond the last). Numbers or CasADi entries."""
+    n = values.numel() if hasattr(values, 'numel') else len(values)
+
+    def g(j):
+        return values[j] if 0 <= j < n else 0.0
+    c = [g(j + 1) - 2.0 * g(j) + g(j - 1) for j in range(-1, n + 1)]
+    return c if hasattr(values, 'numel') else np.asarray(c, dtype=float)
+
+
+def _smooth_ramp(x, rounding):
+    """(x + sqrt(x^2 + r^2)) / 2: max(0, x) with its corner rounded (NumPy or CasADi)."""
+    root = ca.sqrt(x * x + rounding * rounding) if isinstance(x, (ca.SX, ca.MX)) else np.sqrt(x * x + rounding ** 2)
+    return 0.5 * (x + root)
+
+
+def preview_grade(values, step_m: float, relative_distance_m, s0_m: float = 0.0, rounding_steps: float = 0.0):
     """Piecewise-linear grade (per cent) at a relative distance, for CasADi (SX/MX) or floats.
 
     ``values``: the n preview samples (a CasADi parameter vector or a sequence of numbers), at
     ``s0_m + k * step_m``; equal to :meth:`GradePreview.grade_percent` between the first and the last
     sample, falling linearly to zero over one step outside them and zero beyond. A sum of hat functions,
-    one per sample (n terms per evaluation point).
+    one per sample (n terms per evaluation point). ``rounding_steps`` r > 0: the same with its corners
+    rounded, a sum of n + 2 smooth ramps (module docstring), as :meth:`GradePreview.grade_percent` with that
+    ``rounding_steps``.
     """
     step = _positive_step(step_m, 'preview_grade')
+    if not (math.isfinite(rounding_steps) and rounding_steps >= 0.0):
+        raise ValueError(f'preview_grade: rounding_steps must be >= 0, got {rounding_steps!r}')
     u = (relative_distance_m - s0_m) / step
     n = values.numel() if hasattr(values, 'numel') else len(values)
     total = 0
+    if rounding_steps > 0.0:
+        for j, c in zip(range(-1, n + 1), _second_differences(values)):
+            total = total + c * _smooth_ramp(u - j, rounding_steps)
+        return total
     for k in range(n):
         total = total + values[k] * ca.fmax(0.0, 1.0 - ca.fabs(u - k))
     return total

@@ -70,9 +70,10 @@ def _result(p: HEVParams, phases: list[PhaseTrajectory], y) -> ForwardSimResult:
 
 @lru_cache(maxsize=32)
 def _casadi_phase_integrator(p: HEVParams, n_points: int, rtol: float, grade_samples: int = 0,
-                             grade_step_m: float = 0.0):
+                             grade_step_m: float = 0.0, grade_rounding_steps: float = 0.0):
     """CVODES integrator of one phase; parameters: duration and the controls' Legendre coefficients
-    (and, with ``grade_samples``, the grade preview's values, per cent, every ``grade_step_m`` from s = 0).
+    (and, with ``grade_samples``, the grade preview's values, per cent, every ``grade_step_m`` from s = 0,
+    joined as :func:`~.road.preview_grade` with ``grade_rounding_steps`` does).
 
     The integrator's own time runs over [0, 1]; tau = -1 + 2 t' is carried as a fifth state.
     Returns (integrator, inverse Legendre-Vandermonde matrix of the phase's LGL points).
@@ -94,7 +95,8 @@ def _casadi_phase_integrator(p: HEVParams, n_points: int, rtol: float, grade_sam
     # battery power by the sign of the interpolated motor power (eqs. 7, 8), as the real plant does
     pb = ca.if_else(pm < 0, model.battery_power_w(p, v, pm, True), model.battery_power_w(p, v, pm, False))
     grade_values = ca.SX.sym('grade', grade_samples)
-    grade = preview_grade(grade_values, grade_step_m, x[0]) if grade_samples else None
+    grade = (preview_grade(grade_values, grade_step_m, x[0], rounding_steps=grade_rounding_steps)
+             if grade_samples else None)
     ode = duration * ca.vertcat(v, model.acceleration(p, v, pe, pm, grade), model.soc_rate(p, pb),
                                 model.fuel_rate_l_per_s(p, pe), 2.0 / duration)
     opts = {'abstol': rtol * 1e-3, 'reltol': rtol, 'max_num_steps': 50000}
@@ -182,8 +184,8 @@ def forward_simulate(p: HEVParams, phases: list[PhaseTrajectory], rtol: float = 
 
     The battery power takes the sign of the interpolated motor power (eqs. 7, 8), as the real plant does.
     ``grade``: the road ahead of the plan's start (distance 0), as the closed-loop NLP sees it
-    (:func:`~.road.preview_grade`); None: flat. Raises RuntimeError if the integration fails (e.g. the
-    speed collapses under a bad plan).
+    (:func:`~.road.preview_grade`, its ``rounding_steps`` included); None: flat. Raises RuntimeError if the
+    integration fails (e.g. the speed collapses under a bad plan).
     """
     if grade is None and rtol == 1e-11:
         fast = _forward_simulate_fast(p, phases)
@@ -192,12 +194,13 @@ def forward_simulate(p: HEVParams, phases: list[PhaseTrajectory], rtol: float = 
     y = np.array([phases[0].distance_m[0], phases[0].speed_mps[0], phases[0].soc[0], 0.0])
     if grade is not None and grade.s0_m != 0.0:
         raise ValueError('forward_simulate: the grade preview must start at the plan (s0_m = 0)')
-    n_grade, step = (grade.values.size, float(grade.step_m)) if grade is not None else (0, 0.0)
+    n_grade, step, rounding = ((grade.values.size, float(grade.step_m), float(grade.rounding_steps))
+                               if grade is not None else (0, 0.0, 0.0))
     for ph in phases:
         duration = float(ph.t_s[-1] - ph.t_s[0])
         if duration <= 0:
             continue
-        integ, vander_inv = _casadi_phase_integrator(p, ph.t_s.size, rtol, n_grade, step)
+        integ, vander_inv = _casadi_phase_integrator(p, ph.t_s.size, rtol, n_grade, step, rounding)
         par = np.concatenate(([duration], vander_inv @ ph.engine_power_w, vander_inv @ ph.motor_power_w,
                               grade.values if grade is not None else []))
         try:

@@ -246,8 +246,9 @@ class Transcription:
         phase.half_dt_s = theta * self.spec.horizon_s / 2.0
         if extra is not None and self.spec.closed_loop.preview_samples > 0:
             # the grade of the distance travelled since the plan's start (s(0) = 0), from the preview
-            grade = preview_grade(extra.grade, self.spec.closed_loop.preview_step_m,
-                                  s * target * self.spec.horizon_s)
+            cl = self.spec.closed_loop
+            grade = preview_grade(extra.grade, cl.preview_step_m, s * target * self.spec.horizon_s,
+                                  rounding_steps=cl.preview_rounding_steps)
             phase.accel_mps2 = model.acceleration(p, phase.speed_mps, phase.engine_power_w, phase.motor_power_w,
                                                   grade)
         else:

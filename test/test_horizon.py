@@ -8,7 +8,7 @@ from hev_cruise_planner import model
 from hev_cruise_planner.problem import (CLOSED_LOOP_PARAMETERS, ProblemSpec, horizon_spec, pulse_glide_spec,
                                         two_phase_spec)
 from hev_cruise_planner.road import GradePreview, rolling_hills
-from hev_cruise_planner.simulate import confirm
+from hev_cruise_planner.simulate import confirm, forward_simulate
 from hev_cruise_planner.transcription import Transcription
 
 KMH = 1 / 3.6
@@ -168,6 +168,13 @@ def test_grade_makes_the_optimiser_pulse_uphill_and_glide_downhill(params):
     uphill, downhill = work[grade > 0.5].sum(), work[grade < -0.5].sum()
     assert uphill > 1e5 and downhill < 0.02 * uphill, (uphill, downhill)
     assert np.any(grade < -0.5)                                   # the plan does reach the descent
+    # the NLP and its forward simulation see the same road: the samples with their corners rounded
+    assert r.spec.closed_loop.preview_rounding_steps == H.GRADE_ROUNDING_STEPS > 0
+    samples = GradePreview(planner.preview_step_m, 0.0, planner._grade_samples(r.spec, hills.preview(s0, 3000.0, 10.0)))
+    rounded = forward_simulate(params, r.plan.phases, grade=GradePreview(samples.step_m, 0.0, samples.values,
+                                                                          H.GRADE_ROUNDING_STEPS))
+    linear = forward_simulate(params, r.plan.phases, grade=samples)
+    assert abs(rounded.terminal_speed_error_mps) < 1e-3 < abs(linear.terminal_speed_error_mps)
     # on a flat road from the same state the engine-on time is another: the hill moved the pulse
     flat = planner.plan(target, 0.5, target, GradePreview(10.0, 0.0, np.zeros(301)))
     assert flat.kind == 'pulse_glide'

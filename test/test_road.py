@@ -165,6 +165,42 @@ def test_preview_samples_the_road_ahead_and_casadi_interpolates_it_the_same():
         road.preview(0.0, -1.0)
 
 
+
+def test_rounded_preview_is_smooth_close_to_linear_and_the_same_in_casadi():
+    """rounding_steps > 0: the interpolant with its corners rounded; NumPy and CasADi agree, the slope is
+    continuous where the linear one jumps, and the grade stays within r/2 x the slope change of the linear one
+    (plus the far ramps' r^2 / 4|x| tails)."""
+    rng = np.random.default_rng(3)
+    values = rng.uniform(-3.0, 3.0, 12)
+    step, r = 40.0, 1.0
+    linear = GradePreview(step, 0.0, values)
+    rounded = GradePreview(step, 0.0, values, rounding_steps=r)
+    s, g = ca.SX.sym('s'), ca.SX.sym('g', values.size)
+    f = ca.Function('grade', [s, g], [preview_grade(g, step, s, rounding_steps=r)])
+    grid = np.linspace(-60.0, 12 * step + 60.0, 2001)
+    numpy_values = rounded.grade_percent(grid)
+    casadi_values = np.array([float(f(x, values)) for x in grid])
+    assert np.allclose(numpy_values, casadi_values, atol=1e-12)
+    assert float(preview_grade(list(values), step, 123.0, rounding_steps=r)) == pytest.approx(
+        rounded.grade_percent(123.0), abs=1e-12)                                    # plain floats too
+    c = np.abs(np.diff(np.concatenate(([0.0], values, [0.0])), 2)).max()
+    inside = (grid >= 0) & (grid <= 11 * step)
+    assert np.max(np.abs(numpy_values - linear.grade_percent(grid))[inside]) <= 0.5 * r * c * 1.5
+    # smooth: at a sample the one-sided slopes agree (the linear one's differ by the second difference)
+    h = 1e-4
+    for k in range(1, 11):
+        x = k * step
+        left = (rounded.grade_percent(x) - rounded.grade_percent(x - h)) / h
+        right = (rounded.grade_percent(x + h) - rounded.grade_percent(x)) / h
+        assert abs(left - right) < 1e-4
+    # a linear grade is kept far from the preview's ends (their corners' tails fall off as r^2 c / 4|x|);
+    # a flat preview is exactly 0
+    ramp = GradePreview(step, 0.0, 0.1 * np.arange(40.0), rounding_steps=r)
+    assert ramp.grade_percent(20.5 * step) == pytest.approx(2.05, abs=5e-3)
+    assert np.all(GradePreview(step, 0.0, np.zeros(8), rounding_steps=r).grade_percent(grid) == 0.0)
+    with pytest.raises(ValueError):
+        preview_grade(g, step, s, rounding_steps=-1.0)
+
 def test_rolling_hills_climb_and_descend_equally():
     road = rolling_hills(3.0, 2000.0, 20000.0)
     s = np.linspace(0.0, 20000.0, 200001)
