@@ -206,13 +206,15 @@ class KKTNewton:
             reference = np.concatenate([np.asarray(lam_x0, float).ravel()[lin.held][lin.sign_checked],
                                         lam_g[lin.all_active][lin.sign_checked_g]])
         free, active, nf = lin.free, lin.active, lin.free.size
-        r = np.empty(nf + active.size)
+        r, magnitude, d = np.empty(nf + active.size), np.empty(nf + active.size), np.empty(nf + active.size)
+        r_x, r_g = r[:nf], r[nf:]
         first = None
         for step in range(MAX_STEPS + 1):
             self._residual()
-            np.take(self._grad, free, out=r[:nf])
-            np.subtract(np.take(self._g, active), lin.active_bound, out=r[nf:])
-            norm = float(np.max(np.abs(r))) if r.size else 0.0
+            np.take(self._grad, free, out=r_x)
+            np.take(self._g, active, out=r_g)
+            r_g -= lin.active_bound
+            norm = float(np.abs(r, out=magnitude).max()) if r.size else 0.0
             if not np.isfinite(norm):
                 return self._fail('non-finite residual')
             if norm <= KKT_TOL:
@@ -223,7 +225,7 @@ class KKTNewton:
                 return self._fail(f'no convergence: residual {norm:.1e} after {step} steps')
             if time.perf_counter() > deadline:
                 return self._fail('deadline')
-            d = lin.inverse @ r
+            np.dot(lin.inverse, r, out=d)
             x[free] -= d[:nf]
             lam_g[active] -= d[nf:]
         return None

@@ -114,6 +114,7 @@ class OnOffCycle:
             return veh.cvt_efficiency * self.engine_power(v) - model.cruise_wheel_power(p, v)
         hi = max(self.v_kink, veh.min_speed)
         self.v_accel_min = float(brentq(net, 1e-3, hi)) if net(hi) > 0 and net(1e-3) < 0 else 0.0
+        self._pulse_rate = model.fuel_rate_l_per_s(p, np.full(_GL_X.size, self.power))   # l/s at every node
 
     def engine_power(self, v):
         return np.minimum(self.power, np.maximum(model.engine_power_cap_w(self.p, v), 0.0))
@@ -124,30 +125,37 @@ class OnOffCycle:
         if v_low < self.v_kink < v_high:
             edges = [v_low, self.v_kink, v_high]
         t = s = fuel = 0.0
-        m = self.p.vehicle.mass
+        m, eta = self.p.vehicle.mass, self.p.vehicle.cvt_efficiency
         va = self.v_accel_min
         for i, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
             if i == 0 and 0 < va < a:
                 # the net power vanishes at v_accel_min (a simple zero), so dt/dv has a pole just below
                 # the start of the pulse: integrate in u = ln(v - v_accel_min), where the integrand is smooth
                 ua, ub = np.log(a - va), np.log(b - va)
-                u = 0.5 * (ub - ua) * _GL_X + 0.5 * (ua + ub)
-                v = va + np.exp(u)
-                w = 0.5 * (ub - ua) * _GL_W * np.exp(u)
+                e = np.exp(0.5 * (ub - ua) * _GL_X + 0.5 * (ua + ub))
+                v = va + e
+                w = 0.5 * (ub - ua) * _GL_W * e
             else:
                 v = 0.5 * (b - a) * _GL_X + 0.5 * (a + b)
                 w = 0.5 * (b - a) * _GL_W
-            pe = self.engine_power(v)
-            net = self.p.vehicle.cvt_efficiency * pe - model.cruise_wheel_power(self.p, v)
-            if np.any(net <= 0):
+            # above the cap's kink the engine gives the pulse power itself at every node: its fuel rate is
+            # computed once (the same numbers as at each node, so the same result to the last bit)
+            if a >= self.v_kink:
+                pe, rate = self.power, self._pulse_rate
+            else:
+                pe = self.engine_power(v)
+                rate = model.fuel_rate_l_per_s(self.p, pe)
+            net = eta * pe - model.cruise_wheel_power(self.p, v)
+            if net.min() <= 0:
                 return np.inf, np.inf, np.inf
             dt = m * v / net
             t += np.dot(w, dt)
             s += np.dot(w, dt * v)
-            fuel += np.dot(w, dt * model.fuel_rate_l_per_s(self.p, pe))
+            fuel += np.dot(w, dt * rate)
         return t, s, fuel
 
     def _glide(self, v_high: float, v_low: float):
+        """(time s, distance m) of the glide from v_high down to v_low (floats)."""
         th_h, th_l = np.arctan(v_high / self.k), np.arctan(v_low / self.k)
         return (th_h - th_l) / self.omega, self.p.vehicle.mass / self.c * np.log(np.cos(th_l) / np.cos(th_h))
 
@@ -214,8 +222,8 @@ class OnOffCycle:
                 return z
             v_low, v_high = float(lows(z)), float(z[1])
             dlow_dz = (v_low - self.v_accel_min) if self.v_accel_min > 0 else 1.0
-            dtdv_l, dtdv_h = (m * v / (eta * float(self.engine_power(v)) - float(model.cruise_wheel_power(self.p, v)))
-                              for v in (v_low, v_high))
+            dtdv_l, dtdv_h = (m * v / (eta * min(self.power, max(float(model.engine_power_cap_w(self.p, v)), 0.0))
+                                       - float(model.cruise_wheel_power(self.p, v))) for v in (v_low, v_high))
             dth_l, dth_h = (1.0 / (k * (1.0 + (v / k) ** 2)) for v in (v_low, v_high))
             # d(time)/d(v_low, v_high) and d(distance)/d(v_low, v_high): pulse plus glide
             a11 = (-dtdv_l - dth_l / omega) * dlow_dz / horizon_s
