@@ -211,8 +211,8 @@ class KKTNewton:
         first = None
         for step in range(MAX_STEPS + 1):
             self._residual()
-            np.take(self._grad, free, out=r_x)
-            np.take(self._g, active, out=r_g)
+            self._grad.take(free, out=r_x)
+            self._g.take(active, out=r_g)
             r_g -= lin.active_bound
             norm = float(np.abs(r, out=magnitude).max()) if r.size else 0.0
             if not np.isfinite(norm):

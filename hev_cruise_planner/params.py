@@ -120,6 +120,20 @@ class HEVParams:
     motor: Motor
     source_path: str = field(default='', compare=False)
 
+    def __hash__(self) -> int:
+        # the key of many caches (the mechanism's cycles, the simulation's functions); hashing the five
+        # groups at every lookup was 5 % of a warm re-plan, so the immutable value is hashed once
+        h = self.__dict__.get('_hash')
+        if h is None:
+            h = hash((self.vehicle, self.engine, self.fuel, self.battery, self.motor))
+            object.__setattr__(self, '_hash', h)
+        return h
+
+    def __getstate__(self) -> dict:
+        state = dict(self.__dict__)
+        state.pop('_hash', None)        # recomputed where it is unpickled
+        return state
+
     @property
     def max_speed(self) -> float:
         """Highest vehicle speed allowed by the motor-speed limit (eq. 9), m/s."""

@@ -104,3 +104,16 @@ def test_bad_vehicle_file_is_rejected_with_the_key(tmp_path, mutate, message):
     bad.write_text(yaml.safe_dump(raw))
     with pytest.raises(ValueError, match=message):
         load_params(str(bad))
+
+
+def test_params_hash_is_kept_and_travels_safely(params):
+    """HEVParams hashes once (it keys many caches); equal values hash equal, also after pickling (the
+    cached hash is not carried to another process), and a changed value is another key."""
+    import pickle
+    h = hash(params)
+    assert hash(params) == h
+    copy = pickle.loads(pickle.dumps(params))
+    assert '_hash' not in copy.__dict__ and copy == params and hash(copy) == h
+    other = params.replace(battery={'internal_resistance': 0.0})
+    assert other != params and hash(other) != h
+    assert {params: 1}[copy] == 1
