@@ -7,7 +7,7 @@ nearest optimum of the seed library (or the mechanism starts), the exact candida
 simulation checks. ``no seeds``: the same with a planner built with ``seed_speeds_kmh=()``, so every start
 comes from the mechanism. Warm: each request differs from the
 previous one by 2 km/h in target (``warm dv``) or by 2 SOC points (``warm dSOC``); the planner re-plans
-from its last optimum. Each planner
+from its last optimum (``dv max``, ``dSOC max``: the slowest of those re-plans). Each planner
 is built beforehand (build time reported). ``plain``: one plain IPOPT solve of the same problem in the
 same run (the planner's transcription, built apart with tolerance 1e-10, from the mechanism's start, no
 guard, no check): the ratios ``cold/plain`` and ``warm/plain`` (the slower of the two warm columns) are the
@@ -92,9 +92,10 @@ def main():
               f'{(time.perf_counter() - t1) * 1e3:7.1f} ms without')
     plain = {mode: Transcription(params, planners[mode].spec, tol=1e-10) for mode in planners}
     print(f'\n{"mode":5s} {"km/h":>5s} {"strategy":>9s} {"l/100km":>8s} {"cold med":>9s} {"cold max":>9s} '
-          f'{"no seeds":>9s} {"warm dv":>8s} {"warm dSOC":>10s} {"plain":>7s}   (ms) {"cold/plain":>10s} '
+          f'{"no seeds":>9s} {"warm dv":>8s} {"dv max":>7s} {"warm dSOC":>10s} {"dSOC max":>9s} {"plain":>7s}   (ms) '
+          f'{"cold/plain":>10s} '
           f'{"warm/plain":>10s}  winner')
-    cold_all, bare_all, warm_all = [], [], []
+    cold_all, bare_all, warm_all, warm_max_all = [], [], [], []
     cold_ratios, warm_ratios = [], []
     fuels = []
     for mode in ('free', 'fixed'):
@@ -112,14 +113,15 @@ def main():
                 return plan
             step = iter([2.0, 0.0] * args.repeats)
             planner.solve(v / 3.6, 0.5)
-            warm_v, _, _ = median_ms(lambda: recorded(warm_solve(planner, v + next(step), 0.5)), args.repeats)
+            warm_v, warm_v_max, _ = median_ms(lambda: recorded(warm_solve(planner, v + next(step), 0.5)), args.repeats)
             dsoc = iter([0.02, 0.0] * args.repeats)
             planner.solve(v / 3.6, 0.5)
-            warm_s, _, _ = median_ms(lambda: recorded(warm_solve(planner, v, 0.5 + next(dsoc))), args.repeats)
+            warm_s, warm_s_max, _ = median_ms(lambda: recorded(warm_solve(planner, v, 0.5 + next(dsoc))), args.repeats)
             one = plain_ipopt(plain[mode], params, v, args.repeats)
             cold_all.append(cold)
             bare_all.append(no_seed)
             warm_all += [warm_v, warm_s]
+            warm_max_all += [warm_v_max, warm_s_max]
             if one:
                 cold_ratios.append(cold / one)
                 warm_ratios.append(max(warm_v, warm_s) / one)
@@ -127,11 +129,12 @@ def main():
                           'no_seeds': plan_bare.fuel_l_per_100km, 'warm': warm_fuels})
             plain_text = f'{one:7.2f}' if one else '      -'
             print(f'{mode:5s} {v:5d} {plan.strategy:>9s} {plan.fuel_l_per_100km:8.4f} {cold:9.2f} {cold_max:9.2f} '
-                  f'{no_seed:9.2f} {warm_v:8.2f} {warm_s:10.2f} {plain_text}        {ratio(cold, one):>10s} '
-                  f'{ratio(max(warm_v, warm_s), one):>10s}  {plan.start}')
+                  f'{no_seed:9.2f} {warm_v:8.2f} {warm_v_max:7.2f} {warm_s:10.2f} {warm_s_max:9.2f} {plain_text}'
+                  f'        {ratio(cold, one):>10s} {ratio(max(warm_v, warm_s), one):>10s}  {plan.start}')
     print(f'\ncold: median of scenario medians {statistics.median(cold_all):.1f} ms, worst {max(cold_all):.1f} ms; '
           f'no seeds: median {statistics.median(bare_all):.1f} ms, worst {max(bare_all):.1f} ms; '
-          f'warm: median {statistics.median(warm_all):.1f} ms, worst {max(warm_all):.1f} ms '
+          f'warm: median {statistics.median(warm_all):.1f} ms, worst median {max(warm_all):.1f} ms, '
+          f'slowest single re-plan {max(warm_max_all):.1f} ms '
           f'({args.repeats} repeats, {args.nodes} points/phase)')
     if cold_ratios:
         print('against one plain IPOPT solve, where there is one: '
