@@ -11,7 +11,8 @@ LGL points, its motor mode and its extra bounds. The builders below are the fami
 * :func:`fixed_power_spec`: SOC-PnG with the pulse power pinned (Fig. 7(b));
 * :func:`horizon_spec`: the closed-loop (receding-horizon) problem: from a measured state, several
   pulse/glide cycles, a free horizon that ends on the periodic orbit, grade preview, speed band,
-  acceleration cap, minimum engine-on/off durations (:class:`ClosedLoopSpec`; see docs/closed_loop.md).
+  acceleration cap, minimum engine-on/off durations, and in fixed mode on a road with descents
+  regenerating phases (:class:`ClosedLoopSpec`; see docs/closed_loop.md).
 
 :class:`PhaseTrajectory` is the other plain record: the values of one phase at its LGL points, used for
 starts (:mod:`.guesses`), solutions (:mod:`.transcription`) and their checks (:mod:`.simulate`).
@@ -54,6 +55,16 @@ class PhaseSpec:
     free_speed : bool
         Closed-loop family, fixed mode: the speed is free in this phase (the transient that drives the
         measured speed to the target); the other phases hold it.
+    regenerating : bool
+        Closed-loop family, fixed mode on a grade: a regenerating phase (engine off, charge mode: the motor
+        takes the power a descent gives, P_m <= 0).
+    speed_band : float
+        Closed-loop family, fixed mode: > 0 lets the speed move within this fraction of the target inside the
+        phase (the dynamics collocated), the target at both ends; 0 holds it. The engine-off phases of a
+        structure with regenerating phases have REGEN_SPEED_BAND: a regenerating phase can then shrink to
+        nothing anywhere (one of no duration holding the speed exactly would need P_m <= 0 at that point of
+        the road), and the knot between a glide and a regenerating phase need not sit exactly where the
+        road load changes sign.
     """
 
     n_points: int = 15
@@ -64,6 +75,8 @@ class PhaseSpec:
     max_accel_mps2: float | None = None
     min_duration_s: float | None = None
     free_speed: bool = False
+    regenerating: bool = False
+    speed_band: float = 0.0
 
     @property
     def engine_off(self) -> bool:
@@ -91,6 +104,11 @@ CLOSED_LOOP_PARAMETERS = (
 # before the catch-up came. 0.05 m/s^2 is well below what coasting (0.11-0.13 m/s^2 at 20-40 km/h) and the
 # motor can do, so the transient stays feasible; it lasts at most |v0 - v_e| / 0.05 s.
 TRANSIENT_MIN_ACCEL_MPS2 = 0.05
+# Fixed mode with regenerating phases: the engine-off phases' speed stays within this fraction of the target
+# (PhaseSpec.speed_band; 0.3 %: 0.033 m/s at 40 km/h, below the 0.05 m/s at which a re-plan starts a speed
+# transient). The kinetic energy of that band (1450 kg x 11.1 m/s x 0.033 m/s = 0.5 kJ at 40 km/h) is small
+# against what a descent gives the battery (tens of kJ): the speed is held in effect.
+REGEN_SPEED_BAND = 0.003
 
 
 @dataclass(frozen=True)
@@ -112,6 +130,13 @@ class ClosedLoopSpec:
         Grade samples of the preview (parameters); 0: flat road, no grade in the dynamics.
     preview_step_m : float
         Spacing of the grade samples, m.
+    current_group : tuple of int
+        Phases (the current one among them) whose total duration the remaining minimum ``first_min_s``
+        bounds; empty: the current phase alone. Fixed mode with regenerating phases: the current engine-off
+        block (its glides and regenerating phases).
+    min_groups : tuple of ((int, ...), float)
+        Further phase groups whose total duration must be at least the given seconds (the minimum engine-off
+        time of an engine-off block of glides and regenerating phases, each of which may vanish).
     """
 
     current_phase: int = 0
@@ -121,6 +146,8 @@ class ClosedLoopSpec:
     max_horizon_fraction: float = 3.0
     preview_samples: int = 0
     preview_step_m: float = 20.0
+    current_group: tuple[int, ...] = ()
+    min_groups: tuple[tuple[tuple[int, ...], float], ...] = ()
 
     @property
     def n_parameters(self) -> int:
@@ -172,7 +199,23 @@ class ProblemSpec:
                 raise ValueError('closed-loop phases must all be free in duration')
             if not 0 <= self.closed_loop.current_phase < len(self.phases):
                 raise ValueError('closed_loop.current_phase must index a phase')
-            need = sum(ph.min_duration_s or 0.0 for ph in self.phases)
+            cl = self.closed_loop
+            groups = [cl.current_group] + [g for g, _ in cl.min_groups]
+            if cl.current_group and cl.current_phase not in cl.current_group:
+                raise ValueError('closed_loop.current_group must contain the current phase')
+            if any(not 0 <= q < len(self.phases) for g in groups for q in g):
+                raise ValueError('closed_loop phase groups must index phases')
+        for ph in self.phases:
+            if ph.regenerating and (self.closed_loop is None or self.mode != 'fixed' or not ph.charging
+                                    or not ph.engine_off or ph.free_speed):
+                raise ValueError('a regenerating phase is a fixed-mode closed-loop phase in charge mode with the '
+                                 'engine off')
+            if ph.speed_band and (self.closed_loop is None or self.mode != 'fixed' or ph.free_speed
+                                  or not 0 < ph.speed_band < 0.5):
+                raise ValueError('a speed band is for a fixed-mode closed-loop phase that holds the speed, '
+                                 'a fraction in (0, 0.5)')
+        if self.closed_loop is not None:
+            need = sum(ph.min_duration_s or 0.0 for ph in self.phases) + sum(m for _, m in self.closed_loop.min_groups)
             if need > self.closed_loop.max_horizon_fraction * self.horizon_s:
                 raise ValueError(f'the minimum phase durations ({need:g} s) do not fit the longest horizon')
 
@@ -252,7 +295,7 @@ def horizon_spec(mode: str, horizon_s: float, cycles: int, *, engine_on: bool, t
                  n_points: int = 10, min_on_s: float = 0.0, min_off_s: float = 0.0, pulse_min_power_w: float = 0.0,
                  max_accel_mps2: float | None = None, start_penalty_l: float = 0.0, preview_samples: int = 0,
                  preview_step_m: float = 20.0, min_horizon_fraction: float = 0.25,
-                 max_horizon_fraction: float = 3.0) -> ProblemSpec:
+                 max_horizon_fraction: float = 3.0, regenerate: bool | tuple[str, ...] = False) -> ProblemSpec:
     """The closed-loop problem: from the measured state, ``cycles`` pulse/glide cycles, ending on the orbit.
 
     Phases (P: pulse, charge mode, engine free; G: glide, discharge mode, engine off), after an optional
@@ -268,6 +311,20 @@ def horizon_spec(mode: str, horizon_s: float, cycles: int, *, engine_on: bool, t
     [min, max]_horizon_fraction x horizon_s. ``n_points`` LGL points per phase. ``pulse_min_power_w``: the
     engine's least power in a pulse (W; the engine is on in a pulse: without a floor the optimiser would
     switch it off between LGL points, which the phase's polynomial cannot represent).
+
+    ``regenerate`` (fixed mode, for a road ahead with descents): the engine-off blocks hold regenerating
+    phases R (engine off, charge mode, P_m <= 0, :attr:`PhaseSpec.regenerating`) besides the glides G:
+    holding the speed down a descent steep enough needs negative wheel power, which a glide (discharge mode)
+    cannot give and a pulse gives only with the engine on. ``regenerate`` is one pattern per engine-off block,
+    in order, a string of 'G' and 'R' (e.g. ``('G', 'GRG')``: the current glide, then after the pulse a glide,
+    a descent, a glide), or True for 'RGR' in every block. Every phase of a block may vanish (no minimum
+    duration); the block's minimum engine-off time bounds the block's total (``ClosedLoopSpec.min_groups``,
+    and ``current_group`` for the current block: the current phase is then the block's first). The engine-off
+    phases let the speed move within REGEN_SPEED_BAND of the target (:attr:`PhaseSpec.speed_band`), so that
+    the knots between glides and regenerating phases need not sit exactly where the road load changes sign.
+    The planner takes the patterns from where its cold start on the road ahead needs which (a phase of the
+    pattern that the road does not need would have no duration: a degenerate phase, each of its collocation
+    equations the same, which stalls IPOPT); the knots themselves come out of the optimisation.
     """
     if mode not in MODES:
         raise ValueError(f"mode must be 'free' or 'fixed', got {mode!r}")
@@ -280,27 +337,64 @@ def horizon_spec(mode: str, horizon_s: float, cycles: int, *, engine_on: bool, t
         return PhaseSpec(n_points=n_points, charging=True, max_accel_mps2=max_accel_mps2, min_duration_s=min_s,
                          engine_power_w=(float(pulse_min_power_w), math.inf) if pulse_min_power_w > 0 else None)
 
+    n_blocks = cycles + (0 if engine_on else 1)
+    if regenerate is True:
+        patterns = ('RGR',) * n_blocks
+    elif regenerate is False or regenerate is None:
+        patterns = None
+    else:
+        patterns = tuple(str(x) for x in regenerate)
+        if len(patterns) != n_blocks or any(not x or set(x) - {'G', 'R'} for x in patterns):
+            raise ValueError(f"regenerate: one pattern of 'G' and 'R' per engine-off block ({n_blocks})")
+    regenerate = patterns is not None
+    if regenerate and mode != 'fixed':
+        raise ValueError('regenerating phases are for fixed mode only (free mode: the speed absorbs a descent)')
+    pattern = iter(patterns or ())
+
+    band = REGEN_SPEED_BAND if regenerate else 0.0
+
     def glide(min_s):
         return PhaseSpec(n_points=n_points, charging=False, engine_power_w=(0.0, 0.0),
-                         max_accel_mps2=max_accel_mps2, min_duration_s=min_s)
+                         max_accel_mps2=max_accel_mps2, min_duration_s=min_s, speed_band=band)
 
-    phases = []
+    regen = PhaseSpec(n_points=n_points, charging=True, engine_power_w=(0.0, 0.0), max_accel_mps2=max_accel_mps2,
+                      min_duration_s=0.0, regenerating=True, speed_band=band)
+    phases, groups, current_group = [], [], ()
+
+    def off_block(min_s, current=False):
+        """A glide (or the block's pattern with regeneration); returns the index of its first phase."""
+        nonlocal current_group
+        if not regenerate:
+            phases.append(glide(min_s))
+            return len(phases) - 1
+        first = len(phases)
+        phases.extend(regen if kind == 'R' else glide(0.0) for kind in next(pattern))
+        block = tuple(range(first, len(phases)))
+        if current:
+            current_group = block
+        elif min_s > 0:
+            groups.append((block, float(min_s)))
+        return first
+
     if transient:
         # electric: the motor accelerates, coasting decelerates (an engine in it would be switched on and off
         # between LGL points, which its polynomial cannot represent)
         phases.append(PhaseSpec(n_points=n_points, charging=False, engine_power_w=(0.0, 0.0),
                                 max_accel_mps2=max_accel_mps2, min_duration_s=0.0, free_speed=True))
-    current = len(phases)
     if engine_on:
-        phases += [pulse(0.0), glide(min_off_s)]
+        current = len(phases)
+        phases.append(pulse(0.0))
+        off_block(min_off_s)
         rest = cycles - 1
     else:
-        phases.append(glide(0.0))
+        current = off_block(0.0, current=True)
         rest = cycles
     for _ in range(rest):
-        phases += [pulse(min_on_s), glide(min_off_s)]
+        phases.append(pulse(min_on_s))
+        off_block(min_off_s)
     closed = ClosedLoopSpec(current_phase=current, engine_on_at_start=bool(engine_on),
                             start_penalty_l=float(start_penalty_l), min_horizon_fraction=float(min_horizon_fraction),
                             max_horizon_fraction=float(max_horizon_fraction), preview_samples=int(preview_samples),
-                            preview_step_m=float(preview_step_m))
+                            preview_step_m=float(preview_step_m), current_group=current_group,
+                            min_groups=tuple(groups))
     return ProblemSpec(mode=mode, horizon_s=float(horizon_s), phases=tuple(phases), closed_loop=closed)

@@ -19,7 +19,9 @@ and the grade preview): v(0) = v0 (measured), the grade of the distance travelle
 (:func:`~.road.preview_grade`), the speed band, a free horizon T whose end is the terminal set
 (s(T) = v_e T + gap, v_end <= v(T) <= v_end_max in free mode, SOC(T) = SOC_end), the current phase's remaining minimum
 duration, and the cost fuel - r_ref T (+ the start penalties), r_ref being the periodic optimum's fuel rate
-(docs/closed_loop.md). A spec without ``closed_loop`` builds exactly the NLP it always did.
+(docs/closed_loop.md). In fixed mode on a road with descents, regenerating phases (engine off, charge mode) and
+engine-off phases whose speed moves within a narrow band (``PhaseSpec.speed_band``; the plan then covers the
+distance at the target) join them. A spec without ``closed_loop`` builds exactly the NLP it always did.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ POWER_SCALE_W = 1.0e4      # decision variables hold power / 10 kW
 SOC_SCALE = 100.0          # decision variables hold the SOC in per cent
 SPEED_REF_MPS = 10.0       # free mode: decision variables hold v / 10 m/s (fixed mode: v / v_e = 1)
 MIN_PHASE_FRACTION = 0.005  # a free phase lasts at least 0.5 % of the horizon
+REGEN_POWER_WEIGHT = 1e-6   # closed loop, regenerating phases: cost weight on (P_m / 10 kW)^2 (see _cost)
 DEADLINE_STATUS = 'User_Requested_Stop'   # IPOPT's status when the deadline callback stopped it
 # The deadline is checked every this many IPOPT iterations (~1 ms each), so a start overruns what is left of
 # its budget by at most ~10 ms. Each check re-enters Python and needs the GIL: checked at every iteration, a
@@ -214,6 +217,12 @@ class Transcription:
         s, sl['s'] = nlp.variable(f's_{q}', n, -np.inf, np.inf)
         if mode == 'fixed' and ph.free_speed:   # closed loop: v / v_e free (the band is a constraint)
             v, sl['v'] = nlp.variable(f'v_{q}', n, 0.1, 3.0)
+        elif mode == 'fixed' and ph.speed_band > 0:
+            # closed loop on a grade: v / v_e within 1 +- band inside, the target at its ends (where it meets
+            # the phases that hold the speed, and at the plan's start and end)
+            lo, hi = np.full(n, 1.0 - ph.speed_band), np.full(n, 1.0 + ph.speed_band)
+            lo[[0, -1]] = hi[[0, -1]] = 1.0
+            v, sl['v'] = nlp.variable(f'v_{q}', n, lo, hi)
         elif mode == 'fixed':     # v / v_e, fixed at 1 (IPOPT removes fixed variables)
             v, sl['v'] = nlp.variable(f'v_{q}', n, 1.0, 1.0)
         else:                     # v / V_REF, with the speed limits as plain bounds
@@ -263,7 +272,7 @@ class Transcription:
         nlp.constraint(ca.mtimes(D, phase.s) - half_dt / tf * speed / target, 0.0, 0.0)
         if self.spec.mode == 'free':
             nlp.constraint(ca.mtimes(D, phase.v) - half_dt * acc / SPEED_REF_MPS, 0.0, 0.0)
-        elif phase.spec.free_speed:                                    # closed loop: the speed transient
+        elif phase.spec.free_speed or phase.spec.speed_band > 0:       # closed loop: transient, speed band
             nlp.constraint(ca.mtimes(D, phase.v) - half_dt * acc / target, 0.0, 0.0)
         else:
             nlp.constraint(acc, 0.0, 0.0)                              # v = v_e: wheel power = road load
@@ -334,16 +343,28 @@ class Transcription:
     def _closed_loop_boundary(self, nlp: _NLP, phases: list[_Phase], extra: _ClosedLoopParameters) -> None:
         """Closed loop: v(0) = v0; the terminal set SOC(T) = SOC_end and (free mode) v(T) in [v_end, v_end_max] with
         s(T) = v_e T + gap (the mean-speed condition); the horizon T = sum of the durations within its
-        range; the current phase lasts at least ``first_min_s``."""
+        range; the current phase (``current_group``: its engine-off block) lasts at least ``first_min_s``, and
+        each of ``min_groups`` its minimum."""
         cl, tf = self.spec.closed_loop, self.spec.horizon_s
         first, last = phases[0], phases[-1]
         horizon_fraction = sum(phase.theta for phase in phases)
         nlp.constraint(horizon_fraction, cl.min_horizon_fraction, cl.max_horizon_fraction)
         if not all(phase.spec.motor_power_w == (0.0, 0.0) for phase in phases):   # battery unused: SOC constant
             nlp.constraint(last.soc[-1] - SOC_SCALE * extra['soc_end'], 0.0, 0.0)
-        nlp.constraint(phases[cl.current_phase].theta * tf - extra['first_min_s'], 0.0, np.inf)
+        # the current phase (or engine-off block) lasts at least first_min_s
+        current = (sum(phases[q].theta for q in cl.current_group) if cl.current_group
+                   else phases[cl.current_phase].theta)
+        nlp.constraint(current * tf - extra['first_min_s'], 0.0, np.inf)
+        for group, min_s in cl.min_groups:             # an engine-off block lasts its minimum in all
+            nlp.constraint(sum(phases[q].theta for q in group) * tf - min_s, 0.0, np.inf)
         if self.spec.mode == 'free' or first.spec.free_speed:
             nlp.constraint((first.speed_mps[0] - extra['v0_mps']) / SPEED_REF_MPS, 0.0, 0.0)
+        banded = [q for q, phase in enumerate(phases) if phase.spec.speed_band > 0]
+        if self.spec.mode == 'fixed' and banded:
+            # the speed moves within a band in some phases: the phases after the transient (if any) cover the
+            # distance at the target in their time, so that the plan gains nothing by running below it
+            held = [phase for phase in phases if not phase.spec.free_speed]
+            nlp.constraint(held[-1].s[-1] - held[0].s[0] - sum(phase.theta for phase in held), 0.0, 0.0)
         if self.spec.mode == 'free':
             nlp.constraint((last.speed_mps[-1] - extra['v_end_mps']) / SPEED_REF_MPS, 0.0, np.inf)
             nlp.constraint((extra['v_end_max_mps'] - last.speed_mps[-1]) / SPEED_REF_MPS, 0.0, np.inf)
@@ -365,7 +386,13 @@ class Transcription:
             horizon_s = tf * sum(phase.theta for phase in phases)
             excess = (fuel_l - extra['ref_rate_l_per_s'] * horizon_s
                       + cl.start_penalty_l * cl.engine_starts(self.spec))
-            return 1.0e5 * excess / (target * tf)
+            cost = 1.0e5 * excess / (target * tf)
+            regen = [phase for phase in phases if phase.spec.regenerating]
+            if regen:
+                # a regenerating phase that shrinks to (almost) nothing leaves its motor power undetermined; a
+                # tiny weight on it (1e-6 of the cost per (10 kW)^2 and point) makes it 0 there
+                cost = cost + REGEN_POWER_WEIGHT * sum(ca.sumsqr(phase.pm) for phase in regen)
+            return cost
         distance_m = phases[-1].s[-1] * target * self.spec.horizon_s
         return 1.0e5 * fuel_l / distance_m
 
