@@ -73,6 +73,8 @@ PLAN_GRADE_SPEED_REL_TOL = 5e-3
 NLP_TOL = 1e-7                       # IPOPT tolerance (each plan is re-made a second later; confirm checks it)
 PERIOD_RANGE_S = (6.0, 120.0)        # periods searched for the reference cycle (free mode)
 PULSE_MIN_POWER_FRACTION = 0.5      # a pulse runs the engine at >= this x min(sweet spot, CVT cap at 0.7 v_low)
+# hill_schedule: stretches of the engine-off blocks shorter than this are joined to their neighbours, s
+REGEN_MIN_START_S = 1.0
 SOC_BAND_MARGIN = 0.25              # fixed mode: the plan's SOC band is the orbit's swing +- this share of it
 SOC_END_STEP = 0.1                   # a plan ends at the SOC reference, at most this far from the measured SOC
 HOLD_STEP_S = 1.0                    # step of the hold candidate's simulation, s
@@ -206,6 +208,8 @@ def mechanism_start(p: HEVParams, spec: ProblemSpec, cycle: ReferenceCycle, v0: 
                 dur = max(abs(v_e - v0) / 0.5, 0.2)
                 seg.append((dur, lambda t, d=dur: (v0 * t + 0.5 * (v_e - v0) * t ** 2 / d, v0 + (v_e - v0) * t / d,
                                                    np.zeros(t.size))))
+            elif ph.regenerating:          # a moment (the flat-road mechanism has no descent to regenerate on)
+                seg.append((0.0, lambda t: (v_e * t, np.full(t.size, v_e), np.zeros(t.size))))
             elif ph.engine_off:
                 seg.append((cycle.period_s - cycle.pulse_s,
                             lambda t: (v_e * t, np.full(t.size, v_e), np.zeros(t.size))))
@@ -218,6 +222,8 @@ def mechanism_start(p: HEVParams, spec: ProblemSpec, cycle: ReferenceCycle, v0: 
             s, v, pe = states(t)
             if spec.mode == 'fixed' and ph.free_speed:
                 pm = np.full(t.size, max(wheel, 0.0))
+            elif spec.mode == 'fixed' and ph.regenerating:
+                pm = np.full(t.size, min(wheel, 0.0))
             elif spec.mode == 'fixed':
                 pm = np.full(t.size, wheel if ph.engine_off else pm_charge)
             else:
@@ -228,6 +234,145 @@ def mechanism_start(p: HEVParams, spec: ProblemSpec, cycle: ReferenceCycle, v0: 
         out.append(phase)
         t0 += dur
         s0 = float(phase.distance_m[-1])
+    return out
+
+
+def hill_schedule(p: HEVParams, spec: ProblemSpec, cycle: ReferenceCycle, v0: float, soc0: float,
+                  soc_end: float, grade: GradePreview, first_min_s: float = 0.0, min_on_s: float = 0.0,
+                  min_off_s: float = 0.0, soc_band: tuple[float, float] = (0.0, 1.0),
+                  step_s: float = 0.25) -> tuple[tuple[str, ...], list[float]] | None:
+    """Fixed mode on a grade: where the cold start puts the pulse, and the engine-off blocks around it.
+
+    ``spec`` gives the shape (a transient or not, the engine on now or not, one pulse; else None). With the
+    speed held (after a speed transient, as in :func:`mechanism_start`) the road load at each time is known,
+    and with the engine off the motor power is the road load: a regenerating phase R where that is negative,
+    a glide G where it is not. The pulse's start is searched every ``step_s`` (the engine at the orbit's pulse
+    power, or what holds the speed if that is more) and, for each, its length that brings the SOC to
+    ``soc_end``, keeping the minimum durations and the SOC band; the one that burns least is taken. Returns
+    the engine-off blocks' patterns (:func:`~.problem.horizon_spec`'s ``regenerate``; stretches shorter than
+    REGEN_MIN_START_S joined to their neighbours) and every phase's duration, or None.
+    """
+    kinds = ['T' if ph.free_speed else 'R' if ph.regenerating else 'G' if ph.engine_off else 'P'
+             for ph in spec.phases]
+    if kinds.count('P') != 1:
+        return None
+    v_e, eta_c = cycle.target_speed_mps, p.vehicle.cvt_efficiency
+    horizon = spec.horizon_s * spec.closed_loop.max_horizon_fraction
+    t0 = float(mechanism_start(p, spec, cycle, v0, soc0, soc_end)[0].t_s[-1]) if kinds[0] == 'T' else 0.0
+    n = max(int(round((horizon - t0) / step_s)), 2)
+    t = np.linspace(t0, horizon, n + 1)
+    speed = np.full(t.size, v_e)
+    wheel = _held_wheel_power(p, spec, cycle, v0, soc0, soc_end, grade, t)
+    pe_on = np.maximum(cycle.pulse_power_w, np.maximum(wheel, 0.0) / eta_c)
+    rate_off = np.asarray(model.soc_rate(p, model.battery_power_any_sign(p, speed, wheel)), dtype=float)
+    rate_on = np.asarray(model.soc_rate(p, model.battery_power_any_sign(p, speed, np.minimum(wheel - eta_c * pe_on,
+                                                                                              0.0))), dtype=float)
+
+    def cumulative(y):
+        return np.concatenate(([0.0], np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(t))))
+
+    soc_off, soc_on = cumulative(rate_off), cumulative(rate_on)
+    burnt = cumulative(np.asarray(model.fuel_rate_l_per_s(p, pe_on), dtype=float))
+    on_now = kinds.index('P') == spec.closed_loop.current_phase
+    need_on = max(first_min_s if on_now else min_on_s, 1.0)
+    best = None
+    for i in ([0] if on_now else range(0, n + 1)):
+        if not on_now and t[i] - t0 < first_min_s - 1e-9:
+            continue
+        j0 = int(np.searchsorted(t, t[i] + need_on - 1e-9))
+        jmax = int(np.searchsorted(t, horizon - min_off_s + 1e-9)) - 1
+        if j0 > jmax:
+            continue
+        js = np.arange(j0, jmax + 1)
+        final = soc0 + soc_off[i] + (soc_on[js] - soc_on[i]) + (soc_off[-1] - soc_off[js])   # increasing in j
+        k = min(int(np.searchsorted(final, soc_end)), js.size - 1)
+        j = int(js[k])
+        traj = np.concatenate((soc0 + soc_off[:i + 1], soc0 + soc_off[i] + soc_on[i + 1:j + 1] - soc_on[i],
+                               soc0 + soc_off[i] + soc_on[j] - soc_on[i] + soc_off[j + 1:] - soc_off[j]))
+        miss = abs(final[k] - soc_end) + max(0.0, soc_band[0] - traj.min()) + max(0.0, traj.max() - soc_band[1])
+        key = (round(miss, 4), burnt[j] - burnt[i])
+        if best is None or key < best[0]:
+            best = (key, i, j)
+    if best is None:
+        return None
+    _, i, j = best
+
+    def runs(a, b):               # the block [t_a, t_b] as (kind, duration) stretches, short ones joined
+        out = []
+        for k in range(a, b):
+            kind = 'R' if wheel[k] < 0.0 and wheel[k + 1] < 0.0 else 'G'
+            if out and out[-1][0] == kind:
+                out[-1][1] += t[k + 1] - t[k]
+            else:
+                out.append([kind, t[k + 1] - t[k]])
+        if not out:
+            return [['G', 0.0]]
+        joined = []
+        for kind, dur in out:
+            if joined and (dur < REGEN_MIN_START_S or joined[-1][1] < REGEN_MIN_START_S):
+                joined[-1][1] += dur
+                if joined[-1][1] - dur < REGEN_MIN_START_S:
+                    joined[-1][0] = kind
+            else:
+                joined.append([kind, dur])
+        merged = []                  # neighbours of the same kind after joining
+        for kind, dur in joined:
+            if merged and merged[-1][0] == kind:
+                merged[-1][1] += dur
+            else:
+                merged.append([kind, dur])
+        return merged
+
+    blocks = ([] if on_now else [runs(0, i)]) + [runs(j, n)]
+    patterns = tuple(''.join(kind for kind, _ in block) for block in blocks)
+    durations = [t0] if kinds[0] == 'T' else []
+    if not on_now:
+        durations += [dur for _, dur in blocks[0]]
+    durations.append(t[j] - t[i])
+    durations += [dur for _, dur in blocks[-1]]
+    return patterns, durations
+
+
+def _held_wheel_power(p, spec, cycle, v0, soc0, soc_end, grade, t):
+    """Wheel power that holds the target at times t (after the transient of :func:`mechanism_start`), W."""
+    v_e = cycle.target_speed_mps
+    t0, s0 = 0.0, 0.0
+    if spec.phases[0].free_speed:
+        first = mechanism_start(p, spec, cycle, v0, soc0, soc_end)[0]
+        t0, s0 = float(first.t_s[-1]), float(first.distance_m[-1])
+    return np.asarray(model.cruise_wheel_power(p, v_e, grade.grade_percent(s0 + v_e * (np.asarray(t) - t0))),
+                      dtype=float)
+
+
+def scheduled_start(p: HEVParams, spec: ProblemSpec, cycle: ReferenceCycle, v0: float, soc0: float,
+                    soc_end: float, grade: GradePreview, durations: list[float]) -> list[PhaseTrajectory]:
+    """The cold start of a structure with regenerating phases from :func:`hill_schedule`'s durations: the
+    speed held, the motor giving the road load with the engine off, the pulse as there; SOC integrated."""
+    v_e, eta_c = cycle.target_speed_mps, p.vehicle.cvt_efficiency
+    flat = mechanism_start(p, spec, cycle, v0, soc0, soc_end)
+    out, start, soc = [], 0.0, soc0
+    s_start = 0.0
+    for ph, dur in zip(spec.phases, durations):
+        if ph.free_speed:
+            out.append(PhaseTrajectory(flat[0].t_s, flat[0].distance_m, flat[0].speed_mps,
+                                       np.full(flat[0].t_s.size, soc0), flat[0].engine_power_w, flat[0].motor_power_w))
+            start, s_start = float(flat[0].t_s[-1]), float(flat[0].distance_m[-1])
+            continue
+        tq = start + (lgl_nodes(ph.n_points) + 1.0) * dur / 2.0
+        w = _held_wheel_power(p, spec, cycle, v0, soc0, soc_end, grade, tq)
+        if ph.engine_off:
+            pe, pm = np.zeros(tq.size), (np.minimum(w, 0.0) if ph.regenerating else np.maximum(w, 0.0))
+        else:
+            pe = np.maximum(cycle.pulse_power_w, np.maximum(w, 0.0) / eta_c)
+            pm = np.minimum(w - eta_c * pe, 0.0)
+        fine = np.linspace(tq[0], tq[-1], 101)
+        pm_fine = np.interp(fine, tq, pm)
+        rate = np.asarray(model.soc_rate(p, model.battery_power_any_sign(p, np.full(fine.size, v_e), pm_fine)),
+                          dtype=float)
+        cum = soc + np.concatenate(([0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(fine))))
+        out.append(PhaseTrajectory(tq, s_start + v_e * (tq - start), np.full(tq.size, v_e), np.interp(tq, fine, cum),
+                                   pe, pm))
+        soc, start, s_start = float(cum[-1]), start + dur, s_start + v_e * dur
     return out
 
 
@@ -256,10 +401,10 @@ def shifted_start(old: list[PhaseTrajectory], old_spec: ProblemSpec, spec: Probl
         return None
     q_now = next(q for q, ph in enumerate(old) if ph.t_s[-1] > elapsed_s)
     s_now = float(_restrict(old[q_now], elapsed_s, 3, 0.0, 0.0).distance_m[0])
-    engine = [(o.free_speed, o.engine_off) for o in old_spec.phases]
+    engine = [(o.free_speed, o.engine_off, o.regenerating) for o in old_spec.phases]
     kept = list(range(q_now, len(old)))
     # drop a speed transient the new structure does not have; add none (the new one starts as a moment)
-    new_kinds = [(ph.free_speed, ph.engine_off) for ph in spec.phases]
+    new_kinds = [(ph.free_speed, ph.engine_off, ph.regenerating) for ph in spec.phases]
     if engine[kept[0]][0] and not new_kinds[0][0]:
         kept = kept[1:]
     if not kept:
@@ -279,14 +424,16 @@ def shifted_start(old: list[PhaseTrajectory], old_spec: ProblemSpec, spec: Probl
                                  np.full(spec.phases[0].n_points, first.engine_power_w[0]),
                                  np.full(spec.phases[0].n_points, min(first.motor_power_w[0], 0.0)))
         out, kinds = [moment] + out, [new_kinds[0]] + kinds
-    while len(out) < len(spec.phases) and len(out) >= 2:   # repeat the last cycle at the end
-        pulse, glide = out[-2], out[-1]
-        t_end, s_end = float(glide.t_s[-1]), float(glide.distance_m[-1])
-        dt, ds = t_end - float(pulse.t_s[0]), s_end - float(pulse.distance_m[0])
-        for ph in (pulse, glide):
+    # the orbit's cycle: the last pulse and what follows it (P G, or P R G R with regenerating phases)
+    cycle_len = len(spec.phases) - max(q for q, kind in enumerate(new_kinds) if not (kind[0] or kind[1]))
+    while len(out) < len(spec.phases) and len(out) >= cycle_len:   # repeat the last cycle at the end
+        last = out[-cycle_len:]
+        t_end, s_end = float(last[-1].t_s[-1]), float(last[-1].distance_m[-1])
+        dt, ds = t_end - float(last[0].t_s[0]), s_end - float(last[0].distance_m[0])
+        for ph in last:
             out.append(PhaseTrajectory(ph.t_s + dt, ph.distance_m + ds, ph.speed_mps.copy(), ph.soc.copy(),
                                        ph.engine_power_w.copy(), ph.motor_power_w.copy()))
-        kinds += kinds[-2:]
+        kinds += kinds[-cycle_len:]
     out, kinds = out[:len(spec.phases)], kinds[:len(spec.phases)]
     if kinds != new_kinds or len(out) != len(spec.phases):
         return None
@@ -484,6 +631,7 @@ class HorizonPlanner:
         self.max_iter = int(max_iter)
         self._transcriptions: dict[ProblemSpec, Transcription] = {}
         self._last = None                 # (spec, phases, solution x) of the last confirmed NLP plan
+        self._hill_start = None           # (spec, cold start) of hill_schedule for the request being planned
         self.min_target_speed_mps, self.max_target_speed_mps = physics.cruise_speed_range_mps(self.params)
 
     # --- structure -------------------------------------------------------------------------------------
@@ -502,7 +650,11 @@ class HorizonPlanner:
             hi = min(hi, target_speed_mps * (1 + self.speed_band_percent[1] / 100.0))
         return float(lo), float(hi)
 
-    def spec(self, target_speed_mps: float, engine_on: bool, transient: bool = False) -> ProblemSpec:
+    def spec(self, target_speed_mps: float, engine_on: bool, transient: bool = False,
+             regenerate: bool | tuple[bool, ...] = False) -> ProblemSpec:
+        """The closed-loop structure for this target and engine state; fixed mode: ``transient`` (a speed
+        transient first) and ``regenerate`` (regenerating phases on a road ahead with descents: see
+        :meth:`regeneration`)."""
         cycle = self.cycle(target_speed_mps)
         cycles = max(1, int(round(self.horizon_s / cycle.period_s)))
         nominal = cycles * cycle.period_s
@@ -516,12 +668,40 @@ class HorizonPlanner:
         lo, hi = (0.5, 2.0) if self.mode == 'free' else (1.0, 1.0)
         floor = PULSE_MIN_POWER_FRACTION * min(model.best_efficiency_point(self.params)[0], max(
             0.0, float(model.engine_power_cap_w(self.params, 0.7 * cycle.v_low_mps))))
-        spec = horizon_spec(self.mode, nominal, cycles, engine_on=engine_on, transient=transient, n_points=self.nodes,
+        if not (self.mode == 'fixed' and n_grade > 0):
+            regenerate = False
+        nodes = self.nodes
+        spec = horizon_spec(self.mode, nominal, cycles, engine_on=engine_on, transient=transient, n_points=nodes,
                             pulse_min_power_w=floor,
                             min_on_s=self.min_on_s, min_off_s=self.min_off_s, max_accel_mps2=self.max_accel_mps2,
                             start_penalty_l=self.start_penalty_l, preview_samples=n_grade,
-                            preview_step_m=self.preview_step_m, min_horizon_fraction=lo, max_horizon_fraction=hi)
+                            preview_step_m=self.preview_step_m, min_horizon_fraction=lo, max_horizon_fraction=hi,
+                            regenerate=regenerate)
         return spec
+
+    def regeneration(self, req: '_PlanRequest', grade_preview: GradePreview | None,
+                     transient: bool) -> bool | tuple[str, ...]:
+        """Which regenerating phases the plan has (``regenerate`` of :func:`~.problem.horizon_spec`): none on a
+        flat road ahead (exactly the structure without them) or in free mode; else the engine-off blocks'
+        patterns of :func:`hill_schedule`, the cold start on the road ahead (kept with its durations for
+        :meth:`_starts`); none of them if it needs no regenerating phase (the structure without)."""
+        self._hill_start = None
+        if not (self.mode == 'fixed' and self.grade and grade_preview is not None
+                and np.any(np.asarray(grade_preview.values) != 0.0)):
+            return False
+        base = self.spec(req.target, req.engine_on, transient)
+        if len(base.phases) - int(transient) > 3:       # more than one pulse: not a structure it knows
+            return False
+        grade = GradePreview(self.preview_step_m, 0.0, self._grade_samples(base, grade_preview))
+        schedule = hill_schedule(self.params, base, req.cycle, req.v0, req.soc_in, req.soc_end, grade,
+                                 req.first_min_s, self.min_on_s, self.min_off_s, self._soc_band(req))
+        if schedule is None or 'R' not in ''.join(schedule[0]):
+            return False
+        patterns, durations = schedule
+        spec = self.spec(req.target, req.engine_on, transient, patterns)
+        self._hill_start = (spec, scheduled_start(self.params, spec, req.cycle, req.v0, req.soc_in, req.soc_end,
+                                                  grade, durations))
+        return patterns
 
     def transcription(self, spec: ProblemSpec) -> Transcription:
         if spec not in self._transcriptions:
@@ -531,7 +711,9 @@ class HorizonPlanner:
 
     def prepare(self, target_speed_mps: float) -> None:
         """Build the NLPs a drive at this target needs (engine on and off now; in fixed mode with and
-        without the speed transient), so that no re-plan pays for a build (about a second each)."""
+        without the speed transient), so that no re-plan pays for a build (about a second each). The fixed-mode
+        structures with regenerating phases depend on the road ahead: each is built by the first re-plan
+        that needs it (that re-plan then runs out of its budget and holds the target)."""
         for engine_on in (False, True):
             for transient in ((False, True) if self.mode == 'fixed' else (False,)):
                 self.transcription(self.spec(target_speed_mps, engine_on, transient))
@@ -600,10 +782,15 @@ class HorizonPlanner:
                   'transient_direction': float(np.sign(req.target - req.v0)) if spec.phases[0].free_speed else 0.0,
                   'soc_low': b.soc_min, 'soc_high': b.soc_max}
         if self.mode == 'fixed':     # the orbit's SOC swing from SOC_end, with a margin, and room for now
-            margin = SOC_BAND_MARGIN * cycle.soc_swing
-            values['soc_low'] = max(b.soc_min, min(req.soc_end - margin, req.soc_in))
-            values['soc_high'] = min(b.soc_max, max(req.soc_end + cycle.soc_swing + margin, req.soc_in))
+            values['soc_low'], values['soc_high'] = self._soc_band(req)
         return np.concatenate(([values[k] for k in CLOSED_LOOP_PARAMETERS], self._grade_samples(spec, grade_preview)))
+
+    def _soc_band(self, req: '_PlanRequest') -> tuple[float, float]:
+        """Fixed mode: the plan's SOC band, the orbit's swing from SOC_end with a margin, and room for now."""
+        b, cycle = self.params.battery, req.cycle
+        margin = SOC_BAND_MARGIN * cycle.soc_swing
+        return (max(b.soc_min, min(req.soc_end - margin, req.soc_in)),
+                min(b.soc_max, max(req.soc_end + cycle.soc_swing + margin, req.soc_in)))
 
     def _starts(self, req: '_PlanRequest', spec: ProblemSpec, elapsed_s) -> list:
         """(label, guess) in the order tried: the last plan shifted (with its multipliers when the structure
@@ -617,13 +804,18 @@ class HorizonPlanner:
                 starts.append(('shifted', [PhaseTrajectory(*(np.copy(a) for a in (
                     ph.t_s, ph.distance_m, ph.speed_mps, ph.soc, ph.engine_power_w, ph.motor_power_w)))
                     for ph in warm]))
-        starts.append(('mechanism', mechanism_start(self.params, spec, req.cycle, req.v0, req.soc_in, req.soc_end)))
+        hill = self._hill_start
+        if hill is not None and hill[0] == spec:            # fixed mode on a grade: the start follows the road
+            cold = hill[1]
+        else:
+            cold = mechanism_start(self.params, spec, req.cycle, req.v0, req.soc_in, req.soc_end)
+        starts.append(('mechanism', cold))
         return starts
 
     def _solve_nlp(self, req: '_PlanRequest', grade_preview, elapsed_s, deadline: float, rejected: dict):
         """((label, spec, solution, check) of the first confirmed start or None, IPOPT iterations)."""
         transient = self.mode == 'fixed' and abs(req.v0 - req.target) > SPEED_AT_TARGET_MPS
-        spec = self.spec(req.target, req.engine_on, transient)
+        spec = self.spec(req.target, req.engine_on, transient, self.regeneration(req, grade_preview, transient))
         tr = self.transcription(spec)
         parameters = self._parameters(req, spec, grade_preview)
         grade = GradePreview(self.preview_step_m, 0.0, parameters[len(CLOSED_LOOP_PARAMETERS):])

@@ -5,8 +5,8 @@ import pytest
 
 from hev_cruise_planner import horizon as H
 from hev_cruise_planner import model
-from hev_cruise_planner.problem import (CLOSED_LOOP_PARAMETERS, ProblemSpec, horizon_spec, pulse_glide_spec,
-                                        two_phase_spec)
+from hev_cruise_planner.problem import (CLOSED_LOOP_PARAMETERS, REGEN_SPEED_BAND, ProblemSpec, horizon_spec,
+                                        pulse_glide_spec, two_phase_spec)
 from hev_cruise_planner.road import GradePreview, rolling_hills
 from hev_cruise_planner.simulate import confirm
 from hev_cruise_planner.transcription import Transcription
@@ -212,3 +212,83 @@ def test_corrected_fuel_counts_soc_and_speed_left(params):
     eta = model.best_efficiency_point(params)[1] * params.vehicle.cvt_efficiency
     assert H.kinetic_fuel_equivalent_l(params, 0.0, v) == pytest.approx(
         0.5 * params.vehicle.mass * v ** 2 / eta / params.fuel.energy_per_litre)
+
+
+# --- fixed mode on a grade: regenerating phases -------------------------------------------------------------
+
+def test_regenerating_phases_in_the_fixed_mode_structure():
+    plain = horizon_spec('fixed', 100.0, 1, engine_on=False, min_on_s=2.0, min_off_s=2.0)
+    assert horizon_spec('fixed', 100.0, 1, engine_on=False, min_on_s=2.0, min_off_s=2.0, regenerate=False) == plain
+    assert not any(ph.regenerating or ph.speed_band for ph in plain.phases)
+    assert plain.closed_loop.current_group == () and plain.closed_loop.min_groups == ()
+    spec = horizon_spec('fixed', 100.0, 1, engine_on=False, min_on_s=2.0, min_off_s=2.0, regenerate=('RG', 'GRG'))
+    kinds = ''.join('R' if ph.regenerating else 'G' if ph.engine_off else 'P' for ph in spec.phases)
+    assert kinds == 'RGPGRG'
+    for ph in spec.phases:
+        if ph.regenerating:        # engine off, charge mode (P_m <= 0): the branch that takes a descent's power
+            assert ph.engine_off and ph.charging and ph.min_duration_s == 0.0
+        if ph.engine_off:
+            assert ph.speed_band == REGEN_SPEED_BAND
+    cl = spec.closed_loop
+    assert cl.current_phase == 0 and cl.current_group == (0, 1)        # the current engine-off block
+    assert cl.min_groups == (((3, 4, 5), 2.0),)                         # the minimum engine-off time per block
+    assert cl.engine_starts(spec) == 1
+    on = horizon_spec('fixed', 100.0, 1, engine_on=True, min_on_s=2.0, min_off_s=2.0, regenerate=('GR',))
+    assert [ph.regenerating for ph in on.phases] == [False, False, True] and on.closed_loop.engine_starts(on) == 0
+    with pytest.raises(ValueError):
+        horizon_spec('free', 100.0, 1, engine_on=True, regenerate=True)
+    with pytest.raises(ValueError):
+        horizon_spec('fixed', 100.0, 1, engine_on=True, regenerate=('GR', 'G'))     # one pattern per block
+
+
+def _descent(start_m, end_m, grade_percent=-3.0):
+    d = np.arange(0.0, 3500.0, 10.0)
+    return GradePreview(10.0, 0.0, np.where((d >= start_m) & (d <= end_m), grade_percent, 0.0))
+
+
+@pytest.mark.parametrize('engine_on', [False, True])
+def test_fixed_mode_regenerates_down_a_descent(params, engine_on):
+    """600 m of -3 % ahead at 40 km/h: holding the speed needs -1.8 kW at the wheels for 54 s. A glide
+    cannot regenerate and a pulse would charge 0.1 SOC with its engine on, beyond the plan's SOC band: the
+    structure without regenerating phases finds no plan and holds the target. With them the plan regenerates
+    down the descent, holds the speed, is forward-simulated and is cheaper than holding the target."""
+    target = 40 * KMH
+    planner = H.HorizonPlanner(params, 'fixed', 60.0, max_wall_time_s=30.0)     # no outcome depends on the load
+    road = _descent(300.0, 900.0)
+    r = planner.plan(target, 0.5, target, road, engine_on=engine_on)
+    assert r.kind == 'pulse_glide', r.rejected
+    assert any(ph.regenerating for ph in r.spec.phases)
+    fs = r.plan.forward_sim
+    assert abs(fs.fuel_rel_error) < 1e-5 and abs(fs.terminal_soc_error) < H.PLAN_SOC_TOL
+    assert abs(fs.terminal_speed_error_mps) < H.PLAN_GRADE_SPEED_REL_TOL * target
+    assert r.corrected_l_per_100km < r.hold_corrected_l_per_100km
+    regen = [ph for ph, sp in zip(r.plan.phases, r.spec.phases) if sp.regenerating]
+    longest = max(regen, key=lambda ph: ph.t_s[-1] - ph.t_s[0])
+    assert longest.t_s[-1] - longest.t_s[0] > 40.0                       # the knots found the descent
+    assert np.all(longest.engine_power_w == 0.0) and np.all(longest.motor_power_w <= 1e-6)
+    assert longest.motor_power_w.min() < -1500.0                          # it regenerates
+    assert 250.0 < longest.distance_m[0] < 350.0 and 850.0 < longest.distance_m[-1] < 950.0
+    for ph, sp in zip(r.plan.phases, r.spec.phases):                      # the speed is held
+        band = sp.speed_band * target + 1e-9
+        assert np.all(np.abs(ph.speed_mps - target) <= band)
+        assert ph.speed_mps[0] == pytest.approx(target, abs=1e-9) and ph.speed_mps[-1] == pytest.approx(target,
+                                                                                                        abs=1e-9)
+    last = r.plan.phases[-1]
+    assert last.soc[-1] == pytest.approx(0.5, abs=1e-8)
+    assert last.distance_m[-1] == pytest.approx(target * r.horizon_s, rel=1e-6)    # at the target on average
+    # the same request in the structure without regenerating phases: no NLP plan
+    planner.regeneration = lambda *args: False
+    planner._last = None
+    old = planner.plan(target, 0.5, target, road, engine_on=engine_on)
+    assert old.kind == 'hold', old.rejected
+
+
+def test_flat_fixed_mode_plans_keep_their_structure(params):
+    planner = H.HorizonPlanner(params, 'fixed', 60.0, max_wall_time_s=30.0)
+    target = 40 * KMH
+    r = planner.plan(target, 0.5, target, GradePreview(10.0, 0.0, np.zeros(351)))
+    assert r.kind == 'pulse_glide', r.rejected
+    assert r.spec == planner.spec(target, False) and not any(ph.regenerating for ph in r.spec.phases)
+    free = H.HorizonPlanner(params, 'free', 60.0)
+    req = free._request(60 * KMH, 0.5, 60 * KMH, 0.0, None, False, 0.0)
+    assert free.regeneration(req, _descent(300.0, 900.0), False) is False
