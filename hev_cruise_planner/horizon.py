@@ -14,6 +14,9 @@ The pieces, each in one place:
   number of cycles in the horizon;
 * :func:`mechanism_start`: the cold start, the periodic cycle shifted to the measured state;
   :func:`shifted_start`: the warm start, the previous plan shifted by the time elapsed since it;
+* fixed mode on a grade (:meth:`HorizonPlanner.regeneration`): :func:`hill_schedule` searches a cold start
+  along the held speed and gives the engine-off blocks their regenerating phases where the road ahead needs
+  them; :func:`scheduled_start` is that start;
 * every NLP point is verified by :func:`~.simulate.confirm` (forward simulation, on the grade);
 * :func:`hold_candidate`: what holding the target speed from the same state costs on the same road
   ahead (the baseline cruise control of :mod:`.drive` run on the model); the plan returned is never
@@ -794,7 +797,8 @@ class HorizonPlanner:
 
     def _starts(self, req: '_PlanRequest', spec: ProblemSpec, elapsed_s) -> list:
         """(label, guess) in the order tried: the last plan shifted (with its multipliers when the structure
-        is the same: 'warm'; without: 'shifted'), then the mechanism."""
+        is the same: 'warm'; without: 'shifted'), then the cold start 'mechanism' (:func:`mechanism_start`, or
+        on a grade with regenerating phases :func:`scheduled_start` of :meth:`regeneration`)."""
         starts = []
         if elapsed_s is not None and self._last is not None:
             warm = shifted_start(self._last[1], self._last[0], spec, float(elapsed_s), req.cycle)
