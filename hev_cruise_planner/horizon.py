@@ -63,13 +63,15 @@ DEFAULT_HORIZON_S = 60.0             # nominal plan length: the number of cycles
 DEFAULT_NODES = 8                    # LGL points per phase
 DEFAULT_PREVIEW_STEP_M = 40.0        # grade samples of the NLP's preview
 DEFAULT_MAX_WALL_TIME_S = 0.8        # per plan (all attempts), s
-# The NLP's grade joins its samples with the corners rounded over this many steps (road.preview_grade); the
-# samples' piecewise-linear kinks made IPOPT cycle where collocation points crossed them. Chosen once, on 60
-# cold re-plans from a 300 s drive on the 3 % rolling hills at 60 km/h (every fifth request; 0 = linear ->
-# 0.1 / 0.3 / 1 step): IPOPT iterations median 65 -> 75 / 75 / 50, 90th percentile 184 -> 166 / 126 / 108,
-# starts stopped at 300 iterations 5 -> 1 / 1 / 0. At 1 step the grade differs from the linear one by at
-# most r / 2 x its change of slope per step (0.02 % on those hills). A flat preview is unaffected.
-GRADE_ROUNDING_STEPS = 1.0
+# HorizonPlanner(grade_rounding_steps=r): the NLP's grade may join its samples with the corners rounded over
+# r steps (road.preview_grade); the piecewise-linear kinks make IPOPT cycle where collocation points cross
+# them. r = 1 step is the one to use (on 60 cold re-plans from a 300 s drive on the 3 % rolling hills at
+# 60 km/h, 0 -> 0.1 / 0.3 / 1 step: IPOPT iterations median 65 -> 75 / 75 / 50, 90th percentile 184 -> 166 /
+# 126 / 108, starts stopped at 300 iterations 5 -> 1 / 1 / 0), and it cuts the re-plans out of time on hills
+# 3-12 fold; but the 600 s hill drives came out dearer with it (free mode 1.0-1.6 points less saving at 40
+# and 60 km/h, equal at 80; fixed mode -3.8 % against +0.6 %; docs/closed_loop.md), so it is off by
+# default: the fuel is what the planner is for, and without it the re-plans stay within their budget.
+DEFAULT_GRADE_ROUNDING_STEPS = 0.0
 # SOC tolerance of a plan's forward simulation (simulate.confirm; fuel and speed keep theirs): on hills the
 # motor regenerates and drives by turns, and between LGL points an interpolated P_m near zero crosses its
 # sign, which moves the simulated SOC by up to a few 1e-4 over a plan; a plan is followed for one re-plan
@@ -607,6 +609,9 @@ class HorizonPlanner:
         Default: the vehicle's speed range.
     preview_m, preview_step_m : float
         Grade preview the NLP takes (length from the speed band and horizon if None), m.
+    grade_rounding_steps : float
+        0 (default): the NLP's grade is linear between its samples; r > 0: their corners rounded over r
+        steps (:func:`~.road.preview_grade`; 1 converges best, see DEFAULT_GRADE_ROUNDING_STEPS).
     max_wall_time_s : float
         Budget of one :meth:`plan`, s.
     """
@@ -616,12 +621,13 @@ class HorizonPlanner:
                  min_on_s: float = DEFAULT_MIN_ON_S, min_off_s: float = DEFAULT_MIN_OFF_S,
                  max_accel_mps2: float = BASELINE_MAX_ACCEL_MPS2, speed_band_mps=None, speed_band_percent=None,
                  preview_step_m: float = DEFAULT_PREVIEW_STEP_M, grade: bool = True,
+                 grade_rounding_steps: float = DEFAULT_GRADE_ROUNDING_STEPS,
                  max_wall_time_s: float = DEFAULT_MAX_WALL_TIME_S, max_iter: int = 300):
         if mode not in ('free', 'fixed'):
             raise InvalidRequest(f"mode must be 'free' or 'fixed', got {mode!r}")
         for name, value in (('horizon_s', horizon_s), ('start_penalty_l', start_penalty_l), ('min_on_s', min_on_s),
                             ('min_off_s', min_off_s), ('max_accel_mps2', max_accel_mps2),
-                            ('max_wall_time_s', max_wall_time_s)):
+                            ('max_wall_time_s', max_wall_time_s), ('grade_rounding_steps', grade_rounding_steps)):
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
                 raise InvalidRequest(f'{name} must be a finite number >= 0, got {value!r}')
         if not 5.0 <= horizon_s <= 600.0:
@@ -634,6 +640,7 @@ class HorizonPlanner:
         self.nodes = int(nodes_per_phase)
         self.start_penalty_l, self.min_on_s, self.min_off_s = float(start_penalty_l), float(min_on_s), float(min_off_s)
         self.max_accel_mps2 = float(max_accel_mps2)
+        self.grade_rounding_steps = float(grade_rounding_steps)
         self.speed_band_mps, self.speed_band_percent = speed_band_mps, speed_band_percent
         self.preview_step_m = float(preview_step_m)
         self.grade = bool(grade)
@@ -685,7 +692,7 @@ class HorizonPlanner:
                             pulse_min_power_w=floor,
                             min_on_s=self.min_on_s, min_off_s=self.min_off_s, max_accel_mps2=self.max_accel_mps2,
                             start_penalty_l=self.start_penalty_l, preview_samples=n_grade,
-                            preview_step_m=self.preview_step_m, preview_rounding_steps=GRADE_ROUNDING_STEPS,
+                            preview_step_m=self.preview_step_m, preview_rounding_steps=self.grade_rounding_steps,
                             min_horizon_fraction=lo, max_horizon_fraction=hi, regenerate=regenerate)
         return spec
 

@@ -168,19 +168,30 @@ def test_grade_makes_the_optimiser_pulse_uphill_and_glide_downhill(params):
     uphill, downhill = work[grade > 0.5].sum(), work[grade < -0.5].sum()
     assert uphill > 1e5 and downhill < 0.02 * uphill, (uphill, downhill)
     assert np.any(grade < -0.5)                                   # the plan does reach the descent
-    # the NLP and its forward simulation see the same road: the samples with their corners rounded
-    assert r.spec.closed_loop.preview_rounding_steps == H.GRADE_ROUNDING_STEPS > 0
-    samples = GradePreview(planner.preview_step_m, 0.0, planner._grade_samples(r.spec, hills.preview(s0, 3000.0, 10.0)))
-    rounded = forward_simulate(params, r.plan.phases, grade=GradePreview(samples.step_m, 0.0, samples.values,
-                                                                          H.GRADE_ROUNDING_STEPS))
-    linear = forward_simulate(params, r.plan.phases, grade=samples)
-    assert abs(rounded.terminal_speed_error_mps) < 1e-3 < abs(linear.terminal_speed_error_mps)
     # on a flat road from the same state the engine-on time is another: the hill moved the pulse
     flat = planner.plan(target, 0.5, target, GradePreview(10.0, 0.0, np.zeros(301)))
     assert flat.kind == 'pulse_glide'
     on_hill = np.diff(r.plan.knot_times_s[:2])[0] if len(r.plan.knot_times_s) > 1 else r.horizon_s
     on_flat = np.diff(flat.plan.knot_times_s[:2])[0] if len(flat.plan.knot_times_s) > 1 else flat.horizon_s
     assert on_hill > on_flat + 5.0, (on_hill, on_flat)           # a longer pulse up the rise
+
+
+def test_rounded_grade_is_the_road_of_both_the_nlp_and_its_check(params):
+    """grade_rounding_steps = 1: the NLP's grade has its corners rounded, and so has the road its forward
+    simulation drives (on the linear road the same plan ends 0.07 m/s off)."""
+    target = 60 * KMH
+    assert H.DEFAULT_GRADE_ROUNDING_STEPS == 0.0
+    planner = H.HorizonPlanner(params, 'free', 60.0, max_wall_time_s=30.0, grade_rounding_steps=1.0)
+    preview = rolling_hills(3.0, 2000.0, 20000.0).preview(250.0, 3000.0, 10.0)
+    r = planner.plan(target, 0.5, target, preview)
+    assert r.kind == 'pulse_glide', r.rejected
+    assert r.spec.closed_loop.preview_rounding_steps == 1.0
+    samples = GradePreview(planner.preview_step_m, 0.0, planner._grade_samples(r.spec, preview))
+    rounded = forward_simulate(params, r.plan.phases, grade=GradePreview(samples.step_m, 0.0, samples.values, 1.0))
+    linear = forward_simulate(params, r.plan.phases, grade=samples)
+    assert abs(rounded.terminal_speed_error_mps) < 1e-3 < abs(linear.terminal_speed_error_mps)
+    with pytest.raises(H.InvalidRequest):
+        H.HorizonPlanner(params, 'free', grade_rounding_steps=float('nan'))
 
 
 def test_fixed_mode_holds_the_speed_and_pulses_the_soc(fixed_planner, params):

@@ -41,8 +41,8 @@ import numpy as np
 
 from .. import jsonio
 from ..drive import BaselineCruiseController, DriveResult, drive
-from ..horizon import (DEFAULT_HORIZON_S, DEFAULT_MAX_WALL_TIME_S, HorizonController, HorizonPlanner,
-                       kinetic_fuel_equivalent_l)
+from ..horizon import (DEFAULT_GRADE_ROUNDING_STEPS, DEFAULT_HORIZON_S, DEFAULT_MAX_WALL_TIME_S, HorizonController,
+                       HorizonPlanner, kinetic_fuel_equivalent_l)
 from ..params import HEVParams, load_params
 from ..planner import ENGINE_ON_THRESHOLD_W, CruisePlanner, InvalidRequest, PlanningError
 from ..plant import PlantError
@@ -64,8 +64,9 @@ class ClosedLoopCase:
 
     The road is the CSV ``grade_file`` if given, else rolling hills of ``hills_percent`` amplitude (0: flat)
     and ``hills_wavelength_m``. ``replan_budget_s``: the wall-time budget of each re-plan
-    (``HorizonPlanner(max_wall_time_s=...)``). ``plot_path``: :func:`run_case` draws the drives there (a
-    path on the worker's file system). ``params``: the model's vehicle (default: the bundled file).
+    (``HorizonPlanner(max_wall_time_s=...)``); ``grade_rounding_steps``: ``HorizonPlanner``'s. ``plot_path``:
+    :func:`run_case` draws the drives there (a path on the worker's file system). ``params``: the model's
+    vehicle (default: the bundled file).
     """
 
     mode: str
@@ -80,6 +81,7 @@ class ClosedLoopCase:
     mass_error_percent: float = 0.0
     horizon_s: float = DEFAULT_HORIZON_S
     replan_budget_s: float = DEFAULT_MAX_WALL_TIME_S
+    grade_rounding_steps: float = DEFAULT_GRADE_ROUNDING_STEPS
     plot_path: str | None = None
     params: HEVParams | None = field(default=None, repr=False, compare=False)
 
@@ -162,7 +164,7 @@ def closed_loop_report(case: ClosedLoopCase, result: DriveResult, baseline: Driv
         'mean_speed_mps': result.mean_speed_mps, 'speed_min_mps': result.speed_min_mps,
         'speed_max_mps': result.speed_max_mps, 'soc_initial': result.soc_initial, 'soc_final': result.soc_final,
         'plans': result.plans, 'plan_failures': result.plan_failures, 'replan_time_ms': result.replan_time_ms,
-        'replan_budget_s': planner.max_wall_time_s,
+        'replan_budget_s': planner.max_wall_time_s, 'grade_rounding_steps': planner.grade_rounding_steps,
         'replans_out_of_time': sum(p.out_of_time for p in controller.plans),
         'plan_kinds': dict(Counter(p.kind for p in controller.plans)),
         'engine_starts': starts, 'baseline_engine_starts': base_starts, 'start_penalty_l': penalty,
@@ -198,7 +200,8 @@ def drive_case(case: ClosedLoopCase) -> ClosedLoopRun:
     """
     p = case.params or load_params()
     target, v0 = case.target_speed_mps, case.initial_speed_mps
-    planner = HorizonPlanner(p, case.mode, case.horizon_s, max_wall_time_s=case.replan_budget_s)
+    planner = HorizonPlanner(p, case.mode, case.horizon_s, max_wall_time_s=case.replan_budget_s,
+                             grade_rounding_steps=case.grade_rounding_steps)
     planner.validate(v0, case.soc, target)
     road = case.road()
     controller = HorizonController(planner, target)
