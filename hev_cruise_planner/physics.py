@@ -297,17 +297,28 @@ def two_level_soc_cycle(p: HEVParams, speed_mps: float, pulse_power_w: float, li
     road load or breaks a limit of :func:`soc_cycle_pulse_limit_w`. (The SOC bounds depend on the horizon
     and are not checked here.)
     """
-    wheel = model.cruise_wheel_power(p, speed_mps)
-    pm_charge = wheel - p.vehicle.cvt_efficiency * pulse_power_w
-    if limit_w is None:
-        limit_w = soc_cycle_pulse_limit_w(p, speed_mps)
-    if pm_charge >= 0 or pulse_power_w > limit_w * (1 + 1e-12):
-        return np.inf, np.nan
-    i_charge = model.battery_current_a(p, model.battery_power_w(p, speed_mps, pm_charge, True))
-    i_glide = model.battery_current_a(p, model.battery_power_w(p, speed_mps, wheel, False))
-    fraction = i_glide / (i_glide - i_charge)
-    fuel_per_s = fraction * model.fuel_rate_l_per_s(p, pulse_power_w)
-    return model.l_per_100km(fuel_per_s, speed_mps), fraction
+    return _TwoLevelCycles(p, speed_mps, limit_w)(pulse_power_w)
+
+
+class _TwoLevelCycles:
+    """:func:`two_level_soc_cycle` at one speed for many pulse powers: what does not depend on the power
+    (the road load, the glide's battery current, the limit) is computed once, the rest as there."""
+
+    def __init__(self, p: HEVParams, speed_mps: float, limit_w: float | None = None):
+        self.p, self.speed = p, speed_mps
+        self.wheel = model.cruise_wheel_power(p, speed_mps)
+        self.limit = soc_cycle_pulse_limit_w(p, speed_mps) if limit_w is None else limit_w
+        self.i_glide = model.battery_current_a(p, model.battery_power_w(p, speed_mps, self.wheel, False))
+
+    def __call__(self, pulse_power_w: float):
+        p, speed_mps = self.p, self.speed
+        pm_charge = self.wheel - p.vehicle.cvt_efficiency * pulse_power_w
+        if pm_charge >= 0 or pulse_power_w > self.limit * (1 + 1e-12):
+            return np.inf, np.nan
+        i_charge = model.battery_current_a(p, model.battery_power_w(p, speed_mps, pm_charge, True))
+        fraction = self.i_glide / (self.i_glide - i_charge)
+        fuel_per_s = fraction * model.fuel_rate_l_per_s(p, pulse_power_w)
+        return model.l_per_100km(fuel_per_s, speed_mps), fraction
 
 
 @lru_cache(maxsize=256)
@@ -320,12 +331,13 @@ def best_two_level_soc_cycle(p: HEVParams, speed_mps: float):
     limit = soc_cycle_pulse_limit_w(p, speed_mps)
     if limit <= cs_power * PULSE_MARGIN:
         return None
-    res = minimize_scalar(lambda x: two_level_soc_cycle(p, speed_mps, x, limit)[0],
-                          bounds=(cs_power * PULSE_MARGIN, limit), method='bounded', options={'xatol': 1e-3})
+    cycles = _TwoLevelCycles(p, speed_mps, limit)
+    res = minimize_scalar(lambda x: cycles(x)[0], bounds=(cs_power * PULSE_MARGIN, limit), method='bounded',
+                          options={'xatol': 1e-3})
     power = float(res.x)
-    if two_level_soc_cycle(p, speed_mps, limit, limit)[0] < res.fun:   # optimum on the limit
+    if cycles(limit)[0] < res.fun:   # optimum on the limit
         power = limit
-    fuel, fraction = two_level_soc_cycle(p, speed_mps, power, limit)
+    fuel, fraction = cycles(power)
     return power, float(fuel), float(fraction)
 
 
