@@ -709,7 +709,7 @@ class HorizonPlanner:
         base = self.spec(req.target, req.engine_on, transient)
         if len(base.phases) - int(transient) > 3:       # more than one pulse: not a structure it knows
             return False
-        grade = GradePreview(self.preview_step_m, 0.0, self._grade_samples(base, grade_preview))
+        grade = self._nlp_grade(base, grade_preview)
         schedule = hill_schedule(self.params, base, req.cycle, req.v0, req.soc_in, req.soc_end, grade,
                                  req.first_min_s, self.min_on_s, self.min_off_s, self._soc_band(req))
         if schedule is None or 'R' not in ''.join(schedule[0]):
@@ -747,6 +747,11 @@ class HorizonPlanner:
         if preview is None:
             return np.zeros(n)
         return np.asarray(preview.grade_percent(self.preview_step_m * np.arange(n)), dtype=float)
+
+    def _nlp_grade(self, spec: ProblemSpec, preview: GradePreview | None) -> GradePreview:
+        """The road ahead as the NLP of ``spec`` sees it: its grade samples, joined with its rounding."""
+        return GradePreview(self.preview_step_m, 0.0, self._grade_samples(spec, preview),
+                            spec.closed_loop.preview_rounding_steps)
 
     # --- a plan ----------------------------------------------------------------------------------------
 
@@ -789,8 +794,8 @@ class HorizonPlanner:
                             soc_end=soc_end, engine_on=bool(engine_on), first_min_s=max(0.0, float(first_min_s)),
                             cycle=self.cycle(target))
 
-    def _parameters(self, req: '_PlanRequest', spec: ProblemSpec, grade_preview) -> np.ndarray:
-        """The values of CLOSED_LOOP_PARAMETERS and the grade samples for this request."""
+    def _parameters(self, req: '_PlanRequest', spec: ProblemSpec, grade: GradePreview) -> np.ndarray:
+        """The values of CLOSED_LOOP_PARAMETERS and the grade samples (``grade``: :meth:`_nlp_grade`)."""
         b, cycle = self.params.battery, req.cycle
         lo, hi = self.band(req.target)
         values = {'v0_mps': req.v0, 'soc_end': req.soc_end, 'gap_m': req.gap_m, 'first_min_s': req.first_min_s,
@@ -800,7 +805,7 @@ class HorizonPlanner:
                   'soc_low': b.soc_min, 'soc_high': b.soc_max}
         if self.mode == 'fixed':     # the orbit's SOC swing from SOC_end, with a margin, and room for now
             values['soc_low'], values['soc_high'] = self._soc_band(req)
-        return np.concatenate(([values[k] for k in CLOSED_LOOP_PARAMETERS], self._grade_samples(spec, grade_preview)))
+        return np.concatenate(([values[k] for k in CLOSED_LOOP_PARAMETERS], grade.values))
 
     def _soc_band(self, req: '_PlanRequest') -> tuple[float, float]:
         """Fixed mode: the plan's SOC band, the orbit's swing from SOC_end with a margin, and room for now."""
@@ -835,9 +840,8 @@ class HorizonPlanner:
         transient = self.mode == 'fixed' and abs(req.v0 - req.target) > SPEED_AT_TARGET_MPS
         spec = self.spec(req.target, req.engine_on, transient, self.regeneration(req, grade_preview, transient))
         tr = self.transcription(spec)
-        parameters = self._parameters(req, spec, grade_preview)
-        grade = GradePreview(self.preview_step_m, 0.0, parameters[len(CLOSED_LOOP_PARAMETERS):],
-                             spec.closed_loop.preview_rounding_steps)
+        grade = self._nlp_grade(spec, grade_preview)
+        parameters = self._parameters(req, spec, grade)
         flat = not np.any(grade.values)
         tolerances = {'soc_tol': PLAN_SOC_TOL, **({} if flat else {'speed_rel_tol': PLAN_GRADE_SPEED_REL_TOL})}
         starts = self._starts(req, spec, elapsed_s)

@@ -216,10 +216,8 @@ class GradePreview:
         """Linear between samples, flat (0 %) outside them, or with its corners rounded
         (``rounding_steps`` > 0); the same as :func:`preview_grade`."""
         if self.rounding_steps > 0.0:
-            u = (np.asarray(relative_distance_m, dtype=float) - self.s0_m) / self.step_m
-            c = _second_differences(self.values)
-            x = u[..., None] - np.arange(-1, self.values.size + 1)
-            out = np.sum(c * _smooth_ramp(x, self.rounding_steps), axis=-1)
+            out = preview_grade(self.values, self.step_m, np.asarray(relative_distance_m, dtype=float), self.s0_m,
+                                self.rounding_steps)
         else:
             out = np.interp(relative_distance_m, self.s0_m + self.step_m * np.arange(self.values.size),
                             self.values, left=0.0, right=0.0)
@@ -246,8 +244,7 @@ def _second_differences(values):
 
     def g(j):
         return values[j] if 0 <= j < n else 0.0
-    c = [g(j + 1) - 2.0 * g(j) + g(j - 1) for j in range(-1, n + 1)]
-    return c if hasattr(values, 'numel') else np.asarray(c, dtype=float)
+    return [g(j + 1) - 2.0 * g(j) + g(j - 1) for j in range(-1, n + 1)]
 
 
 def _smooth_ramp(x, rounding):

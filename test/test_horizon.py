@@ -186,9 +186,10 @@ def test_rounded_grade_is_the_road_of_both_the_nlp_and_its_check(params):
     r = planner.plan(target, 0.5, target, preview)
     assert r.kind == 'pulse_glide', r.rejected
     assert r.spec.closed_loop.preview_rounding_steps == 1.0
-    samples = GradePreview(planner.preview_step_m, 0.0, planner._grade_samples(r.spec, preview))
-    rounded = forward_simulate(params, r.plan.phases, grade=GradePreview(samples.step_m, 0.0, samples.values, 1.0))
-    linear = forward_simulate(params, r.plan.phases, grade=samples)
+    nlp_grade = planner._nlp_grade(r.spec, preview)
+    assert nlp_grade.rounding_steps == 1.0
+    rounded = forward_simulate(params, r.plan.phases, grade=nlp_grade)
+    linear = forward_simulate(params, r.plan.phases, grade=GradePreview(nlp_grade.step_m, 0.0, nlp_grade.values))
     assert abs(rounded.terminal_speed_error_mps) < 1e-3 < abs(linear.terminal_speed_error_mps)
     with pytest.raises(H.InvalidRequest):
         H.HorizonPlanner(params, 'free', grade_rounding_steps=float('nan'))
