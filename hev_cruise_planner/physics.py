@@ -117,6 +117,9 @@ class OnOffCycle:
         self._pulse_rate = model.fuel_rate_l_per_s(p, np.full(_GL_X.size, self.power))   # l/s at every node
 
     def engine_power(self, v):
+        """min(P, cap(v)), W, at a speed (a float, in plain arithmetic: Newton's Jacobian) or speeds."""
+        if isinstance(v, float):
+            return min(self.power, max(float(model.engine_power_cap_w(self.p, v)), 0.0))
         return np.minimum(self.power, np.maximum(model.engine_power_cap_w(self.p, v), 0.0))
 
     def _pulse_integrals(self, v_low: float, v_high: float):
@@ -222,8 +225,8 @@ class OnOffCycle:
                 return z
             v_low, v_high = float(lows(z)), float(z[1])
             dlow_dz = (v_low - self.v_accel_min) if self.v_accel_min > 0 else 1.0
-            dtdv_l, dtdv_h = (m * v / (eta * min(self.power, max(float(model.engine_power_cap_w(self.p, v)), 0.0))
-                                       - float(model.cruise_wheel_power(self.p, v))) for v in (v_low, v_high))
+            dtdv_l, dtdv_h = (m * v / (eta * self.engine_power(v) - float(model.cruise_wheel_power(self.p, v)))
+                              for v in (v_low, v_high))
             dth_l, dth_h = (1.0 / (k * (1.0 + (v / k) ** 2)) for v in (v_low, v_high))
             # d(time)/d(v_low, v_high) and d(distance)/d(v_low, v_high): pulse plus glide
             a11 = (-dtdv_l - dth_l / omega) * dlow_dz / horizon_s
