@@ -87,6 +87,8 @@ def test_cli_json_contract(tmp_path):
     (['--speed-kmh', '400'], 'target speed'),
     (['--grade-file', '/nonexistent/road.csv'], '--grade-file'),
     (['--plot', '/nonexistent/x.png'], '--plot'),
+    (['--grade-rounding-steps', '-1'], '--grade-rounding-steps must be within [0, 10]'),
+    (['--grade-rounding-steps', 'nan'], '--grade-rounding-steps'),
 ])
 def test_cli_bad_arguments_exit_2_with_one_line(args, words):
     base = {'--mode': 'free', '--speed-kmh': '60', '--duration-s': '20', '--replan-period-s': '1'}
