@@ -270,11 +270,12 @@ def hill_schedule(p: HEVParams, spec: ProblemSpec, cycle: ReferenceCycle, v0: fl
         return None
     v_e, eta_c = cycle.target_speed_mps, p.vehicle.cvt_efficiency
     horizon = spec.horizon_s * spec.closed_loop.max_horizon_fraction
-    t0 = float(mechanism_start(p, spec, cycle, v0, soc0, soc_end)[0].t_s[-1]) if kinds[0] == 'T' else 0.0
+    first = mechanism_start(p, spec, cycle, v0, soc0, soc_end)[0] if kinds[0] == 'T' else None
+    t0 = _transient_end(first)[0]
     n = max(int(round((horizon - t0) / step_s)), 2)
     t = np.linspace(t0, horizon, n + 1)
     speed = np.full(t.size, v_e)
-    wheel = _held_wheel_power(p, spec, cycle, v0, soc0, soc_end, grade, t)
+    wheel = _held_wheel_power(p, cycle, grade, t, _transient_end(first))
     pe_on = np.maximum(cycle.pulse_power_w, np.maximum(wheel, 0.0) / eta_c)
     rate_off = np.asarray(model.soc_rate(p, model.battery_power_any_sign(p, speed, wheel)), dtype=float)
     rate_on = np.asarray(model.soc_rate(p, model.battery_power_any_sign(p, speed, np.minimum(wheel - eta_c * pe_on,
@@ -345,13 +346,16 @@ def hill_schedule(p: HEVParams, spec: ProblemSpec, cycle: ReferenceCycle, v0: fl
     return patterns, durations
 
 
-def _held_wheel_power(p, spec, cycle, v0, soc0, soc_end, grade, t):
-    """Wheel power that holds the target at times t (after the transient of :func:`mechanism_start`), W."""
+def _transient_end(first: PhaseTrajectory | None) -> tuple[float, float]:
+    """(time s, distance m) at the end of :func:`mechanism_start`'s speed transient ``first``; (0, 0) without one."""
+    return (0.0, 0.0) if first is None else (float(first.t_s[-1]), float(first.distance_m[-1]))
+
+
+def _held_wheel_power(p, cycle, grade, t, transient_end):
+    """Wheel power that holds the target at times t after the transient ending at ``transient_end`` (time s,
+    distance m; :func:`_transient_end`), W."""
     v_e = cycle.target_speed_mps
-    t0, s0 = 0.0, 0.0
-    if spec.phases[0].free_speed:
-        first = mechanism_start(p, spec, cycle, v0, soc0, soc_end)[0]
-        t0, s0 = float(first.t_s[-1]), float(first.distance_m[-1])
+    t0, s0 = transient_end
     return np.asarray(model.cruise_wheel_power(p, v_e, grade.grade_percent(s0 + v_e * (np.asarray(t) - t0))),
                       dtype=float)
 
@@ -361,17 +365,17 @@ def scheduled_start(p: HEVParams, spec: ProblemSpec, cycle: ReferenceCycle, v0: 
     """The cold start of a structure with regenerating phases from :func:`hill_schedule`'s durations: the
     speed held, the motor giving the road load with the engine off, the pulse as there; SOC integrated."""
     v_e, eta_c = cycle.target_speed_mps, p.vehicle.cvt_efficiency
-    flat = mechanism_start(p, spec, cycle, v0, soc0, soc_end)
+    first = mechanism_start(p, spec, cycle, v0, soc0, soc_end)[0] if spec.phases[0].free_speed else None
     out, start, soc = [], 0.0, soc0
     s_start = 0.0
     for ph, dur in zip(spec.phases, durations):
         if ph.free_speed:
-            out.append(PhaseTrajectory(flat[0].t_s, flat[0].distance_m, flat[0].speed_mps,
-                                       np.full(flat[0].t_s.size, soc0), flat[0].engine_power_w, flat[0].motor_power_w))
-            start, s_start = float(flat[0].t_s[-1]), float(flat[0].distance_m[-1])
+            out.append(PhaseTrajectory(first.t_s, first.distance_m, first.speed_mps,
+                                       np.full(first.t_s.size, soc0), first.engine_power_w, first.motor_power_w))
+            start, s_start = _transient_end(first)
             continue
         tq = start + (lgl_nodes(ph.n_points) + 1.0) * dur / 2.0
-        w = _held_wheel_power(p, spec, cycle, v0, soc0, soc_end, grade, tq)
+        w = _held_wheel_power(p, cycle, grade, tq, _transient_end(first))
         if ph.engine_off:
             pe, pm = np.zeros(tq.size), (np.minimum(w, 0.0) if ph.regenerating else np.maximum(w, 0.0))
         else:
