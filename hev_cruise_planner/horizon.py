@@ -652,7 +652,6 @@ class HorizonPlanner:
         self.max_iter = int(max_iter)
         self._transcriptions: dict[ProblemSpec, Transcription] = {}
         self._last = None                 # (spec, phases, solution x) of the last confirmed NLP plan
-        self._hill_start = None           # (spec, cold start) of hill_schedule for the request being planned
         self.min_target_speed_mps, self.max_target_speed_mps = physics.cruise_speed_range_mps(self.params)
 
     # --- structure -------------------------------------------------------------------------------------
@@ -701,28 +700,27 @@ class HorizonPlanner:
         return spec
 
     def regeneration(self, req: '_PlanRequest', grade_preview: GradePreview | None,
-                     transient: bool) -> bool | tuple[str, ...]:
-        """Which regenerating phases the plan has (``regenerate`` of :func:`~.problem.horizon_spec`): none on a
-        flat road ahead (exactly the structure without them) or in free mode; else the engine-off blocks'
-        patterns of :func:`hill_schedule`, the cold start on the road ahead (kept with its durations for
-        :meth:`_starts`); none of them if it needs no regenerating phase (the structure without)."""
-        self._hill_start = None
+                     transient: bool) -> tuple[bool | tuple[str, ...], list[PhaseTrajectory] | None]:
+        """(regenerating phases of the plan, its cold start): the first is ``regenerate`` of
+        :func:`~.problem.horizon_spec`, False on a flat road ahead (exactly the structure without them), in free
+        mode, or where the road needs no regenerating phase; else the engine-off blocks' patterns of
+        :func:`hill_schedule`, the cold start on the road ahead, whose :func:`scheduled_start` is the second
+        (None with False)."""
         if not (self.mode == 'fixed' and self.grade and grade_preview is not None
                 and np.any(np.asarray(grade_preview.values) != 0.0)):
-            return False
+            return False, None
         base = self.spec(req.target, req.engine_on, transient)
         if len(base.phases) - int(transient) > 3:       # more than one pulse: not a structure it knows
-            return False
+            return False, None
         grade = self._nlp_grade(base, grade_preview)
         schedule = hill_schedule(self.params, base, req.cycle, req.v0, req.soc_in, req.soc_end, grade,
                                  req.first_min_s, self.min_on_s, self.min_off_s, self._soc_band(req))
         if schedule is None or 'R' not in ''.join(schedule[0]):
-            return False
+            return False, None
         patterns, durations = schedule
         spec = self.spec(req.target, req.engine_on, transient, patterns)
-        self._hill_start = (spec, scheduled_start(self.params, spec, req.cycle, req.v0, req.soc_in, req.soc_end,
-                                                  grade, durations))
-        return patterns
+        return patterns, scheduled_start(self.params, spec, req.cycle, req.v0, req.soc_in, req.soc_end, grade,
+                                         durations)
 
     def transcription(self, spec: ProblemSpec) -> Transcription:
         if spec not in self._transcriptions:
@@ -818,10 +816,11 @@ class HorizonPlanner:
         return (max(b.soc_min, min(req.soc_end - margin, req.soc_in)),
                 min(b.soc_max, max(req.soc_end + cycle.soc_swing + margin, req.soc_in)))
 
-    def _starts(self, req: '_PlanRequest', spec: ProblemSpec, elapsed_s) -> list:
+    def _starts(self, req: '_PlanRequest', spec: ProblemSpec, elapsed_s, cold=None) -> list:
         """(label, guess) in the order tried: the last plan shifted (with its multipliers when the structure
-        is the same: 'warm'; without: 'shifted'), then the cold start 'mechanism' (:func:`mechanism_start`, or
-        on a grade with regenerating phases :func:`scheduled_start` of :meth:`regeneration`)."""
+        is the same: 'warm'; without: 'shifted'), then the cold start 'mechanism': ``cold`` if given (on a grade
+        with regenerating phases, the :func:`scheduled_start` of :meth:`regeneration`), else
+        :func:`mechanism_start`."""
         starts = []
         if elapsed_s is not None and self._last is not None:
             warm = shifted_start(self._last[1], self._last[0], spec, float(elapsed_s), req.cycle)
@@ -831,10 +830,7 @@ class HorizonPlanner:
                 starts.append(('shifted', [PhaseTrajectory(*(np.copy(a) for a in (
                     ph.t_s, ph.distance_m, ph.speed_mps, ph.soc, ph.engine_power_w, ph.motor_power_w)))
                     for ph in warm]))
-        hill = self._hill_start
-        if hill is not None and hill[0] == spec:            # fixed mode on a grade: the start follows the road
-            cold = hill[1]
-        else:
+        if cold is None:
             cold = mechanism_start(self.params, spec, req.cycle, req.v0, req.soc_in, req.soc_end)
         starts.append(('mechanism', cold))
         return starts
@@ -842,13 +838,14 @@ class HorizonPlanner:
     def _solve_nlp(self, req: '_PlanRequest', grade_preview, elapsed_s, deadline: float, rejected: dict):
         """((label, spec, solution, check) of the first confirmed start or None, IPOPT iterations)."""
         transient = self.mode == 'fixed' and abs(req.v0 - req.target) > SPEED_AT_TARGET_MPS
-        spec = self.spec(req.target, req.engine_on, transient, self.regeneration(req, grade_preview, transient))
+        patterns, hill_start = self.regeneration(req, grade_preview, transient)
+        spec = self.spec(req.target, req.engine_on, transient, patterns)
         tr = self.transcription(spec)
         grade = self._nlp_grade(spec, grade_preview)
         parameters = self._parameters(req, spec, grade)
         flat = not np.any(grade.values)
         tolerances = {'soc_tol': PLAN_SOC_TOL, **({} if flat else {'speed_rel_tol': PLAN_GRADE_SPEED_REL_TOL})}
-        starts = self._starts(req, spec, elapsed_s)
+        starts = self._starts(req, spec, elapsed_s, hill_start)
         iterations = 0
         for i, (label, guess) in enumerate(starts):
             now = time.perf_counter()

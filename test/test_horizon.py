@@ -296,7 +296,7 @@ def test_fixed_mode_regenerates_down_a_descent(params, engine_on):
     assert last.soc[-1] == pytest.approx(0.5, abs=1e-8)
     assert last.distance_m[-1] == pytest.approx(target * r.horizon_s, rel=1e-6)    # at the target on average
     # the same request in the structure without regenerating phases: no NLP plan
-    planner.regeneration = lambda *args: False
+    planner.regeneration = lambda *args: (False, None)
     planner._last = None
     old = planner.plan(target, 0.5, target, road, engine_on=engine_on)
     assert old.kind == 'hold', old.rejected
@@ -310,4 +310,4 @@ def test_flat_fixed_mode_plans_keep_their_structure(params):
     assert r.spec == planner.spec(target, False) and not any(ph.regenerating for ph in r.spec.phases)
     free = H.HorizonPlanner(params, 'free', 60.0)
     req = free._request(60 * KMH, 0.5, 60 * KMH, 0.0, None, False, 0.0)
-    assert free.regeneration(req, _descent(300.0, 900.0), False) is False
+    assert free.regeneration(req, _descent(300.0, 900.0), False) == (False, None)
