@@ -26,6 +26,8 @@ distance at the target) join them. A spec without ``closed_loop`` builds exactly
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import time
 from dataclasses import dataclass, field
 
@@ -75,6 +77,13 @@ class NLPSolution:
         """IPOPT met its full tolerance (not only the acceptable level), Newton's method on the KKT system
         met its (:mod:`.newton`), or the plan is exact."""
         return self.status in ('Solve_Succeeded', NEWTON_STATUS, 'exact')
+
+
+def cap_structure(spec: ProblemSpec) -> ProblemSpec:
+    """``spec`` with the value of every acceleration cap replaced by 1 m/s^2: two specs with the same
+    structure have one NLP (see :meth:`Transcription.for_spec`)."""
+    return dataclasses.replace(spec, phases=tuple(
+        ph if ph.max_accel_mps2 is None else dataclasses.replace(ph, max_accel_mps2=1.0) for ph in spec.phases))
 
 
 class _Deadline(ca.Callback):
@@ -191,6 +200,7 @@ class Transcription:
 
     def _build(self, print_level: int) -> None:
         nlp = _NLP()
+        self._accel_rows = []       # the rows of g of each acceleration cap, in the order of the phases
         target, soc0 = ca.SX.sym('target_speed_mps'), ca.SX.sym('soc0')
         cl = self.spec.closed_loop
         extra = _ClosedLoopParameters.make(target, cl.preview_samples) if cl is not None else None
@@ -302,7 +312,9 @@ class Transcription:
             nlp.constraint(phase.pm - torque_room, -np.inf, 0.0)
         nlp.constraint(phase.battery_power_w / model.battery_power_limit_w(p), -1.0, 1.0)
         if ph.max_accel_mps2 is not None:
+            first = len(nlp.ubg)
             nlp.constraint(phase.accel_mps2, -np.inf, ph.max_accel_mps2)
+            self._accel_rows.append(slice(first, len(nlp.ubg)))
         if extra is not None and ph.free_speed:                    # fixed mode's transient: towards the target
             nlp.constraint(extra['transient_direction'] * phase.accel_mps2 - TRANSIENT_MIN_ACCEL_MPS2, 0.0, np.inf)
         if extra is not None and (self.spec.mode == 'free' or ph.free_speed):
@@ -456,6 +468,24 @@ class Transcription:
             with CASADI_BUILD_LOCK:
                 self._newton = KKTNewton(self._nlp, self._lbw, self._ubw, self._lbg, self._ubg)
         return self._newton
+
+    def for_spec(self, spec: ProblemSpec) -> 'Transcription':
+        """This NLP for ``spec``, which may differ from this transcription's spec only in the values of its
+        acceleration caps: a cap is a bound on rows of g, not part of the NLP's structure, so the built
+        solvers are shared and nothing is built (a copy with its own spec and upper bounds of g). Raises
+        ValueError for any other difference."""
+        if spec == self.spec:
+            return self
+        if cap_structure(spec) != cap_structure(self.spec):
+            raise ValueError('the specs differ in more than their acceleration caps')
+        other = copy.copy(self)
+        other.spec = spec
+        other._ubg = self._ubg.copy()
+        caps = [ph.max_accel_mps2 for ph in spec.phases if ph.max_accel_mps2 is not None]
+        for rows, cap in zip(self._accel_rows, caps):
+            other._ubg[rows] = cap
+        other._newton = None          # Newton's method keeps its own bounds: built for the copy on first use
+        return other
 
     # --- packing -------------------------------------------------------------------------------------
 

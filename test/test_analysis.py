@@ -13,7 +13,7 @@ import pytest
 from hev_cruise_planner import model, physics
 from hev_cruise_planner.analysis import (Task, bisect_break_even, bracket, eta_soc, mechanism, optimal_pulse_power,
                                          planner_for, round_trip, run_tasks, solve_rule_a, solve_rule_b,
-                                         solve_soc_png_fixed_power, soc_png_break_even_eq31_kmh,
+                                         solve_rule_over_caps, solve_soc_png_fixed_power, soc_png_break_even_eq31_kmh,
                                          soc_png_break_even_eq32_kmh, speed_png_break_even_kmh, sweep)
 
 # The vehicle, the planners and memoised plans are conftest's session fixtures: params, free_planner,
@@ -151,6 +151,35 @@ def test_rule_a_above_speed_png_break_even_has_no_solution(params):
     res = solve_rule_a(params, 120 / 3.6, 0.5)
     assert not res.success and 'sweet-spot' in res.status
     assert math.isnan(res.fuel_saving_percent)
+
+
+@pytest.mark.parametrize('rule, per_point, kmh, caps', [
+    ('rule_b', solve_rule_b, 40, (3.0, 0.3, 2.0)),
+    ('rule_a', solve_rule_a, 60, (3.0, 0.2, 0.5, 0.3)),
+])
+def test_continuation_over_caps_is_verified_monotone_and_never_dearer(params, rule, per_point, kmh, caps):
+    # Fig. 10's way of solving a rule: continuation along the caps (given out of order on purpose).
+    v = kmh / 3.6
+    chain = solve_rule_over_caps(params, rule, v, caps)
+    assert [r.settings['max_accel_mps2'] for r in chain] == list(caps)
+    fuel = {}
+    for a, res in zip(caps, chain):
+        assert res.success, (a, res.status)
+        assert abs(res.forward_sim['terminal_soc_error']) <= 1e-5          # verified like every point
+        assert res.peak_pulse_accel_mps2 <= a + 1e-6
+        alone = per_point(params, v, a)
+        # never dearer than the rule's own starts at that cap (those run below the sweet spot's full
+        # acceleration; above it, within IPOPT's tolerance of 1e-9 on the scaled cost: 1e-7 relative)
+        assert res.fuel_l_per_100km <= alone.fuel_l_per_100km * (1 + 1e-7), (a, res.start, alone.start)
+        fuel[a] = res.fuel_l_per_100km
+    # a larger cap only relaxes a bound: the fuel cannot rise with it (1e-8 relative: solver tolerance)
+    ordered = [fuel[a] for a in sorted(caps)]
+    assert all(hi <= lo * (1 + 1e-8) for lo, hi in zip(ordered, ordered[1:])), ordered
+
+
+def test_continuation_over_caps_refuses_an_unknown_rule(params):
+    with pytest.raises(ValueError, match='rule must be'):
+        solve_rule_over_caps(params, 'rule_c', 20.0, (0.5,))
 
 
 # --- sweeps and executors -----------------------------------------------------------------------------

@@ -9,6 +9,7 @@ and compared with it. Quick grids: about 20 s for the CLI run and 20 s for the D
 
 import json
 import os
+import re
 import subprocess
 import sys
 
@@ -73,7 +74,8 @@ def test_quick_run_writes_every_figure(quick_run):
             assert fh.read(8) == b'\x89PNG\r\n\x1a\n'
         assert path.stat().st_size > 10_000, key            # a drawn figure, not an empty canvas
     assert 'Speed-PnG break-even' in proc.stdout
-    assert '/12' in proc.stderr                              # the progress bar of the rule maps (12 tasks)
+    # the progress bar of the rule maps: one task per rule and speed (2 x 2), the caps solved inside it
+    assert re.search(r'Fig\. 10 rule maps\s+\[#+\] 4/4 ', proc.stderr), proc.stderr[-2000:]
 
 
 def test_quick_run_data_table(quick_data):

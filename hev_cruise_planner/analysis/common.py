@@ -21,26 +21,28 @@ from ..params import HEVParams
 from ..planner import ENGINE_ON_THRESHOLD_W, classify
 from ..simulate import confirm
 from ..problem import PhaseTrajectory, ProblemSpec
-from ..transcription import Transcription
+from ..transcription import Transcription, cap_structure
 
-_LOCAL = threading.local()          # (params, spec) -> Transcription, one cache per process and thread
+_LOCAL = threading.local()          # (params, structure, max_iter) -> Transcription, one cache per process and thread
 
 
 def transcription_for(params: HEVParams, spec: ProblemSpec, max_iter: int = 3000,
                       max_wall_time_s: float = 30.0) -> Transcription:
-    """Build a transcription once per process/thread and (params, spec); building costs ~0.1 s.
+    """The transcription of ``spec``, built once per process/thread and (params, structure); building
+    costs ~0.1 s. Specs that differ only in their acceleration caps share one NLP
+    (:meth:`~..transcription.Transcription.for_spec`).
 
     CasADi solvers are not safe to call from two threads at once, hence one cache per thread.
     """
     cache = getattr(_LOCAL, 'transcriptions', None)
     if cache is None:
         cache = _LOCAL.transcriptions = {}
-    key = (params, spec, max_iter)
+    key = (params, cap_structure(spec), max_iter)
     tr = cache.get(key)
     if tr is None:
         tr = Transcription(params, spec, max_iter=max_iter, max_wall_time_s=max_wall_time_s)
         cache[key] = tr
-    return tr
+    return tr.for_spec(spec)
 
 
 def pulse_metrics(p: HEVParams, phases: list[PhaseTrajectory]) -> dict:

@@ -27,10 +27,15 @@ Horizon: t_f = 20 s, as for Speed-PnG (paper IV-A), so that the high-acceleratio
 Speed-PnG problem. The cycle always fits in 20 s: a lower cap only lengthens the pulse share of the
 horizon and shrinks the speed swing (pulse and glide durations are free), and at a fixed speed the
 two-level fuel per distance does not depend on the cycle length.
+
+Fig. 10 solves each rule over its grid of caps at one speed with :func:`solve_rule_over_caps`: a
+continuation along the caps on one shared NLP, with the rule's own starts where the cap shapes the pulse,
+never dearer than solving each cap alone with :func:`solve_rule_a` / :func:`solve_rule_b`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -178,3 +183,89 @@ def solve_rule_b(params: HEVParams, v_mps: float, max_accel_mps2: float, soc0: f
     for pw in powers:
         starts.append((f'on_off_{pw / 1e3:.2f}kW', _safe(guesses.speed_pulse_and_glide, p, spec, v_mps, soc0, pw)))
     return solve_spec(p, spec, 'rule_b', v_mps, soc0, starts, settings, keep_phases)
+
+
+RULE_SOLVERS = {'rule_a': solve_rule_a, 'rule_b': solve_rule_b}
+CAP_MONOTONE_REL_TOL = 1e-9     # a cap's fuel above a lower cap's by more than this (relative) is a local optimum
+
+
+def _rule_spec(p: HEVParams, rule: str, max_accel_mps2: float, horizon_s: float, n_points: int) -> ProblemSpec:
+    if rule == 'rule_a':
+        return rule_a_spec(model.best_efficiency_point(p)[0], max_accel_mps2, horizon_s, n_points)
+    return rule_b_spec(max_accel_mps2, horizon_s, n_points)
+
+
+def _cheaper(a: StrategyResult | None, b: StrategyResult) -> StrategyResult:
+    """The cheaper verified result of two at one cap, with the solve time of both."""
+    if a is None:
+        return b
+    best = b if b.success and (not a.success or b.fuel_l_per_100km < a.fuel_l_per_100km) else a
+    best.solve_time_s = a.solve_time_s + b.solve_time_s
+    if not best.success and a is not b:
+        best.status = f'{a.status}; {b.status}'
+    return best
+
+
+def solve_rule_over_caps(params: HEVParams, rule: str, v_mps: float, caps_mps2, soc0: float = 0.5,
+                         horizon_s: float = RULE_HORIZON_S, n_points: int = 15, keep_phases: bool = True,
+                         down_pass: bool = True) -> list[StrategyResult]:
+    """Rule A or B (``rule`` 'rule_a' or 'rule_b') at mean speed ``v_mps`` over acceleration caps (m/s^2),
+    with continuation along the caps: one result per cap, in the order given (Fig. 10).
+
+    Every cap below the acceleration of the whole sweet-spot power at the mean speed (:func:`full_accel_mps2`,
+    where the cap shapes the pulse) is solved from the rule's own starts, as :func:`solve_rule_a` and
+    :func:`solve_rule_b` do, so there the result is never dearer than theirs. A larger cap only enlarges the
+    feasible set (one bound relaxed), so the optimal fuel cannot rise with the cap: every cap above the
+    lowest is also solved from the best verified point of the cap below it (feasible there), and, on the way
+    back, every cap from the best point of the cap above it; each keeps the cheapest point that forward
+    simulation confirms. Above that acceleration the cap stops shaping the optimum, which the continuation
+    carries up; a cap left there without a verified point, or with one dearer than a lower cap's (a local
+    optimum, since the feasible set only grew), is solved from the rule's own starts too, and keeps the
+    cheaper. All caps share one NLP (a cap is a bound, :meth:`~..transcription.Transcription.for_spec`).
+    """
+    if rule not in RULE_SOLVERS:
+        raise ValueError(f'rule must be one of {sorted(RULE_SOLVERS)}, got {rule!r}')
+    caps = sorted({float(a) for a in caps_mps2})
+    shaping = full_accel_mps2(params, v_mps)
+    best: dict[float, StrategyResult] = {}
+    own_done = set()
+
+    def own(a: float) -> None:
+        own_done.add(a)
+        best[a] = _cheaper(best.get(a), RULE_SOLVERS[rule](params, v_mps, a, soc0, horizon_s, n_points,
+                                                            keep_phases=True))
+
+    def from_neighbour(a: float, src: StrategyResult, direction: str) -> None:
+        spec = _rule_spec(params, rule, a, horizon_s, n_points)
+        res = solve_spec(params, spec, rule, v_mps, soc0,
+                         [(f'continuation {direction} from {src.settings["max_accel_mps2"]:g} m/s^2', src.phases)],
+                         _rule_settings(a, spec), keep_phases=True)
+        best[a] = _cheaper(best.get(a), res)
+
+    source = None                 # the best verified point of the last cap, on the way up, then down
+    for a in caps:
+        if source is None or a < shaping:
+            own(a)
+        if source is not None:
+            from_neighbour(a, source, 'up')
+        source = best[a] if best[a].success else source
+    if down_pass:
+        for a in reversed(caps[:-1]):
+            if source is not None:
+                from_neighbour(a, source, 'down')
+            source = best[a] if best[a].success else source
+    lowest_fuel = math.inf
+    for a in caps:
+        res = best[a]
+        if a not in own_done and (not res.success or res.fuel_l_per_100km > lowest_fuel * (1.0 + CAP_MONOTONE_REL_TOL)):
+            own(a)
+            res = best[a]
+        if res.success:
+            lowest_fuel = min(lowest_fuel, res.fuel_l_per_100km)
+    out = []
+    for a in (float(x) for x in caps_mps2):
+        res = best[a]
+        if not keep_phases:
+            res = dataclasses.replace(res, phases=None)
+        out.append(res)
+    return out

@@ -1,9 +1,10 @@
 """Sweeps of the study as independent tasks, run serially or on any ``concurrent.futures`` executor.
 
-A :class:`Task` is one solve (a planner request, a fixed-power SOC-PnG variant, a Rule A / Rule B case, or
-a whole break-even search, :func:`break_even_tasks`); :func:`run_task` executes it and returns a small
-JSON-ready dict. Each worker process (and thread) keeps its planners and transcriptions in caches, so a
-planner is built once per worker and (vehicle, mode, horizon, nodes), not once per speed.
+A :class:`Task` is one solve (a planner request, a fixed-power SOC-PnG variant, a Rule A / Rule B case, a
+rule over a grid of caps by continuation, or a whole break-even search, :func:`break_even_tasks`);
+:func:`run_task` executes it and returns a small JSON-ready dict. Each worker process (and thread) keeps its
+planners and transcriptions in caches, so a planner is built once per worker and (vehicle, mode, horizon,
+nodes), not once per speed.
 
 Executors: by default :func:`run_tasks` starts a ``ProcessPoolExecutor(max_workers=workers)``; pass
 ``executor=`` to use your own, e.g. a ``ThreadPoolExecutor`` or, on a cluster, a Dask
@@ -26,7 +27,7 @@ from ..params import HEVParams
 from ..planner import CruisePlanner, InvalidRequest, PlanningError
 from .breakeven import THRESHOLD_PERCENT, bisect_break_even, bracket
 from .common import pulse_metrics
-from .rules import solve_rule_a, solve_rule_b
+from .rules import solve_rule_a, solve_rule_b, solve_rule_over_caps
 from .variants import solve_soc_png_fixed_power
 
 # Per process *and* per thread: a CasADi solver must not be called from two threads at once, so a
@@ -50,8 +51,10 @@ def planner_for(params: HEVParams, mode: str, horizon_s: float | None = None, no
 @dataclass(frozen=True)
 class Task:
     """One unit of work. ``kind``: 'plan' (CruisePlanner in ``mode``), 'soc_fixed_power' (``value`` = pulse
-    power W), 'rule_a' / 'rule_b' (``value`` = acceleration cap m/s^2), or 'break_even' (``inner`` = the
-    kind searched, ``bracket`` = km/h interval with saving above / at-or-below the threshold)."""
+    power W), 'rule_a' / 'rule_b' (``value`` = acceleration cap m/s^2), 'rule_caps' (``inner`` = 'rule_a' or
+    'rule_b' over the acceleration caps ``caps``, m/s^2, by continuation: one row per cap) or 'break_even'
+    (``inner`` = the kind searched, ``bracket`` = km/h interval with saving above / at-or-below the
+    threshold)."""
 
     kind: str
     params: HEVParams
@@ -65,6 +68,7 @@ class Task:
     bracket: tuple = ()
     threshold_percent: float = THRESHOLD_PERCENT
     xtol_kmh: float = 0.02
+    caps: tuple = ()
     meta: dict = field(default_factory=dict, hash=False, compare=False)
 
 
@@ -102,16 +106,40 @@ def evaluate(task: Task, v_kmh: float | None = None) -> dict:
                 res = solve_rule_b(p, v, task.value, keep_phases=False)
             else:
                 raise ValueError(f'unknown task kind {task.kind!r}')
-            d = res.to_dict()
-            d.pop('name', None)
-            d.pop('target_speed_mps', None)
-            d.pop('target_speed_kmh', None)
-            base.update(d)
+            base.update(_strategy_row(res))
     except (InvalidRequest, PlanningError, RuntimeError) as exc:
         base.update({'success': False, 'status': f'{type(exc).__name__}: {exc}',
                      'fuel_saving_percent': math.nan})
     base['wall_time_s'] = time.perf_counter() - t0
     return base
+
+
+def _strategy_row(res) -> dict:
+    """A StrategyResult as the fields of a row (without its name and speed, which the row has)."""
+    d = res.to_dict()
+    for key in ('name', 'target_speed_mps', 'target_speed_kmh'):
+        d.pop(key, None)
+    return d
+
+
+def evaluate_rule_caps(task: Task) -> dict:
+    """A 'rule_caps' task: ``{'kind': 'rule_caps', 'rows': [...]}``, one row per cap of ``task.caps`` in
+    that order, each like a 'rule_a' / 'rule_b' row of :func:`evaluate` (``value`` = the cap); never raises
+    for solver trouble."""
+    t0 = time.perf_counter()
+    bases = [{'kind': task.inner, 'tag': task.tag, 'v_kmh': float(task.v_kmh), 'mode': task.mode,
+              'value': float(a)} for a in task.caps]
+    try:
+        results = solve_rule_over_caps(task.params, task.inner, task.v_kmh / 3.6, task.caps, keep_phases=False)
+        for base, res in zip(bases, results):
+            base.update(_strategy_row(res))
+            base['wall_time_s'] = res.solve_time_s
+    except (InvalidRequest, PlanningError, RuntimeError) as exc:
+        for base in bases:
+            base.update({'success': False, 'status': f'{type(exc).__name__}: {exc}',
+                         'fuel_saving_percent': math.nan, 'wall_time_s': math.nan})
+    return {'kind': 'rule_caps', 'tag': task.tag, 'inner': task.inner, 'v_kmh': float(task.v_kmh),
+            'rows': bases, 'wall_time_s': time.perf_counter() - t0}
 
 
 def refine_break_even(task: Task) -> dict:
@@ -142,6 +170,8 @@ def run_task(task: Task) -> dict:
     """Worker entry point (module level, so it pickles)."""
     if task.kind == 'break_even':
         return refine_break_even(task)
+    if task.kind == 'rule_caps':
+        return evaluate_rule_caps(task)
     return evaluate(task)
 
 

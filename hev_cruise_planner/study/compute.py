@@ -253,8 +253,10 @@ def rule_grid(rows: list[dict], speeds_kmh, accels_mps2, key: str = 'fuel_saving
 def rule_maps(p: HEVParams, grids: StudyGrids, runner: Runner) -> dict:
     """Fig. 10: Rules A and B over speed and acceleration cap."""
     sp, ac = list(grids.rule_speeds_kmh), list(grids.rule_accels_mps2)
-    rows = runner.run([Task(k, p, v, value=a, tag=k) for k in ('rule_a', 'rule_b') for a in ac for v in sp],
-                      'Fig. 10 rule maps')
+    # one task per rule and speed, the caps solved by continuation (analysis.rules.solve_rule_over_caps)
+    chains = runner.run([Task('rule_caps', p, v, inner=k, caps=tuple(ac), tag=k) for k in ('rule_a', 'rule_b')
+                         for v in sp], 'Fig. 10 rule maps')
+    rows = [row for chain in chains for row in chain['rows']]
     rows_a = [r for r in rows if r['kind'] == 'rule_a']
     rows_b = [r for r in rows if r['kind'] == 'rule_b']
     return {'speeds_kmh': sp, 'accels_mps2': ac,
