@@ -31,7 +31,7 @@ setup(
             'planner_lifecycle = hev_cruise_planner.entry:planner_lifecycle',
             'plan_client = hev_cruise_planner.client:main',
             'hev_cruise_plan = hev_cruise_planner.cli:main',
-            'vehicle_sim = hev_cruise_planner.vehicle_sim:main',
+            'vehicle_sim = hev_cruise_planner.entry:vehicle_sim',
         ],
     },
 )

@@ -34,3 +34,10 @@ def planner_lifecycle(args=None) -> int:
     _install()
     from .lifecycle_node import main
     return main(args)
+
+
+def vehicle_sim(args=None) -> int:
+    """``vehicle_sim``: the simulated vehicle."""
+    _install()
+    from .vehicle_sim import main
+    return main(args)

@@ -1067,8 +1067,12 @@ class CruisePlannerNode(PlannerInterfaceMixin, Node):
 
 # --- process entry points -------------------------------------------------------------------------------
 
-def run(make_node, logger_name: str, args=None) -> int:
-    """Run one node on a SingleThreadedExecutor until SIGINT or SIGTERM; the exit status.
+def run(make_node, logger_name: str, args=None, start_errors=(ConfigError, ParameterException)) -> int:
+    """Run one node on a SingleThreadedExecutor until SIGINT or SIGTERM; the exit status (the planner's,
+    the lifecycle node's and vehicle_sim's processes).
+
+    ``start_errors``: what ``make_node`` raises for a bad parameter or file (one line "cannot start: ...",
+    status 1; any other exception is logged with its type, also status 1).
 
     The process's own handlers take the signals (rclpy's are not installed): during start-up the process
     exits at once (status 0, one line); afterwards they only set a flag that the spin loop checks every
@@ -1095,7 +1099,7 @@ def run(make_node, logger_name: str, args=None) -> int:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
         try:
             node = make_node()
-        except (ConfigError, ParameterException) as exc:   # a bad --params-file / -p value: say which
+        except start_errors as exc:   # a bad --params-file / -p value: say which
             logger.fatal(f'cannot start: {" ".join(str(exc).split())}')
             status = 1
         except Exception as exc:  # noqa: BLE001 - e.g. malformed --ros-args: one line, no traceback
@@ -1118,7 +1122,7 @@ def run(make_node, logger_name: str, args=None) -> int:
     finally:
         for sig in previous:                     # a second signal while cleaning up changes nothing
             signal.signal(sig, signal.SIG_IGN)
-    abandoned = node is not None and node.solving
+    abandoned = node is not None and getattr(node, 'solving', False)    # a planner in a solve
     if state['stop']:
         logger.info(f"{state['stop']}: exiting" + (' during a solve: its plan is discarded, nothing is published'
                                                    if abandoned else ''))

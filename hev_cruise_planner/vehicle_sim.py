@@ -44,11 +44,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import rclpy
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.exceptions import ParameterException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
@@ -275,7 +273,7 @@ class VehicleSimNode(Node):
             for _ in range(self.steps_per_tick):
                 self._advance_one_step()
             self._publish_clock()
-        except Exception:  # noqa: BLE001 - rclpy raises RCLError if a signal shuts the context mid-publish
+        except Exception:  # noqa: BLE001 - RCLError if the context's owner shuts it down mid-publish (a test)
             if self.context.ok():
                 raise
 
@@ -328,28 +326,9 @@ class VehicleSimNode(Node):
 
 
 def main(args=None) -> int:
-    """Console script ``vehicle_sim``."""
-    rclpy.init(args=args)   # installs rclpy's SIGINT and SIGTERM handlers: they shut the context down
-    try:
-        node = VehicleSimNode()
-    except (ValueError, ParameterException) as exc:      # bad parameter or file: say which, no traceback
-        rclpy.logging.get_logger(NODE_NAME).fatal(f'cannot start: {exc}')
-        rclpy.try_shutdown()
-        return 1
-    executor = SingleThreadedExecutor()
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except Exception:  # noqa: BLE001 - a wait set on a context a signal just shut down: a clean exit
-        if node.context.ok():
-            raise
-    finally:
-        executor.shutdown(timeout_sec=1.0)
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """Console script ``vehicle_sim``: the node until SIGINT or SIGTERM, with the planner's process handling
+    (:func:`.node.run`: the process's own signal handlers, the context shut down after the executor stops)."""
+    return planner_node.run(VehicleSimNode, NODE_NAME, args, start_errors=(ValueError, ParameterException))
 
 
 if __name__ == '__main__':

@@ -135,9 +135,10 @@ def test_a_signal_during_a_solve_exits_at_once_and_cleanly(planner_process, repe
     assert f'{sig.name}: exiting' in err
 
 
-def test_a_signal_during_start_up_exits_cleanly():
+@pytest.mark.parametrize('name', ['planner', 'vehicle_sim'])
+def test_a_signal_during_start_up_exits_cleanly(name):
     for sig in (signal.SIGINT, signal.SIGTERM):
-        proc = NodeProcess([script('planner')], ros_env(process_domain_id()))
+        proc = NodeProcess([script(name)], ros_env(process_domain_id()))
         # The signal lands somewhere in the imports or the planner's construction. The interpreter's own
         # start-up (about 0.2 s with the ROS wheels' re-exec) has Python's default handling and is left out.
         time.sleep(random.uniform(0.5, 1.5))

@@ -316,6 +316,7 @@ def test_console_script_publishes_and_exits_cleanly(sig):
         assert speeds[-1] == pytest.approx(20.0, rel=1e-6)
         rc, _out, err = proc.stop(getattr(signal, sig))
         assert 'Traceback' not in err and rc == 0, err
+        assert f'{sig}: exiting' in err, err        # the process's own handler took it (node.run)
     finally:
         proc.kill()
 
