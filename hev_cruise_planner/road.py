@@ -32,12 +32,14 @@ the same values at O(log n) per point, but inside an SX graph each call costs mi
 **Rounded corners.** A piecewise-linear grade has a kink at every sample, and so have the dynamics: an NLP
 whose collocation points cross samples from one iteration to the next sees its gradients jump, and IPOPT can
 cycle for hundreds of iterations. With ``rounding_steps = r > 0`` (a :class:`GradePreview` field, and an
-argument of :func:`preview_grade`) the interpolant is written as a sum of ramps, ``L(u) = sum_j c_j max(0,
-u - j)`` over j = -1..n (u = (s - s0_m) / step_m, c_j the second differences of the samples padded with a
-zero either side), and each ramp is replaced by the smooth ``(x + sqrt(x^2 + r^2)) / 2``. The result is
+argument of :func:`preview_grade`) the interpolant is written as a sum of ramps, ``L(u) = g[0] + sum_j c_j
+max(0, u - j)`` over j = 0..n-1 (u = (s - s0_m) / step_m, c_j the second differences of the samples held
+flat beyond both ends), and each ramp is replaced by the smooth ``(x + sqrt(x^2 + r^2)) / 2``. The result is
 smooth and within about ``r / 2 x |c_j|`` of ``L`` at sample j (for the 3 % rolling hills sampled every
 40 m and r = 1: 0.02 % grade); away from a corner its effect falls off as ``r^2 |c_j| / (4 |x|)``. A flat
-preview stays exactly 0.
+preview stays exactly 0. The ends are held flat, not dropped to zero as the linear form does outside the
+samples: a drop at the first sample would be a corner of the size of the grade itself, right where the
+vehicle is (rounded with r = 1 on a 2.75 % slope, the grade at the vehicle came out 0.78 points low).
 Pure Python with NumPy and CasADi, no ROS.
 """
 
@@ -237,14 +239,15 @@ class GradePreview:
 
 
 def _second_differences(values):
-    """c_j = g[j+1] - 2 g[j] + g[j-1] for j = -1..n, the samples padded with zeros: the weights of the ramps
-    max(0, u - j) whose sum is the piecewise-linear interpolant (zero before the first sample and flat 0
-    from one step beyond the last). Numbers or CasADi entries."""
+    """c_j = g[j+1] - 2 g[j] + g[j-1] for j = 0..n-1, the samples held flat beyond both ends (g[-1] = g[0],
+    g[n] = g[n-1]): the weights of the ramps max(0, u - j) whose sum plus g[0] is the piecewise-linear
+    interpolant, flat at g[0] before the first sample and at g[n-1] after the last. Numbers or CasADi
+    entries."""
     n = values.numel() if hasattr(values, 'numel') else len(values)
 
     def g(j):
-        return values[j] if 0 <= j < n else 0.0
-    return [g(j + 1) - 2.0 * g(j) + g(j - 1) for j in range(-1, n + 1)]
+        return values[min(max(j, 0), n - 1)]
+    return [g(j + 1) - 2.0 * g(j) + g(j - 1) for j in range(n)]
 
 
 def _smooth_ramp(x, rounding):
@@ -259,8 +262,9 @@ def preview_grade(values, step_m: float, relative_distance_m, s0_m: float = 0.0,
     ``values``: the n preview samples (a CasADi parameter vector or a sequence of numbers), at
     ``s0_m + k * step_m``; equal to :meth:`GradePreview.grade_percent` between the first and the last
     sample, falling linearly to zero over one step outside them and zero beyond. A sum of hat functions,
-    one per sample (n terms per evaluation point). ``rounding_steps`` r > 0: the same with its corners
-    rounded, a sum of n + 2 smooth ramps (module docstring), as :meth:`GradePreview.grade_percent` with that
+    one per sample (n terms per evaluation point). ``rounding_steps`` r > 0: the same between the samples
+    with its corners rounded, the first sample plus a sum of n smooth ramps (module docstring), held flat
+    beyond the first and the last sample; as :meth:`GradePreview.grade_percent` with that
     ``rounding_steps``.
     """
     step = _positive_step(step_m, 'preview_grade')
@@ -270,7 +274,10 @@ def preview_grade(values, step_m: float, relative_distance_m, s0_m: float = 0.0,
     n = values.numel() if hasattr(values, 'numel') else len(values)
     total = 0
     if rounding_steps > 0.0:
-        for j, c in zip(range(-1, n + 1), _second_differences(values)):
+        if n == 0:
+            return total
+        total = values[0]
+        for j, c in enumerate(_second_differences(values)):
             total = total + c * _smooth_ramp(u - j, rounding_steps)
         return total
     for k in range(n):

@@ -183,7 +183,7 @@ def test_rounded_preview_is_smooth_close_to_linear_and_the_same_in_casadi():
     assert np.allclose(numpy_values, casadi_values, atol=1e-12)
     assert float(preview_grade(list(values), step, 123.0, rounding_steps=r)) == pytest.approx(
         rounded.grade_percent(123.0), abs=1e-12)                                    # plain floats too
-    c = np.abs(np.diff(np.concatenate(([0.0], values, [0.0])), 2)).max()
+    c = np.abs(np.diff(np.concatenate((values[:1], values, values[-1:])), 2)).max()   # held flat at the ends
     inside = (grid >= 0) & (grid <= 11 * step)
     assert np.max(np.abs(numpy_values - linear.grade_percent(grid))[inside]) <= 0.5 * r * c * 1.5
     # smooth: at a sample the one-sided slopes agree (the linear one's differ by the second difference)
@@ -200,6 +200,20 @@ def test_rounded_preview_is_smooth_close_to_linear_and_the_same_in_casadi():
     assert np.all(GradePreview(step, 0.0, np.zeros(8), rounding_steps=r).grade_percent(grid) == 0.0)
     with pytest.raises(ValueError):
         preview_grade(g, step, s, rounding_steps=-1.0)
+
+
+def test_rounded_preview_keeps_the_grade_at_the_vehicle():
+    # The plan starts at the first sample, on a hill: the rounding must not pull the grade there towards 0
+    # (dropping to 0 outside the samples made a corner as large as the grade itself: 2.75 % came out 1.97 %).
+    hills = 3.0 * np.sin(2 * np.pi * (370.0 + 20.0 * np.arange(60)) / 2000.0)       # 3 % hills, 20 m samples
+    linear, rounded = GradePreview(20.0, 0.0, hills), GradePreview(20.0, 0.0, hills, rounding_steps=1.0)
+    span = np.linspace(0.0, 59 * 20.0, 1181)
+    # within r/2 x the largest slope change (0.07 % at the first sample) of the linear grade, end to end
+    assert np.max(np.abs(rounded.grade_percent(span) - linear.grade_percent(span))) < 0.04
+    assert rounded.grade_percent(0.0) == pytest.approx(hills[0], abs=0.04)
+    # held flat beyond both ends
+    assert rounded.grade_percent(-100.0) == pytest.approx(hills[0], abs=0.01)
+    assert rounded.grade_percent(60 * 20.0 + 200.0) == pytest.approx(hills[-1], abs=0.01)
 
 def test_rolling_hills_climb_and_descend_equally():
     road = rolling_hills(3.0, 2000.0, 20000.0)
