@@ -67,10 +67,11 @@ DEFAULT_MAX_WALL_TIME_S = 0.8        # per plan (all attempts), s
 # r steps (road.preview_grade); the piecewise-linear kinks make IPOPT cycle where collocation points cross
 # them. r = 1 step is the one to use (on 60 cold re-plans from a 300 s drive on the 3 % rolling hills at
 # 60 km/h, 0 -> 0.1 / 0.3 / 1 step: IPOPT iterations median 65 -> 75 / 75 / 50, 90th percentile 184 -> 166 /
-# 126 / 108, starts stopped at 300 iterations 5 -> 1 / 1 / 0), and it cuts the re-plans out of time on hills
-# 3-12 fold; but the 600 s hill drives came out dearer with it (free mode 1.0-1.6 points less saving at 40
-# and 60 km/h, equal at 80; fixed mode -3.8 % against +0.6 %; docs/closed_loop.md), so it is off by
-# default: the fuel is what the planner is for, and without it the re-plans stay within their budget.
+# 126 / 108, starts stopped at 300 iterations 5 -> 1 / 1 / 0). In the 600 s free-mode hill drives it takes the
+# re-plan p99 from 0.82 s to 0.24-0.34 s and the re-plans out of time from 22-51 to 0-3, but the fuel moves
+# both ways (saving 40 km/h 9.2 -> 11.2 %, 60 km/h 8.8 -> 6.7 %, 60 km/h with a 5 % heavier plant 7.8 -> 5.6 %,
+# 80 km/h 2.0 -> 3.5 %), and in fixed mode it costs (40 km/h hills +0.63 -> -0.31 %); docs/closed_loop.md.
+# Off by default until the study's hill drives have been re-run with it.
 DEFAULT_GRADE_ROUNDING_STEPS = 0.0
 # SOC tolerance of a plan's forward simulation (simulate.confirm; fuel and speed keep theirs): on hills the
 # motor regenerates and drives by turns, and between LGL points an interpolated P_m near zero crosses its
