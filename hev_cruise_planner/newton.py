@@ -180,6 +180,31 @@ class KKTNewton:
                              null_held=null_held, signed_reference=signed_reference, signed_change=signed_change,
                              signed_pinv=np.linalg.pinv(signed_change), signed_sense=signed_sense)
 
+    def estimate_multipliers(self, x, p, tol: float = FEASIBILITY_TOL):
+        """Least-squares multipliers (lam_x, lam_g) of a feasible point x that is not an NLP solution (an
+        exact plan packed into the decision vector): the bounds and constraints within ``tol`` of a bound are
+        taken as active, the active constraints' multipliers fit stationarity in the other variables, and
+        each held variable's bound multiplier takes up what is left of its row. None if x is not feasible to
+        ``tol``. Whether x is a KKT point is for :meth:`solve` to tell, from :meth:`linearize` of this."""
+        x = np.asarray(x, float).ravel()
+        p = np.asarray(p, float).ravel()
+        self._load(x, np.zeros(self.m), p)
+        self._residual()
+        grad_f, g = self._grad.copy(), self._g.copy()
+        if (np.max(self.lbx - x, initial=0.0) > tol or np.max(x - self.ubx, initial=0.0) > tol
+                or np.max(self.lbg - g, initial=0.0) > tol or np.max(g - self.ubg, initial=0.0) > tol):
+            return None
+        held = (x - self.lbx <= tol) | (self.ubx - x <= tol)
+        active = (self.lbg == self.ubg) | (g - self.lbg <= tol) | (self.ubg - g <= tol)
+        _, jac = self._evaluate_matrices(x, np.zeros(self.m), p)
+        ja = jac[np.ix_(active, ~held)]
+        lam_a = np.linalg.lstsq(ja.T, -grad_f[~held], rcond=None)[0]
+        lam_g = np.zeros(self.m)
+        lam_g[active] = lam_a
+        lam_x = np.zeros(self.n)
+        lam_x[held] = -(grad_f + jac.T @ lam_g)[held]
+        return lam_x, lam_g
+
     # --- solving ----------------------------------------------------------------------------------------
 
     def solve(self, lin: Linearization, x0, p, lam_g0=None, lam_x0=None,

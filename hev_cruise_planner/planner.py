@@ -429,8 +429,16 @@ class CruisePlanner:
     def _solve_attempt(self, attempt: Attempt, v: float, soc0: float, deadline: float,
                        rejected: dict | None = None, label: str = '') -> NLPSolution:
         """IPOPT from the attempt's start; from a warm point, Newton's method first (why it failed is
-        noted in ``rejected`` under ``<label>/newton``)."""
+        noted in ``rejected`` under ``<label>/newton``). In fixed mode a cold start is the best two-level
+        SOC cycle, which is (to about 1e-12 in fuel) the NLP's own optimum: Newton's method from it, with
+        multipliers estimated there, comes first too."""
         tr = self._transcription(attempt.spec)
+        if self.mode == 'fixed' and not self._custom and not isinstance(attempt.start, WarmPoint):
+            sol = tr.solve_newton_from(attempt.start, v, soc0, deadline)
+            if sol is not None:
+                return sol
+            if rejected is not None:
+                rejected[f'{label}/newton'] = tr.newton.last_failure or 'no linearisation'
         if isinstance(attempt.start, WarmPoint):
             w = attempt.start
             sol = self._solve_newton(tr, w, v, soc0, deadline)

@@ -601,6 +601,30 @@ class Transcription:
         return self._solution(res.x, res.f, True, NEWTON_STATUS, res.steps, time.perf_counter() - start,
                               res.lam_x, res.lam_g, target_speed_mps, soc0, p)
 
+    def solve_newton_from(self, guess: list[PhaseTrajectory], target_speed_mps: float, soc0: float,
+                          deadline: float = float('inf')) -> NLPSolution | None:
+        """Newton's method on the KKT system from a start that is not an NLP solution but may be (nearly)
+        one, e.g. an exact plan: its multipliers estimated by least squares
+        (:meth:`KKTNewton.estimate_multipliers`), the KKT matrix factorised there, then the chord steps of
+        :meth:`solve_newton`. The optimum (with that linearisation kept for later re-plans), or None (then
+        solve with IPOPT)."""
+        start = time.perf_counter()
+        x = self.pack(guess, target_speed_mps, soc0)
+        p = self.parameter_vector(target_speed_mps, soc0)
+        lam = self.newton.estimate_multipliers(x, p)
+        if lam is None:
+            return None
+        lin = self.newton.linearize(x, lam[0], lam[1], p)
+        if lin is None:
+            return None
+        res = self.newton.solve(lin, x, p, deadline=deadline)
+        if res is None:
+            return None
+        sol = self._solution(res.x, res.f, True, NEWTON_STATUS, res.steps, time.perf_counter() - start,
+                             res.lam_x, res.lam_g, target_speed_mps, soc0, p)
+        sol.linearization = lin
+        return sol
+
     def _solution(self, x, f, success, status, iterations, elapsed, lam_x, lam_g, target_speed_mps, soc0, p):
         phases = self.unpack(x, target_speed_mps, soc0)
         knots = [ph.t_s[-1] for ph in phases[:-1]]

@@ -4,6 +4,7 @@ the active set changes, and its use by the planner. Real CasADi/IPOPT solves thr
 import numpy as np
 import pytest
 
+from hev_cruise_planner import guesses, physics
 from hev_cruise_planner import newton as newton_module
 from hev_cruise_planner.newton import NEWTON_STATUS
 from hev_cruise_planner.planner import CruisePlanner
@@ -79,6 +80,33 @@ def test_newton_from_a_seed_five_kmh_away(params, speed_kmh, to_kmh):
     assert newton is not None, tr.newton.last_failure
     ipopt = tr.solve(to_kmh / 3.6, 0.5, x0=sol.x, lam_x0=sol.lam_x, lam_g0=sol.lam_g)
     assert newton.fuel_l_per_100km == pytest.approx(ipopt.fuel_l_per_100km, rel=1e-8)
+
+
+@pytest.mark.parametrize('speed_kmh', [17, 35, 45])
+def test_fixed_mode_first_request_by_newton_from_the_two_level_cycle(params, speed_kmh):
+    """In fixed mode the cold start, the best two-level SOC cycle, is the NLP's own optimum to ~1e-12 in
+    fuel: Newton's method from it, with multipliers estimated there, replaces IPOPT's solve and finds
+    IPOPT's optimum."""
+    v = speed_kmh / 3.6
+    planner = CruisePlanner(params, mode='fixed', seed_speeds_kmh=())
+    plan = planner.solve(v, 0.5, warm_start=False)
+    assert 'soc_png/newton' not in plan.rejected, plan.rejected
+    assert plan.iterations <= 3                          # Newton's steps, no IPOPT iterations
+    tr = planner._transcription(planner.spec)
+    guess = guesses.soc_pulse_and_glide(params, planner.spec, v, 0.5, physics.best_two_level_soc_cycle(params, v)[0])
+    newton, ipopt = tr.solve_newton_from(guess, v, 0.5), tr.solve(v, 0.5, guess)
+    assert ipopt.success and newton is not None and newton.status == NEWTON_STATUS
+    assert newton.linearization is not None              # kept for the warm re-plans that follow
+    assert newton.fuel_l_per_100km == pytest.approx(ipopt.fuel_l_per_100km, rel=1e-9)
+    assert np.max(np.abs(newton.x - ipopt.x)) < 1e-6
+    assert plan.fuel_l_per_100km == pytest.approx(ipopt.fuel_l_per_100km, rel=1e-9)
+
+
+def test_multipliers_are_not_estimated_at_an_infeasible_point(params):
+    _, tr, last = _optimum(params, 'free', 60)
+    p = tr.parameter_vector(last.target_speed_mps, last.soc0)
+    assert tr.newton.estimate_multipliers(last.solution.x, p) is not None
+    assert tr.newton.estimate_multipliers(last.solution.x * 1.01, p) is None      # the defects no longer hold
 
 
 def test_sign_feasible_linear_programme():
