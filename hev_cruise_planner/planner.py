@@ -438,7 +438,7 @@ class CruisePlanner:
             if sol is not None:
                 return sol
             if rejected is not None:
-                rejected[f'{label}/newton'] = tr.newton.last_failure or 'no linearisation'
+                rejected[f'{label}/newton'] = tr.newton.last_failure
         if isinstance(attempt.start, WarmPoint):
             w = attempt.start
             sol = self._solve_newton(tr, w, v, soc0, deadline)

@@ -612,17 +612,15 @@ class Transcription:
         x = self.pack(guess, target_speed_mps, soc0)
         p = self.parameter_vector(target_speed_mps, soc0)
         lam = self.newton.estimate_multipliers(x, p)
-        if lam is None:
-            return None
-        lin = self.newton.linearize(x, lam[0], lam[1], p)
+        lin = self.newton.linearize(x, lam[0], lam[1], p) if lam is not None else None
         if lin is None:
+            self.newton.last_failure = ('the start is not feasible' if lam is None
+                                        else 'the KKT matrix at the start is singular')
             return None
-        res = self.newton.solve(lin, x, p, deadline=deadline)
-        if res is None:
-            return None
-        sol = self._solution(res.x, res.f, True, NEWTON_STATUS, res.steps, time.perf_counter() - start,
-                             res.lam_x, res.lam_g, target_speed_mps, soc0, p)
-        sol.linearization = lin
+        sol = self.solve_newton(lin, target_speed_mps, soc0, x, deadline=deadline)
+        if sol is not None:
+            sol.solve_time_s = time.perf_counter() - start        # with the estimate and the factorisation
+            sol.linearization = lin
         return sol
 
     def _solution(self, x, f, success, status, iterations, elapsed, lam_x, lam_g, target_speed_mps, soc0, p):

@@ -207,8 +207,8 @@ def _cheaper(a: StrategyResult | None, b: StrategyResult) -> StrategyResult:
 
 
 def solve_rule_over_caps(params: HEVParams, rule: str, v_mps: float, caps_mps2, soc0: float = 0.5,
-                         horizon_s: float = RULE_HORIZON_S, n_points: int = 15, keep_phases: bool = True,
-                         down_pass: bool = True) -> list[StrategyResult]:
+                         horizon_s: float = RULE_HORIZON_S, n_points: int = 15, keep_phases: bool = True
+                         ) -> list[StrategyResult]:
     """Rule A or B (``rule`` 'rule_a' or 'rule_b') at mean speed ``v_mps`` over acceleration caps (m/s^2),
     with continuation along the caps: one result per cap, in the order given (Fig. 10).
 
@@ -249,11 +249,10 @@ def solve_rule_over_caps(params: HEVParams, rule: str, v_mps: float, caps_mps2, 
         if source is not None:
             from_neighbour(a, source, 'up')
         source = best[a] if best[a].success else source
-    if down_pass:
-        for a in reversed(caps[:-1]):
-            if source is not None:
-                from_neighbour(a, source, 'down')
-            source = best[a] if best[a].success else source
+    for a in reversed(caps[:-1]):
+        if source is not None:
+            from_neighbour(a, source, 'down')
+        source = best[a] if best[a].success else source
     lowest_fuel = math.inf
     for a in caps:
         res = best[a]
