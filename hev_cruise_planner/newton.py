@@ -38,8 +38,11 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 import scipy.optimize
+from scipy.linalg import lapack
 
 from . import codegen
+
+_getrf, _getrs = lapack.dgetrf, lapack.dgetrs
 
 NEWTON_STATUS = 'Newton_Converged'   # NLPSolution.status of a point found here
 # convergence (IPOPT's tolerance here): max |residual| of stationarity and active constraints (scaled units)
@@ -64,7 +67,10 @@ class Linearization:
     dependent: np.ndarray     # active constraints left out as linearly dependent (checked at the end)
     sign_checked: np.ndarray  # bool over ``held``: not a fixed variable (its multiplier has a sign)
     sign_checked_g: np.ndarray  # bool over ``all_active``: an inequality (its multiplier has a sign)
-    inverse: np.ndarray       # inverse of the reduced KKT matrix (free variables, kept active constraints)
+    lu: np.ndarray            # LU factors of the reduced KKT matrix (free variables, kept active constraints),
+    piv: np.ndarray           # LAPACK's getrf
+    inverse: np.ndarray | None  # its inverse, if asked for (a step is then a matrix-vector product, half the
+    #                            cost of the two triangular solves; forming it costs 2.5 times the LU)
     lam_g: np.ndarray         # the multipliers at the linearisation point (inactive ones zero); the
     #                           dependent rows keep theirs in every solve
     all_active: np.ndarray    # kept and dependent active constraints
@@ -127,8 +133,9 @@ class KKTNewton:
 
     # --- the linearisation ------------------------------------------------------------------------------
 
-    def linearize(self, x, lam_x, lam_g, p) -> Linearization | None:
-        """Factorise the KKT matrix at a KKT point (x, lam_x, lam_g) of parameters p; None if singular."""
+    def linearize(self, x, lam_x, lam_g, p, invert: bool = True) -> Linearization | None:
+        """Factorise the KKT matrix at a KKT point (x, lam_x, lam_g) of parameters p; None if singular.
+        ``invert``: also form its inverse, for a linearisation that will serve many steps (a seed's)."""
         x, lam_x, lam_g = (np.asarray(a, float).ravel() for a in (x, lam_x, lam_g))
         fixed = self.lbx == self.ubx
         held_mask = fixed | (np.abs(lam_x) > MULTIPLIER_ACTIVE)
@@ -146,7 +153,7 @@ class KKTNewton:
         if not (np.all(np.isfinite(hess)) and np.all(np.isfinite(jac))):
             return None
         ja = jac[np.ix_(active, free)]
-        null_basis = _left_null_space(ja)
+        independent, null_basis = _rank_decomposition(ja)
         null_held = jac[np.ix_(active, held)].T @ null_basis
         all_active = active
         sign_checked, sign_checked_g = ~fixed[held], ~equality[all_active]
@@ -154,7 +161,6 @@ class KKTNewton:
         signed_change = np.vstack([-null_held[sign_checked], null_basis[sign_checked_g]])
         signed_sense = np.concatenate([np.where(upper_x[held] & ~fixed[held], 1.0, -1.0)[sign_checked],
                                        np.where(upper_g[all_active], 1.0, -1.0)[sign_checked_g]])
-        independent = _independent_rows(ja)
         keep = np.zeros(active.size, bool)
         keep[independent] = True
         dependent = active[~keep]
@@ -164,19 +170,21 @@ class KKTNewton:
         kkt[:nf, :nf] = hess[np.ix_(free, free)]
         kkt[:nf, nf:] = ja.T
         kkt[nf:, :nf] = ja
-        try:
-            inverse = np.linalg.inv(kkt)
-        except np.linalg.LinAlgError:
+        lu, piv, info = _getrf(kkt, overwrite_a=True)
+        if info != 0 or not np.all(np.isfinite(lu)):
             return None
-        if not np.all(np.isfinite(inverse)):
-            return None
+        inverse = None
+        if invert:
+            inverse, info = _getrs(lu, piv, np.eye(nf + na))
+            if info != 0 or not np.all(np.isfinite(inverse)):
+                return None
         # the dependent rows keep the multipliers they have here, as constants: the multipliers of a dependent
         # set are not unique, and these (IPOPT's) are the ones whose bound multipliers have the right signs
         lam = np.where(active_mask, lam_g, 0.0)
         return Linearization(free=free, held=held, held_values=held_values, active=active,
                              active_bound=active_bound, dependent=dependent,
                              sign_checked=sign_checked, sign_checked_g=sign_checked_g,
-                             inverse=inverse, lam_g=lam, all_active=all_active, null_basis=null_basis,
+                             lu=lu, piv=piv, inverse=inverse, lam_g=lam, all_active=all_active, null_basis=null_basis,
                              null_held=null_held, signed_reference=signed_reference, signed_change=signed_change,
                              signed_pinv=np.linalg.pinv(signed_change), signed_sense=signed_sense)
 
@@ -198,7 +206,9 @@ class KKTNewton:
         active = (self.lbg == self.ubg) | (g - self.lbg <= tol) | (self.ubg - g <= tol)
         _, jac = self._evaluate_matrices(x, np.zeros(self.m), p)
         ja = jac[np.ix_(active, ~held)]
-        lam_a = np.linalg.lstsq(ja.T, -grad_f[~held], rcond=None)[0]
+        # the minimum-norm solution (the multipliers of dependent constraints are not unique), by QR with
+        # column pivoting (LAPACK's gelsy): a third of the cost of the SVD's gelsd, the same solution
+        lam_a = scipy.linalg.lstsq(ja.T, -grad_f[~held], lapack_driver='gelsy', check_finite=False)[0]
         lam_g = np.zeros(self.m)
         lam_g[active] = lam_a
         lam_x = np.zeros(self.n)
@@ -250,7 +260,10 @@ class KKTNewton:
                 return self._fail(f'no convergence: residual {norm:.1e} after {step} steps')
             if time.perf_counter() > deadline:
                 return self._fail('deadline')
-            np.dot(lin.inverse, r, out=d)
+            if lin.inverse is not None:
+                np.dot(lin.inverse, r, out=d)
+            else:
+                d[:] = _getrs(lin.lu, lin.piv, r)[0]
             x[free] -= d[:nf]
             lam_g[active] -= d[nf:]
         return None
@@ -321,23 +334,22 @@ def _sign_feasible(signed: np.ndarray, change: np.ndarray, sense: np.ndarray) ->
     return res.x[:k]
 
 
-def _independent_rows(a: np.ndarray) -> np.ndarray:
-    """Indices of a largest linearly independent set of the rows of ``a`` (QR with column pivoting)."""
-    if a.shape[0] == 0:
-        return np.zeros(0, dtype=np.intp)
+def _rank_decomposition(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(indices of a largest linearly independent set of the rows of ``a``, an orthonormal basis of
+    {y : a^T y = 0} as columns). The rank is the number of pivots of a QR factorisation with column pivoting of
+    a^T above DEPENDENT_REL_TOL x the largest; the pivots are the independent rows. Only if some rows are
+    dependent is the basis needed, and then it is the SVD's (its left singular vectors beyond the rank: the
+    null space of the nearest matrix of that rank, where a basis from the QR factors is only nearly null and
+    the multipliers built on it differ in their last bits, enough to send a later IPOPT start elsewhere)."""
+    na = a.shape[0]
+    if na == 0:
+        return np.zeros(0, dtype=np.intp), np.zeros((0, 0))
     r, piv = scipy.linalg.qr(a.T, mode='r', pivoting=True, check_finite=False)
     diag = np.abs(np.diag(r))
     rank = int(np.sum(diag > DEPENDENT_REL_TOL * diag[0])) if diag.size and diag[0] > 0 else 0
-    return np.sort(piv[:rank])
-
-
-def _left_null_space(a: np.ndarray) -> np.ndarray:
-    """Orthonormal basis (columns) of {y : a^T y = 0}, rank decided like :func:`_independent_rows`."""
-    if a.shape[0] == 0:
-        return np.zeros((0, 0))
-    u, sv, _ = np.linalg.svd(a, full_matrices=True)
-    rank = int(np.sum(sv > DEPENDENT_REL_TOL * sv[0])) if sv.size and sv[0] > 0 else 0
-    return u[:, rank:]
+    if rank == na:
+        return np.sort(piv), np.zeros((na, 0))
+    return np.sort(piv[:rank]), np.linalg.svd(a, full_matrices=True)[0][:, rank:]
 
 
 def _rows_cols(sp: ca.Sparsity) -> tuple[np.ndarray, np.ndarray]:

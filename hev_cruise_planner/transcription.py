@@ -612,7 +612,9 @@ class Transcription:
         x = self.pack(guess, target_speed_mps, soc0)
         p = self.parameter_vector(target_speed_mps, soc0)
         lam = self.newton.estimate_multipliers(x, p)
-        lin = self.newton.linearize(x, lam[0], lam[1], p) if lam is not None else None
+        # not inverted: this linearisation serves 0-1 steps here, and the warm re-plans after it take its
+        # triangular solves (16 us a step against 8) rather than this request the inverse (about 1.5 ms)
+        lin = self.newton.linearize(x, lam[0], lam[1], p, invert=False) if lam is not None else None
         if lin is None:
             self.newton.last_failure = ('the start is not feasible' if lam is None
                                         else 'the KKT matrix at the start is singular')
