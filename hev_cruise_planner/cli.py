@@ -20,6 +20,7 @@ from collections import Counter
 
 from . import jsonio
 from .params import load_params
+from .horizon import DEFAULT_GRADE_ROUNDING_STEPS
 from .planner import CruisePlanner, InvalidRequest, PlanningError
 
 
@@ -151,9 +152,10 @@ def _add_closed_loop_parser(sub) -> None:
                     help='the plant is this much heavier than the model (default 0)')
     cl.add_argument('--horizon-s', type=_float, default=None,
                     help='nominal plan horizon, s (default 60; cycles = horizon / the periodic cycle\'s period)')
-    cl.add_argument('--grade-rounding-steps', type=_float, default=0.0,
-                    help='round the NLP grade\'s corners over this many preview steps (default 0: linear; 1: '
-                         'fewer re-plans out of time on hills, see docs/closed_loop.md)')
+    cl.add_argument('--grade-rounding-steps', type=_float, default=None,
+                    help='round the NLP grade\'s corners over this many preview steps (0: linear between the '
+                         'samples; default: free mode ' f"{DEFAULT_GRADE_ROUNDING_STEPS['free']:g}" ', fixed mode '
+                         f"{DEFAULT_GRADE_ROUNDING_STEPS['fixed']:g}" ', see docs/closed_loop.md)')
     cl.add_argument('--json', action='store_true', help='print one JSON object instead of a summary')
     cl.add_argument('--plot', default=None, metavar='FILE.png', help='speed, SOC, grade and powers over distance')
 
@@ -176,7 +178,8 @@ def _closed_loop_case(args):
         return None, f'--initial-speed-kmh must be a positive finite number, got {args.initial_speed_kmh}'
     if not (math.isfinite(args.mass_error_percent) and abs(args.mass_error_percent) <= MAX_MASS_ERROR_PERCENT):
         return None, f'--mass-error-percent must be within +-{MAX_MASS_ERROR_PERCENT:g}, got {args.mass_error_percent}'
-    if not (math.isfinite(args.grade_rounding_steps) and 0.0 <= args.grade_rounding_steps <= 10.0):
+    if args.grade_rounding_steps is not None and not (math.isfinite(args.grade_rounding_steps)
+                                                      and 0.0 <= args.grade_rounding_steps <= 10.0):
         return None, f'--grade-rounding-steps must be within [0, 10], got {args.grade_rounding_steps}'
     if args.plot and (problem := check_output_file(args.plot, '--plot')):
         return None, problem

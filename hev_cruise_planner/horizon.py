@@ -63,16 +63,18 @@ DEFAULT_HORIZON_S = 60.0             # nominal plan length: the number of cycles
 DEFAULT_NODES = 8                    # LGL points per phase
 DEFAULT_PREVIEW_STEP_M = 40.0        # grade samples of the NLP's preview
 DEFAULT_MAX_WALL_TIME_S = 0.8        # per plan (all attempts), s
-# HorizonPlanner(grade_rounding_steps=r): the NLP's grade may join its samples with the corners rounded over
-# r steps (road.preview_grade); the piecewise-linear kinks make IPOPT cycle where collocation points cross
-# them. r = 1 step is the one to use (on 60 cold re-plans from a 300 s drive on the 3 % rolling hills at
-# 60 km/h, 0 -> 0.1 / 0.3 / 1 step: IPOPT iterations median 65 -> 75 / 75 / 50, 90th percentile 184 -> 166 /
-# 126 / 108, starts stopped at 300 iterations 5 -> 1 / 1 / 0). In the 600 s free-mode hill drives it takes the
-# re-plan p99 from 0.82 s to 0.24-0.34 s and the re-plans out of time from 22-51 to 0-3, but the fuel moves
-# both ways (saving 40 km/h 9.2 -> 11.2 %, 60 km/h 8.8 -> 6.7 %, 60 km/h with a 5 % heavier plant 7.8 -> 5.6 %,
-# 80 km/h 2.0 -> 3.5 %), and in fixed mode it costs (40 km/h hills +0.63 -> -0.31 %); docs/closed_loop.md.
-# Off by default until the study's hill drives have been re-run with it.
-DEFAULT_GRADE_ROUNDING_STEPS = 0.0
+# HorizonPlanner(grade_rounding_steps=r): the NLP's grade joins its samples with the corners rounded over
+# r steps (road.preview_grade, a softplus per corner; 0: piecewise linear). The kinks of the linear form make
+# IPOPT cycle where collocation points cross them. r = 0.5 step: the curvature of the rounded corner peaks at
+# 1 / (4 r) = 0.5 per step, as the square-root rounding over 1 step that was chosen for convergence before
+# (60 cold re-plans of a 300 s drive on the 3 % hills at 60 km/h: starts stopped at 300 iterations 5 -> 0,
+# iterations p90 184 -> 108), and the softplus keeps the road within 0.0035 points of the true one at the
+# vehicle (0.024 anywhere). Free mode rounds: in the 600 s hill drives it takes the re-plan p99 from 0.82 s to
+# 0.28-0.38 s and saves at least as much fuel at 40, 60 and 80 km/h. Fixed mode keeps the linear grade: its
+# hill re-plans are as slow either way (p99 0.84-0.86 s, the NLP builds of new regenerating structures), and
+# with the rounding more of its cold starts end infeasible (135 against 58 in a 600 s drive at 40 km/h) and it
+# saves less (-0.27 % against +1.05 %, without a deadline). docs/closed_loop.md.
+DEFAULT_GRADE_ROUNDING_STEPS = {'free': 0.5, 'fixed': 0.0}
 # SOC tolerance of a plan's forward simulation (simulate.confirm; fuel and speed keep theirs): on hills the
 # motor regenerates and drives by turns, and between LGL points an interpolated P_m near zero crosses its
 # sign, which moves the simulated SOC by up to a few 1e-4 over a plan; a plan is followed for one re-plan
@@ -614,9 +616,10 @@ class HorizonPlanner:
         Default: the vehicle's speed range.
     preview_m, preview_step_m : float
         Grade preview the NLP takes (length from the speed band and horizon if None), m.
-    grade_rounding_steps : float
-        0 (default): the NLP's grade is linear between its samples; r > 0: their corners rounded over r
-        steps (:func:`~.road.preview_grade`; 1 converges best, see DEFAULT_GRADE_ROUNDING_STEPS).
+    grade_rounding_steps : float, optional
+        r > 0: the NLP's grade joins its samples with their corners rounded over r steps
+        (:func:`~.road.preview_grade`); 0: linear between them. Default: the mode's
+        DEFAULT_GRADE_ROUNDING_STEPS (free 0.5, fixed 0).
     max_wall_time_s : float
         Budget of one :meth:`plan`, s.
     """
@@ -626,10 +629,12 @@ class HorizonPlanner:
                  min_on_s: float = DEFAULT_MIN_ON_S, min_off_s: float = DEFAULT_MIN_OFF_S,
                  max_accel_mps2: float = BASELINE_MAX_ACCEL_MPS2, speed_band_mps=None, speed_band_percent=None,
                  preview_step_m: float = DEFAULT_PREVIEW_STEP_M, grade: bool = True,
-                 grade_rounding_steps: float = DEFAULT_GRADE_ROUNDING_STEPS,
+                 grade_rounding_steps: float | None = None,
                  max_wall_time_s: float = DEFAULT_MAX_WALL_TIME_S, max_iter: int = 300):
         if mode not in ('free', 'fixed'):
             raise InvalidRequest(f"mode must be 'free' or 'fixed', got {mode!r}")
+        if grade_rounding_steps is None:
+            grade_rounding_steps = DEFAULT_GRADE_ROUNDING_STEPS[mode]
         for name, value in (('horizon_s', horizon_s), ('start_penalty_l', start_penalty_l), ('min_on_s', min_on_s),
                             ('min_off_s', min_off_s), ('max_accel_mps2', max_accel_mps2),
                             ('max_wall_time_s', max_wall_time_s), ('grade_rounding_steps', grade_rounding_steps)):

@@ -32,14 +32,18 @@ the same values at O(log n) per point, but inside an SX graph each call costs mi
 **Rounded corners.** A piecewise-linear grade has a kink at every sample, and so have the dynamics: an NLP
 whose collocation points cross samples from one iteration to the next sees its gradients jump, and IPOPT can
 cycle for hundreds of iterations. With ``rounding_steps = r > 0`` (a :class:`GradePreview` field, and an
-argument of :func:`preview_grade`) the interpolant is written as a sum of ramps, ``L(u) = g[0] + sum_j c_j
-max(0, u - j)`` over j = 0..n-1 (u = (s - s0_m) / step_m, c_j the second differences of the samples held
-flat beyond both ends), and each ramp is replaced by the smooth ``(x + sqrt(x^2 + r^2)) / 2``. The result is
-smooth and within about ``r / 2 x |c_j|`` of ``L`` at sample j (for the 3 % rolling hills sampled every
-40 m and r = 1: 0.02 % grade); away from a corner its effect falls off as ``r^2 |c_j| / (4 |x|)``. A flat
-preview stays exactly 0. The ends are held flat, not dropped to zero as the linear form does outside the
-samples: a drop at the first sample would be a corner of the size of the grade itself, right where the
-vehicle is (rounded with r = 1 on a 2.75 % slope, the grade at the vehicle came out 0.78 points low).
+argument of :func:`preview_grade`) the interpolant is written as a sum of ramps, ``L(u) = g[0] + (g[1] -
+g[0]) u + sum_j c_j max(0, u - j)`` over j = 1..n-1 (u = (s - s0_m) / step_m, c_j the second differences of
+the samples, held flat beyond the last one), and each ramp is replaced by the softplus ``r log(1 +
+exp(x / r))``. The result is smooth, within ``r ln 2 x |c_j|`` of ``L`` at sample j, and its effect falls off
+as ``r exp(-|x| / r)`` away from a corner (for the 3 % rolling hills sampled every 40 m and r = 0.5: within
+0.0035 points of the road at the vehicle and 0.024 anywhere; the linear interpolant is within 0.006). A flat
+preview stays exactly 0. There is no corner at the first sample, where the vehicle is: before it the first
+segment goes on. Two earlier forms put one there and moved the grade at the vehicle, where every re-plan's
+first second is driven: dropping to 0 outside the samples (2.75 % came out 1.97 %) and holding the first
+sample flat before it (up to 0.17 points off on those hills, half the first segment's slope change; the
+square-root ramp ``(x + sqrt(x^2 + r^2)) / 2`` used then also falls off only as ``r^2 / (4 |x|)``, 0.07
+points off at worst).
 Pure Python with NumPy and CasADi, no ROS.
 """
 
@@ -239,21 +243,24 @@ class GradePreview:
 
 
 def _second_differences(values):
-    """c_j = g[j+1] - 2 g[j] + g[j-1] for j = 0..n-1, the samples held flat beyond both ends (g[-1] = g[0],
-    g[n] = g[n-1]): the weights of the ramps max(0, u - j) whose sum plus g[0] is the piecewise-linear
-    interpolant, flat at g[0] before the first sample and at g[n-1] after the last. Numbers or CasADi
-    entries."""
+    """c_j = g[j+1] - 2 g[j] + g[j-1] for j = 1..n-1, held flat beyond the last sample (g[n] = g[n-1]): the
+    weights of the ramps max(0, u - j) whose sum plus g[0] + (g[1] - g[0]) u is the piecewise-linear
+    interpolant, continued along its first segment before the first sample and flat at g[n-1] after the
+    last. Numbers or CasADi entries; n >= 2."""
     n = values.numel() if hasattr(values, 'numel') else len(values)
 
     def g(j):
-        return values[min(max(j, 0), n - 1)]
-    return [g(j + 1) - 2.0 * g(j) + g(j - 1) for j in range(n)]
+        return values[min(j, n - 1)]
+    return [g(j + 1) - 2.0 * g(j) + g(j - 1) for j in range(1, n)]
 
 
 def _smooth_ramp(x, rounding):
-    """(x + sqrt(x^2 + r^2)) / 2: max(0, x) with its corner rounded (NumPy or CasADi)."""
-    root = ca.sqrt(x * x + rounding * rounding) if isinstance(x, (ca.SX, ca.MX)) else np.sqrt(x * x + rounding ** 2)
-    return 0.5 * (x + root)
+    """The softplus r log(1 + exp(x / r)): max(0, x) with its corner rounded over about r (NumPy or CasADi),
+    written max(0, x) + r log(1 + exp(-|x| / r)) so that it cannot overflow; its curvature peaks at
+    1 / (4 r), at x = 0."""
+    if isinstance(x, (ca.SX, ca.MX)):
+        return ca.fmax(x, 0.0) + rounding * ca.log1p(ca.exp(-ca.fabs(x) / rounding))
+    return rounding * np.logaddexp(0.0, x / rounding)
 
 
 def preview_grade(values, step_m: float, relative_distance_m, s0_m: float = 0.0, rounding_steps: float = 0.0):
@@ -263,9 +270,9 @@ def preview_grade(values, step_m: float, relative_distance_m, s0_m: float = 0.0,
     ``s0_m + k * step_m``; equal to :meth:`GradePreview.grade_percent` between the first and the last
     sample, falling linearly to zero over one step outside them and zero beyond. A sum of hat functions,
     one per sample (n terms per evaluation point). ``rounding_steps`` r > 0: the same between the samples
-    with its corners rounded, the first sample plus a sum of n smooth ramps (module docstring), held flat
-    beyond the first and the last sample; as :meth:`GradePreview.grade_percent` with that
-    ``rounding_steps``.
+    with its corners rounded, the first segment plus a sum of n - 1 smooth ramps (module docstring),
+    continued along the first segment before the first sample and held flat beyond the last; as
+    :meth:`GradePreview.grade_percent` with that ``rounding_steps``.
     """
     step = _positive_step(step_m, 'preview_grade')
     if not (math.isfinite(rounding_steps) and rounding_steps >= 0.0):
@@ -274,10 +281,12 @@ def preview_grade(values, step_m: float, relative_distance_m, s0_m: float = 0.0,
     n = values.numel() if hasattr(values, 'numel') else len(values)
     total = 0
     if rounding_steps > 0.0:
-        if n == 0:
-            return total
-        total = values[0]
-        for j, c in enumerate(_second_differences(values)):
+        if n < 2:
+            return values[0] if n else total
+        # no corner at the first sample, where the vehicle is: a rounded one there would move the grade at
+        # the vehicle (module docstring)
+        total = values[0] + (values[1] - values[0]) * u
+        for j, c in enumerate(_second_differences(values), start=1):
             total = total + c * _smooth_ramp(u - j, rounding_steps)
         return total
     for k in range(n):

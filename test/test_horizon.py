@@ -153,9 +153,12 @@ def test_shifted_start_from_a_plan_with_more_phases_than_the_new_structure(param
 
 def test_grade_makes_the_optimiser_pulse_uphill_and_glide_downhill(params):
     """Rolling hills ahead, 750 m of rise then the descent: nothing in the planner knows about hills but the
-    dynamics. A cold plan on a grade can need more than a re-plan's budget (the drive plans warm): 30 s here."""
+    dynamics. A cold plan on a grade can need more than a re-plan's budget (the drive plans warm): 30 s here.
+    On the linear grade: with the rounded one IPOPT takes this cold start to another local optimum, a plan of
+    the shortest horizon (20.5 s) that ends on the rise (objective 0.89 against the linear grade's 0.29), so
+    it never reaches the descent; from 250 m before the crest both grades reach it."""
     target = 60 * KMH
-    planner = H.HorizonPlanner(params, 'free', 60.0, max_wall_time_s=30.0)
+    planner = H.HorizonPlanner(params, 'free', 60.0, max_wall_time_s=30.0, grade_rounding_steps=0.0)
     hills = rolling_hills(3.0, 2000.0, 20000.0)
     s0 = 250.0
     r = planner.plan(target, 0.5, target, hills.preview(s0, 3000.0, 10.0))
@@ -180,7 +183,6 @@ def test_rounded_grade_is_the_road_of_both_the_nlp_and_its_check(params):
     """grade_rounding_steps = 1: the NLP's grade has its corners rounded, and so has the road its forward
     simulation drives (on the linear road the same plan ends 0.07 m/s off)."""
     target = 60 * KMH
-    assert H.DEFAULT_GRADE_ROUNDING_STEPS == 0.0
     planner = H.HorizonPlanner(params, 'free', 60.0, max_wall_time_s=30.0, grade_rounding_steps=1.0)
     preview = rolling_hills(3.0, 2000.0, 20000.0).preview(250.0, 3000.0, 10.0)
     r = planner.plan(target, 0.5, target, preview)

@@ -203,17 +203,24 @@ def test_rounded_preview_is_smooth_close_to_linear_and_the_same_in_casadi():
 
 
 def test_rounded_preview_keeps_the_grade_at_the_vehicle():
-    # The plan starts at the first sample, on a hill: the rounding must not pull the grade there towards 0
-    # (dropping to 0 outside the samples made a corner as large as the grade itself: 2.75 % came out 1.97 %).
+    # The plan starts at the first sample, on a hill: the rounding must not move the grade there (dropping to 0
+    # outside the samples made a corner as large as the grade itself: 2.75 % came out 1.97 %; holding the
+    # first sample flat before it made one of the first segment's slope: 0.19 points off on the 40 m samples
+    # of the planner, where a 3 % hill crosses level). r = 0.5: the planner's free-mode rounding.
     hills = 3.0 * np.sin(2 * np.pi * (370.0 + 20.0 * np.arange(60)) / 2000.0)       # 3 % hills, 20 m samples
-    linear, rounded = GradePreview(20.0, 0.0, hills), GradePreview(20.0, 0.0, hills, rounding_steps=1.0)
+    linear, rounded = GradePreview(20.0, 0.0, hills), GradePreview(20.0, 0.0, hills, rounding_steps=0.5)
     span = np.linspace(0.0, 59 * 20.0, 1181)
-    # within r/2 x the largest slope change (0.07 % at the first sample) of the linear grade, end to end
-    assert np.max(np.abs(rounded.grade_percent(span) - linear.grade_percent(span))) < 0.04
-    assert rounded.grade_percent(0.0) == pytest.approx(hills[0], abs=0.04)
-    # held flat beyond both ends
-    assert rounded.grade_percent(-100.0) == pytest.approx(hills[0], abs=0.01)
+    # within r ln 2 x the largest slope change (0.07 % at the first sample) of the linear grade, end to end
+    assert np.max(np.abs(rounded.grade_percent(span) - linear.grade_percent(span))) < 0.025
+    assert rounded.grade_percent(0.0) == pytest.approx(hills[0], abs=0.002)
+    crossing = 3.0 * np.sin(2 * np.pi * 40.0 * np.arange(40) / 2000.0)             # 40 m samples, from level
+    first = np.linspace(0.0, 40.0, 41)
+    assert np.max(np.abs(GradePreview(40.0, 0.0, crossing, rounding_steps=0.5).grade_percent(first)
+                         - GradePreview(40.0, 0.0, crossing).grade_percent(first))) < 0.01
+    # the first segment continued before the first sample, held flat beyond the last one
+    assert rounded.grade_percent(-100.0) == pytest.approx(hills[0] - 5.0 * (hills[1] - hills[0]), abs=1e-6)
     assert rounded.grade_percent(60 * 20.0 + 200.0) == pytest.approx(hills[-1], abs=0.01)
+
 
 def test_rolling_hills_climb_and_descend_equally():
     road = rolling_hills(3.0, 2000.0, 20000.0)

@@ -41,7 +41,7 @@ import numpy as np
 
 from .. import jsonio
 from ..drive import BaselineCruiseController, DriveResult, drive
-from ..horizon import (DEFAULT_GRADE_ROUNDING_STEPS, DEFAULT_HORIZON_S, DEFAULT_MAX_WALL_TIME_S, HorizonController,
+from ..horizon import (DEFAULT_HORIZON_S, DEFAULT_MAX_WALL_TIME_S, HorizonController,
                        HorizonPlanner, kinetic_fuel_equivalent_l)
 from ..params import HEVParams, load_params
 from ..planner import ENGINE_ON_THRESHOLD_W, CruisePlanner, InvalidRequest, PlanningError
@@ -81,7 +81,7 @@ class ClosedLoopCase:
     mass_error_percent: float = 0.0
     horizon_s: float = DEFAULT_HORIZON_S
     replan_budget_s: float = DEFAULT_MAX_WALL_TIME_S
-    grade_rounding_steps: float = DEFAULT_GRADE_ROUNDING_STEPS
+    grade_rounding_steps: float | None = None      # None: the mode's default (HorizonPlanner)
     plot_path: str | None = None
     params: HEVParams | None = field(default=None, repr=False, compare=False)
 
