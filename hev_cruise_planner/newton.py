@@ -31,6 +31,7 @@ Pure CasADi/NumPy/SciPy, no ROS.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -43,6 +44,7 @@ from scipy.linalg import lapack
 from . import codegen
 
 _getrf, _getrs = lapack.dgetrf, lapack.dgetrs
+_max, _min = np.maximum.reduce, np.minimum.reduce     # np.max/np.min without their wrappers (a few us a call)
 
 NEWTON_STATUS = 'Newton_Converged'   # NLPSolution.status of a point found here
 # convergence (IPOPT's tolerance here): max |residual| of stationarity and active constraints (scaled units)
@@ -80,6 +82,9 @@ class Linearization:
     signed_change: np.ndarray  # their change along the null directions (rows: signed multipliers)
     signed_pinv: np.ndarray   # its pseudo-inverse
     signed_sense: np.ndarray  # -1 where a signed multiplier must be <= 0 (lower bound), +1 where >= 0
+    free_bounds: tuple        # (lbx, ubx) of the free variables
+    inactive: np.ndarray      # the constraints checked at the end: the inactive ones and the dependent active ones
+    inactive_bounds: tuple    # (lbg, ubg) of those
 
 
 @dataclass
@@ -181,12 +186,17 @@ class KKTNewton:
         # the dependent rows keep the multipliers they have here, as constants: the multipliers of a dependent
         # set are not unique, and these (IPOPT's) are the ones whose bound multipliers have the right signs
         lam = np.where(active_mask, lam_g, 0.0)
+        inactive = np.ones(self.m, bool)
+        inactive[active] = False
+        inactive = np.flatnonzero(inactive)
         return Linearization(free=free, held=held, held_values=held_values, active=active,
                              active_bound=active_bound, dependent=dependent,
                              sign_checked=sign_checked, sign_checked_g=sign_checked_g,
                              lu=lu, piv=piv, inverse=inverse, lam_g=lam, all_active=all_active, null_basis=null_basis,
                              null_held=null_held, signed_reference=signed_reference, signed_change=signed_change,
-                             signed_pinv=np.linalg.pinv(signed_change), signed_sense=signed_sense)
+                             signed_pinv=np.linalg.pinv(signed_change), signed_sense=signed_sense,
+                             free_bounds=(self.lbx[free], self.ubx[free]), inactive=inactive,
+                             inactive_bounds=(self.lbg[inactive], self.ubg[inactive]))
 
     def estimate_multipliers(self, x, p, tol: float = FEASIBILITY_TOL):
         """Least-squares multipliers (lam_x, lam_g) of a feasible point x that is not an NLP solution (an
@@ -249,8 +259,8 @@ class KKTNewton:
             self._grad.take(free, out=r_x)
             self._g.take(active, out=r_g)
             r_g -= lin.active_bound
-            norm = float(np.abs(r, out=magnitude).max()) if r.size else 0.0
-            if not np.isfinite(norm):
+            norm = float(_max(np.abs(r, out=magnitude), initial=0.0))
+            if not math.isfinite(norm):
                 return self._fail('non-finite residual')
             if norm <= KKT_TOL:
                 return self._accept(lin, x.copy(), lam_g.copy(), self._f[0], self._grad.copy(), self._g.copy(),
@@ -272,13 +282,13 @@ class KKTNewton:
         """The converged point, if it is a KKT point of the full problem (else None)."""
         tol = FEASIBILITY_TOL
         xf = x[lin.free]
-        violation = max(np.max(self.lbx[lin.free] - xf, initial=0.0), np.max(xf - self.ubx[lin.free], initial=0.0))
+        lo, hi = lin.free_bounds
+        violation = max(_max(lo - xf, initial=0.0), _max(xf - hi, initial=0.0))
         if violation > tol:
             return self._fail(f'a free variable left its bounds by {violation:.1e}')
-        inactive = np.ones(self.m, bool)      # the inactive constraints and the dependent active ones
-        inactive[lin.active] = False
-        violation = max(np.max(self.lbg[inactive] - g[inactive], initial=0.0),
-                        np.max(g[inactive] - self.ubg[inactive], initial=0.0))
+        gi = g[lin.inactive]           # the inactive constraints and the dependent active ones
+        lo, hi = lin.inactive_bounds
+        violation = max(_max(lo - gi, initial=0.0), _max(gi - hi, initial=0.0))
         if violation > tol:
             return self._fail(f'an inactive constraint is violated by {violation:.1e}')
         # The multipliers of dependent constraints are not unique: any of lam + N c (N: null_basis) is as
@@ -288,14 +298,15 @@ class KKTNewton:
         held_lam = -grad[lin.held]
         signed = np.concatenate([held_lam[lin.sign_checked], lam_g[lin.all_active][lin.sign_checked_g]])
         c = lin.signed_pinv @ (reference - signed)
-        if np.min(lin.signed_sense * (signed + lin.signed_change @ c), initial=np.inf) < -MULTIPLIER_SIGN_TOL:
+        if _min(lin.signed_sense * (signed + lin.signed_change @ c), initial=np.inf) < -MULTIPLIER_SIGN_TOL:
             c = _sign_feasible(signed, lin.signed_change, lin.signed_sense)
             if c is None:
                 return self._fail('no multipliers with the signs of a minimum: the active set changed')
         lam_g[lin.all_active] += lin.null_basis @ c
         lam_x = np.zeros(self.n)
         lam_x[lin.held] = held_lam - lin.null_held @ c
-        np.clip(x, self.lbx, self.ubx, out=x)
+        np.maximum(x, self.lbx, out=x)          # np.clip, without its wrapper's cost
+        np.minimum(x, self.ubx, out=x)
         return NewtonResult(x=x, lam_x=lam_x, lam_g=lam_g, f=float(f), steps=steps)
 
     def _fail(self, why: str) -> None:

@@ -272,7 +272,7 @@ def _forward_simulate_fast(p: HEVParams, phases: list[PhaseTrajectory]) -> Forwa
             continue
         y, estimate = _phase_evaluator(p, ph.t_s.size)(y, duration, ph.engine_power_w, ph.motor_power_w)
         err += estimate
-        if not np.all(np.isfinite(y)) or y[1] <= 0:
+        if not np.isfinite(y).all() or y[1] <= 0:
             return None
     if (err[3] <= FAST_SIM_TOL['fuel'] * abs(y[3]) and err[2] <= FAST_SIM_TOL['soc']
             and err[1] <= FAST_SIM_TOL['speed'] * phases[0].speed_mps[0]):
@@ -329,8 +329,8 @@ VERIFY_SOC_TOL = 1e-5
 def phases_finite(phases: list[PhaseTrajectory]) -> bool:
     """Every time, state and control value of a trajectory is a finite number (IPOPT may report
     'success' at a point with NaNs, which would be no plan at all)."""
-    return all(np.all(np.isfinite(np.concatenate([ph.t_s, ph.distance_m, ph.speed_mps, ph.soc,
-                                                  ph.engine_power_w, ph.motor_power_w])))
+    return all(np.isfinite(np.concatenate([ph.t_s, ph.distance_m, ph.speed_mps, ph.soc,
+                                            ph.engine_power_w, ph.motor_power_w])).all()
                for ph in phases)
 
 
