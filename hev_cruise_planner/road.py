@@ -219,8 +219,9 @@ class GradePreview:
     rounding_steps: float = 0.0       # 0: linear between samples; r > 0: corners rounded (module docstring)
 
     def grade_percent(self, relative_distance_m):
-        """Linear between samples, flat (0 %) outside them, or with its corners rounded
-        (``rounding_steps`` > 0); the same as :func:`preview_grade`."""
+        """Linear between samples and flat (0 %) outside them; or, with ``rounding_steps`` > 0, with its
+        corners rounded, the first segment continued before the first sample and the last sample held beyond
+        the last; the same as :func:`preview_grade`."""
         if self.rounding_steps > 0.0:
             out = preview_grade(self.values, self.step_m, np.asarray(relative_distance_m, dtype=float), self.s0_m,
                                 self.rounding_steps)
