@@ -179,6 +179,26 @@ def test_grade_makes_the_optimiser_pulse_uphill_and_glide_downhill(params):
     assert on_hill > on_flat + 5.0, (on_hill, on_flat)           # a longer pulse up the rise
 
 
+def test_free_mode_rounds_the_grade_and_converges_in_fewer_iterations(params):
+    """The default: free mode rounds the grade's corners (fixed mode keeps the linear grade). What it is for:
+    cold plans on the 3 % hills at 60 km/h from four points of a hill need fewer IPOPT iterations than on the
+    linear grade (measured 397 against 531, where the linear grade also finds no plan 500 m past a crest: its
+    kinks make IPOPT cycle)."""
+    assert H.HorizonPlanner(params, 'free').grade_rounding_steps == H.DEFAULT_GRADE_ROUNDING_STEPS['free'] > 0
+    assert H.HorizonPlanner(params, 'fixed').grade_rounding_steps == H.DEFAULT_GRADE_ROUNDING_STEPS['fixed'] == 0
+    target = 60 * KMH
+    hills = rolling_hills(3.0, 2000.0, 20000.0)
+    iterations, plans = {}, {}
+    for r in (0.0, H.DEFAULT_GRADE_ROUNDING_STEPS['free']):
+        planner = H.HorizonPlanner(params, 'free', 60.0, max_wall_time_s=30.0, grade_rounding_steps=r)
+        results = [planner.plan(target, 0.5, target, hills.preview(s0, 3000.0, 10.0))
+                   for s0 in (0.0, 250.0, 500.0, 1500.0)]
+        iterations[r] = sum(res.iterations for res in results)
+        plans[r] = sum(res.kind == 'pulse_glide' for res in results)
+    assert plans[0.5] == 4 and plans[0.5] >= plans[0.0], plans
+    assert iterations[0.5] < 0.9 * iterations[0.0], iterations
+
+
 def test_rounded_grade_is_the_road_of_both_the_nlp_and_its_check(params):
     """grade_rounding_steps = 1: the NLP's grade has its corners rounded, and so has the road its forward
     simulation drives (on the linear road the same plan ends 0.07 m/s off)."""
