@@ -209,8 +209,7 @@ class KKTNewton:
         self._load(x, np.zeros(self.m), p)
         self._residual()
         grad_f, g = self._grad.copy(), self._g.copy()
-        if (np.max(self.lbx - x, initial=0.0) > tol or np.max(x - self.ubx, initial=0.0) > tol
-                or np.max(self.lbg - g, initial=0.0) > tol or np.max(g - self.ubg, initial=0.0) > tol):
+        if _bound_violation(x, self.lbx, self.ubx) > tol or _bound_violation(g, self.lbg, self.ubg) > tol:
             return None
         held = (x - self.lbx <= tol) | (self.ubx - x <= tol)
         active = (self.lbg == self.ubg) | (g - self.lbg <= tol) | (self.ubg - g <= tol)
@@ -281,14 +280,11 @@ class KKTNewton:
     def _accept(self, lin, x, lam_g, f, grad, g, steps, reference) -> NewtonResult | None:
         """The converged point, if it is a KKT point of the full problem (else None)."""
         tol = FEASIBILITY_TOL
-        xf = x[lin.free]
-        lo, hi = lin.free_bounds
-        violation = max(_max(lo - xf, initial=0.0), _max(xf - hi, initial=0.0))
+        violation = _bound_violation(x[lin.free], *lin.free_bounds)
         if violation > tol:
             return self._fail(f'a free variable left its bounds by {violation:.1e}')
-        gi = g[lin.inactive]           # the inactive constraints and the dependent active ones
-        lo, hi = lin.inactive_bounds
-        violation = max(_max(lo - gi, initial=0.0), _max(gi - hi, initial=0.0))
+        # the inactive constraints and the dependent active ones
+        violation = _bound_violation(g[lin.inactive], *lin.inactive_bounds)
         if violation > tol:
             return self._fail(f'an inactive constraint is violated by {violation:.1e}')
         # The multipliers of dependent constraints are not unique: any of lam + N c (N: null_basis) is as
@@ -328,6 +324,11 @@ class KKTNewton:
         jac = np.zeros((self.m, self.n))
         jac[self._jac_rc] = self._jac_nz
         return hess, jac
+
+
+def _bound_violation(value: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """How far ``value`` is outside [lo, hi] at worst (0 inside; NaN if a value is NaN)."""
+    return max(_max(lo - value, initial=0.0), _max(value - hi, initial=0.0))
 
 
 def _sign_feasible(signed: np.ndarray, change: np.ndarray, sense: np.ndarray) -> np.ndarray | None:
