@@ -11,10 +11,12 @@ import numpy as np
 import pytest
 
 from hev_cruise_planner import model, physics
-from hev_cruise_planner.analysis import (Task, bisect_break_even, bracket, eta_soc, mechanism, optimal_pulse_power,
-                                         planner_for, round_trip, run_tasks, solve_rule_a, solve_rule_b,
-                                         solve_rule_over_caps, solve_soc_png_fixed_power, soc_png_break_even_eq31_kmh,
-                                         soc_png_break_even_eq32_kmh, speed_png_break_even_kmh, sweep)
+from hev_cruise_planner.analysis import (RULE_HORIZON_S, Task, bisect_break_even, bracket, eta_soc, mechanism,
+                                         optimal_pulse_power, planner_for, round_trip, rule_b_spec, run_tasks,
+                                         solve_rule_a, solve_rule_b, solve_rule_over_caps, solve_soc_png_fixed_power,
+                                         solve_spec, soc_png_break_even_eq31_kmh, soc_png_break_even_eq32_kmh,
+                                         speed_png_break_even_kmh, sweep)
+from hev_cruise_planner.analysis.rules import peak_capped_accel_mps2
 
 # The vehicle, the planners and memoised plans are conftest's session fixtures: params, free_planner,
 # fixed_planner, solved.
@@ -175,6 +177,23 @@ def test_continuation_over_caps_is_verified_monotone_and_never_dearer(params, ru
     # a larger cap only relaxes a bound: the fuel cannot rise with it (1e-8 relative: solver tolerance)
     ordered = [fuel[a] for a in sorted(caps)]
     assert all(hi <= lo * (1 + 1e-8) for lo, hi in zip(ordered, ordered[1:])), ordered
+
+
+def test_continuation_takes_the_neighbours_point_where_the_cap_is_inactive(params):
+    # Rule B at 40 km/h: the pulse stays below 2 m/s^2 (the whole sweet-spot power gives 0.83 m/s^2 there), so
+    # the point of the cap 2 is a KKT point of the cap 3 as well and is taken without a solve; IPOPT started
+    # there at the cap 3 returns the same cost (1e-8 relative; measured 1.5e-9: IPOPT moves off the point into the
+    # interior of its bounds and back, to its tolerance)
+    v = 40 / 3.6
+    low, high = solve_rule_over_caps(params, 'rule_b', v, (2.0, 3.0))
+    assert high.start.endswith('(cap inactive)'), high.start
+    assert high.fuel_l_per_100km == low.fuel_l_per_100km
+    assert high.settings['max_accel_mps2'] == 3.0 and high.success
+    assert peak_capped_accel_mps2(params, rule_b_spec(3.0, RULE_HORIZON_S), high.phases) < 0.9 * 2.0
+    spec = rule_b_spec(3.0, RULE_HORIZON_S)
+    again = solve_spec(params, spec, 'rule_b', v, 0.5, [('from the cap 2', low.phases)])
+    assert again.success
+    assert again.fuel_l_per_100km == pytest.approx(high.fuel_l_per_100km, rel=1e-8)
 
 
 def test_continuation_over_caps_refuses_an_unknown_rule(params):

@@ -24,9 +24,10 @@ from ..problem import PhaseTrajectory, ProblemSpec
 from ..transcription import Transcription, cap_structure
 
 _LOCAL = threading.local()          # (params, structure, max_iter) -> Transcription, one cache per process and thread
+DEFAULT_MAX_ITER = 3000              # IPOPT iterations per start of a study solve (see also rules.RULE_MAX_ITER)
 
 
-def transcription_for(params: HEVParams, spec: ProblemSpec, max_iter: int = 3000,
+def transcription_for(params: HEVParams, spec: ProblemSpec, max_iter: int = DEFAULT_MAX_ITER,
                       max_wall_time_s: float = 30.0) -> Transcription:
     """The transcription of ``spec``, built once per process/thread and (params, structure); building
     costs ~0.1 s. Specs that differ only in their acceleration caps share one NLP
@@ -119,11 +120,12 @@ class StrategyResult:
 
 def solve_spec(p: HEVParams, spec: ProblemSpec, name: str, v_mps: float, soc0: float,
                starts: list[tuple[str, list[PhaseTrajectory]]], settings: dict | None = None,
-               keep_phases: bool = True) -> StrategyResult:
-    """Solve ``spec`` from every start; return the cheapest point that forward simulation confirms."""
+               keep_phases: bool = True, max_iter: int = DEFAULT_MAX_ITER) -> StrategyResult:
+    """Solve ``spec`` from every start; return the cheapest point that forward simulation confirms.
+    ``max_iter``: IPOPT's iteration limit per start (a start that reaches it counts as failed)."""
     t0 = time.perf_counter()
     cs_fuel = float(model.constant_speed_fuel(p, v_mps)[1])
-    tr = transcription_for(p, spec)
+    tr = transcription_for(p, spec, max_iter=max_iter)
     best, reasons = None, []
     for label, guess in starts:
         if guess is None:

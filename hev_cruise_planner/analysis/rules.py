@@ -50,6 +50,15 @@ from ..problem import PhaseTrajectory, ProblemSpec, battery_unused, rule_a_spec,
 from .common import StrategyResult, solve_spec
 
 RULE_HORIZON_S = 20.0
+# IPOPT iterations per start of a rule solve; a start that needs more counts as failed. Measured over the full
+# Fig. 10 (504 starts, 38,167 iterations with the general limit of 3,000): the 18 starts that went beyond 300
+# took 7,400 of them, each wandering at mu = 1e-11 with the cost settled to 3e-7 l/100 km (dual infeasibility
+# stuck near 1e-5, above the acceptable level); with this limit no point of the map moved by more than
+# 2.6e-7 l/100 km, because another start or the continuation reaches the same optimum in fewer iterations.
+RULE_MAX_ITER = 300
+# A continuation step is not solved when the cap is inactive at its source, with this relative margin below both
+# caps: the source is then a KKT point of the neighbour's NLP as well (the cap rows carry no multiplier at it).
+CAP_INACTIVE_MARGIN = 1e-3
 
 
 def full_accel_mps2(p: HEVParams, v_mps: float) -> float:
@@ -140,7 +149,7 @@ def solve_rule_a(params: HEVParams, v_mps: float, max_accel_mps2: float, soc0: f
     starts = [('rule_a_ramp', _safe(rule_a_start, p, spec, v_mps, soc0, max_accel_mps2)),
               ('rule_a_ramp_0.75', _safe(rule_a_start, p, spec, v_mps, soc0, 0.75 * max_accel_mps2)),
               ('speed_png', _safe(guesses.speed_pulse_and_glide, p, spec, v_mps, soc0, sweet))]
-    res = solve_spec(p, spec, 'rule_a', v_mps, soc0, starts, settings, keep_phases)
+    res = solve_spec(p, spec, 'rule_a', v_mps, soc0, starts, settings, keep_phases, RULE_MAX_ITER)
     if res.success and max_accel_mps2 < full_accel_mps2(p, v_mps):
         return res
     # Where the cap lets the whole sweet-spot power through, the optimum leaves the battery alone, and the
@@ -151,7 +160,7 @@ def solve_rule_a(params: HEVParams, v_mps: float, max_accel_mps2: float, soc0: f
     alt = solve_spec(p, sub, 'rule_a', v_mps, soc0,
                      [('speed_png/battery_unused', _safe(guesses.speed_pulse_and_glide, p, sub, v_mps, soc0,
                                                                      model.best_efficiency_point(p)[0]))],
-                     settings, keep_phases)
+                     settings, keep_phases, RULE_MAX_ITER)
     if alt.success and (not res.success or alt.fuel_l_per_100km < res.fuel_l_per_100km):
         alt.solve_time_s += res.solve_time_s
         return alt
@@ -182,7 +191,7 @@ def solve_rule_b(params: HEVParams, v_mps: float, max_accel_mps2: float, soc0: f
     starts = []
     for pw in powers:
         starts.append((f'on_off_{pw / 1e3:.2f}kW', _safe(guesses.speed_pulse_and_glide, p, spec, v_mps, soc0, pw)))
-    return solve_spec(p, spec, 'rule_b', v_mps, soc0, starts, settings, keep_phases)
+    return solve_spec(p, spec, 'rule_b', v_mps, soc0, starts, settings, keep_phases, RULE_MAX_ITER)
 
 
 RULE_SOLVERS = {'rule_a': solve_rule_a, 'rule_b': solve_rule_b}
@@ -193,6 +202,17 @@ def _rule_spec(p: HEVParams, rule: str, max_accel_mps2: float, horizon_s: float,
     if rule == 'rule_a':
         return rule_a_spec(model.best_efficiency_point(p)[0], max_accel_mps2, horizon_s, n_points)
     return rule_b_spec(max_accel_mps2, horizon_s, n_points)
+
+
+def peak_capped_accel_mps2(p: HEVParams, spec: ProblemSpec, phases: list[PhaseTrajectory]) -> float:
+    """The largest dv/dt (eq. 4) at the LGL points of the phases of ``spec`` that carry an acceleration cap:
+    the left-hand side of the cap's rows of g, m/s^2."""
+    peak = -math.inf
+    for ph, tr in zip(spec.phases, phases):
+        if ph.max_accel_mps2 is not None:
+            acc = model.acceleration(p, tr.speed_mps, tr.engine_power_w, tr.motor_power_w)
+            peak = max(peak, float(np.max(acc)))
+    return peak
 
 
 def _cheaper(a: StrategyResult | None, b: StrategyResult) -> StrategyResult:
@@ -217,11 +237,14 @@ def solve_rule_over_caps(params: HEVParams, rule: str, v_mps: float, caps_mps2, 
     :func:`solve_rule_b` do, so there the result is never dearer than theirs. A larger cap only enlarges the
     feasible set (one bound relaxed), so the optimal fuel cannot rise with the cap: every cap above the
     lowest is also solved from the best verified point of the cap below it (feasible there), and, on the way
-    back, every cap from the best point of the cap above it; each keeps the cheapest point that forward
-    simulation confirms. Above that acceleration the cap stops shaping the optimum, which the continuation
-    carries up; a cap left there without a verified point, or with one dearer than a lower cap's (a local
-    optimum, since the feasible set only grew), is solved from the rule's own starts too, and keeps the
-    cheaper. All caps share one NLP (a cap is a bound, :meth:`~..transcription.Transcription.for_spec`).
+    back down to that acceleration, every cap from the best point of the cap above it; each keeps the
+    cheapest point that forward simulation confirms. Where the cap is inactive at the neighbour's point (its
+    peak capped acceleration below both caps by :data:`CAP_INACTIVE_MARGIN`), that point is taken as it is:
+    it is a KKT point of this cap's NLP too. Above that acceleration the cap stops shaping the optimum, which
+    the continuation carries up; a cap left there without a verified point, or with one dearer than a lower
+    cap's (a local optimum, since the feasible set only grew), is solved from the rule's own starts too, and
+    keeps the cheaper. All caps share one NLP (a cap is a bound,
+    :meth:`~..transcription.Transcription.for_spec`). Every start has :data:`RULE_MAX_ITER` IPOPT iterations.
     """
     if rule not in RULE_SOLVERS:
         raise ValueError(f'rule must be one of {sorted(RULE_SOLVERS)}, got {rule!r}')
@@ -237,9 +260,16 @@ def solve_rule_over_caps(params: HEVParams, rule: str, v_mps: float, caps_mps2, 
 
     def from_neighbour(a: float, src: StrategyResult, direction: str) -> None:
         spec = _rule_spec(params, rule, a, horizon_s, n_points)
-        res = solve_spec(params, spec, rule, v_mps, soc0,
-                         [(f'continuation {direction} from {src.settings["max_accel_mps2"]:g} m/s^2', src.phases)],
-                         _rule_settings(a, spec), keep_phases=True)
+        src_cap = src.settings['max_accel_mps2']
+        label = f'continuation {direction} from {src_cap:g} m/s^2'
+        if peak_capped_accel_mps2(params, spec, src.phases) < (1.0 - CAP_INACTIVE_MARGIN) * min(a, src_cap):
+            # the cap is inactive at the source and stays so: the source is a KKT point of this cap's NLP
+            # too, with the same cost and the same forward simulation; IPOPT would start there anew
+            res = dataclasses.replace(src, settings=_rule_settings(a, spec), solve_time_s=0.0,
+                                      start=f'{label} (cap inactive)')
+        else:
+            res = solve_spec(params, spec, rule, v_mps, soc0, [(label, src.phases)], _rule_settings(a, spec),
+                             keep_phases=True, max_iter=RULE_MAX_ITER)
         best[a] = _cheaper(best.get(a), res)
 
     source = None                 # the best verified point of the last cap, on the way up, then down
@@ -250,6 +280,8 @@ def solve_rule_over_caps(params: HEVParams, rule: str, v_mps: float, caps_mps2, 
             from_neighbour(a, source, 'up')
         source = best[a] if best[a].success else source
     for a in reversed(caps[:-1]):
+        if a < shaping:
+            break                 # the own starts ran at every cap from here down
         if source is not None:
             from_neighbour(a, source, 'down')
         source = best[a] if best[a].success else source
