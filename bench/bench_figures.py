@@ -2,14 +2,17 @@
 
     python bench/bench_figures.py [--out DIR] [--workers N] [--quick]
 
-Prints one line per figure: the compute time of its step (solves; ``timings_s`` of figures_data.json; the
-first sweep, Fig. 5, includes starting the worker processes) and the time to draw it from the results
-dictionary; then the totals (compute, draw, and the whole run including writing the data file). Writes
-the figures and figures_data.json into DIR (default: a temporary folder, removed afterwards).
+Runs the study the way the ``figures`` command does (:func:`hev_cruise_planner.study.generate`: Fig. 10's
+tasks start first on the worker processes, the other figures are computed and drawn in this process while
+they run). Prints one line per figure: the compute time of its step (solves; ``timings_s`` of
+figures_data.json; Fig. 10's from its start, overlapping the others) and the time to draw it; then the
+whole run's wall time (solving, drawing, writing the data file). Writes the figures and figures_data.json
+into DIR (default: a temporary folder, removed afterwards).
 """
 
 import argparse
 import os
+import re
 import shutil
 import sys
 import tempfile
@@ -17,7 +20,9 @@ import time
 
 os.environ.setdefault('MPLBACKEND', 'Agg')
 
-from hev_cruise_planner.study import compute_study, draw_all, key_numbers, write_data  # noqa: E402
+from hev_cruise_planner.study import generate, key_numbers  # noqa: E402
+
+DRAWN = re.compile(r'^(\w+): drawn in ([0-9.]+) s')
 
 
 def main(argv=None) -> int:
@@ -27,21 +32,23 @@ def main(argv=None) -> int:
     ap.add_argument('--quick', action='store_true', help='time the quick run instead')
     args = ap.parse_args(argv)
     out = args.out or tempfile.mkdtemp(prefix='bench_figures_')
+    drawn = {}
+
+    def log(message: str) -> None:
+        m = DRAWN.match(message)
+        if m:
+            drawn[m.group(1)] = float(m.group(2))
+
     try:
         t0 = time.perf_counter()
-        data = compute_study(quick=args.quick, workers=args.workers, progress=False, log=lambda m: None)
-        t1 = time.perf_counter()
-        write_data(data, out)
-        t2 = time.perf_counter()
-        drawn = draw_all(data, out)
-        t3 = time.perf_counter()
+        data = generate(out, quick=args.quick, workers=args.workers, progress=False, log=log)
+        total = time.perf_counter() - t0
         print(f"figures run ({'quick' if args.quick else 'full'}), workers={args.workers or os.cpu_count()}")
         print(f"  {'figure':6s} {'compute':>9s} {'draw':>8s}")
         for name, seconds in data['timings_s'].items():
             print(f'  {name:6s} {seconds:8.2f} s {drawn[name]:6.2f} s')
-        print(f'  compute {t1 - t0:7.2f} s')
-        print(f'  draw    {t3 - t2:7.2f} s')
-        print(f'  total   {t3 - t0:7.2f} s')
+        print(f'  drawing {sum(drawn.values()):7.2f} s (figures 2(b) to 9 while Fig. 10 is solved)')
+        print(f'  total   {total:7.2f} s')
         for line in key_numbers(data)[:-1]:
             print('  ' + line)
     finally:

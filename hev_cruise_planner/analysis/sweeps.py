@@ -217,30 +217,45 @@ def make_executor(workers: int | None = None) -> Executor:
                                initializer=_quiet_worker)
 
 
-def run_tasks(tasks: list, executor=None, workers: int | None = None, progress: bool = True,
-              label: str = 'solving', function=run_task) -> list[dict]:
-    """Run ``function(task)`` for every task, results in task order. ``workers == 1`` and no executor: in
-    this process, serially. ``function``: :func:`run_task` for the study's :class:`Task` objects, or any
-    module-level function of one picklable argument (it is sent to the workers by reference)."""
-    bar = Progress(len(tasks), label, enabled=progress)
-    if executor is None and workers == 1:
-        out = []
-        for t in tasks:
-            out.append(function(t))
-            bar.update()
-        return out
-    own = executor is None
-    if own:
-        executor = make_executor(workers)
-    elif hasattr(executor, 'get_executor') and not isinstance(executor, Executor):
+def start_tasks(tasks: list, executor, progress: bool = True, label: str = 'solving', function=run_task):
+    """Submit ``function(task)`` for every task to ``executor`` now (a ``concurrent.futures`` executor or a
+    Dask ``distributed.Client``; None: in this process, when the results are asked for) and return a function
+    of no arguments that waits for the results and returns them in task order."""
+    if executor is None:
+        def run_here() -> list:
+            bar = Progress(len(tasks), label, enabled=progress)
+            out = []
+            for t in tasks:
+                out.append(function(t))
+                bar.update()
+            return out
+        return run_here
+    if hasattr(executor, 'get_executor') and not isinstance(executor, Executor):
         executor = executor.get_executor()          # dask.distributed.Client
-    try:
-        futures = {executor.submit(function, t): i for i, t in enumerate(tasks)}
+    futures = {executor.submit(function, t): i for i, t in enumerate(tasks)}
+
+    def results() -> list:
+        bar = Progress(len(tasks), label, enabled=progress)
         out = [None] * len(tasks)
         for fut in as_completed(futures):
             out[futures[fut]] = fut.result()
             bar.update()
         return out
+    return results
+
+
+def run_tasks(tasks: list, executor=None, workers: int | None = None, progress: bool = True,
+              label: str = 'solving', function=run_task) -> list[dict]:
+    """Run ``function(task)`` for every task, results in task order. ``workers == 1`` and no executor: in
+    this process, serially. ``function``: :func:`run_task` for the study's :class:`Task` objects, or any
+    module-level function of one picklable argument (it is sent to the workers by reference)."""
+    if executor is None and workers == 1:
+        return start_tasks(tasks, None, progress, label, function)()
+    own = executor is None
+    if own:
+        executor = make_executor(workers)
+    try:
+        return start_tasks(tasks, executor, progress, label, function)()
     finally:
         if own:
             executor.shutdown()

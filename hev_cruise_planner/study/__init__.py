@@ -29,7 +29,7 @@ from ..params import HEVParams, load_params
 from .compute import ExecutorError, compute_study, connect_scheduler
 from .data import StudyDataError, load_data, write_data
 from .draw import draw_all
-from .settings import DATA_FILE, FIGURE_FILES, StudyGrids
+from .settings import DATA_FILE, EARLY_FIGURES, FIGURE_FILES, StudyGrids
 
 __all__ = ['DATA_FILE', 'ExecutorError', 'FIGURE_FILES', 'StudyDataError', 'StudyGrids', 'compute_study', 'draw_all',
            'generate', 'key_numbers', 'load_data', 'redraw', 'run_figures', 'write_data']
@@ -43,10 +43,15 @@ def generate(out_dir: str, params: HEVParams | None = None, quick: bool = False,
     the address of a Dask scheduler; default: a process pool of ``workers`` processes (``workers=1``:
     everything in this process). See :class:`.compute.Runner`.
     """
+    drawn = {}
+
+    def draw_ready(partial: dict) -> None:         # Figs. 2(b) to 9, drawn while Fig. 10 is being solved
+        drawn.update(draw_all(partial, out_dir, log=log, keys=EARLY_FIGURES))
+
     data = compute_study(params, quick=quick, executor=executor, workers=workers, progress=progress, log=log,
-                         scheduler=scheduler)
+                         scheduler=scheduler, while_waiting=draw_ready)
     write_data(data, out_dir)
-    draw_all(data, out_dir, log=log)
+    drawn.update(draw_all(data, out_dir, log=log, keys=[key for key in FIGURE_FILES if key not in drawn]))
     return data
 
 

@@ -25,7 +25,7 @@ import numpy as np
 from .. import model
 from ..analysis import mechanism
 from ..analysis.rules import RULE_HORIZON_S
-from ..analysis.sweeps import Task, break_even_tasks, make_executor, planner_for, run_task, run_tasks
+from ..analysis.sweeps import Task, break_even_tasks, make_executor, planner_for, run_task, run_tasks, start_tasks
 from ..jsonio import to_jsonable
 from ..params import HEVParams, load_params
 from ..planner import DEFAULT_HORIZON_S
@@ -100,9 +100,19 @@ class Runner:
             self.executor.shutdown()
             self.executor = None
 
+    @property
+    def owns_pool(self) -> bool:
+        """Whether this Runner runs its own process pool (neither an executor nor a scheduler was given)."""
+        return self._own
+
     def run(self, tasks: list, label: str, function=run_task) -> list[dict]:
         """``function(task)`` for every task (default: the study's :func:`~..analysis.sweeps.run_task`)."""
         return run_tasks(tasks, self.executor, self.workers, self.progress, label, function) if tasks else []
+
+    def start(self, tasks: list, label: str, function=run_task):
+        """Submit the tasks now; returns a function that waits for their results (in task order). In this
+        process (``workers == 1``) they run when that function is called."""
+        return start_tasks(tasks, self.executor, self.progress, label, function)
 
 
 def _break_evens(runner: Runner, templates: list[Task], rows_by_tag: dict, xtol_kmh: float, label: str):
@@ -250,21 +260,25 @@ def rule_grid(rows: list[dict], speeds_kmh, accels_mps2, key: str = 'fuel_saving
     return z
 
 
-def rule_maps(p: HEVParams, grids: StudyGrids, runner: Runner) -> dict:
-    """Fig. 10: Rules A and B over speed and acceleration cap."""
+def rule_maps(p: HEVParams, grids: StudyGrids, runner: Runner):
+    """Fig. 10: Rules A and B over speed and acceleration cap. The tasks start at once on ``runner``; returns a
+    function that waits for them and returns the figure's entry."""
     sp, ac = list(grids.rule_speeds_kmh), list(grids.rule_accels_mps2)
     # one task per rule and speed, the caps solved by continuation (analysis.rules.solve_rule_over_caps)
-    chains = runner.run([Task('rule_caps', p, v, inner=k, caps=tuple(ac), tag=k) for k in ('rule_a', 'rule_b')
-                         for v in sp], 'Fig. 10 rule maps')
-    rows = [row for chain in chains for row in chain['rows']]
-    rows_a = [r for r in rows if r['kind'] == 'rule_a']
-    rows_b = [r for r in rows if r['kind'] == 'rule_b']
-    return {'speeds_kmh': sp, 'accels_mps2': ac,
-            'rule_a_saving_percent': rule_grid(rows_a, sp, ac), 'rule_b_saving_percent': rule_grid(rows_b, sp, ac),
-            'rule_a_mean_pulse_accel_mps2': rule_grid(rows_a, sp, ac, 'mean_pulse_accel_mps2'),
-            'rule_b_mean_pulse_accel_mps2': rule_grid(rows_b, sp, ac, 'mean_pulse_accel_mps2'),
-            'rule_b_pulse_engine_power_kw': rule_grid(rows_b, sp, ac, 'pulse_engine_power_kw'),
-            'rule_a_rows': saved_rows(rows_a), 'rule_b_rows': saved_rows(rows_b)}
+    results = runner.start([Task('rule_caps', p, v, inner=k, caps=tuple(ac), tag=k) for k in ('rule_a', 'rule_b')
+                            for v in sp], 'Fig. 10 rule maps')
+
+    def entry() -> dict:
+        rows = [row for chain in results() for row in chain['rows']]
+        rows_a = [r for r in rows if r['kind'] == 'rule_a']
+        rows_b = [r for r in rows if r['kind'] == 'rule_b']
+        return {'speeds_kmh': sp, 'accels_mps2': ac,
+                'rule_a_saving_percent': rule_grid(rows_a, sp, ac), 'rule_b_saving_percent': rule_grid(rows_b, sp, ac),
+                'rule_a_mean_pulse_accel_mps2': rule_grid(rows_a, sp, ac, 'mean_pulse_accel_mps2'),
+                'rule_b_mean_pulse_accel_mps2': rule_grid(rows_b, sp, ac, 'mean_pulse_accel_mps2'),
+                'rule_b_pulse_engine_power_kw': rule_grid(rows_b, sp, ac, 'pulse_engine_power_kw'),
+                'rule_a_rows': saved_rows(rows_a), 'rule_b_rows': saved_rows(rows_b)}
+    return entry
 
 
 def rule_difference(fig10: dict) -> dict:
@@ -296,12 +310,14 @@ def settings_entry(p: HEVParams, grids: StudyGrids, quick: bool) -> dict:
 
 def compute_study(params: HEVParams | None = None, quick: bool = False, grids: StudyGrids | None = None,
                   executor=None, workers: int | None = None, progress: bool = True, log=None,
-                  scheduler: str | None = None) -> dict:
+                  scheduler: str | None = None, while_waiting=None) -> dict:
     """Run the whole study and return its results dictionary (the content of ``figures_data.json``).
 
     ``grids`` default to :meth:`StudyGrids.quick` or :meth:`StudyGrids.full` by ``quick``; ``executor``,
     ``workers``, ``scheduler``: see :class:`Runner`; ``log(message)`` gets one line per figure (default: stderr).
-    ``timings_s`` holds the compute time of each figure's step, s.
+    ``while_waiting(partial)``, if given, is called with the results of Figs. 2(b) to 9 (JSON-ready, as in the
+    returned dictionary) while Fig. 10's tasks may still be running, e.g. to draw those figures meanwhile.
+    ``timings_s`` holds the compute time of each figure's step, s (Fig. 10's from its start, overlapping the others).
     """
     log = log or _log_to_stderr
     p = params or load_params()
@@ -311,6 +327,13 @@ def compute_study(params: HEVParams | None = None, quick: bool = False, grids: S
     timings = data['timings_s']
 
     with Runner(executor, workers, progress, scheduler) as runner:
+        # Fig. 10 is most of the work (its rule chains, about 45 s of solving on the full grids): its tasks start
+        # first. With the study's own process pool, the other figures are computed in this process meanwhile
+        # (about 4 s serially, where on the pool they took 6.5 s of barriers, worker start-up and planner builds
+        # on every worker); on a given executor or scheduler they queue behind Fig. 10's tasks.
+        started = time.perf_counter()
+        fig10 = rule_maps(p, grids, runner)
+        here = Runner(workers=1, progress=progress) if runner.owns_pool else runner
         with _timed(timings, log, 'fig2b'):
             data['fig2b'] = engine_curve(p)
         with _timed(timings, log, 'fig3'):
@@ -318,18 +341,21 @@ def compute_study(params: HEVParams | None = None, quick: bool = False, grids: S
         with _timed(timings, log, 'fig4'):
             data['fig4'] = profiles(planner_for(p, 'free'), FIG4_KMH)
         with _timed(timings, log, 'fig5'):
-            data['fig5'], free_rows, free_be_row = speed_png_sweep(p, grids, runner)
+            data['fig5'], free_rows, free_be_row = speed_png_sweep(p, grids, here)
         with _timed(timings, log, 'fig6'):
             data['fig6'] = profiles(planner_for(p, 'fixed'), FIG6_KMH)
         with _timed(timings, log, 'fig7'):
             mech = mechanism_curves(p, ideal, grids)
-            data['fig7'], fixed_rows = soc_png_sweeps(p, grids, runner, mech)
+            data['fig7'], fixed_rows = soc_png_sweeps(p, grids, here, mech)
         with _timed(timings, log, 'fig8'):
-            data['fig8'], ideal_rows = speed_vs_soc_png(ideal, grids, runner, free_rows, fixed_rows, free_be_row)
+            data['fig8'], ideal_rows = speed_vs_soc_png(ideal, grids, here, free_rows, fixed_rows, free_be_row)
         with _timed(timings, log, 'fig9'):
             data['fig9'] = mechanism_entry(p, mech, free_rows, fixed_rows, ideal_rows)
-        with _timed(timings, log, 'fig10'):
-            data['fig10'] = rule_maps(p, grids, runner)
+        if while_waiting is not None:
+            while_waiting(to_jsonable(data))
+        data['fig10'] = fig10()
+        timings['fig10'] = time.perf_counter() - started       # from its start, overlapping the figures above
+        log(f"fig10: {timings['fig10']:.1f} s")
         with _timed(timings, log, 'fig11'):
             data['fig11'] = rule_difference(data['fig10'])
     data['files'] = dict(FIGURE_FILES)

@@ -384,15 +384,18 @@ DRAWERS = {'fig2b': draw_fig2b, 'fig3': draw_fig3, 'fig4': draw_fig4, 'fig5': dr
            'fig7': draw_fig7, 'fig8': draw_fig8, 'fig9': draw_fig9, 'fig10': draw_fig10, 'fig11': draw_fig11}
 
 
-def draw_all(data: dict, out_dir: str, log=None) -> dict:
-    """Draw every figure of ``data`` into ``out_dir`` (names: :data:`FIGURE_FILES`); returns {key: s}."""
+def draw_all(data: dict, out_dir: str, log=None, keys=None) -> dict:
+    """Draw every figure of ``data`` (or those named in ``keys``) into ``out_dir`` (names:
+    :data:`FIGURE_FILES`); returns {key: s}."""
     os.makedirs(out_dir, exist_ok=True)
     seconds = {}
     for key, draw in DRAWERS.items():
+        if keys is not None and key not in keys:
+            continue
         path = os.path.join(out_dir, FIGURE_FILES[key])
         t0 = time.perf_counter()
         draw(data, path)
         seconds[key] = time.perf_counter() - t0
         if log:
-            log(f'{key}: drawn in {seconds[key]:.1f} s -> {path}')
+            log(f'{key}: drawn in {seconds[key]:.2f} s -> {path}')
     return seconds

@@ -17,6 +17,8 @@ FIGURE_FILES = {
     'fig11': 'fig11_rule_a_minus_b.png',
 }
 DATA_FILE = 'figures_data.json'
+# the figures whose data is complete before Fig. 10's (compute_study's while_waiting): drawn while it is solved
+EARLY_FIGURES = tuple(key for key in FIGURE_FILES if key not in ('fig10', 'fig11'))
 
 
 def _kmh_range(lo: int, hi: int, step: int) -> tuple:
