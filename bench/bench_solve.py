@@ -48,6 +48,7 @@ def forget_cycles():
     """Forget the memoised mechanism cycles, so that a repeated target costs what a new one would."""
     physics.on_off_cycle_solution.cache_clear()
     physics.best_two_level_soc_cycle.cache_clear()
+    physics.soc_cycle_pulse_limit_w.cache_clear()
 
 
 def cold_solve(planner, v_kmh):

@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy.integrate import solve_ivp
-from scipy.optimize import brentq, fsolve, least_squares, minimize_scalar
+from scipy.optimize import brentq, fsolve, least_squares
 
 from . import model
 if TYPE_CHECKING:                     # annotations only: params imports this module for its checks
@@ -277,9 +277,13 @@ def on_off_cycle_solution(p: HEVParams, pulse_power_w: float, speed_mps: float, 
     return on_off_cycle(p, float(pulse_power_w)).solve(speed_mps, horizon_s)
 
 
+@lru_cache(maxsize=256)
 def soc_cycle_pulse_limit_w(p: HEVParams, speed_mps: float) -> float:
     """Highest pulse power at a fixed speed: engine range, CVT ratio (i_C <= i_C,max), motor torque and
-    power limits, battery power limit (the charge current the generator may push), W."""
+    power limits, battery power limit (the charge current the generator may push), W.
+
+    Memoised (a fine grid of motor powers, about 45 us): a fixed-mode request needs it for the best cycle and
+    again for that cycle's trajectory."""
     wheel = model.cruise_wheel_power(p, speed_mps)
     w = model.motor_speed_radps(p, speed_mps)
     motor_room = min(model.motor_power_limit_w(p, speed_mps), p.motor.power_max)
@@ -324,6 +328,59 @@ class _TwoLevelCycles:
         return model.l_per_100km(fuel_per_s, speed_mps), fraction
 
 
+def minimize_bounded(f, lo: float, hi: float, xatol: float):
+    """A minimum of a scalar function on [lo, hi] by Brent's method (golden-section steps, parabolic
+    interpolation where it falls inside and shrinks the bracket); (x, f(x)), x within about ``xatol`` of a
+    local minimum. SciPy's ``minimize_scalar(method='bounded')`` is the same method; on the hot path of a
+    fixed-mode request its wrapper cost 170 us a call against 30 us for the evaluations themselves."""
+    golden = 0.5 * (3.0 - math.sqrt(5.0))
+    a, b = float(lo), float(hi)
+    x = w = v = a + golden * (b - a)
+    fx = fw = fv = f(x)
+    d = e = 0.0
+    while True:
+        m = 0.5 * (a + b)
+        tol1 = 1.5e-8 * abs(x) + xatol / 3.0
+        tol2 = 2.0 * tol1
+        if abs(x - m) <= tol2 - 0.5 * (b - a):
+            return x, fx
+        parabolic = False
+        if abs(e) > tol1:                                   # a parabola through x, w, v
+            r = (x - w) * (fx - fv)
+            q = (x - v) * (fx - fw)
+            num = (x - v) * q - (x - w) * r
+            q = 2.0 * (q - r)
+            if q > 0.0:
+                num = -num
+            q = abs(q)
+            e_old, e = e, d
+            if abs(num) < abs(0.5 * q * e_old) and q * (a - x) < num < q * (b - x):
+                d = num / q
+                parabolic = True
+                if (x + d) - a < tol2 or b - (x + d) < tol2:
+                    d = tol1 if x < m else -tol1
+        if not parabolic:                                   # golden section into the larger part
+            e = (b - x) if x < m else (a - x)
+            d = golden * e
+        u = x + (d if abs(d) >= tol1 else math.copysign(tol1, d))
+        fu = f(u)
+        if fu <= fx:
+            if u < x:
+                b = x
+            else:
+                a = x
+            v, fv, w, fw, x, fx = w, fw, x, fx, u, fu
+        else:
+            if u < x:
+                a = u
+            else:
+                b = u
+            if fu <= fw or w == x:
+                v, fv, w, fw = w, fw, u, fu
+            elif fu <= fv or v == x or v == w:
+                v, fv = u, fu
+
+
 @lru_cache(maxsize=256)
 def best_two_level_soc_cycle(p: HEVParams, speed_mps: float):
     """Pulse power minimising the two-level SOC-PnG cycle's fuel: (power W, l/100 km, pulse fraction).
@@ -335,13 +392,11 @@ def best_two_level_soc_cycle(p: HEVParams, speed_mps: float):
     if limit <= cs_power * PULSE_MARGIN:
         return None
     cycles = _TwoLevelCycles(p, speed_mps, limit)
-    res = minimize_scalar(lambda x: cycles(x)[0], bounds=(cs_power * PULSE_MARGIN, limit), method='bounded',
-                          options={'xatol': 1e-3})
-    power = float(res.x)
-    if cycles(limit)[0] < res.fun:   # optimum on the limit
+    power, fuel = minimize_bounded(lambda x: cycles(x)[0], cs_power * PULSE_MARGIN, limit, xatol=1e-3)
+    if cycles(limit)[0] < fuel:   # optimum on the limit
         power = limit
     fuel, fraction = cycles(power)
-    return power, float(fuel), float(fraction)
+    return float(power), float(fuel), float(fraction)
 
 
 def mechanism_fuel(p: HEVParams, mode: str, horizon_s: float, speed_mps: float) -> float | None:

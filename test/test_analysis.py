@@ -58,6 +58,27 @@ def test_eq32_with_operating_point_losses_is_the_two_level_cycle(params):
     assert optimal_pulse_power(ideal, 40 / 3.6)[0] == pytest.approx(sweet_w, abs=50.0)
 
 
+def test_bounded_minimum_agrees_with_scipy_and_finds_the_best_two_level_cycle(params):
+    # physics.minimize_bounded is Brent's bounded method, written out for the hot path: the same minima as
+    # SciPy's on smooth, kinked and boundary cases (within the tolerance asked), and the best two-level cycle
+    # is no dearer than a 20,001-point scan of the pulse power at any of these speeds
+    from scipy.optimize import minimize_scalar
+    cases = [(lambda x: (x - 1.3) ** 2, 0.0, 4.0), (lambda x: abs(x - 0.7) + 0.1 * x, -2.0, 3.0),
+             (lambda x: math.exp(x), -1.0, 2.0), (lambda x: -x * math.exp(-x), 0.0, 6.0)]
+    for f, lo, hi in cases:
+        x, fx = physics.minimize_bounded(f, lo, hi, xatol=1e-6)
+        ref = minimize_scalar(f, bounds=(lo, hi), method='bounded', options={'xatol': 1e-6})
+        assert x == pytest.approx(ref.x, abs=2e-6) and fx == f(x)
+        assert lo <= x <= hi
+    for kmh in (15, 25, 35, 45):
+        v = kmh / 3.6
+        power, fuel, _ = physics.best_two_level_soc_cycle(params, v)
+        cs_power = model.constant_speed_fuel(params, v)[0]
+        grid = np.linspace(cs_power * physics.PULSE_MARGIN, physics.soc_cycle_pulse_limit_w(params, v), 20001)
+        scan = min(physics.two_level_soc_cycle(params, v, x)[0] for x in grid)
+        assert fuel <= scan * (1 + 1e-12), (kmh, fuel, scan)
+
+
 def test_speed_png_break_even_is_where_cs_power_equals_sweet_spot(params, free_planner):
     # The mechanism (line G-S meets E_CS at P_d = P_S) predicts the break-even; the optimum keeps a tiny
     # saving just below it and reaches the 1e-3 % threshold a few tenths of a km/h earlier (the saving
