@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 from scipy.optimize import brentq
 
@@ -90,12 +91,16 @@ def _battery_power_for_current(p: HEVParams, current_a: float) -> float:
     return b.open_circuit_voltage * current_a - b.internal_resistance * current_a ** 2
 
 
+@lru_cache(maxsize=8)
 def motor_power_limits_w(p: HEVParams, speed_mps: float, soc: float, dt_s: float = 0.0) -> tuple[float, float]:
     """(lowest, highest) motor power at the wheels the machine, battery and SOC allow now, W.
 
     Torque and power of the machine (zero above its speed limit); battery power within
     +-battery_power_limit_w; at or beyond SOC_min no discharge, at or beyond SOC_max no charge; with
     ``dt_s`` > 0 the current is also limited so that a step of that length cannot cross an SOC limit.
+
+    Memoised for the last few states: a controller asks at the state the plant then steps from (two root
+    searches of some 50 us each, most of a hold candidate's simulation).
     """
     w = float(model.motor_speed_radps(p, speed_mps))
     machine = 0.0 if w > p.motor.speed_max else min(float(model.motor_power_limit_w(p, speed_mps)), p.motor.power_max)
