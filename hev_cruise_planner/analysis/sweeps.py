@@ -20,6 +20,7 @@ import sys
 import threading
 import time
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 import multiprocessing as mp
 
@@ -175,6 +176,29 @@ def run_task(task: Task) -> dict:
     return evaluate(task)
 
 
+@contextmanager
+def quiet_stderr():
+    """File descriptor 2 to the null device for the duration, as on the workers (:func:`_quiet_worker`): the
+    solvers' C-level warnings (e.g. CasADi's "NLP is overconstrained" for the variants with a pinned pulse
+    power, whose fixed variables IPOPT removes) stay off the terminal; restored afterwards."""
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):
+        yield
+        return
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        try:
+            os.dup2(devnull, 2)
+        finally:
+            os.close(devnull)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def _quiet_worker() -> None:
     """Worker initializer: silence CasADi's C-level warnings on stderr (results travel by pickle)."""
     try:
@@ -226,7 +250,8 @@ def start_tasks(tasks: list, executor, progress: bool = True, label: str = 'solv
             bar = Progress(len(tasks), label, enabled=progress)
             out = []
             for t in tasks:
-                out.append(function(t))
+                with quiet_stderr():
+                    out.append(function(t))
                 bar.update()
             return out
         return run_here
