@@ -67,6 +67,9 @@ def _assert_same_results(a, b, where=''):
 def test_quick_run_writes_every_figure(quick_run):
     out, proc = quick_run
     assert proc.returncode == 0, proc.stderr[-3000:]
+    # the figures other than Fig. 10 are computed in the CLI's own process; the solvers' C-level warnings
+    # stay off its stderr there as on the workers
+    assert 'CasADi' not in proc.stderr and 'WARNING' not in proc.stderr, proc.stderr[-3000:]
     for key, name in FIGURE_FILES.items():
         path = out / name
         assert path.is_file(), key
