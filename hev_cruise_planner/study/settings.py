@@ -40,7 +40,7 @@ class StudyGrids:
 
     @classmethod
     def full(cls) -> 'StudyGrids':
-        """The grids of the figures in docs/ (about a minute on 2 cores)."""
+        """The grids of the figures in docs/ (about half a minute on 2 cores)."""
         return cls(free_speeds_kmh=_kmh_range(10, 140, 5), fixed_speeds_kmh=_kmh_range(10, 140, 5),
                    variant_speeds_kmh=_kmh_range(10, 140, 5), ideal_speeds_kmh=_kmh_range(10, 140, 5),
                    rule_speeds_kmh=_kmh_range(20, 100, 10),
