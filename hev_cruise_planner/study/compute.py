@@ -97,7 +97,8 @@ class Runner:
             self.executor.close()
             self.executor = None
         elif self._own:
-            self.executor.shutdown()
+            # on an error, the tasks not yet started are dropped (Fig. 10's start before the other figures)
+            self.executor.shutdown(cancel_futures=exc[0] is not None)
             self.executor = None
 
     @property
