@@ -91,7 +91,6 @@ def _battery_power_for_current(p: HEVParams, current_a: float) -> float:
     return b.open_circuit_voltage * current_a - b.internal_resistance * current_a ** 2
 
 
-@lru_cache(maxsize=8)
 def motor_power_limits_w(p: HEVParams, speed_mps: float, soc: float, dt_s: float = 0.0) -> tuple[float, float]:
     """(lowest, highest) motor power at the wheels the machine, battery and SOC allow now, W.
 
@@ -102,6 +101,11 @@ def motor_power_limits_w(p: HEVParams, speed_mps: float, soc: float, dt_s: float
     Memoised for the last few states: a controller asks at the state the plant then steps from (two root
     searches of some 50 us each, most of a hold candidate's simulation).
     """
+    return _motor_power_limits_w(p, float(speed_mps), float(soc), float(dt_s))
+
+
+@lru_cache(maxsize=8)
+def _motor_power_limits_w(p: HEVParams, speed_mps: float, soc: float, dt_s: float) -> tuple[float, float]:
     w = float(model.motor_speed_radps(p, speed_mps))
     machine = 0.0 if w > p.motor.speed_max else min(float(model.motor_power_limit_w(p, speed_mps)), p.motor.power_max)
     b = p.battery

@@ -1,5 +1,6 @@
 """The plant: RK4 against an independent tight integration, the physical limits, bad input."""
 
+import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
@@ -82,6 +83,9 @@ def test_motor_and_battery_limits_and_the_friction_brake(params):
     assert applied.wheel_power_w == pytest.approx(-50e3)                              # braking is honoured
     # above the motor's speed limit the machine gives nothing
     assert motor_power_limits_w(params, params.max_speed * 1.01, 0.5) == (0.0, 0.0)
+    # memoised for the last few states, whatever kind of number the state comes as
+    assert motor_power_limits_w(params, np.float64(v), np.array(0.5)) == (lo, hi)
+    assert motor_power_limits_w(params, v, 0.5, 1.0) == motor_power_limits_w(params, np.array(v), 0.5, 1)
 
 
 def test_soc_limits_are_never_crossed(params):
