@@ -332,7 +332,7 @@ def minimize_bounded(f, lo: float, hi: float, xatol: float):
     """A minimum of a scalar function on [lo, hi] by Brent's method (golden-section steps, parabolic
     interpolation where it falls inside and shrinks the bracket); (x, f(x)), x within about ``xatol`` of a
     local minimum. SciPy's ``minimize_scalar(method='bounded')`` is the same method; on the hot path of a
-    fixed-mode request its wrapper cost 170 us a call against 30 us for the evaluations themselves."""
+    fixed-mode request it cost 250-300 us a call, of which its 14 evaluations are 30-45 us (this: 70 us)."""
     golden = 0.5 * (3.0 - math.sqrt(5.0))
     a, b = float(lo), float(hi)
     x = w = v = a + golden * (b - a)

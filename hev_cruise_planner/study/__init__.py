@@ -51,7 +51,7 @@ def generate(out_dir: str, params: HEVParams | None = None, quick: bool = False,
     data = compute_study(params, quick=quick, executor=executor, workers=workers, progress=progress, log=log,
                          scheduler=scheduler, while_waiting=draw_ready)
     write_data(data, out_dir)
-    drawn.update(draw_all(data, out_dir, log=log, keys=[key for key in FIGURE_FILES if key not in drawn]))
+    draw_all(data, out_dir, log=log, keys=[key for key in FIGURE_FILES if key not in drawn])
     return data
 
 
