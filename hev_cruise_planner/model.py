@@ -16,6 +16,7 @@ as an argument and stay smooth inside a phase; the kink at P_m = 0 is exactly wh
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 from typing import TYPE_CHECKING
 
@@ -152,6 +153,44 @@ def battery_power_w(p: HEVParams, speed_mps, motor_power_w, charging: bool):
     torque_abs = (-motor_power_w if charging else motor_power_w) / w   # eq. (10)
     eta = motor_efficiency(p, w, torque_abs)
     return motor_power_w * eta if charging else motor_power_w / eta
+
+
+def motor_power_for_battery_power(p: HEVParams, speed_mps: float, battery_power_w_: float) -> float:
+    """The inverse of :func:`battery_power_w` for one state (floats): the motor power P_m at the wheels whose
+    battery power is P_b (> 0 discharging, eq. 8; < 0 charging, eq. 7), W.
+
+    With a = s_l k_cu / w^2, b = s_l P_0(w) (the no-load losses) and F = T_fade w, eq. (11) gives
+    P_b = x + a x^2 + b x / (x + F) for P_m = x >= 0, and P_b = -y / (1 + a y + b / (y + F)) for P_m = -y <= 0.
+    Discharging, (P_b(x) - P_b) (x + F) is a cubic in x, increasing and convex for x >= 0: Newton's method from
+    x = P_b (where it is >= 0) descends monotonically onto its one root. Charging, it is the quadratic
+    (1 - a C) y^2 + (F - C - a C F) y - C (F + b) = 0 with C = -P_b; NaN if no finite generator power gives
+    P_b (C >= 1 / a).
+    """
+    m = p.motor
+    w = float(motor_speed_radps(p, speed_mps))
+    pb = float(battery_power_w_)
+    a = m.loss_scale * m.copper_loss_coeff / w ** 2
+    b = m.loss_scale * (m.iron_loss_coeff * w + m.windage_loss_coeff * w ** 3 + m.constant_loss)
+    f = m.loss_fade_torque * w
+    if pb == 0.0:
+        return 0.0
+    if pb < 0.0:
+        c = -pb
+        qa, qb, qc = 1.0 - a * c, f - c - a * c * f, -c * (f + b)
+        if qa <= 0.0:
+            return math.nan
+        # the positive root, written without cancellation (qc < 0 < qa)
+        return -(2.0 * -qc / (qb + math.sqrt(qb * qb - 4.0 * qa * qc))) if qb >= 0.0 else \
+            -((-qb + math.sqrt(qb * qb - 4.0 * qa * qc)) / (2.0 * qa))
+    x = pb
+    for _ in range(60):
+        cubic = ((a * x + 1.0) * x - pb) * (x + f) + b * x
+        slope = (2.0 * a * x + 1.0) * (x + f) + (a * x + 1.0) * x - pb + b
+        step = cubic / slope
+        x -= step
+        if abs(step) <= 1e-13 * x:
+            break
+    return x
 
 
 def battery_power_any_sign(p: HEVParams, speed_mps, motor_power_w):

@@ -32,7 +32,6 @@ import math
 from dataclasses import dataclass
 from functools import lru_cache
 
-from scipy.optimize import brentq
 
 from . import model
 from .params import HEVParams
@@ -98,8 +97,7 @@ def motor_power_limits_w(p: HEVParams, speed_mps: float, soc: float, dt_s: float
     +-battery_power_limit_w; at or beyond SOC_min no discharge, at or beyond SOC_max no charge; with
     ``dt_s`` > 0 the current is also limited so that a step of that length cannot cross an SOC limit.
 
-    Memoised for the last few states: a controller asks at the state the plant then steps from (two root
-    searches of some 50 us each, most of a hold candidate's simulation).
+    Memoised for the last few states: a controller asks at the state the plant then steps from.
     """
     return _motor_power_limits_w(p, float(speed_mps), float(soc), float(dt_s))
 
@@ -117,12 +115,12 @@ def _motor_power_limits_w(p: HEVParams, speed_mps: float, soc: float, dt_s: floa
         pb_min = max(pb_min, _battery_power_for_current(p, -max(b.soc_max - soc, 0.0) * q / dt_s))
     hi = machine if soc > b.soc_min else 0.0
     lo = -machine if soc < b.soc_max else 0.0
-    if hi > 0 and _battery_power(p, speed_mps, hi) > pb_max:     # P_b(P_m) is increasing in P_m
-        hi = 0.0 if pb_max <= 0 else brentq(lambda x: _battery_power(p, speed_mps, x) - pb_max, 0.0, hi,
-                                            xtol=1e-4, rtol=1e-12)
+    # P_b(P_m) is increasing in P_m: where the machine's limit asks more of the battery than it gives, the
+    # limit is the motor power at the battery's limit (the exact inverse, within the machine's range)
+    if hi > 0 and _battery_power(p, speed_mps, hi) > pb_max:
+        hi = 0.0 if pb_max <= 0 else min(model.motor_power_for_battery_power(p, speed_mps, pb_max), hi)
     if lo < 0 and _battery_power(p, speed_mps, lo) < pb_min:
-        lo = 0.0 if pb_min >= 0 else brentq(lambda x: _battery_power(p, speed_mps, x) - pb_min, lo, 0.0,
-                                            xtol=1e-4, rtol=1e-12)
+        lo = 0.0 if pb_min >= 0 else max(model.motor_power_for_battery_power(p, speed_mps, pb_min), lo)
     return float(lo), float(hi)
 
 

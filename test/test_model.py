@@ -49,6 +49,27 @@ def test_battery_power_relations_eqs_7_8(params):
     assert model.battery_power_w(params, v, 0.0, False) == 0.0
 
 
+def test_motor_power_for_battery_power_inverts_eqs_7_8(params):
+    """The closed-form inverse the plant's battery limits use: P_b(P_m(P_b)) = P_b to rounding, on both sides
+    of zero, at every speed, with and without doubled losses; and no generator power beyond what it can give."""
+    from scipy.optimize import brentq
+    for p in (params, params.replace(motor={'loss_scale': 2.0})):
+        for v in np.linspace(1.5, p.max_speed, 25):
+            # charging: P_b = -y / (1 + a y + b / (y + F)) stays above -1 / a however hard the generator is driven
+            ceiling = float(model.motor_speed_radps(p, v)) ** 2 / (p.motor.loss_scale * p.motor.copper_loss_coeff)
+            for pb in (-60e3, -20e3, -500.0, -1.0, 1.0, 500.0, 20e3, 60e3):
+                x = model.motor_power_for_battery_power(p, v, pb)
+                if -pb >= ceiling:
+                    assert np.isnan(x)
+                    continue
+                assert np.sign(x) == np.sign(pb)
+                assert float(model.battery_power_w(p, v, x, x < 0)) == pytest.approx(pb, rel=1e-13)
+                lo, hi = (0.0, 2 * x) if pb > 0 else (10 * x, 0.0)
+                root = brentq(lambda y: float(model.battery_power_w(p, v, y, y < 0)) - pb, lo, hi, xtol=1e-9)
+                assert x == pytest.approx(root, abs=1e-8)
+    assert model.motor_power_for_battery_power(params, 20.0, 0.0) == 0.0
+
+
 def test_motor_map_looks_like_a_real_machine(params):
     W, T, eta = motor_map_grid(params)
     peak = np.nanmax(eta)
