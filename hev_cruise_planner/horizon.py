@@ -86,6 +86,13 @@ PLAN_SOC_TOL = 1e-3
 # few 1e-3 of the target; the first seconds, the part that is driven, are much closer
 PLAN_GRADE_SPEED_REL_TOL = 5e-3
 NLP_TOL = 1e-7                       # IPOPT tolerance (each plan is re-made a second later; confirm checks it)
+# Tolerance of a plan's forward simulation (simulate.confirm; the periodic plans' is 1e-11). Measured over 991
+# closed-loop plans (757 flat, 234 on the 3 % hills; both modes) against rtol 1e-13: at 1e-9 it errs by at most
+# 1.3e-7 in fuel (relative), 3.1e-7 in SOC and 1.2e-7 in speed (relative), 77 times below the tightest
+# tolerance it checks (fuel, 1e-5). On the hills CVODES then takes 6-9 ms instead of 12-14; on a flat road the
+# fixed-step integration (its bound scaled with rtol) serves 87 % of the plans instead of 44 %: median
+# 0.11 ms against 2.9 ms
+PLAN_SIM_RTOL = 1e-9
 PERIOD_RANGE_S = (6.0, 120.0)        # periods searched for the reference cycle (free mode)
 PULSE_MIN_POWER_FRACTION = 0.5      # a pulse runs the engine at >= this x min(sweet spot, CVT cap at 0.7 v_low)
 # hill_schedule: stretches of the engine-off blocks shorter than this are joined to their neighbours, s
@@ -850,7 +857,8 @@ class HorizonPlanner:
         grade = self._nlp_grade(spec, grade_preview)
         parameters = self._parameters(req, spec, grade)
         flat = not np.any(grade.values)
-        tolerances = {'soc_tol': PLAN_SOC_TOL, **({} if flat else {'speed_rel_tol': PLAN_GRADE_SPEED_REL_TOL})}
+        tolerances = {'soc_tol': PLAN_SOC_TOL, 'rtol': PLAN_SIM_RTOL,
+                      **({} if flat else {'speed_rel_tol': PLAN_GRADE_SPEED_REL_TOL})}
         starts = self._starts(req, spec, elapsed_s, hill_start)
         iterations = 0
         for i, (label, guess) in enumerate(starts):

@@ -119,8 +119,9 @@ FAST_SIM_STEPS = 12             # Dormand-Prince steps per phase of the fast pat
 # The fast path's result is used only if its error estimate is below these (else CVODES): fuel relative,
 # SOC absolute, speed relative to the start speed. Measured at 20-95 km/h (both modes): the estimate is
 # 1e-12..1e-10 and bounds the difference from CVODES at rtol 1e-11 (1e-14..5e-11); at 12 km/h in free
-# mode it is 2e-9, and CVODES is used.
+# mode it is 2e-9, and CVODES is used. These are for FAST_SIM_RTOL; a looser rtol scales them with it.
 FAST_SIM_TOL = {'fuel': 1e-9, 'soc': 1e-9, 'speed': 1e-8}
+FAST_SIM_RTOL = 1e-11            # forward_simulate's default tolerance; the fast path serves rtol >= this
 
 
 @lru_cache(maxsize=8)
@@ -174,21 +175,22 @@ def _dopri_phase_function(p: HEVParams, n_points: int, steps: int = FAST_SIM_STE
         return ca.Function('phase_dopri', [y0, duration, pe_nodes, pm_nodes], [y, err])
 
 
-def forward_simulate(p: HEVParams, phases: list[PhaseTrajectory], rtol: float = 1e-11,
+def forward_simulate(p: HEVParams, phases: list[PhaseTrajectory], rtol: float = FAST_SIM_RTOL,
                      grade: GradePreview | None = None) -> ForwardSimResult:
     """Integrate the plant under the plan's interpolated controls; compare with the plan.
 
-    On a flat road at the default tolerance, a fixed-step Dormand-Prince 5(4) integration is tried first
-    (:func:`_forward_simulate_fast`, several times cheaper) and used if its own error estimate is within
-    FAST_SIM_TOL; otherwise, and on a grade, CVODES with error control.
+    On a flat road at the default tolerance or a looser one, a fixed-step Dormand-Prince 5(4) integration
+    is tried first (:func:`_forward_simulate_fast`, several times cheaper) and used if its own error estimate
+    is within FAST_SIM_TOL (scaled by rtol / FAST_SIM_RTOL); otherwise, and on a grade, CVODES with error
+    control at ``rtol``.
 
     The battery power takes the sign of the interpolated motor power (eqs. 7, 8), as the real plant does.
     ``grade``: the road ahead of the plan's start (distance 0), as the closed-loop NLP sees it
     (:func:`~.road.preview_grade`, its ``rounding_steps`` included); None: flat. Raises RuntimeError if the
     integration fails (e.g. the speed collapses under a bad plan).
     """
-    if grade is None and rtol == 1e-11:
-        fast = _forward_simulate_fast(p, phases)
+    if grade is None and rtol >= FAST_SIM_RTOL:
+        fast = _forward_simulate_fast(p, phases, rtol / FAST_SIM_RTOL)
         if fast is not None:
             return fast
     y = np.array([phases[0].distance_m[0], phases[0].speed_mps[0], phases[0].soc[0], 0.0])
@@ -262,8 +264,10 @@ def _phase_evaluator(p: HEVParams, n_points: int) -> _PhaseEvaluator:
     return evaluator
 
 
-def _forward_simulate_fast(p: HEVParams, phases: list[PhaseTrajectory]) -> ForwardSimResult | None:
-    """The fast path of :func:`forward_simulate`, or None if its error estimate is too large."""
+def _forward_simulate_fast(p: HEVParams, phases: list[PhaseTrajectory],
+                           tol_scale: float = 1.0) -> ForwardSimResult | None:
+    """The fast path of :func:`forward_simulate`, or None if its error estimate exceeds FAST_SIM_TOL x
+    ``tol_scale``."""
     y = np.array([phases[0].distance_m[0], phases[0].speed_mps[0], phases[0].soc[0], 0.0])
     err = np.zeros(4)
     for ph in phases:
@@ -274,8 +278,8 @@ def _forward_simulate_fast(p: HEVParams, phases: list[PhaseTrajectory]) -> Forwa
         err += estimate
         if not np.isfinite(y).all() or y[1] <= 0:
             return None
-    if (err[3] <= FAST_SIM_TOL['fuel'] * abs(y[3]) and err[2] <= FAST_SIM_TOL['soc']
-            and err[1] <= FAST_SIM_TOL['speed'] * phases[0].speed_mps[0]):
+    if (err[3] <= tol_scale * FAST_SIM_TOL['fuel'] * abs(y[3]) and err[2] <= tol_scale * FAST_SIM_TOL['soc']
+            and err[1] <= tol_scale * FAST_SIM_TOL['speed'] * phases[0].speed_mps[0]):
         return _result(p, phases, y)
     return None
 
@@ -337,21 +341,22 @@ def phases_finite(phases: list[PhaseTrajectory]) -> bool:
 def confirm(p: HEVParams, phases: list[PhaseTrajectory], target_speed_mps: float,
             simulate: bool = True, grade: GradePreview | None = None,
             soc_tol: float = VERIFY_SOC_TOL,
-            speed_rel_tol: float = VERIFY_SPEED_REL_TOL) -> tuple[ForwardSimResult | None, str | None]:
+            speed_rel_tol: float = VERIFY_SPEED_REL_TOL,
+            rtol: float = FAST_SIM_RTOL) -> tuple[ForwardSimResult | None, str | None]:
     """(forward-simulation result, None) if a solved point is a real trajectory, else (result or None, why).
 
     The one acceptance check of the project: the values are finite and, with ``simulate``, a forward
     simulation from the plan's initial state (on ``grade``, default flat) reproduces its fuel, terminal
     speed and terminal SOC within VERIFY_FUEL_REL_TOL, ``speed_rel_tol`` x target and ``soc_tol`` (defaults
     VERIFY_SPEED_REL_TOL and VERIFY_SOC_TOL; the closed-loop plans on a grade use their own, see
-    :mod:`.horizon`).
+    :mod:`.horizon`). ``rtol``: the simulation's tolerance (:func:`forward_simulate`).
     """
     if not phases_finite(phases):
         return None, 'the point has non-finite values'
     if not simulate:
         return None, None
     try:
-        check = forward_simulate(p, phases, grade=grade)
+        check = forward_simulate(p, phases, rtol=rtol, grade=grade)
     except RuntimeError as exc:
         return None, f'forward simulation failed: {exc}'
     if (abs(check.fuel_rel_error) <= VERIFY_FUEL_REL_TOL
