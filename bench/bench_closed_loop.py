@@ -9,17 +9,24 @@ About 5-20 minutes on 2 cores.
 
 ``--quick``: 120 s drives instead of 600 s (a smoke run; the figures are not the documented ones).
 ``--workers N``: N drives at a time on a process pool (faster; each re-plan then shares the cores).
+``--breakdown``: also where each drive's re-plans spend their time (IPOPT's solves of the closed-loop NLP,
+the plans' forward simulations, the hold candidates: each timed where the planner calls it), one drive at a
+time in this process.
 """
 
 import argparse
 import os
+import statistics
 import sys
+import time
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
+from hev_cruise_planner import horizon  # noqa: E402
 from hev_cruise_planner.study.closed_loop import ClosedLoopCase, run_study  # noqa: E402
+from hev_cruise_planner.transcription import Transcription  # noqa: E402
 
 HILLS = os.path.join('docs', 'roads', 'rolling_hills_3pct.csv')     # relative: it appears in the figures' titles
 
@@ -56,13 +63,69 @@ def report(name: str, d: dict) -> str:
             f"max {ms['max']:.0f} ms; drives {d['wall_time_s']:.0f} s")
 
 
+class Breakdown:
+    """Times the parts of the re-plans while it is entered: IPOPT (Transcription.solve on a closed-loop NLP),
+    the forward simulation (horizon.confirm) and the hold candidate (horizon.hold_candidate), wrapped where the
+    planner looks them up; each call's wall time in ms, and IPOPT's iterations."""
+
+    def __init__(self):
+        self.ms = {'IPOPT': [], 'forward simulation': [], 'hold candidate': []}
+        self.iterations = []
+
+    def __enter__(self):
+        self._saved = (Transcription.solve, horizon.confirm, horizon.hold_candidate)
+        solve, confirm, hold = self._saved
+
+        def timed(name, function):
+            def call(*args, **kwargs):
+                started = time.perf_counter()
+                try:
+                    return function(*args, **kwargs)
+                finally:
+                    self.ms[name].append((time.perf_counter() - started) * 1e3)
+            return call
+
+        def timed_solve(tr, *args, **kwargs):
+            if tr.spec.closed_loop is None:           # the periodic optimum the study compares with
+                return solve(tr, *args, **kwargs)
+            started = time.perf_counter()
+            sol = solve(tr, *args, **kwargs)
+            self.ms['IPOPT'].append((time.perf_counter() - started) * 1e3)
+            self.iterations.append(sol.iterations)
+            return sol
+
+        Transcription.solve = timed_solve
+        horizon.confirm = timed('forward simulation', confirm)
+        horizon.hold_candidate = timed('hold candidate', hold)
+        return self
+
+    def __exit__(self, *exc):
+        Transcription.solve, horizon.confirm, horizon.hold_candidate = self._saved
+
+    def report(self) -> str:
+        lines = []
+        for name, ms in self.ms.items():
+            if ms:
+                ms = sorted(ms)
+                p90 = ms[int(0.9 * (len(ms) - 1))]
+                lines.append(f'  {name}: {len(ms)} calls, median {statistics.median(ms):.2f} ms, p90 {p90:.1f} ms, '
+                             f'max {ms[-1]:.0f} ms, {sum(ms) / 1e3:.1f} s in all')
+        if self.iterations:
+            lines.append(f'  IPOPT iterations: median {statistics.median(self.iterations):g}, '
+                         f'max {max(self.iterations)}')
+        return '\n'.join(lines)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--quick', action='store_true')
     ap.add_argument('--plot-dir', default=None)
     ap.add_argument('--only', type=int, default=None, help='run scenario number N only (0-based)')
     ap.add_argument('--workers', type=int, default=1, help='drives at a time (default 1: one after the other)')
+    ap.add_argument('--breakdown', action='store_true', help="time the re-plans' parts (one drive at a time)")
     args = ap.parse_args()
+    if args.breakdown and args.workers != 1:
+        ap.error('--breakdown times the drives in this process: use it with --workers 1')
     os.chdir(ROOT)                       # the hills file by its repository path (workers start here too)
     duration = 120.0 if args.quick else 600.0
     if args.plot_dir:
@@ -72,6 +135,13 @@ def main() -> int:
                             plot_path=(os.path.join(os.path.abspath(args.plot_dir), f'closed_loop_{i}.png')
                                        if args.plot_dir else None), **extra)
              for i, (_, mode, speed, extra) in chosen]
+    if args.breakdown:
+        for (_, (name, *_)), case in zip(chosen, cases):
+            with Breakdown() as parts:
+                row, = run_study([case], workers=1, progress=False)
+            print(report(name, row), flush=True)
+            print(parts.report(), flush=True)
+        return 0
     rows = run_study(cases, workers=args.workers, progress=False)
     for (_, (name, *_)), row in zip(chosen, rows):
         print(report(name, row), flush=True)
