@@ -18,7 +18,7 @@ import time
 
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
@@ -69,10 +69,11 @@ def ros_context(domain_id: int = IN_PROCESS_DOMAIN_ID):
 class Spinner:
     """An executor spinning some nodes in a background thread."""
 
-    def __init__(self, ctx: Context, *nodes: Node, multi: bool = False):
-        # Single-threaded by default, as the planner runs in production (node.run).
-        self.executor = (MultiThreadedExecutor(num_threads=4, context=ctx) if multi
-                         else SingleThreadedExecutor(context=ctx))
+    def __init__(self, ctx: Context, *nodes: Node):
+        # Single-threaded, as the planner runs in production (node.run). (rclpy's MultiThreadedExecutor.shutdown()
+        # destroys its guard condition without waiting for the callbacks still running on its thread pool; they
+        # then fail with InvalidHandle, which rclpy prints at exit as "exception never retrieved".)
+        self.executor = SingleThreadedExecutor(context=ctx)
         for node in nodes:
             self.executor.add_node(node)
         self.thread = threading.Thread(target=self._spin, daemon=True)

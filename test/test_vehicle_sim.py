@@ -226,7 +226,7 @@ def test_closed_loop_with_the_planner_node_on_the_simulated_clock(sim):
     ns = node.get_namespace()
     planner = CruisePlannerNode(context=node.context, namespace=ns, parameter_overrides=[
         Parameter('use_sim_time', value=True), Parameter('setpoint_period_s', value=0.1)])
-    spinner = Spinner(node.context, planner, multi=True)
+    spinner = Spinner(node.context, planner)
     driver = Driver(node.context, ns)
     try:
         assert driver.wait_ready()
