@@ -743,12 +743,14 @@ class HorizonPlanner:
 
     def prepare(self, target_speed_mps: float) -> None:
         """Build the NLPs a drive at this target needs (engine on and off now; in fixed mode with and
-        without the speed transient), so that no re-plan pays for a build (about a second each). The fixed-mode
-        structures with regenerating phases depend on the road ahead: each is built by the first re-plan
-        that needs it (that re-plan then runs out of its budget and holds the target)."""
+        without the speed transient), each with its warm-start solver, so that no re-plan pays for a build
+        (about half a second for an NLP, 0.2 s for its warm-start solver). The fixed-mode structures with
+        regenerating phases depend on the road ahead: each is built by the first re-plan that needs it (that
+        re-plan then runs out of its budget and holds the target)."""
         for engine_on in (False, True):
             for transient in ((False, True) if self.mode == 'fixed' else (False,)):
-                self.transcription(self.spec(target_speed_mps, engine_on, transient))
+                tr = self.transcription(self.spec(target_speed_mps, engine_on, transient))
+                _ = tr.warm_solver          # built on first use: here rather than in a re-plan
 
     def preview_length_m(self, target_speed_mps: float) -> float:
         """How far ahead the plans read the grade (beyond it the road is taken as flat), m."""

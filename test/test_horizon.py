@@ -119,7 +119,11 @@ def test_above_the_break_even_speed_the_plan_holds_the_target(free_planner):
     assert np.all(np.isfinite(sp['engine_power_w'])) and sp['engine_power_w'].max() > 0
 
 
-def test_warm_re_plan_from_the_shifted_plan(free_planner):
+def test_warm_re_plan_from_the_shifted_plan(free_planner, monkeypatch):
+    import casadi
+    builds = []                 # every solver built from here on (the real nlpsol, counted)
+    build = casadi.nlpsol
+    monkeypatch.setattr(casadi, 'nlpsol', lambda *args: builds.append(args[0]) or build(*args))
     target = 60 * KMH
     first = free_planner.plan(target, 0.5, target)
     phases = first.plan.phases
@@ -130,6 +134,7 @@ def test_warm_re_plan_from_the_shifted_plan(free_planner):
     second = free_planner.plan(v, 0.5, target, gap_m=target * t - s, engine_on=engine_on, elapsed_s=t)
     assert second.kind == 'pulse_glide' and second.start in ('warm', 'shifted'), second.rejected
     assert second.iterations < first.iterations
+    assert builds == []         # prepare() built the NLPs and their warm-start solvers: no re-plan pays for one
     # the same plan, one second on: the knots move by about a second
     assert second.plan.knot_times_s[0] == pytest.approx(first.plan.knot_times_s[0] - t, abs=0.3)
 
