@@ -126,10 +126,17 @@ def motor_speed_radps(p: HEVParams, speed_mps):
     return veh.coupler_ratio * veh.final_drive_ratio * speed_mps / veh.wheel_radius
 
 
+def motor_no_load_losses_w(p: HEVParams, motor_speed):
+    """The machine's losses that do not depend on its torque (iron, windage, constant; config `motor`) at a
+    motor speed (rad/s), before the fade-in at low torque and the loss scale, W."""
+    m = p.motor
+    return m.iron_loss_coeff * motor_speed + m.windage_loss_coeff * motor_speed ** 3 + m.constant_loss
+
+
 def motor_losses_w(p: HEVParams, motor_speed, torque_abs):
     """Loss model of the machine (config `motor`), W, for a torque magnitude |T| >= 0."""
     m = p.motor
-    no_load = m.iron_loss_coeff * motor_speed + m.windage_loss_coeff * motor_speed ** 3 + m.constant_loss
+    no_load = motor_no_load_losses_w(p, motor_speed)
     return m.loss_scale * (m.copper_loss_coeff * torque_abs ** 2
                            + no_load * torque_abs / (torque_abs + m.loss_fade_torque))
 
@@ -138,7 +145,7 @@ def motor_efficiency(p: HEVParams, motor_speed, torque_abs):
     """eta_m(w_m, |T_m|) in (0, 1], symmetric in torque (eq. 11)."""
     m = p.motor
     # losses / (|T| w) written without dividing by |T|, so it stays finite at zero torque
-    no_load = m.iron_loss_coeff * motor_speed + m.windage_loss_coeff * motor_speed ** 3 + m.constant_loss
+    no_load = motor_no_load_losses_w(p, motor_speed)
     loss_per_power = m.loss_scale * (m.copper_loss_coeff * torque_abs / motor_speed
                                      + no_load / ((torque_abs + m.loss_fade_torque) * motor_speed))
     return 1.0 / (1.0 + loss_per_power)
@@ -166,14 +173,14 @@ def motor_power_for_battery_power(p: HEVParams, speed_mps: float, battery_power_
     (1 - a C) y^2 + (F - C - a C F) y - C (F + b) = 0 with C = -P_b; NaN if no finite generator power gives
     P_b (C >= 1 / a).
     """
-    m = p.motor
-    w = float(motor_speed_radps(p, speed_mps))
     pb = float(battery_power_w_)
-    a = m.loss_scale * m.copper_loss_coeff / w ** 2
-    b = m.loss_scale * (m.iron_loss_coeff * w + m.windage_loss_coeff * w ** 3 + m.constant_loss)
-    f = m.loss_fade_torque * w
     if pb == 0.0:
         return 0.0
+    m = p.motor
+    w = float(motor_speed_radps(p, speed_mps))
+    a = m.loss_scale * m.copper_loss_coeff / w ** 2
+    b = m.loss_scale * motor_no_load_losses_w(p, w)
+    f = m.loss_fade_torque * w
     if pb < 0.0:
         c = -pb
         qa, qb, qc = 1.0 - a * c, f - c - a * c * f, -c * (f + b)
