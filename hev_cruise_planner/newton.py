@@ -198,14 +198,11 @@ class KKTNewton:
                              free_bounds=(self.lbx[free], self.ubx[free]), inactive=inactive,
                              inactive_bounds=(self.lbg[inactive], self.ubg[inactive]))
 
-    def estimate_multipliers(self, x, p, tol: float = FEASIBILITY_TOL):
-        """Least-squares multipliers (lam_x, lam_g) of a feasible point x that is not an NLP solution (an
-        exact plan packed into the decision vector): the bounds and constraints within ``tol`` of a bound are
-        taken as active, the active constraints' multipliers fit stationarity in the other variables, and
-        each held variable's bound multiplier takes up what is left of its row. None if x is not feasible to
-        ``tol``. Whether x is a KKT point is for :meth:`solve` to tell, from :meth:`linearize` of this."""
+    def active_sets(self, x, p, tol: float = FEASIBILITY_TOL):
+        """Where a point x of parameters p stands: (held, active, grad f, g), ``held`` marking the variables
+        within ``tol`` of a bound and ``active`` the constraints within ``tol`` of a bound (and the
+        equalities); None if x is not feasible to ``tol``. One evaluation of the residual."""
         x = np.asarray(x, float).ravel()
-        p = np.asarray(p, float).ravel()
         self._load(x, np.zeros(self.m), p)
         self._residual()
         grad_f, g = self._grad.copy(), self._g.copy()
@@ -213,6 +210,27 @@ class KKTNewton:
             return None
         held = (x - self.lbx <= tol) | (self.ubx - x <= tol)
         active = (self.lbg == self.ubg) | (g - self.lbg <= tol) | (self.ubg - g <= tol)
+        return held, active, grad_f, g
+
+    def active_signature(self, x, p, tol: float = FEASIBILITY_TOL) -> bytes | None:
+        """:meth:`active_sets` of x as a hashable key (which bounds and constraints x is at); None if x is
+        not feasible to ``tol``. Two points with the same key can share a linearisation's active set."""
+        sets = self.active_sets(x, p, tol)
+        if sets is None:
+            return None
+        return np.packbits(sets[0]).tobytes() + b'|' + np.packbits(sets[1]).tobytes()
+
+    def estimate_multipliers(self, x, p, tol: float = FEASIBILITY_TOL):
+        """Least-squares multipliers (lam_x, lam_g) of a feasible point x that is not an NLP solution (an
+        exact plan packed into the decision vector): the bounds and constraints within ``tol`` of a bound are
+        taken as active, the active constraints' multipliers fit stationarity in the other variables, and
+        each held variable's bound multiplier takes up what is left of its row. None if x is not feasible to
+        ``tol``. Whether x is a KKT point is for :meth:`solve` to tell, from :meth:`linearize` of this."""
+        x = np.asarray(x, float).ravel()
+        sets = self.active_sets(x, p, tol)
+        if sets is None:
+            return None
+        held, active, grad_f, _ = sets
         _, jac = self._evaluate_matrices(x, np.zeros(self.m), p)
         ja = jac[np.ix_(active, ~held)]
         # the minimum-norm solution (the multipliers of dependent constraints are not unique), by QR with

@@ -40,9 +40,14 @@ WARM_START_SPEED_ABS_MPS = 1.0  # ... or 1 m/s (3.6 km/h), whichever is larger, 
 WARM_START_SOC = 0.05         # ... and the SOC by at most 5 points
 # Seed library: in free mode, where Speed-PnG pays (below the break-even speed), one optimum every 10 km/h
 # (from 20 km/h: below it the CVT-ratio cap makes the optimum slow to compute, so to build at start-up).
-# None in fixed mode: its mechanism start (the two-level cycle) is already within a few iterations of the
-# optimum, while a seed 5 km/h away sometimes lands in a worse local minimum and costs a cold solve more.
-DEFAULT_SEEDS_KMH = {'free': (20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0, 100.0), 'fixed': ()}
+# In fixed mode a seed lends only its KKT factorisation, every 2.5 km/h where SOC-PnG pays (to about 47 km/h):
+# a first request still starts from its own two-level cycle, which is (to about 1e-12 in fuel) the NLP's optimum,
+# and Newton's method confirms it on the factorisation of the nearest seed whose cycle is at the same bounds,
+# instead of estimating the multipliers and factorising at the request (the SVD of the active constraints'
+# Jacobian: about 5 of the 6 ms of such a request). A seed's point is not used as a start there: one 5 km/h away
+# sometimes lands in a worse local minimum (measured when fixed mode had no seeds).
+DEFAULT_SEEDS_KMH = {'free': (20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0, 100.0),
+                     'fixed': tuple(10.0 + 2.5 * k for k in range(17))}
 SEED_RADIUS_MPS = 6.0 / 3.6   # a seed serves requests within 6 km/h of it
 SEED_SOC = 0.5
 # A plan whose fuel falls below physics.fuel_lower_bound_l_per_100km by more than this is refused: it can only
@@ -259,6 +264,18 @@ class Optimum:
     solution: NLPSolution
 
 
+@dataclass(frozen=True)
+class Factorisation:
+    """A seed of the fixed-mode library: an NLP optimum that Newton's method found from the two-level cycle
+    at a seed speed (``solution``, with its linearisation), and which bounds and constraints that cycle is at
+    (:meth:`~.newton.KKTNewton.active_signature`): a request whose cycle has the same signature can take
+    Newton's steps on this factorisation."""
+
+    target_speed_mps: float
+    signature: bytes
+    solution: NLPSolution
+
+
 @dataclass
 class _Request:
     """The bookkeeping of one ``solve``: its clock, and what each attempt gave."""
@@ -295,8 +312,9 @@ class CruisePlanner:
         A custom phase structure (e.g. the compromise rules); overrides mode/horizon/nodes.
     seed_speeds_kmh : tuple of float, optional
         Targets (km/h, at SOC 0.5) solved at construction, cold and fully guarded, whose optima then serve
-        as warm starts for requests within SEED_RADIUS_MPS; default DEFAULT_SEEDS_KMH of the mode (about
-        0.2 s of build time); ``()`` for none.
+        requests within SEED_RADIUS_MPS: in free mode as warm starts, in fixed mode by their KKT
+        factorisations (see DEFAULT_SEEDS_KMH); default DEFAULT_SEEDS_KMH of the mode (about 1 s of build
+        time in free mode, 0.2 s in fixed mode); ``()`` for none.
     """
 
     def __init__(self, params: HEVParams | None = None, *, mode: str = 'free', horizon_s: float | None = None,
@@ -333,6 +351,8 @@ class CruisePlanner:
         self._transcriptions = {self.spec: self.transcription}
         self._last: Optimum | None = None      # the last plan that came from an NLP
         self._seeds: list[Optimum] = []
+        self._factorisations: dict[ProblemSpec, list[Factorisation]] = {}   # fixed mode's seeds, by problem
+        self._recording: dict[ProblemSpec, list[Factorisation]] | None = None   # while they are built
         if not self._custom:
             self._build_seeds(DEFAULT_SEEDS_KMH[self.mode] if seed_speeds_kmh is None else seed_speeds_kmh)
 
@@ -434,8 +454,16 @@ class CruisePlanner:
         multipliers estimated there, comes first too."""
         tr = self._transcription(attempt.spec)
         if self.mode == 'fixed' and not self._custom and not isinstance(attempt.start, WarmPoint):
+            sol = self._solve_newton_seeded(tr, attempt, v, soc0, deadline, rejected, label)
+            if sol is not None:
+                return sol
             sol = tr.solve_newton_from(attempt.start, v, soc0, deadline)
             if sol is not None:
+                if self._recording is not None:
+                    x = tr.pack(attempt.start, v, soc0)
+                    signature = tr.newton.active_signature(x, tr.parameter_vector(v, soc0))
+                    if signature is not None:
+                        self._recording.setdefault(attempt.spec, []).append(Factorisation(v, signature, sol))
                 return sol
             if rejected is not None:
                 rejected[f'{label}/newton'] = tr.newton.last_failure
@@ -449,6 +477,31 @@ class CruisePlanner:
                                                else 'no linearisation')
             return tr.solve(v, soc0, x0=w.x, lam_x0=w.lam_x, lam_g0=w.lam_g, deadline=deadline)
         return tr.solve(v, soc0, attempt.start, deadline=deadline)
+
+    def _solve_newton_seeded(self, tr: Transcription, attempt: Attempt, v: float, soc0: float, deadline: float,
+                             rejected: dict | None, label: str) -> NLPSolution | None:
+        """Fixed mode: Newton's method from the attempt's start (the two-level cycle) on the factorisation of
+        the nearest seed (within SEED_RADIUS_MPS) whose start is at the same bounds; None if there is none or
+        it fails (why: in ``rejected`` under ``<label>/seed``)."""
+        seeds = self._factorisations.get(attempt.spec)
+        if not seeds:
+            return None
+        x = tr.pack(attempt.start, v, soc0)
+        signature = tr.newton.active_signature(x, tr.parameter_vector(v, soc0))
+        near = [s for s in seeds if s.signature == signature and abs(s.target_speed_mps - v) <= SEED_RADIUS_MPS]
+        if not near:
+            if rejected is not None:
+                rejected[f'{label}/seed'] = 'no seed whose start is at the same bounds nearby'
+            return None
+        seed = min(near, key=lambda s: abs(s.target_speed_mps - v)).solution
+        sol = tr.solve_newton(seed.linearization, v, soc0, x, lam_g0=seed.lam_g, lam_x0=seed.lam_x,
+                              deadline=deadline)
+        if sol is None:
+            if rejected is not None:
+                rejected[f'{label}/seed'] = tr.newton.last_failure
+            return None
+        sol.linearization = seed.linearization if sol.iterations <= NEWTON_REFRESH_STEPS else None
+        return sol
 
     def _solve_newton(self, tr: Transcription, w: WarmPoint, v: float, soc0: float,
                       deadline: float) -> NLPSolution | None:
@@ -530,7 +583,23 @@ class CruisePlanner:
         return WarmPoint(tr.shift_soc(sol.x, soc0 - optimum.soc0), sol.lam_x, sol.lam_g, sol)
 
     def _build_seeds(self, speeds_kmh) -> None:
-        """Solve (cold, fully guarded) at a few speeds and keep the NLP optima as warm starts."""
+        """Solve (cold, fully guarded) at a few speeds and keep the NLP optima as warm starts (free mode) or
+        the factorisations Newton's method made there (fixed mode)."""
+        if self.mode == 'fixed':
+            self._recording = {}
+            try:
+                for speed_kmh in speeds_kmh:
+                    v = speed_kmh / 3.6
+                    if self.min_target_speed_mps <= v <= self.max_target_speed_mps:
+                        try:
+                            self.solve(v, SEED_SOC, warm_start=False)
+                        except (InvalidRequest, PlanningError):
+                            continue
+                self._factorisations = self._recording     # only now: each is made at its own cycle
+            finally:
+                self._recording = None
+                self._last = None
+            return
         seeds = []
         for speed_kmh in speeds_kmh:
             v = speed_kmh / 3.6

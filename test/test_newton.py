@@ -102,6 +102,52 @@ def test_fixed_mode_first_request_by_newton_from_the_two_level_cycle(params, spe
     assert plan.fuel_l_per_100km == pytest.approx(ipopt.fuel_l_per_100km, rel=1e-9)
 
 
+@pytest.fixture(scope='module')
+def fixed_seeded(params):
+    return CruisePlanner(params, mode='fixed')
+
+
+@pytest.mark.parametrize('speed_kmh', [17, 36, 10.5])
+def test_fixed_mode_first_request_on_a_seeds_factorisation(params, fixed_seeded, monkeypatch, speed_kmh):
+    """With the fixed-mode seed library, a first request takes Newton's steps from its own two-level cycle on
+    the factorisation of the nearest seed whose cycle is at the same bounds (at 10.5 km/h that is 12.5 km/h's:
+    10 km/h's cycle is at 15 more constraints, and its factorisation fails there): nothing is factorised at
+    the request, and the NLP's optimum is the one the planner without seeds finds by factorising there."""
+    v = speed_kmh / 3.6
+    seeds = fixed_seeded._factorisations[fixed_seeded.spec]
+    assert len(seeds) >= 10
+    tr = fixed_seeded._transcription(fixed_seeded.spec)
+    factorised = []
+    linearize = tr.newton.linearize
+    monkeypatch.setattr(tr.newton, 'linearize', lambda *a, **k: factorised.append(1) or linearize(*a, **k))
+    plan = fixed_seeded.solve(v, 0.5, warm_start=False)
+    assert not factorised
+    assert not plan.rejected, plan.rejected
+    assert plan.iterations > 1                           # Newton's steps on a factorisation 0.5-2 km/h away
+    bare = CruisePlanner(params, mode='fixed', seed_speeds_kmh=()).solve(v, 0.5, warm_start=False)
+    assert bare.iterations <= 1                          # at its own cycle: 0 or 1 step
+    assert plan.candidates['soc_png'] == pytest.approx(bare.candidates['soc_png'], rel=1e-9)
+    assert plan.fuel_l_per_100km == pytest.approx(bare.fuel_l_per_100km, rel=1e-9)
+    if speed_kmh == 10.5:
+        ten, twelve = (next(s for s in seeds if abs(s.target_speed_mps * 3.6 - kmh) < 1e-9) for kmh in (10, 12.5))
+        assert ten.signature != twelve.signature
+        guess = guesses.soc_pulse_and_glide(params, fixed_seeded.spec, v, 0.5,
+                                            physics.best_two_level_soc_cycle(params, v)[0])
+        x0 = tr.pack(guess, v, 0.5)
+        assert tr.newton.active_signature(x0, tr.parameter_vector(v, 0.5)) == twelve.signature
+        assert tr.solve_newton(ten.solution.linearization, v, 0.5, x0, lam_g0=ten.solution.lam_g,
+                               lam_x0=ten.solution.lam_x) is None
+
+
+def test_fixed_mode_seed_out_of_reach_falls_back(params):
+    """No seed within reach: the request factorises at its own cycle, as without seeds, and says why."""
+    planner = CruisePlanner(params, mode='fixed', seed_speeds_kmh=(45.0,))
+    plan = planner.solve(17 / 3.6, 0.5, warm_start=False)
+    assert plan.rejected.get('soc_png/seed') == 'no seed whose start is at the same bounds nearby'
+    bare = CruisePlanner(params, mode='fixed', seed_speeds_kmh=()).solve(17 / 3.6, 0.5, warm_start=False)
+    assert plan.fuel_l_per_100km == bare.fuel_l_per_100km
+
+
 def test_multipliers_are_not_estimated_at_an_infeasible_point(params):
     _, tr, last = _optimum(params, 'free', 60)
     p = tr.parameter_vector(last.target_speed_mps, last.soc0)
