@@ -434,6 +434,9 @@ class CruisePlanner:
             label = chain.name + attempt.label
             self._check_time(request)
             sol = self._solve_attempt(attempt, v, soc0, request.deadline, request.rejected, label)
+            if sol is None:                    # Newton's method failed, and the cold starts come next
+                request.candidates[label] = None
+                continue
             request.iterations += sol.iterations
             if not sol.success:
                 request.candidates[label] = None
@@ -447,11 +450,13 @@ class CruisePlanner:
         return None
 
     def _solve_attempt(self, attempt: Attempt, v: float, soc0: float, deadline: float,
-                       rejected: dict | None = None, label: str = '') -> NLPSolution:
+                       rejected: dict | None = None, label: str = '') -> NLPSolution | None:
         """IPOPT from the attempt's start; from a warm point, Newton's method first (why it failed is
         noted in ``rejected`` under ``<label>/newton``). In fixed mode a cold start is the best two-level
-        SOC cycle, which is (to about 1e-12 in fuel) the NLP's own optimum: Newton's method from it, with
-        multipliers estimated there, comes first too."""
+        SOC cycle, which is (to about 1e-12 in fuel) the NLP's own optimum: Newton's method from it, on a
+        seed's factorisation or with multipliers estimated there, comes first too; and with a seed library,
+        a warm point whose Newton's method fails gives None instead of IPOPT's warm solve: the cold starts,
+        on the seeds' factorisations, are cheaper (about 1 ms against 5-13 ms where the active set changed)."""
         tr = self._transcription(attempt.spec)
         if self.mode == 'fixed' and not self._custom and not isinstance(attempt.start, WarmPoint):
             sol = self._solve_newton_seeded(tr, attempt, v, soc0, deadline, rejected, label)
@@ -469,12 +474,16 @@ class CruisePlanner:
                 rejected[f'{label}/newton'] = tr.newton.last_failure
         if isinstance(attempt.start, WarmPoint):
             w = attempt.start
-            sol = self._solve_newton(tr, w, v, soc0, deadline)
+            # fixed mode with seeds: no factorisation at a warm point either (the cold starts are cheaper)
+            seeded = self.mode == 'fixed' and not self._custom and bool(self._factorisations)
+            sol = self._solve_newton(tr, w, v, soc0, deadline, linearize=not seeded)
             if sol is not None:
                 return sol
             if rejected is not None and w.source is not None:
                 rejected[f'{label}/newton'] = (tr.newton.last_failure if w.source.linearization
                                                else 'no linearisation')
+            if seeded:
+                return None
             return tr.solve(v, soc0, x0=w.x, lam_x0=w.lam_x, lam_g0=w.lam_g, deadline=deadline)
         return tr.solve(v, soc0, attempt.start, deadline=deadline)
 
@@ -504,10 +513,14 @@ class CruisePlanner:
         return sol
 
     def _solve_newton(self, tr: Transcription, w: WarmPoint, v: float, soc0: float,
-                      deadline: float) -> NLPSolution | None:
-        """Newton's method from a warm point on its source's linearisation (made on first use), or None."""
+                      deadline: float, linearize: bool = True) -> NLPSolution | None:
+        """Newton's method from a warm point on its source's linearisation (made on first use if
+        ``linearize``), or None."""
         source = w.source
-        lin = tr.linearization(source) if source is not None else None
+        if source is None:
+            lin = None
+        else:
+            lin = tr.linearization(source) if linearize else (source.linearization or None)
         if lin is None:
             return None
         from_newton = source.status == NEWTON_STATUS     # its multipliers belong to this linearisation

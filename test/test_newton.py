@@ -139,6 +139,25 @@ def test_fixed_mode_first_request_on_a_seeds_factorisation(params, fixed_seeded,
                                lam_x0=ten.solution.lam_x) is None
 
 
+def test_fixed_mode_warm_re_plan_refused_by_newton_goes_to_the_seeds(params, fixed_seeded, monkeypatch):
+    """10 -> 12 km/h in fixed mode: 10 km/h's cycle is at 15 more constraints, so Newton's method from the
+    last optimum fails; with the seed library the cold start on a seed's factorisation follows (about 1 ms)
+    instead of IPOPT's warm solve (5-13 ms), and nothing is factorised."""
+    fixed_seeded.solve(10 / 3.6, 0.5, warm_start=False)
+    tr = fixed_seeded._transcription(fixed_seeded.spec)
+    calls = []
+    for name in ('solve', 'solve_newton_from'):
+        original = getattr(tr, name)
+        monkeypatch.setattr(tr, name, lambda *a, _o=original, _n=name, **k: calls.append(_n) or _o(*a, **k))
+    linearize = tr.newton.linearize
+    monkeypatch.setattr(tr.newton, 'linearize', lambda *a, **k: calls.append('linearize') or linearize(*a, **k))
+    plan = fixed_seeded.solve(12 / 3.6, 0.5)
+    assert 'warm/newton' in plan.rejected, plan.rejected
+    assert not calls
+    bare = CruisePlanner(params, mode='fixed', seed_speeds_kmh=()).solve(12 / 3.6, 0.5, warm_start=False)
+    assert plan.fuel_l_per_100km == pytest.approx(bare.fuel_l_per_100km, rel=1e-9)
+
+
 def test_fixed_mode_seed_out_of_reach_falls_back(params):
     """No seed within reach: the request factorises at its own cycle, as without seeds, and says why."""
     planner = CruisePlanner(params, mode='fixed', seed_speeds_kmh=(45.0,))
