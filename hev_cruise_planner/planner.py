@@ -352,7 +352,6 @@ class CruisePlanner:
         self._last: Optimum | None = None      # the last plan that came from an NLP
         self._seeds: list[Optimum] = []
         self._factorisations: dict[ProblemSpec, list[Factorisation]] = {}   # fixed mode's seeds, by problem
-        self._recording: dict[ProblemSpec, list[Factorisation]] | None = None   # while they are built
         if not self._custom:
             self._build_seeds(DEFAULT_SEEDS_KMH[self.mode] if seed_speeds_kmh is None else seed_speeds_kmh)
 
@@ -464,11 +463,6 @@ class CruisePlanner:
                 return sol
             sol = tr.solve_newton_from(attempt.start, v, soc0, deadline)
             if sol is not None:
-                if self._recording is not None:
-                    x = tr.pack(attempt.start, v, soc0)
-                    signature = tr.newton.active_signature(x, tr.parameter_vector(v, soc0))
-                    if signature is not None:
-                        self._recording.setdefault(attempt.spec, []).append(Factorisation(v, signature, sol))
                 return sol
             if rejected is not None:
                 rejected[f'{label}/newton'] = tr.newton.last_failure
@@ -596,22 +590,32 @@ class CruisePlanner:
         return WarmPoint(tr.shift_soc(sol.x, soc0 - optimum.soc0), sol.lam_x, sol.lam_g, sol)
 
     def _build_seeds(self, speeds_kmh) -> None:
-        """Solve (cold, fully guarded) at a few speeds and keep the NLP optima as warm starts (free mode) or
-        the factorisations Newton's method made there (fixed mode)."""
+        """Free mode: solve (cold, fully guarded) at a few speeds and keep the NLP optima as warm starts.
+        Fixed mode: at each speed, Newton's method from the two-level cycle as a first request takes it (with
+        multipliers estimated there, :meth:`Transcription.solve_newton_from`), and its factorisation is kept
+        where it converges; no IPOPT, so a vehicle whose cycles are no NLP optima costs only the failed
+        estimates (a few ms a speed)."""
         if self.mode == 'fixed':
-            self._recording = {}
-            try:
-                for speed_kmh in speeds_kmh:
-                    v = speed_kmh / 3.6
-                    if self.min_target_speed_mps <= v <= self.max_target_speed_mps:
-                        try:
-                            self.solve(v, SEED_SOC, warm_start=False)
-                        except (InvalidRequest, PlanningError):
-                            continue
-                self._factorisations = self._recording     # only now: each is made at its own cycle
-            finally:
-                self._recording = None
-                self._last = None
+            library: dict[ProblemSpec, list[Factorisation]] = {}
+            for speed_kmh in speeds_kmh:
+                v = speed_kmh / 3.6
+                if not self.min_target_speed_mps <= v <= self.max_target_speed_mps:
+                    continue
+                try:
+                    chains = list(self._starts(v, SEED_SOC))
+                except (InvalidRequest, PlanningError):
+                    continue
+                for chain in chains:
+                    attempt = chain.attempts[0]           # the problem a request tries first
+                    tr = self._transcription(attempt.spec)
+                    sol = tr.solve_newton_from(attempt.start, v, SEED_SOC)
+                    if sol is None:
+                        continue
+                    x = tr.pack(attempt.start, v, SEED_SOC)
+                    signature = tr.newton.active_signature(x, tr.parameter_vector(v, SEED_SOC))
+                    if signature is not None:
+                        library.setdefault(attempt.spec, []).append(Factorisation(v, signature, sol))
+            self._factorisations = library     # only now: each is made at its own cycle, not from another seed
             return
         seeds = []
         for speed_kmh in speeds_kmh:
