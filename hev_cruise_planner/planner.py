@@ -311,10 +311,11 @@ class CruisePlanner:
     spec : ProblemSpec, optional
         A custom phase structure (e.g. the compromise rules); overrides mode/horizon/nodes.
     seed_speeds_kmh : tuple of float, optional
-        Targets (km/h, at SOC 0.5) solved at construction, cold and fully guarded, whose optima then serve
-        requests within SEED_RADIUS_MPS: in free mode as warm starts, in fixed mode by their KKT
-        factorisations (see DEFAULT_SEEDS_KMH); default DEFAULT_SEEDS_KMH of the mode (about 1 s of build
-        time in free mode, 0.2 s in fixed mode); ``()`` for none.
+        Targets (km/h, at SOC 0.5) solved at construction, whose optima then serve requests within
+        SEED_RADIUS_MPS: in free mode solved cold and fully guarded, as warm starts; in fixed mode by Newton's
+        method from the two-level cycle, for their KKT factorisations (see DEFAULT_SEEDS_KMH); default
+        DEFAULT_SEEDS_KMH of the mode (about 1 s of build time in free mode, 0.2 s in fixed mode); ``()`` for
+        none.
     """
 
     def __init__(self, params: HEVParams | None = None, *, mode: str = 'free', horizon_s: float | None = None,
@@ -468,8 +469,9 @@ class CruisePlanner:
                 rejected[f'{label}/newton'] = tr.newton.last_failure
         if isinstance(attempt.start, WarmPoint):
             w = attempt.start
-            # fixed mode with seeds: no factorisation at a warm point either (the cold starts are cheaper)
-            seeded = self.mode == 'fixed' and not self._custom and bool(self._factorisations)
+            # fixed mode with seeds (only fixed mode has factorisations): no factorisation at a warm point
+            # either, the cold starts on the seeds' are cheaper
+            seeded = bool(self._factorisations)
             sol = self._solve_newton(tr, w, v, soc0, deadline, linearize=not seeded)
             if sol is not None:
                 return sol

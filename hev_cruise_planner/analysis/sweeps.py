@@ -44,9 +44,10 @@ def planner_for(params: HEVParams, mode: str, horizon_s: float | None = None, no
     key = (params, mode, horizon_s, nodes)
     planner = cache.get(key)
     if planner is None:
-        # Fixed mode's seeds (factorisations that save about 5 ms a first request) cost 0.25-0.3 s to build: more
-        # than the few dozen fixed-mode plans of a process of the study save (bench/bench_figures.py measured the
-        # sweeps slower with them). Free mode's seeds pay: its cold solves cost 20-170 ms each.
+        # Fixed mode's seeds (factorisations that save about 5 ms a first request) cost about 0.17 s to build,
+        # as much as the few dozen fixed-mode plans of a process of the study save (bench/bench_figures.py
+        # measured no gain with them, when they cost 0.25-0.3 s), and the study keeps the path it had. Free
+        # mode's seeds pay: its cold solves cost 20-170 ms each.
         planner = CruisePlanner(params, mode=mode, horizon_s=horizon_s, nodes_per_phase=nodes,
                                 seed_speeds_kmh=() if mode == 'fixed' else None)
         cache[key] = planner
