@@ -9,9 +9,9 @@ About 5-20 minutes on 2 cores.
 
 ``--quick``: 120 s drives instead of 600 s (a smoke run; the figures are not the documented ones).
 ``--workers N``: N drives at a time on a process pool (faster; each re-plan then shares the cores).
-``--breakdown``: also where each drive's re-plans spend their time (IPOPT's solves of the closed-loop NLP,
-the plans' forward simulations, the hold candidates: each timed where the planner calls it), one drive at a
-time in this process.
+``--breakdown``: also where each drive's re-plans spend their time (Newton's method on the barrier problem
+and IPOPT's solves of the closed-loop NLP, the plans' forward simulations, the hold candidates: each timed
+where the planner calls it), one drive at a time in this process.
 """
 
 import argparse
@@ -64,17 +64,20 @@ def report(name: str, d: dict) -> str:
 
 
 class Breakdown:
-    """Times the parts of the re-plans while it is entered: IPOPT (Transcription.solve on a closed-loop NLP),
-    the forward simulation (horizon.confirm) and the hold candidate (horizon.hold_candidate), wrapped where the
-    planner looks them up; each call's wall time in ms, and IPOPT's iterations."""
+    """Times the parts of the re-plans while it is entered: Newton's method on the barrier problem
+    (Transcription.solve_barrier, converged or not), IPOPT (Transcription.solve on a closed-loop NLP), the
+    forward simulation (horizon.confirm) and the hold candidate (horizon.hold_candidate), wrapped where the
+    planner looks them up; each call's wall time in ms, IPOPT's iterations and how many barrier attempts
+    converged."""
 
     def __init__(self):
-        self.ms = {'IPOPT': [], 'forward simulation': [], 'hold candidate': []}
+        self.ms = {'barrier Newton': [], 'IPOPT': [], 'forward simulation': [], 'hold candidate': []}
         self.iterations = []
+        self.barrier_converged = 0
 
     def __enter__(self):
-        self._saved = (Transcription.solve, horizon.confirm, horizon.hold_candidate)
-        solve, confirm, hold = self._saved
+        self._saved = (Transcription.solve, Transcription.solve_barrier, horizon.confirm, horizon.hold_candidate)
+        solve, solve_barrier, confirm, hold = self._saved
 
         def timed(name, function):
             def call(*args, **kwargs):
@@ -94,13 +97,21 @@ class Breakdown:
             self.iterations.append(sol.iterations)
             return sol
 
+        def timed_barrier(tr, *args, **kwargs):
+            started = time.perf_counter()
+            sol = solve_barrier(tr, *args, **kwargs)
+            self.ms['barrier Newton'].append((time.perf_counter() - started) * 1e3)
+            self.barrier_converged += sol is not None
+            return sol
+
         Transcription.solve = timed_solve
+        Transcription.solve_barrier = timed_barrier
         horizon.confirm = timed('forward simulation', confirm)
         horizon.hold_candidate = timed('hold candidate', hold)
         return self
 
     def __exit__(self, *exc):
-        Transcription.solve, horizon.confirm, horizon.hold_candidate = self._saved
+        Transcription.solve, Transcription.solve_barrier, horizon.confirm, horizon.hold_candidate = self._saved
 
     def report(self) -> str:
         lines = []
@@ -110,6 +121,9 @@ class Breakdown:
                 p90 = ms[int(0.9 * (len(ms) - 1))]
                 lines.append(f'  {name}: {len(ms)} calls, median {statistics.median(ms):.2f} ms, p90 {p90:.1f} ms, '
                              f'max {ms[-1]:.0f} ms, {sum(ms) / 1e3:.1f} s in all')
+        if self.ms['barrier Newton']:
+            lines.append(f"  barrier Newton converged in {self.barrier_converged} of {len(self.ms['barrier Newton'])} "
+                         f"warm re-plans (the others went on to IPOPT)")
         if self.iterations:
             lines.append(f'  IPOPT iterations: median {statistics.median(self.iterations):g}, '
                          f'max {max(self.iterations)}')

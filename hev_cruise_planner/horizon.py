@@ -743,14 +743,15 @@ class HorizonPlanner:
 
     def prepare(self, target_speed_mps: float) -> None:
         """Build the NLPs a drive at this target needs (engine on and off now; in fixed mode with and
-        without the speed transient), each with its warm-start solver, so that no re-plan pays for a build
-        (about half a second for an NLP, 0.2 s for its warm-start solver). The fixed-mode structures with
-        regenerating phases depend on the road ahead: each is built by the first re-plan that needs it (that
-        re-plan then runs out of its budget and holds the target)."""
+        without the speed transient), each with its warm-start solvers (IPOPT's and :mod:`.interior`'s),
+        so that no re-plan pays for a build (about half a second for an NLP, 0.2 s for each warm-start
+        solver). The fixed-mode structures with regenerating phases depend on the road ahead: each is built
+        by the first re-plan that needs it (that re-plan then runs out of its budget and holds the target)."""
         for engine_on in (False, True):
             for transient in ((False, True) if self.mode == 'fixed' else (False,)):
                 tr = self.transcription(self.spec(target_speed_mps, engine_on, transient))
                 _ = tr.warm_solver          # built on first use: here rather than in a re-plan
+                _ = tr.barrier_newton
 
     def preview_length_m(self, target_speed_mps: float) -> float:
         """How far ahead the plans read the grade (beyond it the road is taken as flat), m."""
@@ -835,7 +836,7 @@ class HorizonPlanner:
         """(label, guess) in the order tried: the last plan shifted (with its multipliers when the structure
         is the same: 'warm'; without: 'shifted'), then the cold start 'mechanism': ``cold`` if given (on a grade
         with regenerating phases, the :func:`scheduled_start` of :meth:`regeneration`), else
-        :func:`mechanism_start`."""
+        :func:`mechanism_start`, as a function that makes it (most re-plans never try it)."""
         starts = []
         if elapsed_s is not None and self._last is not None:
             warm = shifted_start(self._last[1], self._last[0], spec, float(elapsed_s), req.cycle)
@@ -846,8 +847,10 @@ class HorizonPlanner:
                     ph.t_s, ph.distance_m, ph.speed_mps, ph.soc, ph.engine_power_w, ph.motor_power_w)))
                     for ph in warm]))
         if cold is None:
-            cold = mechanism_start(self.params, spec, req.cycle, req.v0, req.soc_in, req.soc_end)
-        starts.append(('mechanism', cold))
+            starts.append(('mechanism', lambda: mechanism_start(self.params, spec, req.cycle, req.v0, req.soc_in,
+                                                                 req.soc_end)))
+        else:
+            starts.append(('mechanism', cold))
         return starts
 
     def _solve_nlp(self, req: '_PlanRequest', grade_preview, elapsed_s, deadline: float, rejected: dict):
@@ -870,12 +873,24 @@ class HorizonPlanner:
                 continue
             # an attempt but the last gets half of what is left, so that a stalled one leaves time for the next
             attempt_deadline = deadline if i == len(starts) - 1 else now + 0.5 * (deadline - now)
+            if callable(guess):
+                guess = guess()
             guess[0].speed_mps[0], guess[0].soc[0] = req.v0, req.soc_in
             multipliers = {}
+            sol = None
             if label == 'warm':
                 multipliers = {'lam_x0': self._last[2].lam_x, 'lam_g0': self._last[2].lam_g}
-            sol = tr.solve(req.target, req.soc_in, guess, deadline=attempt_deadline, parameters=parameters,
-                           **multipliers)
+            if label == 'warm' and flat:
+                # Newton's method on the barrier problem first (:mod:`.interior`), IPOPT's warm start if it fails;
+                # where the preview is flat only: on a grade the road's new stretch moves the optimum, the
+                # attempt converged in half the re-plans of the hilly drive, and the NLP's functions cost 10x
+                sol = tr.solve_barrier(req.target, req.soc_in, guess, deadline=attempt_deadline,
+                                       parameters=parameters, **multipliers)
+                if sol is None:
+                    rejected['warm/barrier'] = tr.barrier_newton.last_failure
+            if sol is None:
+                sol = tr.solve(req.target, req.soc_in, guess, deadline=attempt_deadline, parameters=parameters,
+                               **multipliers)
             iterations += sol.iterations
             if not sol.success:
                 rejected[label] = f'IPOPT: {sol.status}'

@@ -36,6 +36,7 @@ import numpy as np
 
 from . import model
 from .build_lock import CASADI_BUILD_LOCK
+from .interior import BARRIER_STATUS, BarrierNewton
 from .lgl import lgl_diff_matrix, lgl_nodes, lgl_weights
 from .newton import NEWTON_STATUS, KKTNewton, Linearization
 from .params import HEVParams
@@ -75,8 +76,8 @@ class NLPSolution:
     @property
     def converged(self) -> bool:
         """IPOPT met its full tolerance (not only the acceptable level), Newton's method on the KKT system
-        met its (:mod:`.newton`), or the plan is exact."""
-        return self.status in ('Solve_Succeeded', NEWTON_STATUS, 'exact')
+        met its (:mod:`.newton`) or on the barrier problem IPOPT's (:mod:`.interior`), or the plan is exact."""
+        return self.status in ('Solve_Succeeded', NEWTON_STATUS, BARRIER_STATUS, 'exact')
 
 
 def cap_structure(spec: ProblemSpec) -> ProblemSpec:
@@ -445,6 +446,7 @@ class Transcription:
             self.solver = ca.nlpsol('hev_lgl', 'ipopt', self._nlp, self._opts)
         self._warm_solver = None
         self._newton = None
+        self._barrier = None
 
     @property
     def warm_solver(self):
@@ -460,6 +462,18 @@ class Transcription:
             with CASADI_BUILD_LOCK:
                 self._warm_solver = ca.nlpsol('hev_lgl_warm', 'ipopt', self._nlp, opts)
         return self._warm_solver
+
+    @property
+    def barrier_newton(self) -> BarrierNewton:
+        """Newton's method on this NLP's barrier problem (:mod:`.interior`), built on first use (~0.2 s);
+        for a closed-loop NLP with the grade preview as the parameters often all zero (a flat road)."""
+        if self._barrier is None:
+            cl = self.spec.closed_loop
+            n_p = int(self._nlp['p'].numel())
+            often_zero = np.arange(n_p - cl.preview_samples, n_p) if cl is not None else None
+            with CASADI_BUILD_LOCK:
+                self._barrier = BarrierNewton(self._nlp, self._lbw, self._ubw, self._lbg, self._ubg, often_zero)
+        return self._barrier
 
     @property
     def newton(self) -> KKTNewton:
@@ -563,6 +577,20 @@ class Transcription:
                               str(stats.get('return_status', '')), int(stats.get('iter_count', -1)), elapsed,
                               np.asarray(res['lam_x']).ravel(), np.asarray(res['lam_g']).ravel(),
                               target_speed_mps, soc0, p)
+
+    def solve_barrier(self, target_speed_mps: float, soc0: float, guess: list[PhaseTrajectory], lam_x0, lam_g0,
+                      deadline: float = float('inf'), parameters=None) -> NLPSolution | None:
+        """A warm re-plan by Newton's method on the barrier problem (:mod:`.interior`) from a guess near the
+        optimum and the multipliers of a previous optimum, to this transcription's tolerance; None if it
+        does not converge (``barrier_newton.last_failure`` says why: then solve with IPOPT)."""
+        start = time.perf_counter()
+        x0 = self.pack(guess, target_speed_mps, soc0)
+        p = self.parameter_vector(target_speed_mps, soc0, parameters)
+        result = self.barrier_newton.solve(x0, lam_x0, lam_g0, np.asarray(p, float), tol=self.tol, deadline=deadline)
+        if result is None:
+            return None
+        return self._solution(result.x, result.f, True, BARRIER_STATUS, result.steps, time.perf_counter() - start,
+                              result.lam_x, result.lam_g, target_speed_mps, soc0, p)
 
     def parameter_vector(self, target_speed_mps: float, soc0: float, parameters=None) -> list[float]:
         """The NLP's parameter values: target speed, SOC_0 and (closed loop) CLOSED_LOOP_PARAMETERS then
