@@ -97,15 +97,13 @@ class Breakdown:
             self.iterations.append(sol.iterations)
             return sol
 
-        def timed_barrier(tr, *args, **kwargs):
-            started = time.perf_counter()
+        def counted_barrier(tr, *args, **kwargs):
             sol = solve_barrier(tr, *args, **kwargs)
-            self.ms['barrier Newton'].append((time.perf_counter() - started) * 1e3)
             self.barrier_converged += sol is not None
             return sol
 
         Transcription.solve = timed_solve
-        Transcription.solve_barrier = timed_barrier
+        Transcription.solve_barrier = timed('barrier Newton', counted_barrier)
         horizon.confirm = timed('forward simulation', confirm)
         horizon.hold_candidate = timed('hold candidate', hold)
         return self

@@ -229,7 +229,7 @@ class BarrierNewton:
             # the condensed Newton system (module docstring)
             sigma_x = np.where(has_lx, zl / dl, 0.0) + np.where(has_ux, zu / du, 0.0)
             sigma_s = (np.where(has_lg, vl / sl, 0.0) + np.where(has_ug, vu / su, 0.0))[ineq]
-            if not _max(sigma_s) > 0.0 or not np.all(sigma_s > 0.0):
+            if not np.all(sigma_s > 0.0):
                 self.last_failure = 'an inequality row without a bound'
                 return None
             ev.sigma_x[:] = sigma_x[free]
