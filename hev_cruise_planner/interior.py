@@ -22,18 +22,23 @@ inequality rows' multipliers, which leaves the symmetric indefinite matrix
     [ J_E                               0    ]
 
 over the free variables and the equality rows, scaled symmetrically (D K D, D = 1 / sqrt(max(1, |K_ii|)):
-the same inertia) and factorised by LAPACK's Bunch-Kaufman ``dsytrf`` at every step (dense: 130-190 rows
-here). Its inertia must be (free variables, equality rows, 0), the condition for the step to point to a
-minimum; where it is singular or not, the equality rows get -delta on the diagonal (IPOPT's
-regularisation of dependent constraints: 1e-10, then 1e-8), and if that does not help the caller falls
-back to IPOPT, which shifts the Hessian too. A fraction-to-boundary rule (0.99) keeps slacks and bound
-multipliers positive; there is no line search.
+the same inertia) and factorised by LAPACK's Bunch-Kaufman ``dsytrf`` at every step (dense, blocked: 130-190
+rows here, 0.2 ms), with one step of iterative refinement. Its inertia must be (free variables, equality
+rows, 0), the condition for the step to point to a minimum; where it is singular or not, the equality rows
+get -delta on the diagonal (IPOPT's regularisation of dependent constraints: 1e-10, then 1e-8), and if that
+does not help the caller falls back to IPOPT, which shifts the Hessian too. A fraction-to-boundary rule
+(0.99) keeps slacks and bound multipliers positive; there is no line search.
+
+All the vector algebra of a step (the residuals, the eliminations, the step's recovery and its lengths) is
+inside three CasADi functions built once (:class:`_Evaluation`), so that a step costs two function calls
+and the factorisation, not some forty NumPy operations on short vectors.
 
 Measured on 343 re-plans captured from 120 s drives (``bench/bench_closed_loop.py``'s flat free drive at
 60 km/h, its fixed-mode drive at 30 km/h, its hills drive) and re-solved from the same warm starts: Newton's
-method converged in all 113 flat re-plans (median 3 steps, at most 7), 116 of 117 in fixed mode (2 steps)
+method converged in all 113 flat re-plans (median 3 steps, at most 6), 116 of 117 in fixed mode (2 steps)
 and 63 of 113 on the hills, and every point it found costs at most 1.6e-9 more than IPOPT's (most cost 1e-8
-to 4e-7 less: IPOPT stops at its tolerance a little earlier).
+to 4e-7 less: IPOPT stops at its tolerance a little earlier). Without the refinement one flat re-plan
+diverged, from an error of 3e-6 (the blocked factorisation rounds differently from the unblocked one).
 
 A point is accepted when the unscaled optimality error (stationarity in the free variables and the
 slacks, equality and inequality residuals, and the complementarity products themselves, not their
@@ -55,7 +60,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
-from scipy.linalg import lapack
+from scipy.linalg import blas, lapack
 
 from .newton import _bind, _rows_cols
 
@@ -70,8 +75,7 @@ MAX_STEPS = 8               # IPOPT's warm start takes 2-4 iterations from these
 JACOBIAN_REGULARISATIONS = (0.0, 1e-10, 1e-8)
 MAX_GROWTH = 1e3            # give up when a step multiplies the optimality error by more than this
 
-_sytrf, _sytrs = lapack.dsytrf, lapack.dsytrs
-_max, _min = np.maximum.reduce, np.minimum.reduce
+_sytrf, _sytrs, _symv = lapack.dsytrf, lapack.dsytrs, blas.dsymv
 
 
 @dataclass
@@ -96,40 +100,128 @@ class _Structure:
 
 
 class _Evaluation:
-    """The NLP functions of one parameter set-up, evaluated into NumPy buffers: the residual (f, the
-    gradient of the Lagrangian, g) and the step's matrix, the condensed KKT matrix of the module docstring
-    (its lower triangle, scattered into a dense array), with the constraint Jacobian."""
+    """One parameter set-up's functions, evaluated from and into NumPy buffers (FunctionBuffer). The
+    primal-dual point is one vector ``z`` = (x, s, lam_g, z_l, z_u, v_l, v_u): the slacks s of all rows (the
+    equality rows' are their bound), the bound multipliers of the variables (z) and of the slacks (v), each
+    only where that bound is finite. Three functions, all the vector algebra inside them:
 
-    def __init__(self, w, lam, p, f, g, st: _Structure):
+    - ``initial``: the start from (x0, lam_x0, lam_g0): x moved inside its bounds, s = g(x) moved inside
+      its, the bound multipliers the warm ones but at least mu / slack;
+    - ``measure``: at z, f, the optimality error, the smallest of the inequality rows' barrier terms (which
+      must be positive), the step's matrix scaled (D K D, the nonzeros of its lower triangle) and its
+      right-hand side scaled (D b), and what ``step`` needs of the point (D, the barrier terms, the
+      inequality rows' eliminated residuals and their Jacobian's nonzeros);
+    - ``step``: from z and the scaled solution, the next z (the eliminated parts of the step recovered,
+      the fraction-to-boundary rule for the primal and the dual step lengths).
+    """
+
+    def __init__(self, w, lam, p, f, g, st: _Structure, lbx, ubx, lbg, ubg):
         n, m = int(w.numel()), int(g.numel())
-        nf, ne = st.free.size, st.eq.size
-        sigma_x, sigma_s = ca.SX.sym('sigma_x', nf), ca.SX.sym('sigma_s', st.ineq.size)
+        free, eq, ineq = st.free, st.eq, st.ineq
+        nf, ne, ni = free.size, eq.size, ineq.size
+        lx, ux = np.flatnonzero(st.has_lx), np.flatnonzero(st.has_ux)
+        lg, ug = np.flatnonzero(st.has_lg), np.flatnonzero(st.has_ug)
+        self.nf, self.ne, self.n, self.m = nf, ne, n, m
+        self.lx, self.ux = lx, ux
+        mu = ca.SX.sym('mu')
+        # --- the start
+        x0, lam_x0 = ca.SX.sym('x0', n), ca.SX.sym('lam_x0', n)
+        x = ca.SX(x0)
+        for i in st.fixed:
+            x[int(i)] = float(lbx[i])
+        for i in lx:
+            x[int(i)] = ca.fmax(x[int(i)], float(lbx[i] + _push(lbx[i])))
+        for i in ux:
+            x[int(i)] = ca.fmin(x[int(i)], float(ubx[i] - _push(ubx[i])))
+        s = ca.substitute(g, w, x)
+        for i in lg:
+            s[int(i)] = ca.fmax(s[int(i)], float(lbg[i] + _push(lbg[i])))
+        for i in ug:
+            s[int(i)] = ca.fmin(s[int(i)], float(ubg[i] - _push(ubg[i])))
+        for i in eq:
+            s[int(i)] = float(lbg[i])
+        start = ca.vertcat(x, s, lam,
+                           ca.fmax(-lam_x0[lx.tolist()], mu / (x[lx.tolist()] - lbx[lx])),
+                           ca.fmax(lam_x0[ux.tolist()], mu / (ubx[ux] - x[ux.tolist()])),
+                           ca.fmax(-lam[lg.tolist()], mu / (s[lg.tolist()] - lbg[lg])),
+                           ca.fmax(lam[ug.tolist()], mu / (ubg[ug] - s[ug.tolist()])))
+        initial = ca.Function('barrier_initial', [x0, lam_x0, lam, p, mu], [start])
+        # --- the point
+        s, zl, zu = ca.SX.sym('s', m), ca.SX.sym('z_l', lx.size), ca.SX.sym('z_u', ux.size)
+        vl, vu = ca.SX.sym('v_l', lg.size), ca.SX.sym('v_u', ug.size)
+        z = ca.vertcat(w, s, lam, zl, zu, vl, vu)
+        s = ca.SX(s)
+        for i in eq:
+            s[int(i)] = float(lbg[i])
+        x_l, x_u, s_l, s_u = w[lx.tolist()], w[ux.tolist()], s[lg.tolist()], s[ug.tolist()]
+        dl, du, sl, su = x_l - lbx[lx], ubx[ux] - x_u, s_l - lbg[lg], ubg[ug] - s_u     # the bounds' slacks
         lagrangian = f + ca.dot(lam, g)
+        r_x = ca.gradient(lagrangian, w) - _spread(n, lx, zl) + _spread(n, ux, zu)
+        r_g = g - s
+        r_s = -lam - _spread(m, lg, vl) + _spread(m, ug, vu)
+        parts = [ca.fabs(r_x[free.tolist()]), ca.fabs(r_g), ca.fabs(r_s[ineq.tolist()]),
+                 dl * zl, du * zu, sl * vl, su * vu]
+        parts = ca.vertcat(*[q for q in parts if q.numel()])
+        error = ca.mmax(parts)
+        total = f + ca.sum1(parts)          # NaN where any part is (mmax, like fmax, passes over NaN)
+        # --- the condensed Newton system (module docstring)
+        sigma_x = (_spread(n, lx, zl / dl) + _spread(n, ux, zu / du))[free.tolist()]
+        sigma_s = (_spread(m, lg, vl / sl) + _spread(m, ug, vu / su))[ineq.tolist()]
         jac = ca.jacobian(g, w)
-        free, eq, ineq = st.free.tolist(), st.eq.tolist(), st.ineq.tolist()
-        hess = ca.hessian(lagrangian, w)[0][free, free]
-        j_i, j_e = jac[ineq, free], jac[eq, free]
+        hess = ca.hessian(lagrangian, w)[0][free.tolist(), free.tolist()]
+        j_i, j_e = jac[ineq.tolist(), free.tolist()], jac[eq.tolist(), free.tolist()]
         condensed = hess + ca.diag(sigma_x) + ca.mtimes(j_i.T, ca.mtimes(ca.diag(sigma_s), j_i))
-        kkt = ca.tril(ca.blockcat([[condensed, j_e.T], [j_e, ca.SX(ne, ne)]]))
-        self.x, self.lam, self.p = np.zeros(n), np.zeros(m), np.zeros(int(p.numel()))
-        self.sigma_x, self.sigma_s = np.zeros(nf), np.zeros(st.ineq.size)
-        self.f, self.grad_l, self.g = np.zeros(1), np.zeros(n), np.zeros(m)
-        self.kkt_nz, self.jac_nz = np.zeros(kkt.nnz()), np.zeros(jac.nnz())
-        residual = ca.Function('barrier_residual', [w, lam, p], [f, ca.gradient(lagrangian, w), g])
-        matrices = ca.Function('barrier_matrices', [w, lam, p, sigma_x, sigma_s], [kkt, jac])
-        self.residual = _bind(residual, (self.x, self.lam, self.p), (self.f, self.grad_l, self.g))
-        self.matrices = _bind(matrices, (self.x, self.lam, self.p, self.sigma_x, self.sigma_s),
-                              (self.kkt_nz, self.jac_nz))
-        self._keep = (residual, matrices)
+        kkt = ca.blockcat([[condensed, j_e.T], [j_e, ca.SX(ne, ne)]])
+        # scaled symmetrically, D K D with D = 1 / sqrt(max(1, |K_ii|)), which has K's inertia (Sylvester's
+        # law): the barrier terms of the bounds at which the point is (up to 1 / mu) otherwise make the small
+        # eigenvalues of the rows they decouple smaller than the rounding, and their signs noise
+        scale = ca.vertcat(1.0 / ca.sqrt(ca.fmax(1.0, ca.fabs(ca.diag(condensed)))), ca.SX.ones(ne))
+        scaled = ca.tril(ca.mtimes(ca.diag(scale), ca.mtimes(kkt, ca.diag(scale))))
+        # the bound multipliers' and the slacks' Newton equations eliminated
+        b_x = r_x + _spread(n, lx, (dl * zl - mu) / dl) - _spread(n, ux, (du * zu - mu) / du)
+        e = (-r_s - _spread(m, lg, (vl * sl - mu) / sl) + _spread(m, ug, (vu * su - mu) / su))[ineq.tolist()]
+        b_g = r_g[ineq.tolist()] - e / sigma_s         # inequality rows: J_I dx - dlam_I / sigma_s = -b_g
+        rhs = ca.vertcat(-(b_x[free.tolist()] + ca.mtimes(j_i.T, sigma_s * b_g)), -r_g[eq.tolist()])
+        sigma_min = ca.mmin(sigma_s) if ni else ca.SX(1.0)
+        aux = ca.vertcat(scale, sigma_s, b_g, e, _nonzeros(j_i))
+        measure = ca.Function('barrier_measure', [z, p, mu], [f, error, total, sigma_min, scaled, scale * rhs, aux])
+        # --- the step, from the scaled solution and what measure gave
+        solution = ca.SX.sym('solution', nf + ne)
+        scale_, sigma_s_, b_g_, e_ = (ca.SX.sym(name, size) for name, size in
+                                      (('scale', nf + ne), ('sigma_s', ni), ('b_g', ni), ('e', ni)))
+        j_i_ = ca.SX.sym('j_i', j_i.sparsity())
+        unscaled = solution * scale_
+        dx = _spread(n, free, unscaled[:nf])
+        dlam_i = sigma_s_ * (ca.mtimes(j_i_, unscaled[:nf]) + b_g_)
+        dlam = _spread(m, eq, unscaled[nf:]) + _spread(m, ineq, dlam_i)
+        ds = _spread(m, ineq, (dlam_i + e_) / sigma_s_)
+        dx_l, dx_u, ds_l, ds_u = dx[lx.tolist()], dx[ux.tolist()], ds[lg.tolist()], ds[ug.tolist()]
+        dzl, dzu = (mu - dl * zl - zl * dx_l) / dl, (mu - du * zu + zu * dx_u) / du
+        dvl, dvu = (mu - sl * vl - vl * ds_l) / sl, (mu - su * vu + vu * ds_u) / su
+        a_p = ca.fmin(ca.fmin(_to_boundary(dl, dx_l), _to_boundary(du, -dx_u)),
+                      ca.fmin(_to_boundary(sl, ds_l), _to_boundary(su, -ds_u)))
+        a_d = ca.fmin(ca.fmin(_to_boundary(zl, dzl), _to_boundary(zu, dzu)),
+                      ca.fmin(_to_boundary(vl, dvl), _to_boundary(vu, dvu)))
+        following = z + ca.vertcat(a_p * dx, a_p * ds, a_d * dlam, a_d * dzl, a_d * dzu, a_d * dvl, a_d * dvu)
+        aux_in = ca.vertcat(scale_, sigma_s_, b_g_, e_, _nonzeros(j_i_))
+        step = ca.Function('barrier_step', [z, p, mu, solution, aux_in], [following])
+        # --- the buffers
+        self.x0, self.lam_x0, self.lam_g0 = np.zeros(n), np.zeros(n), np.zeros(m)
+        self.z, self.p, self.mu = np.zeros(z.numel()), np.zeros(int(p.numel())), np.zeros(1)
+        self.f, self.error, self.total, self.sigma_min = np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1)
+        self.kkt_nz, self.rhs, self.aux = np.zeros(scaled.nnz()), np.zeros(nf + ne), np.zeros(aux.numel())
+        self.solution, self.following = np.zeros(nf + ne), np.zeros(z.numel())
+        self.initial = _bind(initial, (self.x0, self.lam_x0, self.lam_g0, self.p, self.mu), (self.z,))
+        self.measure = _bind(measure, (self.z, self.p, self.mu),
+                             (self.f, self.error, self.total, self.sigma_min, self.kkt_nz, self.rhs, self.aux))
+        self.step = _bind(step, (self.z, self.p, self.mu, self.solution, self.aux), (self.following,))
+        self._keep = (initial, measure, step)
         k = nf + ne
-        rows, cols = _rows_cols(kkt.sparsity())
+        rows, cols = _rows_cols(scaled.sparsity())
         self.kkt_flat = np.zeros(k * k)            # column-major (LAPACK's order): entry (r, c) at r + c k
         self.kkt = self.kkt_flat.reshape((k, k), order='F')
         self.kkt_index = rows + cols * k
-        rows, cols = _rows_cols(jac.sparsity())
-        self.jac_flat = np.zeros(m * n)
-        self.jac = self.jac_flat.reshape((m, n))
-        self.jac_index = rows * n + cols
+        self.lwork = max(1, int(lapack.dsytrf_lwork(k, lower=1)[0]))    # the blocked factorisation's
 
 
 class BarrierNewton:
@@ -144,7 +236,8 @@ class BarrierNewton:
         self.lbg, self.ubg = np.asarray(lbg, float), np.asarray(ubg, float)
         self.structure = st = _Structure(self.lbx, self.ubx, self.lbg, self.ubg)
         lam = ca.SX.sym('lam_g', self.m)
-        self._full = _Evaluation(w, lam, p, f, g, st)
+        bounds = (self.lbx, self.ubx, self.lbg, self.ubg)
+        self._full = _Evaluation(w, lam, p, f, g, st, *bounds)
         self._often_zero = np.asarray([] if often_zero is None else often_zero, dtype=np.intp)
         self._reduced = None
         if self._often_zero.size:
@@ -152,7 +245,7 @@ class BarrierNewton:
             for i in self._often_zero:
                 zeroed[int(i)] = 0.0
             f0, g0 = ca.substitute([f, g], [p], [zeroed])
-            self._reduced = _Evaluation(w, lam, p, f0, g0, st)
+            self._reduced = _Evaluation(w, lam, p, f0, g0, st, *bounds)
         self.last_failure = ''
 
     def _evaluation(self, p: np.ndarray) -> _Evaluation:
@@ -169,53 +262,24 @@ class BarrierNewton:
             raise ValueError(f'tolerance {tol!r} not above the barrier parameter {mu!r}')
         p = np.asarray(p, float)
         ev = self._evaluation(p)
+        ev.x0[:], ev.lam_x0[:], ev.lam_g0[:] = x0, lam_x0, lam_g0
+        if not all(np.isfinite(a).all() for a in (ev.x0, ev.lam_x0, ev.lam_g0, p)):
+            self.last_failure = 'non-finite values'
+            return None
         ev.p[:] = p
-        st = self.structure
-        lbx, ubx, lbg, ubg = self.lbx, self.ubx, self.lbg, self.ubg
-        has_lx, has_ux, has_lg, has_ug = st.has_lx, st.has_ux, st.has_lg, st.has_ug
-        free, eq, ineq = st.free, st.eq, st.ineq
-        nf, ne = free.size, eq.size
-        with np.errstate(invalid='ignore'):           # inf - inf where there is no bound (masked out)
-            push_lx, push_ux = lbx + _push(lbx), ubx - _push(ubx)
-            push_lg, push_ug = lbg + _push(lbg), ubg - _push(ubg)
-        x = np.array(x0, float)
-        x[st.fixed] = lbx[st.fixed]
-        x = np.where(has_lx, np.maximum(x, push_lx), x)
-        x = np.where(has_ux, np.minimum(x, push_ux), x)
-        lam = np.array(lam_g0, float)
-        lam_x0 = np.asarray(lam_x0, float)
-        ev.x[:] = x
-        ev.lam[:] = lam
-        ev.residual()
-        s = np.where(has_lg, np.maximum(ev.g, push_lg), ev.g)
-        s = np.where(has_ug, np.minimum(s, push_ug), s)
-        s[eq] = lbg[eq]
-        # the bounds' slacks (1 where there is no bound) and multipliers: the warm ones, at least mu / slack
-        dl, du = np.where(has_lx, x - lbx, 1.0), np.where(has_ux, ubx - x, 1.0)
-        sl, su = np.where(has_lg, s - lbg, 1.0), np.where(has_ug, ubg - s, 1.0)
-        zl = np.where(has_lx, np.maximum(-lam_x0, mu / dl), 0.0)
-        zu = np.where(has_ux, np.maximum(lam_x0, mu / du), 0.0)
-        vl = np.where(has_lg, np.maximum(-lam, mu / sl), 0.0)
-        vu = np.where(has_ug, np.maximum(lam, mu / su), 0.0)
-        dx, dlam, ds = np.zeros(self.n), np.zeros(self.m), np.zeros(self.m)
-        best = np.inf
+        ev.mu[0] = mu
+        ev.initial()
+        nf, ne = ev.nf, ev.ne
         equality_diagonal = np.arange(nf, nf + ne)
+        best = np.inf
         for step in range(MAX_STEPS + 1):
-            if step:
-                ev.x[:] = x
-                ev.lam[:] = lam
-                ev.residual()
-            r_x = ev.grad_l - zl + zu
-            r_g = ev.g - s                                 # s is b on the equality rows
-            r_s = -lam - vl + vu
-            r_s[eq] = 0.0
-            error = max(_max(np.abs(r_x[free])), _max(np.abs(r_g)), _max(np.abs(r_s)),
-                        _max(dl * zl), _max(du * zu), _max(sl * vl), _max(su * vu))
-            if not np.isfinite(error):
+            ev.measure()
+            error = float(ev.error[0])
+            if not np.isfinite(ev.total[0]):
                 self.last_failure = 'non-finite values'
                 return None
             if error <= tol:
-                return BarrierResult(x, zu - zl, lam, float(ev.f[0]), step)
+                return self._result(ev, step)
             if step == MAX_STEPS:
                 self.last_failure = f'no convergence in {MAX_STEPS} steps (error {error:.1e})'
                 return None
@@ -226,73 +290,61 @@ class BarrierNewton:
             if time.perf_counter() > deadline:
                 self.last_failure = 'deadline'
                 return None
-            # the condensed Newton system (module docstring)
-            sigma_x = np.where(has_lx, zl / dl, 0.0) + np.where(has_ux, zu / du, 0.0)
-            sigma_s = (np.where(has_lg, vl / sl, 0.0) + np.where(has_ug, vu / su, 0.0))[ineq]
-            if not np.all(sigma_s > 0.0):
+            if not ev.sigma_min[0] > 0.0:
                 self.last_failure = 'an inequality row without a bound'
                 return None
-            ev.sigma_x[:] = sigma_x[free]
-            ev.sigma_s[:] = sigma_s
-            ev.matrices()
             ev.kkt_flat[ev.kkt_index] = ev.kkt_nz
-            ev.jac_flat[ev.jac_index] = ev.jac_nz
-            j_i = ev.jac[ineq][:, free]
-            # the bound multipliers' and the slacks' Newton equations eliminated
-            b_x = r_x + np.where(has_lx, (dl * zl - mu) / dl, 0.0) - np.where(has_ux, (du * zu - mu) / du, 0.0)
-            e = (-r_s - np.where(has_lg, (vl * sl - mu) / sl, 0.0)
-                 + np.where(has_ug, (vu * su - mu) / su, 0.0))[ineq]
-            b_g = r_g[ineq] - e / sigma_s                # inequality rows: J_I dx - dlam_I / sigma_s = -b_g
-            rhs = np.concatenate((-(b_x[free] + j_i.T @ (sigma_s * b_g)), -r_g[eq]))
-            # scaled symmetrically, D K D with D = 1 / sqrt(max(1, |K_ii|)), which has K's inertia (Sylvester's
-            # law): the barrier terms of the bounds at which the point is (up to 1 / mu) otherwise make the
-            # small eigenvalues of the rows they decouple smaller than the rounding, and their signs noise
-            scale = 1.0 / np.sqrt(np.maximum(1.0, np.abs(np.diagonal(ev.kkt))))
-            scaled = ev.kkt * scale[:, None] * scale[None, :]
             for delta in JACOBIAN_REGULARISATIONS:
-                scaled[equality_diagonal, equality_diagonal] = -delta       # the equality rows' scale is 1
-                lu, ipiv, info = _sytrf(scaled, lower=1)
+                ev.kkt[equality_diagonal, equality_diagonal] = -delta      # the equality rows' scale is 1
+                lu, ipiv, info = _sytrf(ev.kkt, lower=1, lwork=ev.lwork)
                 if info == 0 and _inertia(lu, ipiv) == (nf, ne):
                     break
             else:
                 self.last_failure = 'singular KKT matrix' if info else 'KKT matrix of the wrong inertia'
                 return None
-            solution, info = _sytrs(lu, ipiv, scale * rhs, lower=1)
+            solution, info = _sytrs(lu, ipiv, ev.rhs, lower=1)
             if info != 0:
                 self.last_failure = 'singular KKT matrix'
                 return None
-            solution *= scale
-            dx[free] = solution[:nf]
-            dlam[eq] = solution[nf:]
-            dlam[ineq] = sigma_s * (j_i @ solution[:nf] + b_g)
-            ds[ineq] = (dlam[ineq] + e) / sigma_s
-            dzl = np.where(has_lx, (mu - dl * zl - zl * dx) / dl, 0.0)
-            dzu = np.where(has_ux, (mu - du * zu + zu * dx) / du, 0.0)
-            dvl = np.where(has_lg, (mu - sl * vl - vl * ds) / sl, 0.0)
-            dvu = np.where(has_ug, (mu - su * vu + vu * ds) / su, 0.0)
-            a_p = min(_step_to_boundary(dl, dx, has_lx), _step_to_boundary(du, -dx, has_ux),
-                      _step_to_boundary(sl, ds, has_lg), _step_to_boundary(su, -ds, has_ug))
-            a_d = min(_step_to_boundary(zl, dzl, has_lx), _step_to_boundary(zu, dzu, has_ux),
-                      _step_to_boundary(vl, dvl, has_lg), _step_to_boundary(vu, dvu, has_ug))
-            x = x + a_p * dx
-            s = s + a_p * ds
-            dl, du = np.where(has_lx, x - lbx, 1.0), np.where(has_ux, ubx - x, 1.0)
-            sl, su = np.where(has_lg, s - lbg, 1.0), np.where(has_ug, ubg - s, 1.0)
-            lam = lam + a_d * dlam
-            zl, zu, vl, vu = zl + a_d * dzl, zu + a_d * dzu, vl + a_d * dvl, vu + a_d * dvu
+            # one step of iterative refinement (as IPOPT's): near the solution the matrix is ill-conditioned
+            correction, info = _sytrs(lu, ipiv, ev.rhs - _symv(1.0, ev.kkt, solution, lower=1), lower=1)
+            solution += correction
+            ev.solution[:] = solution
+            ev.step()
+            ev.z[:] = ev.following
         return None                                        # not reached
 
+    def _result(self, ev: _Evaluation, steps: int) -> BarrierResult:
+        n, m, z = self.n, self.m, ev.z
+        lam_x = np.zeros(n)
+        lower = z[n + 2 * m:n + 2 * m + ev.lx.size]
+        lam_x[ev.ux] = z[n + 2 * m + ev.lx.size:n + 2 * m + ev.lx.size + ev.ux.size]
+        lam_x[ev.lx] -= lower
+        return BarrierResult(z[:n].copy(), lam_x, z[n + m:n + 2 * m].copy(), float(ev.f[0]), steps)
 
-def _push(bound: np.ndarray) -> np.ndarray:
+
+def _push(bound):
     return BOUND_PUSH * np.maximum(1.0, np.abs(bound))
 
 
-def _step_to_boundary(value: np.ndarray, change: np.ndarray, mask: np.ndarray) -> float:
-    """The largest step in (0, 1] that keeps ``value + step * change`` at least 1 - 0.99 of ``value``."""
-    shrinking = mask & (change < 0.0)
-    if not shrinking.any():
-        return 1.0
-    return min(1.0, float(_min(-FRACTION_TO_BOUNDARY * value[shrinking] / change[shrinking])))
+def _spread(size: int, index, values) -> ca.SX:
+    """A vector of ``size`` (SX): ``values`` at ``index``, structural zeros elsewhere."""
+    out = ca.SX(size, 1)
+    for k, i in enumerate(np.asarray(index).tolist()):
+        out[i] = values[k]
+    return out
+
+
+def _nonzeros(a: ca.SX) -> ca.SX:
+    """The structural nonzeros of a matrix as a column (SX), in CasADi's order."""
+    return ca.vertcat(*a.nonzeros()) if a.nnz() else ca.SX(0, 1)
+
+
+def _to_boundary(value: ca.SX, change: ca.SX) -> ca.SX:
+    """The largest step in (0, 1] that keeps ``value + step * change`` at least 1 - 0.99 of ``value`` (SX)."""
+    if value.numel() == 0:
+        return ca.SX(1.0)
+    return ca.fmin(1.0, ca.mmin(ca.if_else(change < 0.0, -FRACTION_TO_BOUNDARY * value / change, 1.0)))
 
 
 def _inertia(lu: np.ndarray, ipiv: np.ndarray) -> tuple[int, int]:

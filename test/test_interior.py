@@ -87,6 +87,17 @@ def test_refusals_say_why(monkeypatch):
         newton.solve(start['x'], start['lam_x'], start['lam_g'], [3.1, 0.0], tol=interior.BARRIER_MU)
 
 
+def test_a_non_finite_residual_is_refused_not_passed_over():
+    """A NaN inside the NLP's functions (here the objective's sqrt of a negative number at the start) is
+    refused: the error is a maximum, and CasADi's maximum, like fmax, passes over NaN."""
+    nlp, bounds = _small_nlp()
+    x = nlp['x']
+    nlp = dict(nlp, f=nlp['f'] + ca.sqrt(x[0] - 2.5))
+    newton = BarrierNewton(nlp, **bounds)
+    assert newton.solve(np.array([2.0, 1.0, 0.1]), np.zeros(3), np.zeros(2), [3.1, 0.0], tol=1e-8) is None
+    assert newton.last_failure == 'non-finite values'
+
+
 @pytest.mark.parametrize('seed', range(6))
 def test_inertia_from_the_bunch_kaufman_factors(seed):
     rng = np.random.default_rng(seed)
