@@ -50,15 +50,20 @@ def enabled() -> bool:
     return os.environ.get('HEV_CRUISE_PLANNER_CODEGEN', '1') != '0' and shutil.which(COMPILER[0]) is not None
 
 
+def _source_and_key(function: ca.Function) -> tuple[str, str]:
+    gen = ca.CodeGenerator(f'{function.name()}.c', {'with_header': False})
+    gen.add(function)
+    source = gen.dump()
+    key = hashlib.sha256('\n'.join([source, ' '.join(COMPILER), ca.__version__]).encode()).hexdigest()[:32]
+    return source, key
+
+
 def compiled(function: ca.Function, on_ready=None) -> ca.Function | None:
     """The compiled copy of ``function`` from the cache, or None (then one is compiled in the background and
     passed to ``on_ready``, if given, when it is loaded)."""
     if not enabled():
         return None
-    gen = ca.CodeGenerator(f'{function.name()}.c', {'with_header': False})
-    gen.add(function)
-    source = gen.dump()
-    key = hashlib.sha256('\n'.join([source, ' '.join(COMPILER), ca.__version__]).encode()).hexdigest()[:32]
+    source, key = _source_and_key(function)
     folder = cache_dir()
     library = os.path.join(folder, f'{key}.so')
     if os.path.exists(library):
@@ -71,6 +76,34 @@ def compiled(function: ca.Function, on_ready=None) -> ca.Function | None:
     threading.Thread(target=_compile, args=(function.name(), source, folder, key, on_ready),
                      name=f'codegen-{function.name()}', daemon=True).start()
     return None
+
+
+def compiled_later(function: ca.Function, on_ready) -> None:
+    """:func:`compiled` all in a background thread, the C source's generation included (0.1-0.2 s for a large
+    function, which a caller in a hurry cannot afford; CasADi lets the other threads run meanwhile): the
+    compiled copy, from the cache or compiled now, is passed to ``on_ready`` (from that thread) when it is
+    loaded; nothing happens if compiling is off or fails."""
+    if not enabled():
+        return
+
+    def run():
+        with CASADI_BUILD_LOCK:        # the generator reads the function's expressions: no build meanwhile
+            source, key = _source_and_key(function)
+        folder = cache_dir()
+        library = os.path.join(folder, f'{key}.so')
+        if os.path.exists(library):
+            loaded = _load(function.name(), library)
+            if loaded is not None:
+                on_ready(loaded)
+            return
+        with _LOAD_LOCK:
+            if key in _PENDING:
+                return
+            _PENDING.add(key)
+        _remove_stale(folder)
+        _compile(function.name(), source, folder, key, on_ready)
+
+    threading.Thread(target=run, name=f'codegen-{function.name()}', daemon=True).start()
 
 
 STALE_S = 3600.0     # a compile folder older than this was left by a process that ended while compiling

@@ -31,7 +31,10 @@ does not help the caller falls back to IPOPT, which shifts the Hessian too. A fr
 
 All the vector algebra of a step (the residuals, the eliminations, the step's recovery and its lengths) is
 inside three CasADi functions built once (:class:`_Evaluation`), so that a step costs two function calls
-and the factorisation, not some forty NumPy operations on short vectors.
+and the factorisation, not some forty NumPy operations on short vectors. A parameter set-up solved
+COMPILE_AFTER_SOLVES times gets compiled copies of the two large ones (:mod:`.codegen`, compiled in the
+background and swapped in at a later solve): on a flat closed-loop re-plan 20 and 17 us a call against 171
+and 72 us in CasADi's virtual machine, with the same values to the last bit.
 
 Measured on 343 re-plans captured from 120 s drives (``bench/bench_closed_loop.py``'s flat free drive at
 60 km/h, its fixed-mode drive at 30 km/h, its hills drive) and re-solved from the same warm starts: Newton's
@@ -62,6 +65,7 @@ import casadi as ca
 import numpy as np
 from scipy.linalg import blas, lapack
 
+from . import codegen
 from .newton import _bind, _rows_cols
 
 BARRIER_STATUS = 'Barrier_Newton_Converged'   # NLPSolution.status of a point found here
@@ -74,6 +78,9 @@ MAX_STEPS = 8               # IPOPT's warm start takes 2-4 iterations from these
 # delta times the multipliers' change, so none first)
 JACOBIAN_REGULARISATIONS = (0.0, 1e-10, 1e-8)
 MAX_GROWTH = 1e3            # give up when a step multiplies the optimality error by more than this
+# the solve of one parameter set-up at which its two large functions are compiled (:mod:`.codegen`, in the
+# background: 5 s each; then 8x faster): a planner that re-plans for a while, not every short-lived one
+COMPILE_AFTER_SOLVES = 20
 
 _sytrf, _sytrs, _symv = lapack.dsytrf, lapack.dsytrs, blas.dsymv
 
@@ -212,16 +219,38 @@ class _Evaluation:
         self.kkt_nz, self.rhs, self.aux = np.zeros(scaled.nnz()), np.zeros(nf + ne), np.zeros(aux.numel())
         self.solution, self.following = np.zeros(nf + ne), np.zeros(z.numel())
         self.initial = _bind(initial, (self.x0, self.lam_x0, self.lam_g0, self.p, self.mu), (self.z,))
-        self.measure = _bind(measure, (self.z, self.p, self.mu),
-                             (self.f, self.error, self.total, self.sigma_min, self.kkt_nz, self.rhs, self.aux))
-        self.step = _bind(step, (self.z, self.p, self.mu, self.solution, self.aux), (self.following,))
+        self._bind_measure(measure)
+        self._bind_step(step)
         self._keep = (initial, measure, step)
+        self.solves = 0
+        self._pending: dict = {}            # name -> compiled copy, from the compiling thread
         k = nf + ne
         rows, cols = _rows_cols(scaled.sparsity())
         self.kkt_flat = np.zeros(k * k)            # column-major (LAPACK's order): entry (r, c) at r + c k
         self.kkt = self.kkt_flat.reshape((k, k), order='F')
         self.kkt_index = rows + cols * k
         self.lwork = max(1, int(lapack.dsytrf_lwork(k, lower=1)[0]))    # the blocked factorisation's
+
+    def _bind_measure(self, function: ca.Function) -> None:
+        self.measure = _bind(function, (self.z, self.p, self.mu),
+                             (self.f, self.error, self.total, self.sigma_min, self.kkt_nz, self.rhs, self.aux))
+        self.measure_function = function
+
+    def _bind_step(self, function: ca.Function) -> None:
+        self.step = _bind(function, (self.z, self.p, self.mu, self.solution, self.aux), (self.following,))
+        self.step_function = function
+
+    def count_solve(self) -> None:
+        """Called at the start of each solve: takes a compiled copy of ``measure`` and ``step`` that is ready,
+        and asks for them (:func:`.codegen.compiled_later`) at the COMPILE_AFTER_SOLVES-th solve."""
+        self.solves += 1
+        if self._pending:
+            for name, function in list(self._pending.items()):
+                (self._bind_measure if name == 'measure' else self._bind_step)(function)
+                del self._pending[name]
+        if self.solves == COMPILE_AFTER_SOLVES:
+            codegen.compiled_later(self.measure_function, lambda f: self._pending.__setitem__('measure', f))
+            codegen.compiled_later(self.step_function, lambda f: self._pending.__setitem__('step', f))
 
 
 class BarrierNewton:
@@ -268,6 +297,7 @@ class BarrierNewton:
             return None
         ev.p[:] = p
         ev.mu[0] = mu
+        ev.count_solve()
         ev.initial()
         nf, ne = ev.nf, ev.ne
         equality_diagonal = np.arange(nf, nf + ne)

@@ -88,3 +88,31 @@ def test_cache_keeps_at_most_max_entries(tmp_path, monkeypatch):
         (tmp_path / f'old{i}.so').write_bytes(b'')
     _compile(_function('cg_prune'))
     assert len(list(tmp_path.glob('*.so'))) == 3
+
+
+def test_barrier_newton_takes_its_compiled_functions(tmp_path, monkeypatch):
+    """At the COMPILE_AFTER_SOLVES-th solve the barrier Newton's two large functions are compiled in the
+    background; a later solve runs them compiled and finds the same point, to the last bit."""
+    monkeypatch.setenv('HEV_CRUISE_PLANNER_CACHE', str(tmp_path))
+    from hev_cruise_planner import interior
+    monkeypatch.setattr(interior, 'COMPILE_AFTER_SOLVES', 1)
+    x, p = ca.SX.sym('x', 3), ca.SX.sym('p', 2)
+    nlp = {'x': x, 'p': p, 'f': (x[0] - 2) ** 2 + (x[1] - 1) ** 2 + (x[2] + 1) ** 2 + p[1] * ca.sin(x[0]),
+           'g': ca.vertcat(x[0] + x[1] + x[2] - p[0], x[0] - x[1])}
+    bounds = dict(lbx=[-np.inf, -np.inf, 0.0], ubx=[np.inf] * 3, lbg=[0.0, -0.5], ubg=[0.0, 0.5])
+    newton = interior.BarrierNewton(nlp, **bounds)
+    start = (np.array([1.7, 1.2, 0.1]), np.zeros(3), np.zeros(2), [3.1, 0.3])
+    first = newton.solve(*start, tol=1e-8)                 # the virtual machine's; asks for the compiled copies
+    ev = newton._full
+    for _ in range(360):                                   # the compiles run in the background
+        if len(ev._pending) == 2:
+            break
+        threading.Event().wait(0.5)
+    assert len(ev._pending) == 2
+    assert ev.measure_function.class_name() != 'External'
+    second = newton.solve(*start, tol=1e-8)
+    assert ev.measure_function.class_name() == 'External' and ev.step_function.class_name() == 'External'
+    assert first is not None and second is not None and second.steps == first.steps
+    np.testing.assert_array_equal(second.x, first.x)
+    np.testing.assert_array_equal(second.lam_g, first.lam_g)
+    np.testing.assert_array_equal(second.lam_x, first.lam_x)
