@@ -1,8 +1,11 @@
 """The parallel-HEV plant of paper Section II, as plain arithmetic.
 
-Every function here works on floats, NumPy arrays and CasADi SX/MX expressions alike (only +, -, *, /
-and ** are used), so the same equations feed the NLP transcription, the forward simulation and the
-plots. Units: W, m, s, rad/s, N m; SOC is a fraction; road grade in per cent (rise over run x 100).
+Every function here works on floats, NumPy arrays and CasADi SX/MX expressions alike (only +, -, *, /,
+** and :func:`sqrt` are used), so the same equations feed the NLP transcription, the forward simulation and
+the plots. Squares and cubes of variables are written as products (x * x, x * (x * x)), which is what
+CasADi makes of x ** 2 and x ** 3; Python's floats would compute pow(x, 2) and pow(x, 3), which differ from
+them in the last bit, and the plant in Python would not give the numbers of its compiled copy (:mod:`.hold`).
+Units: W, m, s, rad/s, N m; SOC is a fraction; road grade in per cent (rise over run x 100).
 
 The vehicle relations take an optional road grade (``grade_percent``, default None = flat road, the
 paper's case, computed exactly as without the argument). With a grade the road load is
@@ -22,8 +25,20 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from .scalar import FLOAT
+
 if TYPE_CHECKING:                     # annotations only: params imports this module for its checks
     from .params import HEVParams
+
+
+def sqrt(x):
+    """The square root of a float, a NumPy array or a CasADi expression, computed as the square root for all
+    of them: CasADi and NumPy evaluate ``x ** 0.5`` as sqrt(x), Python's floats as pow(x, 0.5), which differs
+    from it in the last bit for about 1 argument in 1000 (then the plant in Python and its compiled copy,
+    :mod:`.hold`, would not give the same numbers). NaN for a negative float."""
+    if isinstance(x, float):
+        return math.sqrt(x) if x >= 0.0 else math.nan
+    return x ** 0.5
 
 
 # --- vehicle -------------------------------------------------------------------------------------------
@@ -31,7 +46,7 @@ if TYPE_CHECKING:                     # annotations only: params imports this mo
 def grade_cos_sin(grade_percent):
     """(cos theta, sin theta) of a road grade in per cent, theta = atan(grade / 100), without atan."""
     x = grade_percent / 100.0
-    root = (1.0 + x ** 2) ** 0.5
+    root = sqrt(1.0 + x * x)
     return 1.0 / root, x / root
 
 
@@ -43,10 +58,10 @@ def road_load_force(p: HEVParams, speed_mps, grade_percent=None):
     """
     veh = p.vehicle
     if grade_percent is None:
-        return (0.5 * veh.drag_coefficient * veh.air_density * veh.frontal_area * speed_mps ** 2
+        return (0.5 * veh.drag_coefficient * veh.air_density * veh.frontal_area * (speed_mps * speed_mps)
                 + veh.mass * veh.gravity * veh.rolling_resistance)
     cos_theta, sin_theta = grade_cos_sin(grade_percent)
-    return (0.5 * veh.drag_coefficient * veh.air_density * veh.frontal_area * speed_mps ** 2
+    return (0.5 * veh.drag_coefficient * veh.air_density * veh.frontal_area * (speed_mps * speed_mps)
             + veh.mass * veh.gravity * (veh.rolling_resistance * cos_theta + sin_theta))
 
 
@@ -68,7 +83,7 @@ def engine_efficiency(p: HEVParams, engine_power_w):
     """Best-BSFC-line efficiency, eq. (2) with P_e + P_0 (docs/model.md)."""
     e = p.engine
     x = engine_power_w + e.p0
-    return e.eta_0 + e.k1 * x ** 0.5 + e.k2 * x ** 0.25 + e.k3 * x ** (1.0 / 6.0)
+    return e.eta_0 + e.k1 * sqrt(x) + e.k2 * x ** 0.25 + e.k3 * x ** (1.0 / 6.0)
 
 
 def fuel_rate_w(p: HEVParams, engine_power_w):
@@ -130,41 +145,48 @@ def motor_no_load_losses_w(p: HEVParams, motor_speed):
     """The machine's losses that do not depend on its torque (iron, windage, constant; config `motor`) at a
     motor speed (rad/s), before the fade-in at low torque and the loss scale, W."""
     m = p.motor
-    return m.iron_loss_coeff * motor_speed + m.windage_loss_coeff * motor_speed ** 3 + m.constant_loss
+    cube = motor_speed * (motor_speed * motor_speed)
+    return m.iron_loss_coeff * motor_speed + m.windage_loss_coeff * cube + m.constant_loss
 
 
 def motor_losses_w(p: HEVParams, motor_speed, torque_abs):
     """Loss model of the machine (config `motor`), W, for a torque magnitude |T| >= 0."""
     m = p.motor
     no_load = motor_no_load_losses_w(p, motor_speed)
-    return m.loss_scale * (m.copper_loss_coeff * torque_abs ** 2
+    return m.loss_scale * (m.copper_loss_coeff * (torque_abs * torque_abs)
                            + no_load * torque_abs / (torque_abs + m.loss_fade_torque))
+
+
+def motor_loss_per_power(p: HEVParams, motor_speed, torque_abs):
+    """The machine's losses over its power, losses / (|T| w), so that eta_m = 1 / (1 + this) (eq. 11)."""
+    m = p.motor
+    # written without dividing by |T|, so it stays finite at zero torque
+    no_load = motor_no_load_losses_w(p, motor_speed)
+    return m.loss_scale * (m.copper_loss_coeff * torque_abs / motor_speed
+                           + no_load / ((torque_abs + m.loss_fade_torque) * motor_speed))
 
 
 def motor_efficiency(p: HEVParams, motor_speed, torque_abs):
     """eta_m(w_m, |T_m|) in (0, 1], symmetric in torque (eq. 11)."""
-    m = p.motor
-    # losses / (|T| w) written without dividing by |T|, so it stays finite at zero torque
-    no_load = motor_no_load_losses_w(p, motor_speed)
-    loss_per_power = m.loss_scale * (m.copper_loss_coeff * torque_abs / motor_speed
-                                     + no_load / ((torque_abs + m.loss_fade_torque) * motor_speed))
-    return 1.0 / (1.0 + loss_per_power)
+    return 1.0 / (1.0 + motor_loss_per_power(p, motor_speed, torque_abs))
 
 
 def battery_power_w(p: HEVParams, speed_mps, motor_power_w, charging: bool):
-    """P_b from P_m: P_m eta_m when charging (eq. 7), P_m / eta_m when discharging (eq. 8), W.
+    """P_b from P_m: P_m eta_m when charging (eq. 7), P_m / eta_m when discharging (eq. 8), W; with
+    eta_m = 1 / (1 + L), as P_m / (1 + L) and P_m (1 + L) (what CasADi makes of the products with eta_m).
 
     ``charging`` selects the phase's mode: True for P_m <= 0, False for P_m >= 0.
     """
     w = motor_speed_radps(p, speed_mps)
     torque_abs = (-motor_power_w if charging else motor_power_w) / w   # eq. (10)
-    eta = motor_efficiency(p, w, torque_abs)
-    return motor_power_w * eta if charging else motor_power_w / eta
+    losses = 1.0 + motor_loss_per_power(p, w, torque_abs)
+    return motor_power_w / losses if charging else motor_power_w * losses
 
 
-def motor_power_for_battery_power(p: HEVParams, speed_mps: float, battery_power_w_: float) -> float:
-    """The inverse of :func:`battery_power_w` for one state (floats): the motor power P_m at the wheels whose
-    battery power is P_b (> 0 discharging, eq. 8; < 0 charging, eq. 7), W.
+def motor_power_for_battery_power(p: HEVParams, speed_mps, battery_power_w_, ops=FLOAT):
+    """The inverse of :func:`battery_power_w` for one state: the motor power P_m at the wheels whose battery
+    power is P_b (> 0 discharging, eq. 8; < 0 charging, eq. 7), W. Floats, or with ``ops`` a
+    :class:`~.scalar.SXOps`, CasADi SX (the branches selected, the iteration unrolled).
 
     With a = s_l k_cu / w^2, b = s_l P_0(w) (the no-load losses) and F = T_fade w, eq. (11) gives
     P_b = x + a x^2 + b x / (x + F) for P_m = x >= 0, and P_b = -y / (1 + a y + b / (y + F)) for P_m = -y <= 0.
@@ -173,31 +195,33 @@ def motor_power_for_battery_power(p: HEVParams, speed_mps: float, battery_power_
     (1 - a C) y^2 + (F - C - a C F) y - C (F + b) = 0 with C = -P_b; NaN if no finite generator power gives
     P_b (C >= 1 / a).
     """
-    pb = float(battery_power_w_)
-    if pb == 0.0:
-        return 0.0
+    pb = ops.scalar(battery_power_w_)
     m = p.motor
-    w = float(motor_speed_radps(p, speed_mps))
-    a = m.loss_scale * m.copper_loss_coeff / w ** 2
-    b = m.loss_scale * motor_no_load_losses_w(p, w)
-    f = m.loss_fade_torque * w
-    if pb < 0.0:
-        c = -pb
-        qa, qb, qc = 1.0 - a * c, f - c - a * c * f, -c * (f + b)
-        if qa <= 0.0:
-            return math.nan
-        # the positive root, written without cancellation (qc < 0 < qa)
-        return -(2.0 * -qc / (qb + math.sqrt(qb * qb - 4.0 * qa * qc))) if qb >= 0.0 else \
-            -((-qb + math.sqrt(qb * qb - 4.0 * qa * qc)) / (2.0 * qa))
-    x = pb
-    for _ in range(60):
-        cubic = ((a * x + 1.0) * x - pb) * (x + f) + b * x
-        slope = (2.0 * a * x + 1.0) * (x + f) + (a * x + 1.0) * x - pb + b
-        step = cubic / slope
-        x -= step
-        if abs(step) <= 1e-13 * x:
-            break
-    return x
+
+    def inverse():
+        w = ops.scalar(motor_speed_radps(p, speed_mps))
+        a = m.loss_scale * m.copper_loss_coeff / (w * w)
+        b = m.loss_scale * motor_no_load_losses_w(p, w)
+        f = m.loss_fade_torque * w
+
+        def generating():
+            c = -pb
+            qa, qb, qc = 1.0 - a * c, f - c - a * c * f, -c * (f + b)
+            # the positive root, written without cancellation (qc < 0 < qa)
+            return ops.select(qa <= 0.0, lambda: ops.nan, lambda: ops.select(
+                qb >= 0.0, lambda: -(2.0 * -qc / (qb + ops.sqrt(qb * qb - 4.0 * qa * qc))),
+                lambda: -((-qb + ops.sqrt(qb * qb - 4.0 * qa * qc)) / (2.0 * qa))))
+
+        def newton_step(x):
+            cubic = ((a * x + 1.0) * x - pb) * (x + f) + b * x
+            slope = (2.0 * a * x + 1.0) * (x + f) + (a * x + 1.0) * x - pb + b
+            step = cubic / slope
+            x = x - step
+            return x, ops.abs(step) <= 1e-13 * x
+
+        return ops.select(pb < 0.0, generating, lambda: ops.iterate(pb, newton_step, 60))
+
+    return ops.select(pb == 0.0, lambda: 0.0, inverse)
 
 
 def battery_power_any_sign(p: HEVParams, speed_mps, motor_power_w):
@@ -217,7 +241,7 @@ def battery_current_a(p: HEVParams, battery_power_w_):
     """
     b = p.battery
     voc = b.open_circuit_voltage
-    return 2.0 * battery_power_w_ / (voc + (voc ** 2 - 4.0 * battery_power_w_ * b.internal_resistance) ** 0.5)
+    return 2.0 * battery_power_w_ / (voc + sqrt(voc ** 2 - 4.0 * battery_power_w_ * b.internal_resistance))
 
 
 def soc_rate(p: HEVParams, battery_power_w_):

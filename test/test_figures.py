@@ -154,10 +154,15 @@ def test_an_output_that_is_not_a_folder_is_refused_before_any_work(quick_run, tm
         assert a_file.read_text(encoding='utf-8') == 'keep me'
 
 
-def test_dask_cluster_gives_the_process_pools_results(quick_data):
+def test_dask_cluster_gives_the_process_pools_results(quick_data, monkeypatch):
     # The Dask path of the docs, on a real cluster: a LocalCluster of two worker processes, the study's
     # sweeps submitted through the Client; compared with the CLI's process-pool run of the same grids.
+    # Figs. 4 and 6 are solved in the calling process, on its cached planners: here without the last
+    # optima that the tests before this one left in them (with one, a request starts warm from it, and its
+    # plan's start says 'warm' where the CLI's fresh process says which cold start won)
     from dask.distributed import Client, LocalCluster
+    from hev_cruise_planner.analysis import sweeps
+    monkeypatch.setattr(sweeps._LOCAL, 'planners', {})
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
             Client(cluster) as client:
         data = compute_study(quick=True, executor=client, progress=False, log=lambda message: None)
