@@ -73,6 +73,7 @@ from .params import HEVParams
 from .plant import VehiclePlant, engine_power_limit_w, motor_power_limits_w
 from .planner import CruisePlanner, PlanningError
 from .road import DEFAULT_PREVIEW_STEP_M, GradePreview, GradeProfile
+from .scalar import FLOAT
 
 DEFAULT_STEP_S = 0.1
 DEFAULT_PREVIEW_M = 3000.0
@@ -143,29 +144,43 @@ class BaselineCruiseController(FeedbackController):
         v, soc = measurement.speed_mps, measurement.soc
         if self.soc_reference is None:
             self.soc_reference = soc
-        error = self.target_speed_mps - v
-        grade = grade_percent if grade_percent != 0.0 else None
-        demand = self.kp * error + self.ki * self.integral_m
-        capped = abs(demand) > BASELINE_MAX_ACCEL_MPS2
-        demand = min(max(demand, -BASELINE_MAX_ACCEL_MPS2), BASELINE_MAX_ACCEL_MPS2)
-        wheel = float(model.cruise_wheel_power(p, v, grade) + p.vehicle.mass * v * demand)
-        eta_c = p.vehicle.cvt_efficiency
         pe_max = engine_power_limit_w(p, v)
         pm_min, pm_max = motor_power_limits_w(p, v, soc, dt_s)
-        if wheel >= 0.0:
-            pm = min(max(self.k_soc * (soc - self.soc_reference), pm_min), pm_max, wheel)
-            pe = (wheel - pm) / eta_c
-            if pe > pe_max:                       # engine at its limit: the motor assists with the rest
-                pe = pe_max
-                pm = min(wheel - eta_c * pe_max, pm_max)
-        else:
-            pe, pm = 0.0, wheel                   # regenerate; the plant's friction brake takes the rest
-        # integral separation and anti-windup: not for large errors, not while the demand is capped, not
-        # while engine and motor are both at their upper limits and the car is still too slow (braking
-        # never saturates: the friction brake takes any excess)
-        if not (capped or abs(error) > BASELINE_INTEGRAL_BAND_MPS or (pe >= pe_max and pm >= pm_max and error > 0)):
-            self.integral_m += error * dt_s
+        pe, pm, self.integral_m = baseline_command(
+            p, (self.kp, self.ki, self.k_soc), self.target_speed_mps, self.soc_reference, v, soc, self.integral_m,
+            grade_percent if grade_percent != 0.0 else None, dt_s, (pe_max, pm_min, pm_max))
         return pe, pm
+
+
+def baseline_command(p: HEVParams, gains, target_speed_mps, soc_reference, speed_mps, soc, integral_m, grade_percent,
+                     dt_s, limits, ops=FLOAT):
+    """:class:`BaselineCruiseController`'s command, for floats and (with ops a :class:`~.scalar.SXOps`) CasADi
+    SX alike: (engine power W, motor power W, the integral after this step, m). ``gains``: (kp, ki, k_soc);
+    ``limits``: (engine max, motor min, motor max) at this state, W; ``grade_percent``: None on a flat road."""
+    kp, ki, k_soc = gains
+    pe_max, pm_min, pm_max = limits
+    v = speed_mps
+    error = target_speed_mps - v
+    demand = kp * error + ki * integral_m
+    capped = ops.abs(demand) > BASELINE_MAX_ACCEL_MPS2
+    demand = ops.min(ops.max(demand, -BASELINE_MAX_ACCEL_MPS2), BASELINE_MAX_ACCEL_MPS2)
+    wheel = ops.scalar(model.cruise_wheel_power(p, v, grade_percent) + p.vehicle.mass * v * demand)
+    eta_c = p.vehicle.cvt_efficiency
+
+    def traction():
+        pm = ops.min(ops.min(ops.max(k_soc * (soc - soc_reference), pm_min), pm_max), wheel)
+        pe = (wheel - pm) / eta_c
+        # engine at its limit: the motor assists with the rest
+        return ops.select(pe > pe_max, lambda: (pe_max, ops.min(wheel - eta_c * pe_max, pm_max)), lambda: (pe, pm))
+
+    # regenerate; the plant's friction brake takes the rest
+    pe, pm = ops.select(wheel >= 0.0, traction, lambda: (0.0, wheel))
+    # integral separation and anti-windup: not for large errors, not while the demand is capped, not
+    # while engine and motor are both at their upper limits and the car is still too slow (braking
+    # never saturates: the friction brake takes any excess)
+    held = ops.either(ops.either(capped, ops.abs(error) > BASELINE_INTEGRAL_BAND_MPS),
+                      ops.both(ops.both(pe >= pe_max, pm >= pm_max), error > 0))
+    return pe, pm, ops.select(held, lambda: integral_m, lambda: integral_m + error * dt_s)
 
 
 class PeriodicPlannerAdapter(RecedingHorizonController):

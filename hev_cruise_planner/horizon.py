@@ -35,7 +35,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from . import model, physics
+from . import hold, model, physics
 from .drive import BASELINE_MAX_ACCEL_MPS2, BaselineCruiseController, Measurement, RecedingHorizonController
 from .drive import soc_fuel_equivalent_l
 from .lgl import lagrange_interpolate, lgl_nodes
@@ -506,12 +506,21 @@ class HoldCandidate:
 def hold_candidate(p: HEVParams, v0: float, soc0: float, target_speed_mps: float, soc_end: float,
                    duration_s: float, grade: GradePreview | None, engine_on: bool) -> HoldCandidate:
     """Drive the model (no mass error) on the road ahead under :class:`~.drive.BaselineCruiseController`
-    for ``duration_s``, charge-sustaining towards ``soc_end``; at HOLD_STEP_S."""
+    for ``duration_s``, charge-sustaining towards ``soc_end``; at HOLD_STEP_S. On a flat road by the compiled
+    copy of the same steps once there is one (:mod:`.hold`: the same numbers)."""
     road = grade.to_profile(0.0) if grade is not None and np.any(grade.values != 0.0) else None
     plant = VehiclePlant(p, v0, min(max(soc0, p.battery.soc_min), p.battery.soc_max), road=road,
                          max_substep_s=HOLD_STEP_S)
     ctrl = BaselineCruiseController(p, target_speed_mps, soc_reference=soc_end)
     n = max(1, int(math.ceil(duration_s / HOLD_STEP_S)))
+    if road is None and n <= hold.STEPS:
+        compiled = hold.compiled_hold(p, HOLD_STEP_S, ENGINE_ON_THRESHOLD_W)
+        reference = plant.state.soc if ctrl.soc_reference is None else ctrl.soc_reference
+        result = (hold.run(compiled, p, plant.state.speed_mps, plant.state.soc, ctrl.target_speed_mps, reference, n,
+                           engine_on) if compiled is not None else None)
+        if result is not None:
+            pe, pm, speed, soc, distance, final_speed, final_soc, fuel, starts = result
+            return HoldCandidate(HOLD_STEP_S, pe, pm, fuel, distance, final_speed, final_soc, starts, speed, soc)
     pe, pm, speed, soc = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     starts, on = 0, engine_on
     for k in range(n):

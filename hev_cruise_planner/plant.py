@@ -35,6 +35,7 @@ from functools import lru_cache
 
 from . import model
 from .params import HEVParams
+from .scalar import FLOAT
 from .road import GradeProfile
 
 MAX_MASS_ERROR_PERCENT = 50.0
@@ -69,25 +70,31 @@ class Applied:
     wheel_power_w: float         # eta_C P_e + P_m + brake
 
 
-def engine_power_limit_w(p: HEVParams, speed_mps: float) -> float:
+def engine_power_limit_w(p: HEVParams, speed_mps, ops=FLOAT):
     """Largest engine power at this speed: min(P_max, CVT-ratio cap), >= 0, W."""
-    return max(0.0, min(p.engine.power_max, float(model.engine_power_cap_w(p, speed_mps))))
+    return ops.max(0.0, ops.min(p.engine.power_max, ops.scalar(model.engine_power_cap_w(p, speed_mps))))
 
 
-def _battery_power(p: HEVParams, speed_mps: float, motor_power_w: float) -> float:
-    return float(model.battery_power_w(p, speed_mps, motor_power_w, motor_power_w < 0.0))
+def _battery_power(p: HEVParams, speed_mps, motor_power_w, ops=FLOAT):
+    return ops.select(motor_power_w < 0.0,
+                      lambda: ops.scalar(model.battery_power_w(p, speed_mps, motor_power_w, True)),
+                      lambda: ops.scalar(model.battery_power_w(p, speed_mps, motor_power_w, False)))
 
 
-def _battery_power_for_current(p: HEVParams, current_a: float) -> float:
+def _battery_power_for_current(p: HEVParams, current_a, ops=FLOAT):
     """P_b = V_oc I - R I^2, the inverse of :func:`model.battery_current_a`, W.
 
     Beyond the current of the pack's peak power (V_oc / 2R) no power limit follows from the current:
     returns inf there.
     """
     b = p.battery
-    if b.internal_resistance > 0 and current_a >= b.open_circuit_voltage / (2.0 * b.internal_resistance):
-        return math.inf
-    return b.open_circuit_voltage * current_a - b.internal_resistance * current_a ** 2
+
+    def power():
+        return b.open_circuit_voltage * current_a - b.internal_resistance * (current_a * current_a)
+    if b.internal_resistance > 0:
+        return ops.select(current_a >= b.open_circuit_voltage / (2.0 * b.internal_resistance),
+                          lambda: ops.inf, power)
+    return power()
 
 
 def motor_power_limits_w(p: HEVParams, speed_mps: float, soc: float, dt_s: float = 0.0) -> tuple[float, float]:
@@ -104,24 +111,34 @@ def motor_power_limits_w(p: HEVParams, speed_mps: float, soc: float, dt_s: float
 
 @lru_cache(maxsize=8)
 def _motor_power_limits_w(p: HEVParams, speed_mps: float, soc: float, dt_s: float) -> tuple[float, float]:
-    w = float(model.motor_speed_radps(p, speed_mps))
-    machine = 0.0 if w > p.motor.speed_max else min(float(model.motor_power_limit_w(p, speed_mps)), p.motor.power_max)
+    lo, hi = motor_power_limits(p, speed_mps, soc, dt_s)
+    return float(lo), float(hi)
+
+
+def motor_power_limits(p: HEVParams, speed_mps, soc, dt_s: float, ops=FLOAT):
+    """:func:`motor_power_limits_w` on floats, or with ``ops`` a :class:`~.scalar.SXOps` on CasADi SX
+    (``dt_s`` a float in both), not memoised."""
+    w = ops.scalar(model.motor_speed_radps(p, speed_mps))
+    machine = ops.select(w > p.motor.speed_max, lambda: 0.0, lambda: ops.min(
+        ops.scalar(model.motor_power_limit_w(p, speed_mps)), p.motor.power_max))
     b = p.battery
     pb_max = pb_min = model.battery_power_limit_w(p)
     pb_min = -pb_min
     if dt_s > 0:
         q = b.charge_capacity
-        pb_max = min(pb_max, _battery_power_for_current(p, max(soc - b.soc_min, 0.0) * q / dt_s))
-        pb_min = max(pb_min, _battery_power_for_current(p, -max(b.soc_max - soc, 0.0) * q / dt_s))
-    hi = machine if soc > b.soc_min else 0.0
-    lo = -machine if soc < b.soc_max else 0.0
+        pb_max = ops.min(pb_max, _battery_power_for_current(p, ops.max(soc - b.soc_min, 0.0) * q / dt_s, ops))
+        pb_min = ops.max(pb_min, _battery_power_for_current(p, -ops.max(b.soc_max - soc, 0.0) * q / dt_s, ops))
+    hi = ops.select(soc > b.soc_min, lambda: machine, lambda: 0.0)
+    lo = ops.select(soc < b.soc_max, lambda: -machine, lambda: 0.0)
     # P_b(P_m) is increasing in P_m: where the machine's limit asks more of the battery than it gives, the
     # limit is the motor power at the battery's limit (the exact inverse, within the machine's range)
-    if hi > 0 and _battery_power(p, speed_mps, hi) > pb_max:
-        hi = 0.0 if pb_max <= 0 else min(model.motor_power_for_battery_power(p, speed_mps, pb_max), hi)
-    if lo < 0 and _battery_power(p, speed_mps, lo) < pb_min:
-        lo = 0.0 if pb_min >= 0 else max(model.motor_power_for_battery_power(p, speed_mps, pb_min), lo)
-    return float(lo), float(hi)
+    hi = ops.select(ops.both(hi > 0, _battery_power(p, speed_mps, hi, ops) > pb_max), lambda: ops.select(
+        pb_max <= 0, lambda: 0.0, lambda: ops.min(model.motor_power_for_battery_power(p, speed_mps, pb_max, ops), hi)),
+        lambda: hi)
+    lo = ops.select(ops.both(lo < 0, _battery_power(p, speed_mps, lo, ops) < pb_min), lambda: ops.select(
+        pb_min >= 0, lambda: 0.0, lambda: ops.max(model.motor_power_for_battery_power(p, speed_mps, pb_min, ops), lo)),
+        lambda: lo)
+    return lo, hi
 
 
 def _finite_number(value, name: str) -> float:
@@ -194,14 +211,11 @@ class VehiclePlant:
 
     def _rhs(self, y, engine_power_w: float, motor_power_w: float, brake_power_w: float):
         p = self.true_params
-        s, v, _soc = y
-        if not v > p.vehicle.min_speed:
-            raise PlantError(f'the speed fell to {v:.3f} m/s, below the model\'s minimum '
+        if not y[1] > p.vehicle.min_speed:
+            raise PlantError(f'the speed fell to {y[1]:.3f} m/s, below the model\'s minimum '
                              f'{p.vehicle.min_speed:g} m/s (the controller could not hold the vehicle)')
-        grade = self.road.grade_percent(s)
-        acc = model.acceleration(p, v, engine_power_w, motor_power_w + brake_power_w,
-                                 grade if grade != 0.0 else None)
-        return (v, acc, float(model.soc_rate(p, _battery_power(p, v, motor_power_w))))
+        grade = self.road.grade_percent(y[0])
+        return derivatives(p, y, engine_power_w, motor_power_w, brake_power_w, grade if grade != 0.0 else None)
 
     def step(self, engine_power_w: float, motor_power_w: float, dt_s: float) -> Applied:
         """Advance by ``dt_s`` seconds under the commanded powers (W); returns what was applied.
@@ -215,29 +229,54 @@ class VehiclePlant:
             raise ValueError(f'dt_s must be > 0, got {dt}')
         p, st = self.true_params, self.state
         pe_max, pm_min, pm_max = self.limits(dt)
-        pe = min(max(pe_cmd, 0.0), pe_max)
-        pm = min(max(pm_cmd, pm_min), pm_max)
-        brake = min(pm_cmd - pm, 0.0)               # braking the motor cannot absorb
+        pe, pm, brake = applied_powers(pe_cmd, pm_cmd, pe_max, pm_min, pm_max)
         applied = Applied(engine_power_w=pe, motor_power_w=pm, brake_power_w=brake,
                           battery_power_w=_battery_power(p, st.speed_mps, pm), engine_limit_w=pe_max,
                           motor_min_w=pm_min, motor_max_w=pm_max, grade_percent=self.grade_percent(),
                           wheel_power_w=p.vehicle.cvt_efficiency * pe + pm + brake)
-        n = max(1, int(math.ceil(dt / self.max_substep_s - 1e-9)))
-        h = dt / n
-        y = (st.distance_m, st.speed_mps, st.soc)
-        for _ in range(n):                          # classical RK4
-            k1 = self._rhs(y, pe, pm, brake)
-            k2 = self._rhs(tuple(a + 0.5 * h * b for a, b in zip(y, k1)), pe, pm, brake)
-            k3 = self._rhs(tuple(a + 0.5 * h * b for a, b in zip(y, k2)), pe, pm, brake)
-            k4 = self._rhs(tuple(a + h * b for a, b in zip(y, k3)), pe, pm, brake)
-            y = tuple(a + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-                      for a, b1, b2, b3, b4 in zip(y, k1, k2, k3, k4))
+        n = substeps(dt, self.max_substep_s)
+        y = rk4(lambda y: self._rhs(y, pe, pm, brake), (st.distance_m, st.speed_mps, st.soc), dt / n, n)
         if not y[1] > p.vehicle.min_speed:
             raise PlantError(f'the speed fell to {y[1]:.3f} m/s, below the model\'s minimum '
                              f'{p.vehicle.min_speed:g} m/s (the controller could not hold the vehicle)')
-        b = p.battery
         st.distance_m, st.speed_mps = float(y[0]), float(y[1])
-        st.soc = float(min(max(y[2], b.soc_min), b.soc_max))   # the step's current limit keeps it inside
+        st.soc = float(clamped_soc(p, y[2]))       # the step's current limit keeps it inside
         st.fuel_l += float(model.fuel_rate_l_per_s(p, pe)) * dt
         st.t_s += dt
         return applied
+
+
+# --- the step's arithmetic, for floats and (with ops = scalar.SXOps) CasADi SX alike ----------------------
+
+def applied_powers(pe_cmd, pm_cmd, pe_max, pm_min, pm_max, ops=FLOAT):
+    """(engine, motor, friction brake) powers applied for the commands within the limits, W."""
+    pe = ops.min(ops.max(pe_cmd, 0.0), pe_max)
+    pm = ops.min(ops.max(pm_cmd, pm_min), pm_max)
+    return pe, pm, ops.min(pm_cmd - pm, 0.0)               # braking the motor cannot absorb
+
+
+def derivatives(p: HEVParams, y, engine_power_w, motor_power_w, brake_power_w, grade_percent=None, ops=FLOAT):
+    """d(distance, speed, SOC)/dt at y = (distance, speed, SOC) under the applied powers."""
+    v = y[1]
+    acc = model.acceleration(p, v, engine_power_w, motor_power_w + brake_power_w, grade_percent)
+    return (v, acc, ops.scalar(model.soc_rate(p, _battery_power(p, v, motor_power_w, ops))))
+
+
+def substeps(dt_s: float, max_substep_s: float) -> int:
+    return max(1, int(math.ceil(dt_s / max_substep_s - 1e-9)))
+
+
+def rk4(rhs, y, h, n: int):
+    """n classical RK4 steps of length h from the tuple y."""
+    for _ in range(n):
+        k1 = rhs(y)
+        k2 = rhs(tuple(a + 0.5 * h * b for a, b in zip(y, k1)))
+        k3 = rhs(tuple(a + 0.5 * h * b for a, b in zip(y, k2)))
+        k4 = rhs(tuple(a + h * b for a, b in zip(y, k3)))
+        y = tuple(a + h / 6.0 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(y, k1, k2, k3, k4))
+    return y
+
+
+def clamped_soc(p: HEVParams, soc, ops=FLOAT):
+    b = p.battery
+    return ops.min(ops.max(soc, b.soc_min), b.soc_max)

@@ -1,0 +1,107 @@
+"""The compiled hold candidate (hev_cruise_planner.hold): the Python path's numbers to the last bit, the
+checks that send a call back to the Python path, and the limits of where it applies. Real gcc and CasADi."""
+
+import shutil
+import threading
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from hev_cruise_planner import hold, horizon
+from hev_cruise_planner.road import GradePreview
+from hev_cruise_planner.scalar import FLOAT, SXOps
+
+pytestmark = pytest.mark.skipif(shutil.which('gcc') is None, reason='no C compiler')
+KMH = 1 / 3.6
+FIELDS = ('engine_power_w', 'motor_power_w', 'speed_mps', 'soc')
+SCALARS = ('fuel_l', 'distance_m', 'final_speed_mps', 'final_soc', 'starts')
+
+
+@pytest.fixture(scope='module')
+def compiled(params):
+    """This vehicle's compiled hold, waited for (built and compiled in the background on first use)."""
+    key = (params, horizon.HOLD_STEP_S, horizon.ENGINE_ON_THRESHOLD_W)
+    for _ in range(600):
+        ready = hold.compiled_hold(*key)
+        if ready is not None:
+            return ready
+        threading.Event().wait(0.5)
+    pytest.fail('the hold candidate was not compiled within 300 s')
+
+
+def _python_path(monkeypatch, *args):
+    with monkeypatch.context() as m:
+        m.setattr(hold, 'compiled_hold', lambda *a: None)
+        return horizon.hold_candidate(*args)
+
+
+def _cases(params, n, seed):
+    rng = np.random.default_rng(seed)
+    b = params.battery
+    for _ in range(n):
+        target = rng.uniform(15, 120) * KMH
+        v0 = float(np.clip(target + rng.uniform(-10, 10) * KMH, 2 * params.vehicle.min_speed, params.max_speed))
+        soc0 = float(rng.choice([rng.uniform(b.soc_min, b.soc_max), b.soc_min, b.soc_max, b.soc_min + 5e-4,
+                                 b.soc_max - 5e-4, b.soc_min - 0.05]))
+        yield (params, v0, soc0, target, float(rng.uniform(b.soc_min + 0.05, b.soc_max - 0.05)),
+               float(rng.uniform(3, hold.STEPS)), None, bool(rng.integers(2)))
+
+
+def test_compiled_hold_gives_the_python_paths_numbers_to_the_last_bit(params, compiled, monkeypatch):
+    """Speeds from 15 to 120 km/h, started up to 10 km/h away, the SOC inside, on and just inside its limits
+    (where the limits of the current and the battery bind), either engine state, up to STEPS steps."""
+    runs = []
+    real_run = hold.run
+    monkeypatch.setattr(hold, 'run', lambda *a: runs.append(real_run(*a)) or runs[-1])
+    for args in _cases(params, 120, seed=3):
+        fast = horizon.hold_candidate(*args)
+        assert runs and runs[-1] is not None, args              # the compiled path gave it
+        slow = _python_path(monkeypatch, *args)
+        for name in FIELDS:
+            np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name), err_msg=f'{name} {args[1:]}')
+        assert [getattr(fast, name) for name in SCALARS] == [getattr(slow, name) for name in SCALARS], args[1:]
+    assert len(runs) == 120
+
+
+def test_what_it_does_not_cover_runs_in_python(params, compiled, monkeypatch):
+    """Longer than STEPS steps, or on a grade: the Python path, with the same result as it."""
+    runs = []
+    monkeypatch.setattr(hold, 'run', lambda *a: runs.append(1))
+    long = (params, 60 * KMH, 0.5, 60 * KMH, 0.5, hold.STEPS + 0.5, None, True)
+    assert horizon.hold_candidate(*long).engine_power_w.size == hold.STEPS + 1
+    hills = GradePreview(10.0, 0.0, np.full(50, 2.0))
+    assert horizon.hold_candidate(params, 60 * KMH, 0.5, 60 * KMH, 0.5, 30.0, hills, True).fuel_l > 0
+    flat = GradePreview(10.0, 0.0, np.zeros(50))                 # a flat preview is a flat road: compiled
+    horizon.hold_candidate(params, 60 * KMH, 0.5, 60 * KMH, 0.5, 30.0, flat, True)
+    assert runs == [1]
+
+
+def test_a_speed_at_the_models_minimum_sends_a_call_back(params, compiled):
+    """A speed at or below the model's minimum at any stage (where the plant in Python raises): None, and
+    the Python path then runs (here: refuses the start, as before)."""
+    assert hold.run(compiled, params, 60 * KMH, 0.5, 60 * KMH, 0.5, 30, True) is not None
+    assert np.all(compiled.outputs.reshape((hold.STEPS, -1))[:30, 5] == 1.0)    # every inverse converged
+    assert hold.run(compiled, params, params.vehicle.min_speed, 0.5, 60 * KMH, 0.5, 30, True) is None
+    with pytest.raises(ValueError, match='initial speed'):
+        horizon.hold_candidate(params, params.vehicle.min_speed, 0.5, 60 * KMH, 0.5, 30.0, None, True)
+
+
+def test_sx_iterations_and_branches_keep_their_guards():
+    """SXOps.iterate: the float loop's result where it converged within the unrolled iterations, and a guard
+    of 0 where it had not; a guard from the branch that select does not take counts as met."""
+    def halve(x):
+        x = x / 2.0
+        return x, x < 1e-3
+    want = FLOAT.iterate(1.0, halve, 60)                        # 10 halvings
+    for unrolled, converged in ((12, 1.0), (9, 0.0)):
+        ops = SXOps(unrolled)
+        x = ca.SX.sym('x')
+        got = ops.iterate(x, halve, 60)
+        value, guard = (float(v) for v in ca.Function('f', [x], [got, ops.guards[0]])(1.0))
+        assert guard == converged and (value == want if converged else value > want)
+    ops = SXOps(9)
+    c = ca.SX.sym('c')
+    ops.select(c > 0, lambda: ops.iterate(c, halve, 60), lambda: c)     # too few iterations, in the true branch
+    guard = ca.Function('g', [c], [ops.guards[0]])
+    assert float(guard(1.0)) == 0.0 and float(guard(-1.0)) == 1.0
