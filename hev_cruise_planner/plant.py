@@ -76,9 +76,10 @@ def engine_power_limit_w(p: HEVParams, speed_mps, ops=FLOAT):
 
 
 def _battery_power(p: HEVParams, speed_mps, motor_power_w, ops=FLOAT):
-    return ops.select(motor_power_w < 0.0,
-                      lambda: ops.scalar(model.battery_power_w(p, speed_mps, motor_power_w, True)),
-                      lambda: ops.scalar(model.battery_power_w(p, speed_mps, motor_power_w, False)))
+    if not ops.symbolic:                  # the mode known: one branch (a hot path of the plant in Python)
+        return float(model.battery_power_w(p, speed_mps, motor_power_w, motor_power_w < 0.0))
+    return ops.where(motor_power_w < 0.0, model.battery_power_w(p, speed_mps, motor_power_w, True),
+                     model.battery_power_w(p, speed_mps, motor_power_w, False))
 
 
 def _battery_power_for_current(p: HEVParams, current_a, ops=FLOAT):
@@ -92,8 +93,7 @@ def _battery_power_for_current(p: HEVParams, current_a, ops=FLOAT):
     def power():
         return b.open_circuit_voltage * current_a - b.internal_resistance * (current_a * current_a)
     if b.internal_resistance > 0:
-        return ops.select(current_a >= b.open_circuit_voltage / (2.0 * b.internal_resistance),
-                          lambda: ops.inf, power)
+        return ops.where(current_a >= b.open_circuit_voltage / (2.0 * b.internal_resistance), ops.inf, power())
     return power()
 
 
@@ -119,8 +119,8 @@ def motor_power_limits(p: HEVParams, speed_mps, soc, dt_s: float, ops=FLOAT):
     """:func:`motor_power_limits_w` on floats, or with ``ops`` a :class:`~.scalar.SXOps` on CasADi SX
     (``dt_s`` a float in both), not memoised."""
     w = ops.scalar(model.motor_speed_radps(p, speed_mps))
-    machine = ops.select(w > p.motor.speed_max, lambda: 0.0, lambda: ops.min(
-        ops.scalar(model.motor_power_limit_w(p, speed_mps)), p.motor.power_max))
+    machine = ops.where(w > p.motor.speed_max, 0.0,
+                        ops.min(ops.scalar(model.motor_power_limit_w(p, speed_mps)), p.motor.power_max))
     b = p.battery
     pb_max = pb_min = model.battery_power_limit_w(p)
     pb_min = -pb_min
@@ -128,8 +128,8 @@ def motor_power_limits(p: HEVParams, speed_mps, soc, dt_s: float, ops=FLOAT):
         q = b.charge_capacity
         pb_max = ops.min(pb_max, _battery_power_for_current(p, ops.max(soc - b.soc_min, 0.0) * q / dt_s, ops))
         pb_min = ops.max(pb_min, _battery_power_for_current(p, -ops.max(b.soc_max - soc, 0.0) * q / dt_s, ops))
-    hi = ops.select(soc > b.soc_min, lambda: machine, lambda: 0.0)
-    lo = ops.select(soc < b.soc_max, lambda: -machine, lambda: 0.0)
+    hi = ops.where(soc > b.soc_min, machine, 0.0)
+    lo = ops.where(soc < b.soc_max, -machine, 0.0)
     # P_b(P_m) is increasing in P_m: where the machine's limit asks more of the battery than it gives, the
     # limit is the motor power at the battery's limit (the exact inverse, within the machine's range)
     hi = ops.select(ops.both(hi > 0, _battery_power(p, speed_mps, hi, ops) > pb_max), lambda: ops.select(

@@ -4,7 +4,7 @@ The plant's limits and step and the baseline cruise control (:mod:`.plant`, :mod
 state. They are written against one of two sets of operations, passed as ``ops``:
 
 - :data:`FLOAT` works on Python floats: min/max, and a branch is taken lazily (``select`` calls only the
-  chosen one), as plain ``if`` statements would;
+  chosen one), as plain ``if`` statements would (``where`` picks one of two values already computed);
 - :class:`SXOps` works on CasADi SX: fmin/fmax, and both branches are built and one is selected
   (``if_else``), so that the same code traces into a CasADi function (the hold candidate of
   :mod:`.horizon`, compiled by :mod:`.codegen`).
@@ -40,6 +40,11 @@ class FloatOps:
     def select(condition, if_true, if_false):
         """``if_true()`` if condition else ``if_false()`` (callables; only the chosen one is called)."""
         return if_true() if condition else if_false()
+
+    @staticmethod
+    def where(condition, a, b):
+        """a if condition else b, both values already computed (for cheap branches; ``select`` for the others)."""
+        return a if condition else b
 
     @staticmethod
     def both(a, b):
@@ -93,6 +98,10 @@ class SXOps:
                                 + [ca.logic_or(condition, g) for g in self.guards[middle:]])
         if isinstance(a, tuple):
             return tuple(ca.if_else(condition, u, v) for u, v in zip(a, b))
+        return ca.if_else(condition, a, b)
+
+    @staticmethod
+    def where(condition, a, b):
         return ca.if_else(condition, a, b)
 
     @staticmethod
