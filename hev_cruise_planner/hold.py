@@ -1,7 +1,8 @@
-"""The closed loop's hold candidate on a flat road, compiled: the same plant and cruise control, traced.
+"""The closed loop's hold candidate, compiled: the same plant and cruise control, traced.
 
 :func:`.horizon.hold_candidate` drives the model under the baseline cruise control for the plan's horizon,
-48-100 steps of :data:`~.horizon.HOLD_STEP_S`, in Python: 2.3-7.5 ms of every re-plan. The plant's limits
+48-100 steps of :data:`~.horizon.HOLD_STEP_S`, in Python: 2.3-4.4 ms of every re-plan on a flat road, about
+3 ms on the hills; compiled 0.2 ms and 0.8 ms (a preview of 221 points). The plant's limits
 and step and the controller's command are written once for floats and for CasADi SX (:mod:`.scalar`), so
 the same code traces into a CasADi function of one step, run ``STEPS`` times (``mapaccum``) and compiled by
 :mod:`.codegen` in the background on first use; until it is ready, or where it does not apply, the Python
@@ -10,8 +11,10 @@ that send a call back to the Python path: the speed stays above the model's mini
 step (else the Python path raises the plant's error), and the inverse of the battery power converged within
 the iterations unrolled (:class:`~.scalar.SXOps`).
 
-Only on a flat road (the grade preview all zero): on a grade the road is a lookup in the preview, which the
-traced step does not have. Pure CasADi/NumPy, no ROS.
+On a grade the road ahead (the preview as a :class:`~.road.GradeProfile`: linear between its points, flat
+outside) is traced too, as NumPy's ``interp`` computes it (:func:`_interp`): a function per number of points
+(one per target speed in a drive; 10 s to compile for 221), with the points as parameters. Pure CasADi/NumPy,
+no ROS.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from .build_lock import CASADI_BUILD_LOCK
 from .drive import BaselineCruiseController, baseline_command
 from .newton import _bind
 from .params import HEVParams
+from .road import GradeProfile
 from .plant import (applied_powers, clamped_soc, derivatives, engine_power_limit_w, motor_power_limits, rk4,
                     substeps)
 from .scalar import SXOps
@@ -35,22 +39,44 @@ _STATE = 7                   # distance, speed, SOC, fuel, the controller's inte
 _OUTPUTS = 6                 # engine power, motor + brake power, speed and SOC at the step's start, checks
 
 
-def step_function(p: HEVParams, step_s: float, engine_on_threshold_w: float) -> ca.Function:
-    """One step of the hold candidate on a flat road: (state, (target m/s, SOC reference)) -> (next state,
-    (P_e, P_m + brake, speed, SOC at the start, the lowest speed any stage saw, 1 if the inverses converged))."""
+def _interp(x, xp, fp):
+    """``np.interp(x, xp, fp, left=0.0, right=0.0)`` for one SX x and n >= 2 SX points (xp increasing): each
+    segment's value by NumPy's arithmetic (the slope, then slope (x - xp_j) + fp_j; fp_j at x = xp_j; fp at the
+    last point), the one whose segment holds x selected and the others exactly zero."""
+    n = xp.numel()
+    total = ca.if_else(x == xp[n - 1], fp[n - 1], 0.0)
+    for j in range(n - 1):
+        slope = (fp[j + 1] - fp[j]) / (xp[j + 1] - xp[j])
+        value = ca.if_else(x == xp[j], fp[j], slope * (x - xp[j]) + fp[j])
+        total = total + ca.if_else(ca.logic_and(x >= xp[j], x < xp[j + 1]), value, 0.0)
+    return total
+
+
+def step_function(p: HEVParams, step_s: float, engine_on_threshold_w: float, road_points: int = 0) -> ca.Function:
+    """One step of the hold candidate: (state, (target m/s, SOC reference[, the road's distances m, its grades
+    %])) -> (next state, (P_e, P_m + brake, speed, SOC at the start, the lowest speed any stage saw, 1 if the
+    inverses converged)). ``road_points``: 0 for a flat road, else the number of the road's points."""
     ops = SXOps()
-    state, par = ca.SX.sym('state', _STATE), ca.SX.sym('par', 2)
+    state, par = ca.SX.sym('state', _STATE), ca.SX.sym('par', 2 + 2 * road_points)
     s, v, soc, fuel, integral, on, starts = (state[i] for i in range(_STATE))
+    if road_points:
+        xp, fp = par[2:2 + road_points], par[2 + road_points:]
+
+        def grade_at(distance):
+            return _interp(distance, xp, fp)
+    else:
+        def grade_at(distance):
+            return None
     gains = BaselineCruiseController(p, p.max_speed)         # its default gains
     limits = (engine_power_limit_w(p, v, ops), *motor_power_limits(p, v, soc, step_s, ops))
     pe_cmd, pm_cmd, integral_next = baseline_command(p, (gains.kp, gains.ki, gains.k_soc), par[0], par[1], v, soc,
-                                                     integral, None, step_s, limits, ops)
+                                                     integral, grade_at(s), step_s, limits, ops)
     pe, pm, brake = applied_powers(pe_cmd, pm_cmd, *limits, ops)
     speeds = []
 
     def rhs(y):
         speeds.append(y[1])
-        return derivatives(p, y, pe, pm, brake, None, ops)
+        return derivatives(p, y, pe, pm, brake, grade_at(y[0]), ops)
     n = substeps(step_s, step_s)
     y = rk4(rhs, (s, v, soc), step_s / n, n)
     speeds.append(y[1])
@@ -62,11 +88,12 @@ def step_function(p: HEVParams, step_s: float, engine_on_threshold_w: float) -> 
 
 
 class _Compiled:
-    """The compiled STEPS-step function of one vehicle, and its buffers (one call at a time: a lock)."""
+    """The compiled STEPS-step function of one vehicle and road size, and its buffers (one call at a time)."""
 
-    def __init__(self, function: ca.Function):
+    def __init__(self, function: ca.Function, road_points: int):
         self.function = function
-        self.initial, self.par = np.zeros(_STATE), np.zeros(2 * STEPS)
+        self.road_points = road_points
+        self.initial, self.par = np.zeros(_STATE), np.zeros((2 + 2 * road_points) * STEPS)
         self.states, self.outputs = np.zeros(_STATE * STEPS), np.zeros(_OUTPUTS * STEPS)
         self.call = _bind(function, (self.initial, self.par), (self.states, self.outputs))
         self.lock = threading.Lock()
@@ -75,9 +102,11 @@ class _Compiled:
 _READY: dict = {}            # HEVParams -> _Compiled, or None while it is being built or compiled
 
 
-def compiled_hold(p: HEVParams, step_s: float, engine_on_threshold_w: float) -> _Compiled | None:
-    """The compiled hold of this vehicle, or None (then it is built and compiled in the background)."""
-    key = (p, step_s, engine_on_threshold_w)
+def compiled_hold(p: HEVParams, step_s: float, engine_on_threshold_w: float,
+                  road_points: int = 0) -> _Compiled | None:
+    """The compiled hold of this vehicle on a flat road (``road_points`` 0) or on a road of that many points,
+    or None (then it is built and compiled in the background)."""
+    key = (p, step_s, engine_on_threshold_w, road_points)
     if key in _READY:
         return _READY[key]
     _READY[key] = None
@@ -86,19 +115,24 @@ def compiled_hold(p: HEVParams, step_s: float, engine_on_threshold_w: float) -> 
 
     def build():
         with CASADI_BUILD_LOCK:
-            function = step_function(p, step_s, engine_on_threshold_w).mapaccum('hold_candidate', STEPS)
-        codegen.compiled_later(function, lambda compiled: _READY.__setitem__(key, _Compiled(compiled)))
+            function = step_function(p, step_s, engine_on_threshold_w, road_points).mapaccum('hold_candidate', STEPS)
+        codegen.compiled_later(function, lambda compiled: _READY.__setitem__(key, _Compiled(compiled, road_points)))
     threading.Thread(target=build, name='hold-candidate-build', daemon=True).start()
     return None
 
 
 def run(compiled: _Compiled, p: HEVParams, v0: float, soc0: float, target_speed_mps: float, soc_reference: float,
-        steps: int, engine_on: bool):
+        steps: int, engine_on: bool, road: GradeProfile | None = None):
     """(per-step engine power, motor + brake power, speed, SOC; final distance, speed, SOC, fuel, starts) of
-    ``steps`` <= STEPS steps from (v0, soc0), or None where a check sends the call to the Python path."""
+    ``steps`` <= STEPS steps from (v0, soc0) (on ``road``, of compiled.road_points points, from its distance
+    0), or None where a check sends the call to the Python path."""
     with compiled.lock:
         compiled.initial[:] = (0.0, v0, soc0, 0.0, 0.0, float(engine_on), 0.0)
-        compiled.par[0::2], compiled.par[1::2] = target_speed_mps, soc_reference
+        par = compiled.par.reshape((STEPS, -1))
+        par[:, 0], par[:, 1] = target_speed_mps, soc_reference
+        if compiled.road_points:
+            par[:, 2:2 + compiled.road_points] = road.distance_m
+            par[:, 2 + compiled.road_points:] = road.grades_percent
         compiled.call()
         states = compiled.states.reshape((STEPS, _STATE))[:steps]
         out = compiled.outputs.reshape((STEPS, _OUTPUTS))[:steps]

@@ -506,18 +506,19 @@ class HoldCandidate:
 def hold_candidate(p: HEVParams, v0: float, soc0: float, target_speed_mps: float, soc_end: float,
                    duration_s: float, grade: GradePreview | None, engine_on: bool) -> HoldCandidate:
     """Drive the model (no mass error) on the road ahead under :class:`~.drive.BaselineCruiseController`
-    for ``duration_s``, charge-sustaining towards ``soc_end``; at HOLD_STEP_S. On a flat road by the compiled
-    copy of the same steps once there is one (:mod:`.hold`: the same numbers)."""
+    for ``duration_s``, charge-sustaining towards ``soc_end``; at HOLD_STEP_S. By the compiled copy of the same
+    steps once there is one (:mod:`.hold`: the same numbers)."""
     road = grade.to_profile(0.0) if grade is not None and np.any(grade.values != 0.0) else None
     plant = VehiclePlant(p, v0, min(max(soc0, p.battery.soc_min), p.battery.soc_max), road=road,
                          max_substep_s=HOLD_STEP_S)
     ctrl = BaselineCruiseController(p, target_speed_mps, soc_reference=soc_end)
     n = max(1, int(math.ceil(duration_s / HOLD_STEP_S)))
-    if road is None and n <= hold.STEPS:
-        compiled = hold.compiled_hold(p, HOLD_STEP_S, ENGINE_ON_THRESHOLD_W)
+    if n <= hold.STEPS and (road is None or road.constant_percent is None):
+        points = 0 if road is None else road.distance_m.size
+        compiled = hold.compiled_hold(p, HOLD_STEP_S, ENGINE_ON_THRESHOLD_W, points)
         reference = plant.state.soc if ctrl.soc_reference is None else ctrl.soc_reference
         result = (hold.run(compiled, p, plant.state.speed_mps, plant.state.soc, ctrl.target_speed_mps, reference, n,
-                           engine_on) if compiled is not None else None)
+                           engine_on, road) if compiled is not None else None)
         if result is not None:
             pe, pm, speed, soc, distance, final_speed, final_soc, fuel, starts = result
             return HoldCandidate(HOLD_STEP_S, pe, pm, fuel, distance, final_speed, final_soc, starts, speed, soc)

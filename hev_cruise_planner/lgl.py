@@ -64,20 +64,39 @@ def barycentric_weights(nodes: np.ndarray) -> np.ndarray:
     return 1.0 / diff.prod(axis=1)
 
 
+_WEIGHTS: dict = {}          # the nodes' bytes -> their barycentric weights (a few node sets are ever used)
+
+
+def _weights_of(nodes: np.ndarray) -> np.ndarray:
+    key = nodes.tobytes()
+    weights = _WEIGHTS.get(key)
+    if weights is None:
+        if len(_WEIGHTS) >= 64:
+            _WEIGHTS.clear()
+        weights = _WEIGHTS[key] = barycentric_weights(nodes)
+        weights.setflags(write=False)
+    return weights
+
+
 def lagrange_interpolate(nodes: np.ndarray, values: np.ndarray, tau) -> np.ndarray:
     """Evaluate the Lagrange interpolant through (nodes, values) at tau, eq. (18).
 
-    ``values`` may have shape (n,) or (n, m); the barycentric formula is used for stability.
+    ``values`` may have shape (n,) or (n, m); the barycentric formula is used for stability. The nodes'
+    weights are computed once per set of nodes (the closed loop interpolates a dozen times a re-plan).
     """
     tau = np.atleast_1d(np.asarray(tau, dtype=float))
     values = np.asarray(values, dtype=float)
-    bw = barycentric_weights(nodes)
+    nodes = np.asarray(nodes, dtype=float)
+    bw = _weights_of(nodes)
     delta = tau[:, None] - nodes[None, :]
-    exact = np.isclose(delta, 0.0, atol=1e-15, rtol=0.0)
-    delta[exact] = 1.0
+    exact = np.abs(delta) <= 1e-15           # a tau on a node: that node's value
+    on_node = exact.any()
+    if on_node:
+        delta[exact] = 1.0
     terms = bw[None, :] / delta
     basis = terms / terms.sum(axis=1, keepdims=True)
-    rows, cols = np.nonzero(exact)
-    basis[rows] = 0.0
-    basis[rows, cols] = 1.0
+    if on_node:
+        rows, cols = np.nonzero(exact)
+        basis[rows] = 0.0
+        basis[rows, cols] = 1.0
     return basis @ values

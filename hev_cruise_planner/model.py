@@ -43,13 +43,6 @@ def sqrt(x):
 
 # --- vehicle -------------------------------------------------------------------------------------------
 
-def grade_cos_sin(grade_percent):
-    """(cos theta, sin theta) of a road grade in per cent, theta = atan(grade / 100), without atan."""
-    x = grade_percent / 100.0
-    root = sqrt(1.0 + x * x)
-    return 1.0 / root, x / root
-
-
 def road_load_force(p: HEVParams, speed_mps, grade_percent=None):
     """F_r(v) = 0.5 C_D rho_a A_v v^2 + M g f, N  (eq. 4); on a grade M g (f cos theta + sin theta).
 
@@ -60,9 +53,12 @@ def road_load_force(p: HEVParams, speed_mps, grade_percent=None):
     if grade_percent is None:
         return (0.5 * veh.drag_coefficient * veh.air_density * veh.frontal_area * (speed_mps * speed_mps)
                 + veh.mass * veh.gravity * veh.rolling_resistance)
-    cos_theta, sin_theta = grade_cos_sin(grade_percent)
+    # f cos theta + sin theta as f / root + x / root (x = grade / 100, root = sqrt(1 + x^2)): what CasADi makes
+    # of f (1 / root) + x / root, so that floats give its numbers
+    x = grade_percent / 100.0
+    root = sqrt(1.0 + x * x)
     return (0.5 * veh.drag_coefficient * veh.air_density * veh.frontal_area * (speed_mps * speed_mps)
-            + veh.mass * veh.gravity * (veh.rolling_resistance * cos_theta + sin_theta))
+            + veh.mass * veh.gravity * (veh.rolling_resistance / root + x / root))
 
 
 def acceleration(p: HEVParams, speed_mps, engine_power_w, motor_power_w, grade_percent=None):

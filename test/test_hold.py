@@ -64,15 +64,47 @@ def test_compiled_hold_gives_the_python_paths_numbers_to_the_last_bit(params, co
     assert len(runs) == 120
 
 
-def test_what_it_does_not_cover_runs_in_python(params, compiled, monkeypatch):
-    """Longer than STEPS steps, or on a grade: the Python path, with the same result as it."""
+def _road(rng, n):
+    """A preview of n samples 10 m apart: rolling hills of up to +-4 %, or a flat stretch with one ramp."""
+    if rng.integers(2):
+        values = rng.uniform(1, 4) * np.sin(np.arange(n) * rng.uniform(0.05, 0.4) + rng.uniform(0, 6))
+    else:
+        values = np.zeros(n)
+        values[n // 3:] = rng.uniform(-4, 4)
+    return GradePreview(10.0, 0.0, values)
+
+
+def test_on_a_grade_too(params, monkeypatch):
+    """On the road ahead (a preview of 60 or 130 samples): the Python path's numbers to the last bit."""
+    runs = []
+    real_run = hold.run
+    monkeypatch.setattr(hold, 'run', lambda *a: runs.append(real_run(*a)) or runs[-1])
+    rng = np.random.default_rng(11)
+    for n in (60, 130):
+        key = (params, horizon.HOLD_STEP_S, horizon.ENGINE_ON_THRESHOLD_W, n)
+        for _ in range(600):
+            if hold.compiled_hold(*key) is not None:
+                break
+            threading.Event().wait(0.5)
+        assert hold.compiled_hold(*key) is not None
+        for case in _cases(params, 30, seed=n):
+            args = case[:6] + (_road(rng, n),) + case[7:]
+            fast = horizon.hold_candidate(*args)
+            assert runs and runs[-1] is not None, args[1:6]
+            slow = _python_path(monkeypatch, *args)
+            for name in FIELDS:
+                np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name), err_msg=name)
+            assert [getattr(fast, name) for name in SCALARS] == [getattr(slow, name) for name in SCALARS]
+    assert len(runs) == 60
+
+
+def test_longer_than_its_steps_runs_in_python(params, compiled, monkeypatch):
     runs = []
     monkeypatch.setattr(hold, 'run', lambda *a: runs.append(1))
     long = (params, 60 * KMH, 0.5, 60 * KMH, 0.5, hold.STEPS + 0.5, None, True)
     assert horizon.hold_candidate(*long).engine_power_w.size == hold.STEPS + 1
-    hills = GradePreview(10.0, 0.0, np.full(50, 2.0))
-    assert horizon.hold_candidate(params, 60 * KMH, 0.5, 60 * KMH, 0.5, 30.0, hills, True).fuel_l > 0
-    flat = GradePreview(10.0, 0.0, np.zeros(50))                 # a flat preview is a flat road: compiled
+    assert runs == []
+    flat = GradePreview(10.0, 0.0, np.zeros(50))                 # a flat preview is a flat road
     horizon.hold_candidate(params, 60 * KMH, 0.5, 60 * KMH, 0.5, 30.0, flat, True)
     assert runs == [1]
 

@@ -12,7 +12,9 @@ KMH = 1 / 3.6
 
 
 def reference(params, road, y0, pe, pm, duration, mass_error_percent=0.0):
-    """DOP853 at rtol 1e-12 with a pure-NumPy right-hand side (no code shared with the plant's RK4)."""
+    """DOP853 at rtol 1e-13 and steps of at most 0.02 s with a pure-NumPy right-hand side (no code shared with
+    the plant's RK4). On the sampled hills (a kink every 10 m) rtol 1e-12 with free steps erred by 4.5e-7 m
+    after 30 s, half the margin of the tolerance below; with these settings it is within 1e-9 m of 0.005 s."""
     p = params.replace(vehicle={'mass': params.vehicle.mass * (1 + mass_error_percent / 100)})
 
     def rhs(t, y):
@@ -20,7 +22,8 @@ def reference(params, road, y0, pe, pm, duration, mass_error_percent=0.0):
         pb = model.battery_power_any_sign(p, v, pm)
         return [v, model.acceleration(p, v, pe, pm, road.grade_percent(s)), model.soc_rate(p, float(pb))]
 
-    sol = solve_ivp(rhs, (0.0, duration), y0, method='DOP853', rtol=1e-12, atol=[1e-9, 1e-12, 1e-15])
+    sol = solve_ivp(rhs, (0.0, duration), y0, method='DOP853', rtol=1e-13, atol=[1e-9, 1e-12, 1e-15],
+                    max_step=0.02)
     assert sol.success
     return sol.y[:, -1]
 
