@@ -68,13 +68,9 @@ def compiled(function: ca.Function, on_ready=None) -> ca.Function | None:
     library = os.path.join(folder, f'{key}.so')
     if os.path.exists(library):
         return _load(function.name(), library)
-    with _LOAD_LOCK:
-        if key in _PENDING:
-            return None
-        _PENDING.add(key)
-    _remove_stale(folder)
-    threading.Thread(target=_compile, args=(function.name(), source, folder, key, on_ready),
-                     name=f'codegen-{function.name()}', daemon=True).start()
+    if _claim(folder, key):
+        threading.Thread(target=_compile, args=(function.name(), source, folder, key, on_ready),
+                         name=f'codegen-{function.name()}', daemon=True).start()
     return None
 
 
@@ -95,15 +91,21 @@ def compiled_later(function: ca.Function, on_ready) -> None:
             loaded = _load(function.name(), library)
             if loaded is not None:
                 on_ready(loaded)
-            return
-        with _LOAD_LOCK:
-            if key in _PENDING:
-                return
-            _PENDING.add(key)
-        _remove_stale(folder)
-        _compile(function.name(), source, folder, key, on_ready)
+        elif _claim(folder, key):
+            _compile(function.name(), source, folder, key, on_ready)
 
     threading.Thread(target=run, name=f'codegen-{function.name()}', daemon=True).start()
+
+
+def _claim(folder: str, key: str) -> bool:
+    """True if this process is to compile the entry (no compile of it is under way here); then the folder's
+    stale leftovers are removed first."""
+    with _LOAD_LOCK:
+        if key in _PENDING:
+            return False
+        _PENDING.add(key)
+    _remove_stale(folder)
+    return True
 
 
 STALE_S = 3600.0     # a compile folder older than this was left by a process that ended while compiling

@@ -509,6 +509,7 @@ def hold_candidate(p: HEVParams, v0: float, soc0: float, target_speed_mps: float
     for ``duration_s``, charge-sustaining towards ``soc_end``; at HOLD_STEP_S. By the compiled copy of the same
     steps once there is one (:mod:`.hold`: the same numbers)."""
     road = grade.to_profile(0.0) if grade is not None and np.any(grade.values != 0.0) else None
+    # the plant and the controller check the request (and clip the SOC) for the compiled path too
     plant = VehiclePlant(p, v0, min(max(soc0, p.battery.soc_min), p.battery.soc_max), road=road,
                          max_substep_s=HOLD_STEP_S)
     ctrl = BaselineCruiseController(p, target_speed_mps, soc_reference=soc_end)

@@ -128,7 +128,7 @@ class _Evaluation:
         nf, ne, ni = free.size, eq.size, ineq.size
         lx, ux = np.flatnonzero(st.has_lx), np.flatnonzero(st.has_ux)
         lg, ug = np.flatnonzero(st.has_lg), np.flatnonzero(st.has_ug)
-        self.nf, self.ne, self.n, self.m = nf, ne, n, m
+        self.nf, self.ne = nf, ne
         self.lx, self.ux = lx, ux
         mu = ca.SX.sym('mu')
         # --- the start
@@ -211,7 +211,7 @@ class _Evaluation:
                       ca.fmin(_to_boundary(vl, dvl), _to_boundary(vu, dvu)))
         following = z + ca.vertcat(a_p * dx, a_p * ds, a_d * dlam, a_d * dzl, a_d * dzu, a_d * dvl, a_d * dvu)
         aux_in = ca.vertcat(scale_, sigma_s_, b_g_, e_, _nonzeros(j_i_))
-        step = ca.Function('barrier_step', [z, p, mu, solution, aux_in], [following])
+        step = ca.Function('barrier_step', [z, mu, solution, aux_in], [following])
         # --- the buffers
         self.x0, self.lam_x0, self.lam_g0 = np.zeros(n), np.zeros(n), np.zeros(m)
         self.z, self.p, self.mu = np.zeros(z.numel()), np.zeros(int(p.numel())), np.zeros(1)
@@ -237,7 +237,7 @@ class _Evaluation:
         self.measure_function = function
 
     def _bind_step(self, function: ca.Function) -> None:
-        self.step = _bind(function, (self.z, self.p, self.mu, self.solution, self.aux), (self.following,))
+        self.step = _bind(function, (self.z, self.mu, self.solution, self.aux), (self.following,))
         self.step_function = function
 
     def count_solve(self) -> None:

@@ -220,8 +220,15 @@ def motor_power_for_battery_power(p: HEVParams, speed_mps, battery_power_w_, ops
     return ops.select(pb == 0.0, lambda: 0.0, inverse)
 
 
-def battery_power_any_sign(p: HEVParams, speed_mps, motor_power_w):
-    """P_b for NumPy inputs of either sign (not for the NLP: it branches on the sign)."""
+def battery_power_any_sign(p: HEVParams, speed_mps, motor_power_w, ops=FLOAT):
+    """P_b for a motor power of either sign (eq. 7 where P_m < 0, eq. 8 elsewhere): for a float only the
+    relation that applies is evaluated; NumPy inputs elementwise; with ``ops`` a :class:`~.scalar.SXOps`,
+    CasADi expressions, both relations built and one selected (not for the NLP, whose phases know the sign)."""
+    if ops.symbolic:
+        return ops.where(motor_power_w < 0.0, battery_power_w(p, speed_mps, motor_power_w, True),
+                         battery_power_w(p, speed_mps, motor_power_w, False))
+    if isinstance(motor_power_w, float):            # the plant's hot path
+        return float(battery_power_w(p, speed_mps, motor_power_w, motor_power_w < 0.0))
     motor_power_w = np.asarray(motor_power_w, dtype=float)
     charge = battery_power_w(p, speed_mps, np.minimum(motor_power_w, 0.0), True)
     discharge = battery_power_w(p, speed_mps, np.maximum(motor_power_w, 0.0), False)

@@ -75,13 +75,6 @@ def engine_power_limit_w(p: HEVParams, speed_mps, ops=FLOAT):
     return ops.max(0.0, ops.min(p.engine.power_max, ops.scalar(model.engine_power_cap_w(p, speed_mps))))
 
 
-def _battery_power(p: HEVParams, speed_mps, motor_power_w, ops=FLOAT):
-    if not ops.symbolic:                  # the mode known: one branch (a hot path of the plant in Python)
-        return float(model.battery_power_w(p, speed_mps, motor_power_w, motor_power_w < 0.0))
-    return ops.where(motor_power_w < 0.0, model.battery_power_w(p, speed_mps, motor_power_w, True),
-                     model.battery_power_w(p, speed_mps, motor_power_w, False))
-
-
 def _battery_power_for_current(p: HEVParams, current_a, ops=FLOAT):
     """P_b = V_oc I - R I^2, the inverse of :func:`model.battery_current_a`, W.
 
@@ -132,12 +125,12 @@ def motor_power_limits(p: HEVParams, speed_mps, soc, dt_s: float, ops=FLOAT):
     lo = ops.where(soc < b.soc_max, -machine, 0.0)
     # P_b(P_m) is increasing in P_m: where the machine's limit asks more of the battery than it gives, the
     # limit is the motor power at the battery's limit (the exact inverse, within the machine's range)
-    hi = ops.select(ops.both(hi > 0, _battery_power(p, speed_mps, hi, ops) > pb_max), lambda: ops.select(
-        pb_max <= 0, lambda: 0.0, lambda: ops.min(model.motor_power_for_battery_power(p, speed_mps, pb_max, ops), hi)),
-        lambda: hi)
-    lo = ops.select(ops.both(lo < 0, _battery_power(p, speed_mps, lo, ops) < pb_min), lambda: ops.select(
-        pb_min >= 0, lambda: 0.0, lambda: ops.max(model.motor_power_for_battery_power(p, speed_mps, pb_min, ops), lo)),
-        lambda: lo)
+    over = ops.both(hi > 0, model.battery_power_any_sign(p, speed_mps, hi, ops) > pb_max)
+    hi = ops.select(over, lambda: ops.select(pb_max <= 0, lambda: 0.0, lambda: ops.min(
+        model.motor_power_for_battery_power(p, speed_mps, pb_max, ops), hi)), lambda: hi)
+    under = ops.both(lo < 0, model.battery_power_any_sign(p, speed_mps, lo, ops) < pb_min)
+    lo = ops.select(under, lambda: ops.select(pb_min >= 0, lambda: 0.0, lambda: ops.max(
+        model.motor_power_for_battery_power(p, speed_mps, pb_min, ops), lo)), lambda: lo)
     return lo, hi
 
 
@@ -231,7 +224,7 @@ class VehiclePlant:
         pe_max, pm_min, pm_max = self.limits(dt)
         pe, pm, brake = applied_powers(pe_cmd, pm_cmd, pe_max, pm_min, pm_max)
         applied = Applied(engine_power_w=pe, motor_power_w=pm, brake_power_w=brake,
-                          battery_power_w=_battery_power(p, st.speed_mps, pm), engine_limit_w=pe_max,
+                          battery_power_w=model.battery_power_any_sign(p, st.speed_mps, pm), engine_limit_w=pe_max,
                           motor_min_w=pm_min, motor_max_w=pm_max, grade_percent=self.grade_percent(),
                           wheel_power_w=p.vehicle.cvt_efficiency * pe + pm + brake)
         n = substeps(dt, self.max_substep_s)
@@ -259,7 +252,7 @@ def derivatives(p: HEVParams, y, engine_power_w, motor_power_w, brake_power_w, g
     """d(distance, speed, SOC)/dt at y = (distance, speed, SOC) under the applied powers."""
     v = y[1]
     acc = model.acceleration(p, v, engine_power_w, motor_power_w + brake_power_w, grade_percent)
-    return (v, acc, ops.scalar(model.soc_rate(p, _battery_power(p, v, motor_power_w, ops))))
+    return (v, acc, ops.scalar(model.soc_rate(p, model.battery_power_any_sign(p, v, motor_power_w, ops))))
 
 
 def substeps(dt_s: float, max_substep_s: float) -> int:

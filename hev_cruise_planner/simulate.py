@@ -29,6 +29,7 @@ from .lgl import lagrange_interpolate, lgl_nodes, lgl_weights
 from .params import HEVParams
 from .problem import PhaseTrajectory
 from .road import GradePreview, preview_grade
+from .scalar import SXOps
 from .build_lock import CASADI_BUILD_LOCK
 
 
@@ -93,7 +94,7 @@ def _casadi_phase_integrator(p: HEVParams, n_points: int, rtol: float, grade_sam
     pm = ca.dot(cm, basis)
     v = x[1]
     # battery power by the sign of the interpolated motor power (eqs. 7, 8), as the real plant does
-    pb = ca.if_else(pm < 0, model.battery_power_w(p, v, pm, True), model.battery_power_w(p, v, pm, False))
+    pb = model.battery_power_any_sign(p, v, pm, SXOps())
     grade_values = ca.SX.sym('grade', grade_samples)
     grade = (preview_grade(grade_values, grade_step_m, x[0], rounding_steps=grade_rounding_steps)
              if grade_samples else None)
@@ -134,8 +135,7 @@ def _dopri_step(p: HEVParams) -> ca.Function:
     def rate(state, j):
         v = state[1]
         # battery power by the sign of the interpolated motor power (eqs. 7, 8), as the real plant does
-        pb = ca.if_else(pm[j] < 0, model.battery_power_w(p, v, pm[j], True),
-                        model.battery_power_w(p, v, pm[j], False))
+        pb = model.battery_power_any_sign(p, v, pm[j], SXOps())
         return ca.vertcat(v, model.acceleration(p, v, pe[j], pm[j]), model.soc_rate(p, pb),
                           model.fuel_rate_l_per_s(p, pe[j]))
 
