@@ -34,7 +34,7 @@ if TYPE_CHECKING:                     # annotations only: params imports this mo
 def sqrt(x):
     """The square root of a float, a NumPy array or a CasADi expression, computed as the square root for all
     of them: CasADi and NumPy evaluate ``x ** 0.5`` as sqrt(x), Python's floats as pow(x, 0.5), which differs
-    from it in the last bit for about 1 argument in 1000 (then the plant in Python and its compiled copy,
+    from it in the last bit for about 1 argument in 1200 (then the plant in Python and its compiled copy,
     :mod:`.hold`, would not give the same numbers). NaN for a negative float."""
     if isinstance(x, float):
         return math.sqrt(x) if x >= 0.0 else math.nan
