@@ -15,7 +15,9 @@ NODES = (5, 8, 10, 15, 20, 30)
 @pytest.fixture(scope='module', params=[('free', 20), ('free', 60), ('fixed', 20)], ids=str)
 def series(request, params):
     mode, speed_kmh = request.param
-    return mode, {n: CruisePlanner(params, mode=mode, nodes_per_phase=n).solve(speed_kmh / 3.6, 0.5)
+    # no seed library: each plan is the cold solve at the target (what a seed at that speed would be)
+    return mode, {n: CruisePlanner(params, mode=mode, nodes_per_phase=n, seed_speeds_kmh=()).solve(speed_kmh / 3.6,
+                                                                                                  0.5)
                   for n in NODES}
 
 

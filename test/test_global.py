@@ -14,6 +14,9 @@ Tolerance: the planner may exceed the best check by 1e-6 relative (the shooting'
 the checks evaluate the same physics, so anything beyond that would be a better plan the planner missed).
 """
 
+import multiprocessing as mp
+from concurrent.futures import ProcessPoolExecutor
+
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
@@ -57,12 +60,16 @@ def best_dense_check(p, mode, v):
 
 @pytest.mark.parametrize('mode', ['free', 'fixed'])
 def test_dense_family_finds_nothing_better(solved, params, mode):
-    worse = []
-    for speed_kmh in SPEEDS_KMH:
-        plan = solved(mode, speed_kmh)
-        check = best_dense_check(params, mode, speed_kmh / 3.6)
-        if plan.fuel_l_per_100km > check * (1 + TOL):
-            worse.append((speed_kmh, plan.fuel_l_per_100km, check))
+    # the checks run in two fresh processes (the free mode's shooting is a few seconds a speed) while this one
+    # plans; each computes exactly what it would here
+    with ProcessPoolExecutor(max_workers=2, mp_context=mp.get_context('spawn')) as pool:
+        checks = [pool.submit(best_dense_check, params, mode, speed_kmh / 3.6) for speed_kmh in SPEEDS_KMH]
+        worse = []
+        for speed_kmh, check in zip(SPEEDS_KMH, checks):
+            plan = solved(mode, speed_kmh)
+            check = check.result()
+            if plan.fuel_l_per_100km > check * (1 + TOL):
+                worse.append((speed_kmh, plan.fuel_l_per_100km, check))
     assert not worse, f'a dense check beat the planner (km/h, planner, check): {worse}'
 
 
