@@ -16,6 +16,7 @@ import sys
 import pytest
 
 from hev_cruise_planner.cli import main
+from hev_cruise_planner.study import compute
 from hev_cruise_planner.study.closed_loop import ClosedLoopCase, run_case, run_study, study_cases
 
 SPEEDS_KMH = (30, 60)
@@ -142,7 +143,8 @@ def test_bad_arguments_exit_2_with_one_line_and_drive_nothing(args, words, capsy
     assert captured.out == ''                                 # nothing was driven (no table, no summary)
 
 
-def test_an_unreachable_scheduler_is_one_line(capsys, tmp_path):
+def test_an_unreachable_scheduler_is_one_line(capsys, tmp_path, monkeypatch):
+    monkeypatch.setattr(compute, 'SCHEDULER_TIMEOUT_S', 1.0)     # nothing answers: no need to wait 10 s
     out = tmp_path / 'study.json'
     code = main(['closed-loop-study', '--speeds-kmh', '60', '--duration-s', '30', '--no-progress',
                  '--scheduler', 'tcp://127.0.0.1:9', '--json', str(out)])

@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from hev_cruise_planner.cli import main
+from hev_cruise_planner.study import compute
 from hev_cruise_planner.study import DATA_FILE, FIGURE_FILES, compute_study
 
 TIMING_KEYS = {'timings_s', 'solve_time_s', 'wall_time_s'}     # wall-clock times: differ from run to run
@@ -173,7 +174,8 @@ def test_dask_cluster_gives_the_process_pools_results(quick_data, monkeypatch):
     _assert_same_results(data, quick_data)
 
 
-def test_scheduler_arguments_are_checked_before_any_work(tmp_path, capsys):
+def test_scheduler_arguments_are_checked_before_any_work(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(compute, 'SCHEDULER_TIMEOUT_S', 1.0)     # nothing answers: no need to wait 10 s
     # --scheduler is connected before the output folder is made: an address with no scheduler (nothing
     # listens on port 9 here) is one line and leaves nothing behind; --workers does not go with it
     out = tmp_path / 'figures'

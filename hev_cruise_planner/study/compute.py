@@ -50,12 +50,15 @@ class ExecutorError(RuntimeError):
     """The executor asked for cannot be had: Dask is not installed, or no scheduler answers at the address."""
 
 
-def connect_scheduler(address: str, timeout_s: float = SCHEDULER_TIMEOUT_S):
+def connect_scheduler(address: str, timeout_s: float | None = None):
     """A Dask ``distributed.Client`` of the scheduler at ``address`` (e.g. ``tcp://host:8786``).
 
     Its workers must be able to import this package (the same environment). Raises :class:`ExecutorError`
-    with a one-line reason if Dask is missing or the scheduler does not answer within ``timeout_s``.
+    with a one-line reason if Dask is missing or the scheduler does not answer within ``timeout_s``
+    (default: SCHEDULER_TIMEOUT_S, read at the call).
     """
+    if timeout_s is None:
+        timeout_s = SCHEDULER_TIMEOUT_S
     try:
         from dask.distributed import Client
     except ImportError:
