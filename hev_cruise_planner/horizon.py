@@ -416,7 +416,16 @@ def _restrict(ph: PhaseTrajectory, t_from: float, n: int, dt: float, ds: float) 
 
 def shifted_start(old: list[PhaseTrajectory], old_spec: ProblemSpec, spec: ProblemSpec, elapsed_s: float,
                   cycle: ReferenceCycle) -> list[PhaseTrajectory] | None:
-    """The warm start: the previous plan from ``elapsed_s`` on, fitted to the new structure.
+    """The warm start: the previous plan from ``elapsed_s`` on, fitted to the new structure (the phases of
+    :func:`shifted_start_sources`)."""
+    shifted = shifted_start_sources(old, old_spec, spec, elapsed_s, cycle)
+    return None if shifted is None else shifted[0]
+
+
+def shifted_start_sources(old: list[PhaseTrajectory], old_spec: ProblemSpec, spec: ProblemSpec, elapsed_s: float,
+                          cycle: ReferenceCycle) -> tuple[list[PhaseTrajectory], list[int | None]] | None:
+    """(the warm start, the phase of the previous plan each of its phases comes from: None for a moment):
+    the previous plan from ``elapsed_s`` on, fitted to the new structure.
 
     Phases that have ended are dropped, the current one is cut at the elapsed time, and the orbit's last
     cycle is repeated at the end where the new structure has one more (after a pulse ended). None if the
@@ -441,7 +450,7 @@ def shifted_start(old: list[PhaseTrajectory], old_spec: ProblemSpec, spec: Probl
     kept = kept[:len(spec.phases) - offset]
     out = [_restrict(old[q], elapsed_s, spec.phases[i + offset].n_points, elapsed_s, s_now)
            for i, q in enumerate(kept)]
-    kinds = [engine[q] for q in kept]
+    kinds, sources = [engine[q] for q in kept], list(kept)
     if new_kinds[0][0] and not engine[kept[0]][0]:        # a transient of a moment at the start
         first = out[0]
         moment = PhaseTrajectory(np.linspace(0.0, 0.0, spec.phases[0].n_points), np.zeros(spec.phases[0].n_points),
@@ -449,7 +458,7 @@ def shifted_start(old: list[PhaseTrajectory], old_spec: ProblemSpec, spec: Probl
                                  np.full(spec.phases[0].n_points, first.soc[0]),
                                  np.full(spec.phases[0].n_points, first.engine_power_w[0]),
                                  np.full(spec.phases[0].n_points, min(first.motor_power_w[0], 0.0)))
-        out, kinds = [moment] + out, [new_kinds[0]] + kinds
+        out, kinds, sources = [moment] + out, [new_kinds[0]] + kinds, [None] + sources
     # the orbit's cycle: the last pulse and what follows it (P G, or P R G R with regenerating phases)
     cycle_len = len(spec.phases) - max(q for q, kind in enumerate(new_kinds) if not (kind[0] or kind[1]))
     while len(out) < len(spec.phases) and len(out) >= cycle_len:   # repeat the last cycle at the end
@@ -460,13 +469,14 @@ def shifted_start(old: list[PhaseTrajectory], old_spec: ProblemSpec, spec: Probl
             out.append(PhaseTrajectory(ph.t_s + dt, ph.distance_m + ds, ph.speed_mps.copy(), ph.soc.copy(),
                                        ph.engine_power_w.copy(), ph.motor_power_w.copy()))
         kinds += kinds[-cycle_len:]
-    out, kinds = out[:len(spec.phases)], kinds[:len(spec.phases)]
+        sources += sources[-cycle_len:]
+    out, kinds, sources = out[:len(spec.phases)], kinds[:len(spec.phases)], sources[:len(spec.phases)]
     if kinds != new_kinds or len(out) != len(spec.phases):
         return None
     # each phase on the new structure's number of points
     out = [ph if ph.t_s.size == sp.n_points else _restrict(ph, float(ph.t_s[0]), sp.n_points, 0.0, 0.0)
            for ph, sp in zip(out, spec.phases)]
-    return out
+    return out, sources
 
 
 # --- the hold candidate and the common measure ----------------------------------------------------------
@@ -676,6 +686,7 @@ class HorizonPlanner:
         self.max_iter = int(max_iter)
         self._transcriptions: dict[ProblemSpec, Transcription] = {}
         self._last = None                 # (spec, phases, solution x) of the last confirmed NLP plan
+        self._carried = None              # (lam_x, lam_g) of the last optimum on the structure of the plan being made
         self.min_target_speed_mps, self.max_target_speed_mps = physics.cruise_speed_range_mps(self.params)
 
     # --- structure -------------------------------------------------------------------------------------
@@ -849,11 +860,17 @@ class HorizonPlanner:
         with regenerating phases, the :func:`scheduled_start` of :meth:`regeneration`), else
         :func:`mechanism_start`, as a function that makes it (most re-plans never try it)."""
         starts = []
+        self._carried = None
         if elapsed_s is not None and self._last is not None:
-            warm = shifted_start(self._last[1], self._last[0], spec, float(elapsed_s), req.cycle)
-            if warm is not None:
+            shifted = shifted_start_sources(self._last[1], self._last[0], spec, float(elapsed_s), req.cycle)
+            if shifted is not None:
+                warm, sources = shifted
                 if self._last[0] == spec:
                     starts.append(('warm', warm))
+                else:     # another structure: the last optimum's multipliers carried phase by phase
+                    last = self._last[2]
+                    self._carried = self.transcription(spec).carry_multipliers(
+                        self.transcription(self._last[0]), last.lam_x, last.lam_g, sources)
                 starts.append(('shifted', [PhaseTrajectory(*(np.copy(a) for a in (
                     ph.t_s, ph.distance_m, ph.speed_mps, ph.soc, ph.engine_power_w, ph.motor_power_w)))
                     for ph in warm]))
@@ -891,14 +908,18 @@ class HorizonPlanner:
             sol = None
             if label == 'warm':
                 multipliers = {'lam_x0': self._last[2].lam_x, 'lam_g0': self._last[2].lam_g}
-            if label == 'warm' and flat:
-                # Newton's method on the barrier problem first (:mod:`.interior`), IPOPT's warm start if it fails;
-                # where the preview is flat only: on a grade the road's new stretch moves the optimum, the
-                # attempt converged in half the re-plans of the hilly drive, and the NLP's functions cost 10x
+            carried = self._carried if label == 'shifted' else None
+            if flat and (label == 'warm' or carried is not None):
+                # Newton's method on the barrier problem first (:mod:`.interior`), IPOPT's warm start if it fails
+                # ('shifted': from the last optimum's multipliers carried onto the new structure, then IPOPT
+                # without them, as before); where the preview is flat only: on a grade the road's new stretch
+                # moves the optimum, the attempt converged in half the re-plans of the hilly drive, and the NLP's
+                # functions cost 10x
                 sol = tr.solve_barrier(req.target, req.soc_in, guess, deadline=attempt_deadline,
-                                       parameters=parameters, **multipliers)
+                                       parameters=parameters, **(multipliers if carried is None else
+                                                                 {'lam_x0': carried[0], 'lam_g0': carried[1]}))
                 if sol is None:
-                    rejected['warm/barrier'] = tr.barrier_newton.last_failure
+                    rejected[f'{label}/barrier'] = tr.barrier_newton.last_failure
             if sol is None:
                 sol = tr.solve(req.target, req.soc_in, guess, deadline=attempt_deadline, parameters=parameters,
                                **multipliers)
@@ -974,6 +995,19 @@ class HorizonPlanner:
 
 # --- the controller for drive.drive ---------------------------------------------------------------------
 
+def engine_state(engine_power_w, t0_s: float, period_s: float, t_s: float, switch_t_s: float) -> tuple[bool, float]:
+    """(engine on at t_s, how long it has been in that state, s) for a vehicle that follows engine power setpoints
+    sampled at ``period_s`` from ``t0_s`` (sample and hold: sample k is in force on [t_k, t_k+1); at a sample's
+    time, that sample's state). A switch the setpoints schedule for now is taken as made, so that a re-plan
+    then starts in the new state (the setpoints kept the minimum durations) rather than with a phase of no
+    length before it. ``switch_t_s``: the last switch before these setpoints (if they have none up to t_s)."""
+    on = np.asarray(engine_power_w) > ENGINE_ON_THRESHOLD_W
+    k = max(min(int(math.floor((t_s - t0_s) / period_s + 1e-9)), on.size - 1), 0)
+    changes = np.flatnonzero(on[1:k + 1] != on[:k])
+    since = t0_s + (changes[-1] + 1) * period_s if changes.size else switch_t_s
+    return bool(on[k]), t_s - since
+
+
 class HorizonController(RecedingHorizonController):
     """:class:`HorizonPlanner` in the drive harness: re-plans from each measurement, warm from the last plan.
 
@@ -999,18 +1033,12 @@ class HorizonController(RecedingHorizonController):
         self._switch_t = 0.0              # when the commanded engine state last changed
 
     def _engine_state(self, t: float) -> tuple[bool, float]:
-        """(engine on now, how long it has been in that state) from the setpoints being followed."""
+        """(engine on now, how long it has been in that state) from the setpoints being followed
+        (:func:`engine_state`)."""
         if self._setpoints is None:
             return False, math.inf
-        sp, t0 = self._setpoints, self._last_t
-        on = sp['engine_power_w'] > ENGINE_ON_THRESHOLD_W
-        k = min(int(math.floor((t - t0) / self.setpoint_period_s + 1e-9)), on.size - 1)
-        k_prev = max(k - 1, 0)
-        state = bool(on[k_prev])
-        # last change before now, within this plan's samples; else the carried switch time
-        changes = np.flatnonzero(on[1:k_prev + 1] != on[:k_prev])
-        since = t0 + (changes[-1] + 1) * self.setpoint_period_s if changes.size else self._switch_t
-        return state, t - since
+        return engine_state(self._setpoints['engine_power_w'], self._last_t, self.setpoint_period_s, t,
+                            self._switch_t)
 
     def checkpoint(self) -> tuple:
         """What :meth:`plan` changes in the controller and its planner (the setpoints being followed, when

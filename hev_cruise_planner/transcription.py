@@ -120,12 +120,16 @@ class _Deadline(ca.Callback):
 
 
 class _NLP:
-    """The decision vector and the constraints as they are built, with their bounds."""
+    """The decision vector and the constraints as they are built, with their bounds. Each block is filed
+    under (the part being built, its name), e.g. (('phase', 1), 'defect_v'), so that the multipliers of
+    one structure can be carried onto another (:meth:`Transcription.carry_multipliers`)."""
 
     def __init__(self):
         self.w, self.lbw, self.ubw = [], [], []
         self.g, self.lbg, self.ubg = [], [], []
-        self.n_w = 0
+        self.n_w = self.n_g = 0
+        self.part = ('start',)
+        self.w_blocks, self.g_blocks = {}, {}
 
     def variable(self, name: str, size: int, lo, hi):
         """A block of ``size`` scaled decision variables; returns (symbol, slice into w)."""
@@ -135,13 +139,17 @@ class _NLP:
         self.ubw.extend(np.broadcast_to(hi, size).tolist())
         sl = slice(self.n_w, self.n_w + size)
         self.n_w += size
+        self.w_blocks[(self.part, name.rstrip('0123456789').rstrip('_'))] = sl
         return sym, sl
 
-    def constraint(self, expr, lo, hi) -> None:
+    def constraint(self, expr, lo, hi, name: str | None = None) -> None:
         expr = ca.vec(expr)
         self.g.append(expr)
         self.lbg.extend(np.broadcast_to(lo, expr.numel()).tolist())
         self.ubg.extend(np.broadcast_to(hi, expr.numel()).tolist())
+        if name is not None:
+            self.g_blocks[(self.part, name)] = slice(self.n_g, self.n_g + expr.numel())
+        self.n_g += expr.numel()
 
 
 @dataclass
@@ -207,13 +215,16 @@ class Transcription:
         extra = _ClosedLoopParameters.make(target, cl.preview_samples) if cl is not None else None
         phases = []
         for q, ph in enumerate(self.spec.phases):
+            nlp.part = ('phase', q)
             phase = self._phase_variables(nlp, q, ph, target, extra)
             self._dynamics_defects(nlp, phase, target)
             self._path_constraints(nlp, phase, extra)
             phases.append(phase)
+        nlp.part = ('boundary',)
         self._boundary_and_knots(nlp, phases, soc0, extra)
         objective = self._cost(phases, target, extra)
         self._slices = [phase.slices for phase in phases]
+        self._w_blocks, self._g_blocks = nlp.w_blocks, nlp.g_blocks
         parameters = ca.vertcat(target, soc0) if extra is None else ca.vertcat(target, soc0, extra.vector())
         self._make_solvers(nlp, objective, parameters, print_level)
 
@@ -281,19 +292,20 @@ class Transcription:
         p, tf = self.params, self.spec.horizon_s
         D = ca.DM(lgl_diff_matrix(phase.spec.n_points))
         speed, acc, pb, half_dt = phase.speed_mps, phase.accel_mps2, phase.battery_power_w, phase.half_dt_s
-        nlp.constraint(ca.mtimes(D, phase.s) - half_dt / tf * speed / target, 0.0, 0.0)
+        nlp.constraint(ca.mtimes(D, phase.s) - half_dt / tf * speed / target, 0.0, 0.0, 'defect_s')
         if self.spec.mode == 'free':
-            nlp.constraint(ca.mtimes(D, phase.v) - half_dt * acc / SPEED_REF_MPS, 0.0, 0.0)
+            nlp.constraint(ca.mtimes(D, phase.v) - half_dt * acc / SPEED_REF_MPS, 0.0, 0.0, 'defect_v')
         elif phase.spec.free_speed or phase.spec.speed_band > 0:       # closed loop: transient, speed band
-            nlp.constraint(ca.mtimes(D, phase.v) - half_dt * acc / target, 0.0, 0.0)
+            nlp.constraint(ca.mtimes(D, phase.v) - half_dt * acc / target, 0.0, 0.0, 'defect_v')
         else:
-            nlp.constraint(acc, 0.0, 0.0)                              # v = v_e: wheel power = road load
+            nlp.constraint(acc, 0.0, 0.0, 'speed_held')                              # v = v_e: wheel power = road load
         if self.spec.closed_loop is not None and phase.spec.motor_power_w == (0.0, 0.0):
             # closed loop, battery unused: the SOC is constant; D SOC = 0 would repeat one equation per phase
             # (D has the constants as null space), a rank-deficient Jacobian that stalls IPOPT
-            nlp.constraint(phase.soc[1:] - phase.soc[0], 0.0, 0.0)
+            nlp.constraint(phase.soc[1:] - phase.soc[0], 0.0, 0.0, 'soc_constant')
         else:
-            nlp.constraint(ca.mtimes(D, phase.soc) - half_dt * SOC_SCALE * model.soc_rate(p, pb), 0.0, 0.0)
+            nlp.constraint(ca.mtimes(D, phase.soc) - half_dt * SOC_SCALE * model.soc_rate(p, pb), 0.0, 0.0,
+                           'defect_soc')
 
     def _path_constraints(self, nlp: _NLP, phase: _Phase, extra=None) -> None:
         """eq. (12) at every LGL point: CVT ratio, motor torque, battery power, the optional comfort cap;
@@ -305,25 +317,27 @@ class Transcription:
         """
         p, ph = self.params, phase.spec
         speed = phase.speed_mps
-        nlp.constraint(phase.engine_power_w - model.engine_power_cap_w(p, speed), -np.inf, 0.0)  # i_C <= i_C,max
+        nlp.constraint(phase.engine_power_w - model.engine_power_cap_w(p, speed), -np.inf, 0.0,   # i_C <= i_C,max
+                       'cvt_ratio')
         torque_room = model.motor_power_limit_w(p, speed) / POWER_SCALE_W
         if ph.charging:                                                                 # |T_m| <= T_max
-            nlp.constraint(phase.pm + torque_room, 0.0, np.inf)
+            nlp.constraint(phase.pm + torque_room, 0.0, np.inf, 'motor_torque')
         else:
-            nlp.constraint(phase.pm - torque_room, -np.inf, 0.0)
-        nlp.constraint(phase.battery_power_w / model.battery_power_limit_w(p), -1.0, 1.0)
+            nlp.constraint(phase.pm - torque_room, -np.inf, 0.0, 'motor_torque')
+        nlp.constraint(phase.battery_power_w / model.battery_power_limit_w(p), -1.0, 1.0, 'battery_power')
         if ph.max_accel_mps2 is not None:
             first = len(nlp.ubg)
-            nlp.constraint(phase.accel_mps2, -np.inf, ph.max_accel_mps2)
+            nlp.constraint(phase.accel_mps2, -np.inf, ph.max_accel_mps2, 'accel_cap')
             self._accel_rows.append(slice(first, len(nlp.ubg)))
         if extra is not None and ph.free_speed:                    # fixed mode's transient: towards the target
-            nlp.constraint(extra['transient_direction'] * phase.accel_mps2 - TRANSIENT_MIN_ACCEL_MPS2, 0.0, np.inf)
+            nlp.constraint(extra['transient_direction'] * phase.accel_mps2 - TRANSIENT_MIN_ACCEL_MPS2, 0.0, np.inf,
+                           'transient')
         if extra is not None and (self.spec.mode == 'free' or ph.free_speed):
-            nlp.constraint((speed - extra['v_min_mps']) / SPEED_REF_MPS, 0.0, np.inf)
-            nlp.constraint((extra['v_max_mps'] - speed) / SPEED_REF_MPS, 0.0, np.inf)
+            nlp.constraint((speed - extra['v_min_mps']) / SPEED_REF_MPS, 0.0, np.inf, 'v_min')
+            nlp.constraint((extra['v_max_mps'] - speed) / SPEED_REF_MPS, 0.0, np.inf, 'v_max')
         if extra is not None and ph.motor_power_w != (0.0, 0.0):     # the plan's SOC band
-            nlp.constraint(phase.soc - SOC_SCALE * extra['soc_low'], 0.0, np.inf)
-            nlp.constraint(SOC_SCALE * extra['soc_high'] - phase.soc, 0.0, np.inf)
+            nlp.constraint(phase.soc - SOC_SCALE * extra['soc_low'], 0.0, np.inf, 'soc_low')
+            nlp.constraint(SOC_SCALE * extra['soc_high'] - phase.soc, 0.0, np.inf, 'soc_high')
 
     def _boundary_and_knots(self, nlp: _NLP, phases: list[_Phase], soc0, extra=None) -> None:
         """Start, periodicity (eqs. 13, 14), mean speed (eq. 25), knots (eq. 23), phases fill t_f.
@@ -332,8 +346,8 @@ class Transcription:
         (:meth:`_closed_loop_boundary`).
         """
         first, last = phases[0], phases[-1]
-        nlp.constraint(first.s[0], 0.0, 0.0)
-        nlp.constraint(first.soc[0] - SOC_SCALE * soc0, 0.0, 0.0)          # SOC(0) = SOC_0
+        nlp.constraint(first.s[0], 0.0, 0.0, 's0')
+        nlp.constraint(first.soc[0] - SOC_SCALE * soc0, 0.0, 0.0, 'soc0')          # SOC(0) = SOC_0
         if extra is not None:
             self._knots(nlp, phases)
             self._closed_loop_boundary(nlp, phases, extra)
@@ -349,10 +363,13 @@ class Transcription:
 
     @staticmethod
     def _knots(nlp: _NLP, phases: list[_Phase]) -> None:
-        for a, b in zip(phases[:-1], phases[1:]):                          # eq. (23)
-            nlp.constraint(a.s[-1] - b.s[0], 0.0, 0.0)
-            nlp.constraint(a.v[-1] - b.v[0], 0.0, 0.0)
-            nlp.constraint(a.soc[-1] - b.soc[0], 0.0, 0.0)
+        part = nlp.part
+        for q, (a, b) in enumerate(zip(phases[:-1], phases[1:])):          # eq. (23)
+            nlp.part = ('knot', q)
+            nlp.constraint(a.s[-1] - b.s[0], 0.0, 0.0, 's')
+            nlp.constraint(a.v[-1] - b.v[0], 0.0, 0.0, 'v')
+            nlp.constraint(a.soc[-1] - b.soc[0], 0.0, 0.0, 'soc')
+        nlp.part = part
 
     def _closed_loop_boundary(self, nlp: _NLP, phases: list[_Phase], extra: _ClosedLoopParameters) -> None:
         """Closed loop: v(0) = v0; the terminal set SOC(T) = SOC_end and (free mode) v(T) in [v_end, v_end_max] with
@@ -362,28 +379,29 @@ class Transcription:
         cl, tf = self.spec.closed_loop, self.spec.horizon_s
         first, last = phases[0], phases[-1]
         horizon_fraction = sum(phase.theta for phase in phases)
-        nlp.constraint(horizon_fraction, cl.min_horizon_fraction, cl.max_horizon_fraction)
+        nlp.constraint(horizon_fraction, cl.min_horizon_fraction, cl.max_horizon_fraction, 'horizon')
         if not all(phase.spec.motor_power_w == (0.0, 0.0) for phase in phases):   # battery unused: SOC constant
-            nlp.constraint(last.soc[-1] - SOC_SCALE * extra['soc_end'], 0.0, 0.0)
+            nlp.constraint(last.soc[-1] - SOC_SCALE * extra['soc_end'], 0.0, 0.0, 'soc_end')
         # the current phase (or engine-off block) lasts at least first_min_s
         current = (sum(phases[q].theta for q in cl.current_group) if cl.current_group
                    else phases[cl.current_phase].theta)
-        nlp.constraint(current * tf - extra['first_min_s'], 0.0, np.inf)
+        nlp.constraint(current * tf - extra['first_min_s'], 0.0, np.inf, 'first_min')
         for group, min_s in cl.min_groups:             # an engine-off block lasts its minimum in all
             nlp.constraint(sum(phases[q].theta for q in group) * tf - min_s, 0.0, np.inf)
         if self.spec.mode == 'free' or first.spec.free_speed:
-            nlp.constraint((first.speed_mps[0] - extra['v0_mps']) / SPEED_REF_MPS, 0.0, 0.0)
+            nlp.constraint((first.speed_mps[0] - extra['v0_mps']) / SPEED_REF_MPS, 0.0, 0.0, 'v0')
         banded = [q for q, phase in enumerate(phases) if phase.spec.speed_band > 0]
         if self.spec.mode == 'fixed' and banded:
             # the speed moves within a band in some phases: the phases after the transient (if any) cover the
             # distance at the target in their time, so that the plan gains nothing by running below it
             held = [phase for phase in phases if not phase.spec.free_speed]
-            nlp.constraint(held[-1].s[-1] - held[0].s[0] - sum(phase.theta for phase in held), 0.0, 0.0)
+            nlp.constraint(held[-1].s[-1] - held[0].s[0] - sum(phase.theta for phase in held), 0.0, 0.0,
+                           'held_distance')
         if self.spec.mode == 'free':
-            nlp.constraint((last.speed_mps[-1] - extra['v_end_mps']) / SPEED_REF_MPS, 0.0, np.inf)
-            nlp.constraint((extra['v_end_max_mps'] - last.speed_mps[-1]) / SPEED_REF_MPS, 0.0, np.inf)
+            nlp.constraint((last.speed_mps[-1] - extra['v_end_mps']) / SPEED_REF_MPS, 0.0, np.inf, 'v_end_min')
+            nlp.constraint((extra['v_end_max_mps'] - last.speed_mps[-1]) / SPEED_REF_MPS, 0.0, np.inf, 'v_end_max')
             # s / (v_e t_f) at T equals T / t_f + gap / (v_e t_f)
-            nlp.constraint(last.s[-1] - horizon_fraction - extra['gap_m'] / (extra.target * tf), 0.0, 0.0)
+            nlp.constraint(last.s[-1] - horizon_fraction - extra['gap_m'] / (extra.target * tf), 0.0, 0.0, 'mean_speed')
 
     def _cost(self, phases: list[_Phase], target, extra=None):
         """eq. (21): fuel by LGL quadrature, per distance, in l/100 km.
@@ -523,6 +541,29 @@ class Transcription:
             if sl['theta'] is not None:
                 x[sl['theta']] = (tr.t_s[-1] - tr.t_s[0]) / tf
         return np.clip(x, self._lbw, self._ubw)
+
+    def carry_multipliers(self, other: 'Transcription', lam_x, lam_g, sources) -> tuple[np.ndarray, np.ndarray]:
+        """The multipliers (lam_x, lam_g) of an optimum of ``other`` (another structure), carried onto this
+        NLP as a start: phase q's blocks from phase ``sources[q]`` of ``other`` (None: zeros), the knot after q
+        from the knot after sources[q] where sources[q + 1] follows it there, the boundary's rows by name;
+        blocks of another size are zeros."""
+        def origin(part):
+            if part[0] == 'phase':
+                return None if sources[part[1]] is None else ('phase', sources[part[1]])
+            if part[0] == 'knot':
+                a, b = sources[part[1]], sources[part[1] + 1]
+                return ('knot', a) if a is not None and b == a + 1 else None
+            return part
+        carried = []
+        for blocks, theirs, lam, size in ((self._w_blocks, other._w_blocks, lam_x, len(self._lbw)),
+                                          (self._g_blocks, other._g_blocks, lam_g, len(self._lbg))):
+            out = np.zeros(size)
+            for (part, name), sl in blocks.items():
+                src = theirs.get((origin(part), name))
+                if src is not None and src.stop - src.start == sl.stop - sl.start:
+                    out[sl] = lam[src]
+            carried.append(out)
+        return carried[0], carried[1]
 
     def shift_soc(self, x: np.ndarray, dsoc: float) -> np.ndarray:
         """Copy of a decision vector with every SOC value moved by dsoc (a fraction)."""

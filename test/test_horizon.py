@@ -156,6 +156,62 @@ def test_shifted_start_from_a_plan_with_more_phases_than_the_new_structure(param
     assert same[0].t_s[0] == pytest.approx(0.0) and same[-1].t_s[-1] == pytest.approx(old[-1].t_s[-1] - 0.5)
 
 
+def test_engine_state_is_the_sample_in_force_and_a_switch_due_now_counts_as_made():
+    # setpoints every 0.1 s from t0 = 10 s: off for samples 0-9, on from sample 10 (t = 11 s)
+    power = np.r_[np.zeros(10), np.full(10, 20e3)]
+    assert H.engine_state(power, 10.0, 0.1, 10.95, 3.0) == (False, pytest.approx(7.95))   # off since 3 s
+    on, age = H.engine_state(power, 10.0, 0.1, 11.0, 3.0)        # the switch due now: made, just now
+    assert on and age == pytest.approx(0.0, abs=1e-9)
+    on, age = H.engine_state(power, 10.0, 0.1, 11.34, 3.0)
+    assert on and age == pytest.approx(0.34)
+    assert H.engine_state(power, 10.0, 0.1, 20.0, 3.0)[0]        # past the last sample: the last one holds
+
+
+def test_multipliers_carried_onto_another_structure_phase_by_phase(free_planner):
+    # engine off now: glide, pulse, glide; engine on: pulse, glide. After an engine start the new structure's
+    # phases 0 and 1 are the old one's 1 and 2
+    target = 60 * KMH
+    off, on = free_planner.spec(target, engine_on=False), free_planner.spec(target, engine_on=True)
+    tr_off, tr_on = free_planner.transcription(off), free_planner.transcription(on)
+    lam_x, lam_g = np.arange(1.0, tr_off._lbw.size + 1), -np.arange(1.0, tr_off._lbg.size + 1)
+    cx, cg = tr_on.carry_multipliers(tr_off, lam_x, lam_g, [1, 2])
+    assert cx.shape == tr_on._lbw.shape and cg.shape == tr_on._lbg.shape
+    for (part, name), sl in tr_on._w_blocks.items():
+        assert part[0] == 'phase'
+        np.testing.assert_array_equal(cx[sl], lam_x[tr_off._w_blocks[(('phase', part[1] + 1), name)]])
+    for (part, name), sl in tr_on._g_blocks.items():
+        source = {'phase': ('phase', part[1] + 1) if part[0] == 'phase' else None,
+                  'knot': ('knot', part[1] + 1) if part[0] == 'knot' else None}.get(part[0], part)
+        theirs = tr_off._g_blocks.get((source, name))
+        if theirs is not None and theirs.stop - theirs.start == sl.stop - sl.start:
+            np.testing.assert_array_equal(cg[sl], lam_g[theirs])
+        else:
+            assert not cg[sl].any(), (part, name)
+    assert (('boundary',), 'mean_speed') in tr_on._g_blocks and (('knot', 0), 'v') in tr_on._g_blocks
+    # a phase from nowhere (a moment) starts at zero, and so do the knots next to it
+    cx, cg = tr_on.carry_multipliers(tr_off, lam_x, lam_g, [None, 2])
+    assert not cx[tr_on._w_blocks[(('phase', 0), 'pe')]].any() and not cg[tr_on._g_blocks[(('knot', 0), 's')]].any()
+    assert cg[tr_on._g_blocks[(('boundary',), 'mean_speed')]] == lam_g[tr_off._g_blocks[(('boundary',), 'mean_speed')]]
+
+
+def test_a_re_plan_after_an_engine_start_takes_newtons_method_from_the_carried_multipliers(params):
+    # a flat drive whose controller starts the engine: the re-plan right after it has another structure
+    # (pulse, glide instead of glide, pulse, glide); it starts from the shifted plan with the last optimum's
+    # multipliers carried onto the new structure, and Newton's method on the barrier problem solves it
+    from hev_cruise_planner.drive import drive
+    planner = H.HorizonPlanner(params, 'free', 60.0, max_wall_time_s=30.0)
+    ctrl = H.HorizonController(planner, 60 * KMH)
+    drive(params, ctrl, duration_s=90.0, initial_speed_mps=60 * KMH, soc0=0.5, replan_period_s=1.0)
+    structures = [len(p.spec.phases) if p.spec is not None else None for p in ctrl.plans]
+    after_start = [p for p, before, now in zip(ctrl.plans[1:], structures, structures[1:])
+                   if before == 3 and now == 2]
+    assert after_start, structures
+    for p in after_start:
+        assert p.kind == 'pulse_glide' and p.start == 'shifted', (p.start, p.rejected)
+        assert 'shifted/barrier' not in p.rejected and p.iterations <= 8, p.rejected     # Newton's steps
+    assert not any(p.out_of_time for p in ctrl.plans)
+
+
 def test_grade_makes_the_optimiser_pulse_uphill_and_glide_downhill(params):
     """Rolling hills ahead, 750 m of rise then the descent: nothing in the planner knows about hills but the
     dynamics. A cold plan on a grade can need more than a re-plan's budget (the drive plans warm): 30 s here.
