@@ -480,8 +480,38 @@ def closed_loop_job(loop: ClosedLoop, req: ClosedLoopRequest) -> Outcome:
                    info_json=jsonio.dumps(info))
 
 
+JOB_POLL_S = 0.01      # an executor callback awaiting a worker job sleeps this long at most between checks, s
+
+
+class PendingJob:
+    """A job submitted to :class:`SolveWorker`, awaited by an executor callback (``await worker.submit(job)``).
+
+    rclpy's executor (Jazzy) resumes every coroutine that awaits an unfinished future at each turn of its
+    loop, and with such a task pending the loop does not block: in the node it turned 10,000 times a second,
+    spent a whole core and took the GIL from the worker (a closed-loop build of 1.2 s took 4-9 s in the node, a
+    re-plan 170-180 ms instead of a few). Each time the executor resumes this one, it first waits up to
+    JOB_POLL_S for the job to finish, with the GIL released, so the executor thread sleeps while the worker
+    runs; the other callbacks are served between these waits, at most JOB_POLL_S late."""
+
+    def __init__(self):
+        self.future = Future()
+        self._finished = threading.Event()
+
+    def finish(self, outcome) -> None:
+        self.future.set_result(outcome)
+        self._finished.set()
+
+    def done(self) -> bool:
+        return self._finished.is_set()
+
+    def __await__(self):
+        while not self._finished.wait(JOB_POLL_S):
+            yield
+        return self.future.result()
+
+
 class SolveWorker:
-    """One thread that runs jobs in order; ``submit`` returns an rclpy Future, completed by the thread,
+    """One thread that runs jobs in order; ``submit`` returns a :class:`PendingJob`, finished by the thread,
     which then calls ``wake`` (a guard-condition trigger) so the executor resumes the awaiting callback."""
 
     def __init__(self, wake):
@@ -490,22 +520,22 @@ class SolveWorker:
         self._thread = threading.Thread(target=self._run, name='hev_cruise_planner_solver', daemon=True)
         self._thread.start()
 
-    def submit(self, job) -> Future:
-        future = Future()
-        self._jobs.put((job, future))
-        return future
+    def submit(self, job) -> PendingJob:
+        pending = PendingJob()
+        self._jobs.put((job, pending))
+        return pending
 
     def _run(self) -> None:
         while True:
             item = self._jobs.get()
             if item is None:
                 return
-            job, future = item
+            job, pending = item
             try:
                 outcome = job()
             except Exception as exc:  # noqa: BLE001 - a bug in a solve must not end the worker
                 outcome = Outcome('internal', f'internal error: {type(exc).__name__}: {" ".join(str(exc).split())}')
-            future.set_result(outcome)
+            pending.finish(outcome)
             try:
                 self._wake()
             except Exception:  # noqa: BLE001 - the node is being destroyed: nobody waits for the answer

@@ -93,7 +93,8 @@ def node_starter(node_class, driver_class, ready_message: str | None = None):
     """Yield ``start(parameters, **node_kwargs) -> (node, driver)``: a ``node_class`` in a fresh namespace
     with ``parameters`` (a dict) as overrides, spun by a SingleThreadedExecutor (as in production), and a
     ``driver_class(ctx, namespace)`` for it (waited for with ``ready_message`` if given). ``start.ctx`` is
-    the Context; everything started is closed in reverse order afterwards."""
+    the Context, ``start.spinner(node)`` the node's Spinner; everything started is closed in reverse order
+    afterwards."""
     with ros_context() as ctx:
         started = []
 
@@ -108,6 +109,7 @@ def node_starter(node_class, driver_class, ready_message: str | None = None):
                 assert driver.wait_ready(), ready_message
             return node, driver
         start.ctx = ctx
+        start.spinner = lambda node: next(spinner for spinner, started_node, _ in started if started_node is node)
         try:
             yield start
         finally:

@@ -3,6 +3,7 @@ in re-plan mode, bad closed-loop input, skipped ticks. Real rclpy, real DDS, rea
 test publishes the measurements; test_closed_loop_ros.py drives vehicle_sim)."""
 
 import math
+import os
 import threading
 import time
 
@@ -80,6 +81,7 @@ def start():
     with node_starter(CruisePlannerNode, ClosedLoopDriver, 'planner not discovered') as start_node:
         def make(horizon_factory=None, **parameters):
             return start_node(parameters, horizon_factory=horizon_factory)
+        make.spinner = start_node.spinner
         yield make
 
 
@@ -113,6 +115,28 @@ def test_the_timer_re_plans_from_the_measured_speed_without_requests(start):
     assert values['replan_period_s'] == '0.5' and int(values['replans']) >= 4
     assert values['closed_loop_target_mps'] == f'{60 * KMH:.3f}' and values['grade_source'] == 'road_grade_percent'
     assert float(values['last_replan_stamp_s']) == pytest.approx(infos[-1]['stamp_s'], abs=1.0)
+
+
+def _thread_cpu_s(native_id: int) -> float:
+    """CPU time (user + system, s) that a thread of this process has used so far (Linux /proc)."""
+    fields = open(f'/proc/self/task/{native_id}/stat').read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def test_the_executor_thread_sleeps_while_the_worker_builds_the_closed_loop(start):
+    # the executor thread awaits the worker's job (here the closed-loop NLPs for a new target, 1-2 s): it must
+    # not spin meanwhile (rclpy resumes an awaiting coroutine at every turn of its loop and does not block while
+    # one is pending; awaiting the future itself spent a whole core there and took the GIL from the worker)
+    node, driver = start(replan_period_s=100.0)
+    thread = start.spinner(node).thread.native_id
+    cpu, wall = _thread_cpu_s(thread), time.monotonic()
+    feeder = Feeder(driver, 60 * KMH, 0.5, 58 * KMH)
+    try:
+        assert wait_until(lambda: node.health.closed_loop_target_mps is not None, 60.0), 'no preparation'
+    finally:
+        feeder.stop()
+    cpu, wall = _thread_cpu_s(thread) - cpu, time.monotonic() - wall
+    assert wall > 0.5 and cpu < 0.3 * wall, (cpu, wall)
 
 
 def test_replan_period_switches_between_the_periodic_and_the_closed_loop_plan(start):
