@@ -686,7 +686,6 @@ class HorizonPlanner:
         self.max_iter = int(max_iter)
         self._transcriptions: dict[ProblemSpec, Transcription] = {}
         self._last = None                 # (spec, phases, solution x) of the last confirmed NLP plan
-        self._carried = None              # (lam_x, lam_g) of the last optimum on the structure of the plan being made
         self.min_target_speed_mps, self.max_target_speed_mps = physics.cruise_speed_range_mps(self.params)
 
     # --- structure -------------------------------------------------------------------------------------
@@ -855,30 +854,31 @@ class HorizonPlanner:
                 min(b.soc_max, max(req.soc_end + cycle.soc_swing + margin, req.soc_in)))
 
     def _starts(self, req: '_PlanRequest', spec: ProblemSpec, elapsed_s, cold=None) -> list:
-        """(label, guess) in the order tried: the last plan shifted (with its multipliers when the structure
-        is the same: 'warm'; without: 'shifted'), then the cold start 'mechanism': ``cold`` if given (on a grade
-        with regenerating phases, the :func:`scheduled_start` of :meth:`regeneration`), else
-        :func:`mechanism_start`, as a function that makes it (most re-plans never try it)."""
+        """(label, guess, multipliers) in the order tried: the last plan shifted, with its multipliers when the
+        structure is the same ('warm'), then without them ('shifted': where the structure differs, the last
+        optimum's multipliers carried onto it phase by phase, for Newton's method on the barrier problem only),
+        then the cold start 'mechanism': ``cold`` if given (on a grade with regenerating phases, the
+        :func:`scheduled_start` of :meth:`regeneration`), else :func:`mechanism_start`, as a function that makes
+        it (most re-plans never try it). ``multipliers``: {'lam_x0', 'lam_g0'} or None."""
         starts = []
-        self._carried = None
         if elapsed_s is not None and self._last is not None:
             shifted = shifted_start_sources(self._last[1], self._last[0], spec, float(elapsed_s), req.cycle)
             if shifted is not None:
                 warm, sources = shifted
+                last, carried = self._last[2], None
                 if self._last[0] == spec:
-                    starts.append(('warm', warm))
-                else:     # another structure: the last optimum's multipliers carried phase by phase
-                    last = self._last[2]
-                    self._carried = self.transcription(spec).carry_multipliers(
-                        self.transcription(self._last[0]), last.lam_x, last.lam_g, sources)
+                    starts.append(('warm', warm, {'lam_x0': last.lam_x, 'lam_g0': last.lam_g}))
+                else:
+                    carried = dict(zip(('lam_x0', 'lam_g0'), self.transcription(spec).carry_multipliers(
+                        self.transcription(self._last[0]), last.lam_x, last.lam_g, sources)))
                 starts.append(('shifted', [PhaseTrajectory(*(np.copy(a) for a in (
                     ph.t_s, ph.distance_m, ph.speed_mps, ph.soc, ph.engine_power_w, ph.motor_power_w)))
-                    for ph in warm]))
+                    for ph in warm], carried))
         if cold is None:
             starts.append(('mechanism', lambda: mechanism_start(self.params, spec, req.cycle, req.v0, req.soc_in,
-                                                                 req.soc_end)))
+                                                                 req.soc_end), None))
         else:
-            starts.append(('mechanism', cold))
+            starts.append(('mechanism', cold, None))
         return starts
 
     def _solve_nlp(self, req: '_PlanRequest', grade_preview, elapsed_s, deadline: float, rejected: dict):
@@ -894,7 +894,7 @@ class HorizonPlanner:
                       **({} if flat else {'speed_rel_tol': PLAN_GRADE_SPEED_REL_TOL})}
         starts = self._starts(req, spec, elapsed_s, hill_start)
         iterations = 0
-        for i, (label, guess) in enumerate(starts):
+        for i, (label, guess, start_multipliers) in enumerate(starts):
             now = time.perf_counter()
             if now > deadline:
                 rejected[label] = NO_TIME_LEFT
@@ -904,20 +904,15 @@ class HorizonPlanner:
             if callable(guess):
                 guess = guess()
             guess[0].speed_mps[0], guess[0].soc[0] = req.v0, req.soc_in
-            multipliers = {}
+            # IPOPT's warm start only on the same structure ('shifted' then starts without multipliers)
+            multipliers = start_multipliers if label == 'warm' else {}
             sol = None
-            if label == 'warm':
-                multipliers = {'lam_x0': self._last[2].lam_x, 'lam_g0': self._last[2].lam_g}
-            carried = self._carried if label == 'shifted' else None
-            if flat and (label == 'warm' or carried is not None):
-                # Newton's method on the barrier problem first (:mod:`.interior`), IPOPT's warm start if it fails
-                # ('shifted': from the last optimum's multipliers carried onto the new structure, then IPOPT
-                # without them, as before); where the preview is flat only: on a grade the road's new stretch
-                # moves the optimum, the attempt converged in half the re-plans of the hilly drive, and the NLP's
-                # functions cost 10x
+            if flat and start_multipliers is not None:
+                # Newton's method on the barrier problem first (:mod:`.interior`), IPOPT if it fails; where the
+                # preview is flat only: on a grade the road's new stretch moves the optimum, the attempt converged
+                # in half the re-plans of the hilly drive, and the NLP's functions cost 10x
                 sol = tr.solve_barrier(req.target, req.soc_in, guess, deadline=attempt_deadline,
-                                       parameters=parameters, **(multipliers if carried is None else
-                                                                 {'lam_x0': carried[0], 'lam_g0': carried[1]}))
+                                       parameters=parameters, **start_multipliers)
                 if sol is None:
                     rejected[f'{label}/barrier'] = tr.barrier_newton.last_failure
             if sol is None:

@@ -47,7 +47,6 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
-from rclpy.task import Future
 from diagnostic_msgs.msg import DiagnosticArray
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, String
 from std_srvs.srv import Trigger
@@ -494,20 +493,17 @@ class PendingJob:
     runs; the other callbacks are served between these waits, at most JOB_POLL_S late."""
 
     def __init__(self):
-        self.future = Future()
+        self._outcome = None
         self._finished = threading.Event()
 
     def finish(self, outcome) -> None:
-        self.future.set_result(outcome)
+        self._outcome = outcome
         self._finished.set()
-
-    def done(self) -> bool:
-        return self._finished.is_set()
 
     def __await__(self):
         while not self._finished.wait(JOB_POLL_S):
             yield
-        return self.future.result()
+        return self._outcome
 
 
 class SolveWorker:

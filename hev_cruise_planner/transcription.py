@@ -127,7 +127,7 @@ class _NLP:
     def __init__(self):
         self.w, self.lbw, self.ubw = [], [], []
         self.g, self.lbg, self.ubg = [], [], []
-        self.n_w = self.n_g = 0
+        self.n_w = 0
         self.part = ('start',)
         self.w_blocks, self.g_blocks = {}, {}
 
@@ -144,12 +144,11 @@ class _NLP:
 
     def constraint(self, expr, lo, hi, name: str | None = None) -> None:
         expr = ca.vec(expr)
+        if name is not None:
+            self.g_blocks[(self.part, name)] = slice(len(self.lbg), len(self.lbg) + expr.numel())
         self.g.append(expr)
         self.lbg.extend(np.broadcast_to(lo, expr.numel()).tolist())
         self.ubg.extend(np.broadcast_to(hi, expr.numel()).tolist())
-        if name is not None:
-            self.g_blocks[(self.part, name)] = slice(self.n_g, self.n_g + expr.numel())
-        self.n_g += expr.numel()
 
 
 @dataclass
@@ -298,7 +297,7 @@ class Transcription:
         elif phase.spec.free_speed or phase.spec.speed_band > 0:       # closed loop: transient, speed band
             nlp.constraint(ca.mtimes(D, phase.v) - half_dt * acc / target, 0.0, 0.0, 'defect_v')
         else:
-            nlp.constraint(acc, 0.0, 0.0, 'speed_held')                              # v = v_e: wheel power = road load
+            nlp.constraint(acc, 0.0, 0.0, 'speed_held')                # v = v_e: wheel power = road load
         if self.spec.closed_loop is not None and phase.spec.motor_power_w == (0.0, 0.0):
             # closed loop, battery unused: the SOC is constant; D SOC = 0 would repeat one equation per phase
             # (D has the constants as null space), a rank-deficient Jacobian that stalls IPOPT
