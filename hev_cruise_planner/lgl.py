@@ -78,14 +78,10 @@ def _weights_of(nodes: np.ndarray) -> np.ndarray:
     return weights
 
 
-def lagrange_interpolate(nodes: np.ndarray, values: np.ndarray, tau) -> np.ndarray:
-    """Evaluate the Lagrange interpolant through (nodes, values) at tau, eq. (18).
-
-    ``values`` may have shape (n,) or (n, m); the barycentric formula is used for stability. The nodes'
-    weights are computed once per set of nodes (the closed loop interpolates a dozen times a re-plan).
-    """
+def lagrange_basis(nodes: np.ndarray, tau) -> np.ndarray:
+    """The Lagrange basis polynomials of ``nodes`` at tau, one row per tau (barycentric formula): the
+    interpolant through (nodes, values) at tau is ``lagrange_basis(nodes, tau) @ values``, eq. (18)."""
     tau = np.atleast_1d(np.asarray(tau, dtype=float))
-    values = np.asarray(values, dtype=float)
     nodes = np.asarray(nodes, dtype=float)
     bw = _weights_of(nodes)
     delta = tau[:, None] - nodes[None, :]
@@ -99,4 +95,13 @@ def lagrange_interpolate(nodes: np.ndarray, values: np.ndarray, tau) -> np.ndarr
         rows, cols = np.nonzero(exact)
         basis[rows] = 0.0
         basis[rows, cols] = 1.0
-    return basis @ values
+    return basis
+
+
+def lagrange_interpolate(nodes: np.ndarray, values: np.ndarray, tau) -> np.ndarray:
+    """Evaluate the Lagrange interpolant through (nodes, values) at tau, eq. (18).
+
+    ``values`` may have shape (n,) or (n, m); the barycentric formula is used for stability. The nodes'
+    weights are computed once per set of nodes (the closed loop interpolates a dozen times a re-plan).
+    """
+    return lagrange_basis(nodes, tau) @ np.asarray(values, dtype=float)

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import guesses, model, physics
-from .lgl import lagrange_interpolate, lgl_nodes, lgl_weights
+from .lgl import lagrange_basis, lgl_nodes, lgl_weights
 from .params import HEVParams, load_params
 from .problem import (PhaseTrajectory, ProblemSpec, battery_unused, pulse_glide_spec,
                       two_phase_spec)
@@ -149,19 +149,25 @@ class Plan:
             raise ValueError('period_s must be a positive number of seconds')
         n = int(math.floor(self.horizon_s / period_s + 1e-9)) + 1
         t = np.arange(n) * period_s
-        out = {k: np.empty(n) for k in ('speed_mps', 'soc', 'engine_power_w', 'motor_power_w')}
-        bounds = [ph.t_s[0] for ph in self.phases[1:]]
-        which = np.searchsorted(np.asarray(bounds), t, side='right') if bounds else np.zeros(n, int)
+        # phase q holds the samples from its start (the later phase at a knot) to the next one's: a slice
+        bounds = np.fromiter((ph.t_s[0] for ph in self.phases[1:]), float, len(self.phases) - 1)
+        edges = np.concatenate(([0], np.searchsorted(t, bounds, side='left'), [n]))
+        tau = np.zeros(n)
         for q, ph in enumerate(self.phases):
-            sel = which == q
-            if not np.any(sel):
-                continue
+            a, b = edges[q], edges[q + 1]
             dur = ph.t_s[-1] - ph.t_s[0]
-            tau = np.clip(2.0 * (t[sel] - ph.t_s[0]) / dur - 1.0, -1.0, 1.0) if dur > 0 else np.zeros(sel.sum())
-            values = np.column_stack([ph.speed_mps, ph.soc, ph.engine_power_w, ph.motor_power_w])
-            interp = lagrange_interpolate(lgl_nodes(ph.t_s.size), values, tau)
-            for j, key in enumerate(('speed_mps', 'soc', 'engine_power_w', 'motor_power_w')):
-                out[key][sel] = interp[:, j]
+            if b > a and dur > 0:
+                tau[a:b] = np.clip(2.0 * (t[a:b] - ph.t_s[0]) / dur - 1.0, -1.0, 1.0)
+        sizes = {ph.t_s.size for ph in self.phases}
+        basis = lagrange_basis(lgl_nodes(sizes.pop()), tau) if len(sizes) == 1 else None   # one set of nodes
+        values = np.empty((n, 4))      # speed, SOC, engine power, motor power
+        for q, ph in enumerate(self.phases):
+            a, b = edges[q], edges[q + 1]
+            if b > a:
+                rows = basis[a:b] if basis is not None else lagrange_basis(lgl_nodes(ph.t_s.size), tau[a:b])
+                values[a:b] = rows @ np.column_stack([ph.speed_mps, ph.soc, ph.engine_power_w, ph.motor_power_w])
+        out = {k: np.ascontiguousarray(values[:, j])
+               for j, k in enumerate(('speed_mps', 'soc', 'engine_power_w', 'motor_power_w'))}
         out['engine_power_w'] = np.clip(out['engine_power_w'], 0.0, self._params.engine.power_max)
         out['soc'] = np.clip(out['soc'], self._params.battery.soc_min, self._params.battery.soc_max)
         # IPOPT leaves an unused motor at a few mW of either sign: a setpoint that means "off" says 0

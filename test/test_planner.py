@@ -1,12 +1,15 @@
 """Planner requests, results and failure behaviour (pure core, no ROS)."""
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 
 from hev_cruise_planner import model
+from hev_cruise_planner.lgl import lagrange_interpolate, lgl_nodes
 from hev_cruise_planner.planner import CruisePlanner, InvalidRequest, PlanningError, classify
+from hev_cruise_planner.problem import PhaseTrajectory
 
 
 @pytest.mark.parametrize('speed, soc, reason', [
@@ -74,6 +77,38 @@ def test_resample_uniform_grid(solved):
     assert fine['soc'][i] == pytest.approx(soc_probe, abs=1e-5)
     with pytest.raises(ValueError):
         plan.resample(0.0)
+
+
+def test_resample_takes_each_sample_from_its_phase_and_the_later_phase_at_a_knot(solved):
+    """Each sample is its own phase's Lagrange interpolant (the later phase's at a knot), with phases of one
+    number of points or of several (a slower path), and the same values either way."""
+    plan = solved('free', 60)
+    pieces = [PhaseTrajectory(*(np.asarray(a, float) for a in (ph.t_s, ph.distance_m, ph.speed_mps, ph.soc,
+                                                               ph.engine_power_w, ph.motor_power_w)))
+              for ph in plan.phases]
+    # the same first phase on 9 points, sampled from its own interpolant (the same polynomial up to rounding)
+    first = pieces[0]
+    tau9 = lgl_nodes(9)
+    t9 = first.t_s[0] + (tau9 + 1.0) * (first.t_s[-1] - first.t_s[0]) / 2.0
+    values9 = lagrange_interpolate(lgl_nodes(first.t_s.size), np.column_stack(
+        [first.distance_m, first.speed_mps, first.soc, first.engine_power_w, first.motor_power_w]), tau9)
+    mixed = dataclasses.replace(plan, phases=[PhaseTrajectory(t9, *values9.T)] + pieces[1:])
+    period = plan.phases[0].t_s[-1] / 8.0           # a sample exactly on the first knot (a power of 2)
+    p_max = plan._params.engine.power_max
+    for p in (plan, mixed):
+        grid = p.resample(period)
+        assert grid['t_s'][8] == p.phases[1].t_s[0]
+        assert grid['engine_power_w'][8] == 0.0 < grid['engine_power_w'][7]       # the glide's, then the pulse's
+        for i in range(grid['t_s'].size):
+            t = grid['t_s'][i]
+            q = max(k for k, ph in enumerate(p.phases) if k == 0 or ph.t_s[0] <= t)
+            ph = p.phases[q]
+            tau = np.clip(2.0 * (t - ph.t_s[0]) / (ph.t_s[-1] - ph.t_s[0]) - 1.0, -1.0, 1.0)
+            speed, engine = lagrange_interpolate(lgl_nodes(ph.t_s.size), np.column_stack(
+                [ph.speed_mps, ph.engine_power_w]), tau)[0]
+            assert grid['speed_mps'][i] == pytest.approx(speed, abs=1e-9)
+            assert grid['engine_power_w'][i] == pytest.approx(min(max(engine, 0.0), p_max), abs=1e-6)
+    assert np.allclose(plan.resample(period)['speed_mps'], mixed.resample(period)['speed_mps'], atol=1e-6)
 
 
 def test_classification_thresholds():
