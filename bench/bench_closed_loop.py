@@ -5,16 +5,25 @@ drives as ``python -m hev_cruise_planner closed-loop ... --json``), by default o
 process so that each drive's re-plans are timed alone, and prints the figures docs/closed_loop.md reports.
 About 5-20 minutes on 2 cores.
 
-    python bench/bench_closed_loop.py [--quick] [--plot-dir DIR] [--only N] [--workers N]
+    python bench/bench_closed_loop.py [--quick] [--plot-dir DIR] [--only N] [--workers N] [--breakdown]
+                                      [--plain-every K]
 
 ``--quick``: 120 s drives instead of 600 s (a smoke run; the figures are not the documented ones).
 ``--workers N``: N drives at a time on a process pool (faster; each re-plan then shares the cores).
 ``--breakdown``: also where each drive's re-plans spend their time (Newton's method on the barrier problem
 and IPOPT's solves of the closed-loop NLP, the plans' forward simulations, the hold candidates: each timed
 where the planner calls it), one drive at a time in this process.
+``--plain-every K``: the yardstick of issue 10, a plain IPOPT solve of the same problem in the same run: every
+K-th re-plan that solved an NLP is recorded (its structure, parameters and measured state), and after the drive
+that NLP is solved once more by IPOPT alone, from the planner's own cold start (the mechanism's), on a
+transcription built apart with the planner's tolerance and iteration limit, with no guard, no check and no
+deadline; its time is set against that re-plan's (guard, forward simulation, hold candidate and setpoints
+included). One drive at a time in this process.
 """
 
 import argparse
+import contextlib
+import copy
 import os
 import statistics
 import sys
@@ -25,9 +34,11 @@ ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
 from hev_cruise_planner import horizon  # noqa: E402
+from hev_cruise_planner.horizon import HorizonController, HorizonPlanner, mechanism_start  # noqa: E402
 from hev_cruise_planner.study.closed_loop import ClosedLoopCase, run_study  # noqa: E402
 from hev_cruise_planner.transcription import Transcription  # noqa: E402
 
+PLAIN_SOLVE = Transcription.solve      # IPOPT itself, not Breakdown's timed wrapper of it
 HILLS = os.path.join('docs', 'roads', 'rolling_hills_3pct.csv')     # relative: it appears in the figures' titles
 
 SCENARIOS = [     # (name, mode, target km/h, other ClosedLoopCase fields)
@@ -59,7 +70,7 @@ def report(name: str, d: dict) -> str:
             f"{d['speed_min_mps'] * 3.6:.1f}-{d['speed_max_mps'] * 3.6:.1f} km/h, SOC {d['soc_initial']:.4f} -> "
             f"{d['soc_final']:.4f} ({(d['soc_final'] - d['soc_initial']) * 100:+.3f} points)\n"
             f"  plans {d['plans']} {d['plan_kinds']}, failures {d['plan_failures']}, out of time "
-            f"{d['replans_out_of_time']}; re-plan median {ms['median']:.0f} ms, p99 {ms['p99']:.0f} ms, "
+            f"{d['replans_out_of_time']}; re-plan median {ms['median']:.1f} ms, p99 {ms['p99']:.0f} ms, "
             f"max {ms['max']:.0f} ms; drives {d['wall_time_s']:.0f} s")
 
 
@@ -128,6 +139,82 @@ class Breakdown:
         return '\n'.join(lines)
 
 
+class PlainYardstick:
+    """While entered: records every ``every``-th re-plan that solved an NLP (the NLP's structure, parameters
+    and measured state, and the re-plan's time: HorizonController.plan, setpoints included); after the drive,
+    :meth:`report` solves each recorded NLP once by plain IPOPT (module docstring) and sets the times side by
+    side. The plain solves run after the drive, so that they are not timed as part of its re-plans."""
+
+    def __init__(self, every: int):
+        self.every = every
+        self.recorded = []              # (re-plan ms, the problem)
+        self._seen = 0
+
+    def __enter__(self):
+        self._saved = (HorizonController.plan, HorizonPlanner._starts, HorizonPlanner._parameters)
+        plan, starts, parameters = self._saved
+        problem = {}
+
+        def recorded_starts(planner, req, spec, elapsed_s, cold=None):
+            problem.update(planner=planner, req=req, spec=spec, cold=cold)
+            return starts(planner, req, spec, elapsed_s, cold)
+
+        def recorded_parameters(planner, req, spec, grade):
+            values = parameters(planner, req, spec, grade)
+            problem['parameters'] = values
+            return values
+
+        def timed_plan(controller, *args, **kwargs):
+            problem.clear()
+            started = time.perf_counter()
+            setpoints = plan(controller, *args, **kwargs)
+            replan_ms = (time.perf_counter() - started) * 1e3
+            if 'spec' in problem and 'parameters' in problem:
+                self._seen += 1
+                if self._seen % self.every == 0:
+                    self.recorded.append((replan_ms, dict(problem)))
+            return setpoints
+
+        HorizonController.plan = timed_plan
+        HorizonPlanner._starts = recorded_starts
+        HorizonPlanner._parameters = recorded_parameters
+        return self
+
+    def __exit__(self, *exc):
+        HorizonController.plan, HorizonPlanner._starts, HorizonPlanner._parameters = self._saved
+
+    @staticmethod
+    def solve_plain(problem: dict, transcriptions: dict) -> tuple[float, int, bool]:
+        """(ms, iterations, converged) of one plain IPOPT solve of a recorded NLP."""
+        planner, req, spec = problem['planner'], problem['req'], problem['spec']
+        if spec not in transcriptions:     # built outside the timing, as the planner builds its own beforehand
+            transcriptions[spec] = Transcription(planner.params, spec, max_iter=planner.max_iter,
+                                                 max_wall_time_s=1e9, tol=horizon.NLP_TOL)
+        tr = transcriptions[spec]
+        cold = problem['cold']
+        guess = cold() if callable(cold) else copy.deepcopy(cold)     # not the planner's own arrays
+        if guess is None:
+            guess = mechanism_start(planner.params, spec, req.cycle, req.v0, req.soc_in, req.soc_end)
+        guess[0].speed_mps[0], guess[0].soc[0] = req.v0, req.soc_in      # as the planner sets its starts
+        started = time.perf_counter()
+        sol = PLAIN_SOLVE(tr, req.target, req.soc_in, guess, parameters=problem['parameters'])
+        return (time.perf_counter() - started) * 1e3, sol.iterations, bool(sol.success)
+
+    def report(self) -> str:
+        if not self.recorded:
+            return '  plain IPOPT: no re-plan solved an NLP'
+        transcriptions = {}
+        plain, iterations, ok = zip(*(self.solve_plain(problem, transcriptions) for _, problem in self.recorded))
+        replan = [ms for ms, _ in self.recorded]
+        ratios = sorted(r / q for r, q, good in zip(replan, plain, ok) if good)     # against converged solves
+        return (f'  plain IPOPT of the same NLP, every {self.every}th NLP re-plan, after the drive: {len(plain)} '
+                f'solves ({sum(ok)} converged), median {statistics.median(plain):.2f} ms, median '
+                f'{statistics.median(iterations):g} iterations; those re-plans: median '
+                f'{statistics.median(replan):.2f} ms; re-plan / plain (where it converged): median '
+                f'{statistics.median(ratios):.3f}, '
+                f'p90 {ratios[int(0.9 * (len(ratios) - 1))]:.3f}, max {ratios[-1]:.3f}')
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument('--quick', action='store_true')
@@ -135,9 +222,13 @@ def main() -> int:
     ap.add_argument('--only', type=int, default=None, help='run scenario number N only (0-based)')
     ap.add_argument('--workers', type=int, default=1, help='drives at a time (default 1: one after the other)')
     ap.add_argument('--breakdown', action='store_true', help="time the re-plans' parts (one drive at a time)")
+    ap.add_argument('--plain-every', type=int, default=0, metavar='K',
+                    help='a plain IPOPT solve of the same NLP after every K-th NLP re-plan (one drive at a time)')
     args = ap.parse_args()
-    if args.breakdown and args.workers != 1:
-        ap.error('--breakdown times the drives in this process: use it with --workers 1')
+    if (args.breakdown or args.plain_every) and args.workers != 1:
+        ap.error('--breakdown and --plain-every time the drives in this process: use them with --workers 1')
+    if args.plain_every < 0:
+        ap.error('--plain-every must be >= 0')
     os.chdir(ROOT)                       # the hills file by its repository path (workers start here too)
     duration = 120.0 if args.quick else 600.0
     if args.plot_dir:
@@ -147,12 +238,16 @@ def main() -> int:
                             plot_path=(os.path.join(os.path.abspath(args.plot_dir), f'closed_loop_{i}.png')
                                        if args.plot_dir else None), **extra)
              for i, (_, mode, speed, extra) in chosen]
-    if args.breakdown:
+    if args.breakdown or args.plain_every:
         for (_, (name, *_)), case in zip(chosen, cases):
-            with Breakdown() as parts:
+            with contextlib.ExitStack() as stack:
+                parts = stack.enter_context(Breakdown()) if args.breakdown else None
+                plain = stack.enter_context(PlainYardstick(args.plain_every)) if args.plain_every else None
                 row, = run_study([case], workers=1, progress=False)
             print(report(name, row), flush=True)
-            print(parts.report(), flush=True)
+            for timer in (parts, plain):
+                if timer is not None:
+                    print(timer.report(), flush=True)
         return 0
     rows = run_study(cases, workers=args.workers, progress=False)
     for (_, (name, *_)), row in zip(chosen, rows):

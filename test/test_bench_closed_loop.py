@@ -1,0 +1,52 @@
+"""The closed-loop benchmark's yardstick (bench/bench_closed_loop.py --plain-every): real drives, real IPOPT."""
+
+import os
+import sys
+
+import pytest
+
+from hev_cruise_planner.simulate import planned_fuel_l
+from hev_cruise_planner.study.closed_loop import ClosedLoopCase, drive_case
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 'bench'))
+import bench_closed_loop  # noqa: E402
+
+
+def test_plain_yardstick_solves_the_recorded_nlps_after_the_drive_and_leaves_the_drive_alone(monkeypatch):
+    """Every 3rd re-plan of a 12 s drive is recorded; its NLP is solved by plain IPOPT only when the report is
+    made (after the drive, so that the drive does not time those solves as re-plans), from the planner's cold
+    start, and converges; the drive itself is the one without the yardstick."""
+    solves = []
+    real = bench_closed_loop.PLAIN_SOLVE
+
+    def counted(tr, *args, **kwargs):
+        sol = real(tr, *args, **kwargs)
+        solves.append(sol)
+        return sol
+
+    monkeypatch.setattr(bench_closed_loop, 'PLAIN_SOLVE', counted)
+    case = ClosedLoopCase('free', 60.0, 12.0, replan_period_s=1.0)
+    with bench_closed_loop.PlainYardstick(3) as yardstick:
+        with_yardstick = drive_case(case)
+    assert len(with_yardstick.controller.plans) == 12
+    assert len(yardstick.recorded) == 4 and not solves
+    text = yardstick.report()
+    assert len(solves) == 4 and all(sol.success for sol in solves)
+    assert '4 solves (4 converged)' in text and 're-plan / plain (where it converged): median' in text
+    # each plain solve is of the re-plan's own NLP (its structure, its measured speed) and finds the planner's
+    # optimum (both to IPOPT's tolerance, 1e-7, from other starts: their fuels agree to 1e-8..5e-7 here)
+    plans = with_yardstick.controller.plans
+    for (_, problem), sol, plan in zip(yardstick.recorded, solves, plans[2::3]):
+        assert plan.kind == 'pulse_glide' and problem['spec'] == plan.spec
+        v0 = plan.plan.phases[0].speed_mps[0]
+        assert problem['req'].v0 == pytest.approx(v0, abs=1e-9) and sol.phases[0].speed_mps[0] == pytest.approx(
+            v0, abs=1e-9)
+        fuel, planned = planned_fuel_l(plan.params, sol.phases), planned_fuel_l(plan.params, plan.plan.phases)
+        assert fuel == pytest.approx(planned, rel=1e-5)
+    # the re-plans' measured speeds differ by more than that tolerance: the pairing above could fail
+    speeds = [hp.plan.phases[0].speed_mps[0] for hp in plans]
+    assert min(abs(a - b) for a, b in zip(speeds, speeds[1:])) > 1e-4
+    without = drive_case(case)
+    assert without.report['fuel_l_per_100km'] == with_yardstick.report['fuel_l_per_100km']
+    assert [p.corrected_fuel_l for p in without.controller.plans] == [
+        p.corrected_fuel_l for p in with_yardstick.controller.plans]
