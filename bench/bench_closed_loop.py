@@ -34,11 +34,12 @@ ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
 from hev_cruise_planner import horizon  # noqa: E402
-from hev_cruise_planner.horizon import HorizonController, HorizonPlanner, mechanism_start  # noqa: E402
+from hev_cruise_planner.horizon import HorizonController, HorizonPlanner  # noqa: E402
 from hev_cruise_planner.study.closed_loop import ClosedLoopCase, run_study  # noqa: E402
 from hev_cruise_planner.transcription import Transcription  # noqa: E402
 
 PLAIN_SOLVE = Transcription.solve      # IPOPT itself, not Breakdown's timed wrapper of it
+PLANNER_STARTS = HorizonPlanner._starts  # not PlainYardstick's recording wrapper of it
 HILLS = os.path.join('docs', 'roads', 'rolling_hills_3pct.csv')     # relative: it appears in the figures' titles
 
 SCENARIOS = [     # (name, mode, target km/h, other ClosedLoopCase fields)
@@ -191,10 +192,9 @@ class PlainYardstick:
             transcriptions[spec] = Transcription(planner.params, spec, max_iter=planner.max_iter,
                                                  max_wall_time_s=1e9, tol=horizon.NLP_TOL)
         tr = transcriptions[spec]
-        cold = problem['cold']
-        guess = cold() if callable(cold) else copy.deepcopy(cold)     # not the planner's own arrays
-        if guess is None:
-            guess = mechanism_start(planner.params, spec, req.cycle, req.v0, req.soc_in, req.soc_end)
+        # the planner's own cold start, the last of its starts (without a previous plan, the only one)
+        _, guess, _ = PLANNER_STARTS(planner, req, spec, None, problem['cold'])[-1]
+        guess = guess() if callable(guess) else copy.deepcopy(guess)     # not the planner's own arrays
         guess[0].speed_mps[0], guess[0].soc[0] = req.v0, req.soc_in      # as the planner sets its starts
         started = time.perf_counter()
         sol = PLAIN_SOLVE(tr, req.target, req.soc_in, guess, parameters=problem['parameters'])
