@@ -119,7 +119,8 @@ def test_the_timer_re_plans_from_the_measured_speed_without_requests(start):
 
 def _thread_cpu_s(native_id: int) -> float:
     """CPU time (user + system, s) that a thread of this process has used so far (Linux /proc)."""
-    fields = open(f'/proc/self/task/{native_id}/stat').read().rsplit(')', 1)[1].split()
+    with open(f'/proc/self/task/{native_id}/stat') as stat:
+        fields = stat.read().rsplit(')', 1)[1].split()
     return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
