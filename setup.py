@@ -27,11 +27,11 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'planner = hev_cruise_planner.entry:planner',
-            'planner_lifecycle = hev_cruise_planner.entry:planner_lifecycle',
-            'plan_client = hev_cruise_planner.client:main',
+            'planner = hev_cruise_planner.ros.entry:planner',
+            'planner_lifecycle = hev_cruise_planner.ros.entry:planner_lifecycle',
+            'plan_client = hev_cruise_planner.ros.client:main',
             'hev_cruise_plan = hev_cruise_planner.cli:main',
-            'vehicle_sim = hev_cruise_planner.entry:vehicle_sim',
+            'vehicle_sim = hev_cruise_planner.ros.entry:vehicle_sim',
         ],
     },
 )

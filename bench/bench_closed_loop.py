@@ -33,10 +33,10 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
-from hev_cruise_planner import horizon  # noqa: E402
-from hev_cruise_planner.horizon import HorizonController, HorizonPlanner  # noqa: E402
+from hev_cruise_planner.ocp.transcription import Transcription  # noqa: E402
+from hev_cruise_planner.planning import receding  # noqa: E402
+from hev_cruise_planner.planning.receding import HorizonController, HorizonPlanner  # noqa: E402
 from hev_cruise_planner.study.closed_loop import ClosedLoopCase, run_study  # noqa: E402
-from hev_cruise_planner.transcription import Transcription  # noqa: E402
 
 PLAIN_SOLVE = Transcription.solve      # IPOPT itself, not Breakdown's timed wrapper of it
 PLANNER_STARTS = HorizonPlanner._starts  # not PlainYardstick's recording wrapper of it
@@ -78,7 +78,7 @@ def report(name: str, d: dict) -> str:
 class Breakdown:
     """Times the parts of the re-plans while it is entered: Newton's method on the barrier problem
     (Transcription.solve_barrier, converged or not), IPOPT (Transcription.solve on a closed-loop NLP), the
-    forward simulation (horizon.confirm) and the hold candidate (horizon.hold_candidate), wrapped where the
+    forward simulation (receding.confirm) and the hold candidate (receding.hold_candidate), wrapped where the
     planner looks them up; each call's wall time in ms, IPOPT's iterations and how many barrier attempts
     converged."""
 
@@ -88,7 +88,7 @@ class Breakdown:
         self.barrier_converged = 0
 
     def __enter__(self):
-        self._saved = (Transcription.solve, Transcription.solve_barrier, horizon.confirm, horizon.hold_candidate)
+        self._saved = (Transcription.solve, Transcription.solve_barrier, receding.confirm, receding.hold_candidate)
         solve, solve_barrier, confirm, hold = self._saved
 
         def timed(name, function):
@@ -116,12 +116,12 @@ class Breakdown:
 
         Transcription.solve = timed_solve
         Transcription.solve_barrier = timed('barrier Newton', counted_barrier)
-        horizon.confirm = timed('forward simulation', confirm)
-        horizon.hold_candidate = timed('hold candidate', hold)
+        receding.confirm = timed('forward simulation', confirm)
+        receding.hold_candidate = timed('hold candidate', hold)
         return self
 
     def __exit__(self, *exc):
-        Transcription.solve, Transcription.solve_barrier, horizon.confirm, horizon.hold_candidate = self._saved
+        Transcription.solve, Transcription.solve_barrier, receding.confirm, receding.hold_candidate = self._saved
 
     def report(self) -> str:
         lines = []
@@ -190,7 +190,7 @@ class PlainYardstick:
         planner, req, spec = problem['planner'], problem['req'], problem['spec']
         if spec not in transcriptions:     # built outside the timing, as the planner builds its own beforehand
             transcriptions[spec] = Transcription(planner.params, spec, max_iter=planner.max_iter,
-                                                 max_wall_time_s=1e9, tol=horizon.NLP_TOL)
+                                                 max_wall_time_s=1e9, tol=receding.NLP_TOL)
         tr = transcriptions[spec]
         # the planner's own cold start, the last of its starts (without a previous plan, the only one)
         _, guess, _ = PLANNER_STARTS(planner, req, spec, None, problem['cold'])[-1]

@@ -15,7 +15,7 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
 
-from hev_cruise_planner.planner import CruisePlanner  # noqa: E402
+from hev_cruise_planner.planning.periodic import CruisePlanner  # noqa: E402
 
 
 def rss_mib() -> float:

@@ -6,10 +6,10 @@
 
 Cases: free-speed 20 and 60 km/h (Speed-PnG, t_f = 20 s) and fixed-speed 20 km/h (SOC-PnG, t_f = 100 s),
 SOC(0) = SOC(t_f) = 0.5. Both tools solve the same equations: the dymos ODE component calls the very
-functions of ``hev_cruise_planner.model`` (derivatives by complex step), and both get the same phase
+functions of ``hev_cruise_planner.vehicle.model`` (derivatives by complex step), and both get the same phase
 structure (phase 1 pulse: charge mode P_m <= 0; phase 2 glide: engine off, P_m >= 0; free knot time,
 fixed horizon), the same bounds and path constraints and the same initial guess (the planner's own
-mechanism start, ``hev_cruise_planner.guesses.all_guesses``). See docs/peer_benchmark.md.
+mechanism start, ``hev_cruise_planner.ocp.guesses.all_guesses``). See docs/peer_benchmark.md.
 
 dymos is optional: it is not a runtime dependency of the package (bench/requirements-peer.txt).
 """
@@ -34,10 +34,11 @@ import numpy as np  # noqa: E402
 REPO = os.path.join(os.path.dirname(os.path.abspath(__file__)), '..')
 sys.path.insert(0, REPO)
 
-from hev_cruise_planner import guesses, model, physics  # noqa: E402
-from hev_cruise_planner.params import load_params  # noqa: E402
-from hev_cruise_planner.planner import CruisePlanner  # noqa: E402
-from hev_cruise_planner.problem import pulse_glide_spec  # noqa: E402
+from hev_cruise_planner.ocp import guesses  # noqa: E402
+from hev_cruise_planner.ocp.problem import pulse_glide_spec  # noqa: E402
+from hev_cruise_planner.planning.periodic import CruisePlanner  # noqa: E402
+from hev_cruise_planner.vehicle import model, pulse_cycles  # noqa: E402
+from hev_cruise_planner.vehicle.loader import load_params  # noqa: E402
 
 # OpenMDAO writes a <problem>_out/ folder (coloring files) per problem into its work dir: keep it out of the tree
 os.environ.setdefault('OPENMDAO_WORKDIR', tempfile.mkdtemp(prefix='bench_peer_openmdao_'))
@@ -56,7 +57,7 @@ def make_ode_class():
     import openmdao.api as om
 
     class HEVODE(om.ExplicitComponent):
-        """Our plant (hev_cruise_planner.model) at the nodes of one phase, partials by complex step.
+        """Our plant (hev_cruise_planner.vehicle.model) at the nodes of one phase, partials by complex step.
 
         free speed:  inputs v, P_e, P_m -> s_dot, v_dot, soc_dot, fuel_dot and the path-constraint values.
         fixed speed: inputs v (a parameter), P_e -> P_m = F_r(v) v - eta_C P_e (dv/dt = 0 exactly),
@@ -297,7 +298,7 @@ def main():
         if mode == 'free':
             guess = guesses.speed_pulse_and_glide(p, spec, v_e, SOC0, factor * model.best_efficiency_point(p)[0])
         else:
-            power = physics.best_two_level_soc_cycle(p, v_e)[0]
+            power = pulse_cycles.best_two_level_soc_cycle(p, v_e)[0]
             guess = guesses.soc_pulse_and_glide(p, spec, v_e, SOC0, factor * power)
         assert guess is not None
 

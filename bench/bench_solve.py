@@ -25,10 +25,12 @@ import time
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), '..'))
 
-from hev_cruise_planner import guesses, jsonio, physics  # noqa: E402
-from hev_cruise_planner.params import load_params  # noqa: E402
-from hev_cruise_planner.planner import CruisePlanner  # noqa: E402
-from hev_cruise_planner.transcription import Transcription  # noqa: E402
+from hev_cruise_planner import jsonio  # noqa: E402
+from hev_cruise_planner.ocp import guesses  # noqa: E402
+from hev_cruise_planner.ocp.transcription import Transcription  # noqa: E402
+from hev_cruise_planner.planning.periodic import CruisePlanner  # noqa: E402
+from hev_cruise_planner.vehicle import pulse_cycles  # noqa: E402
+from hev_cruise_planner.vehicle.loader import load_params  # noqa: E402
 
 # targets half-way between the seed library's speeds (the worst case for a seeded start), plus 10 km/h
 SPEEDS = (10, 12, 17, 25, 35, 45, 55, 65, 75, 85, 95, 105, 115, 125, 135)
@@ -46,9 +48,9 @@ def median_ms(fn, repeats):
 
 def forget_cycles():
     """Forget the memoised mechanism cycles, so that a repeated target costs what a new one would."""
-    physics.on_off_cycle_solution.cache_clear()
-    physics.best_two_level_soc_cycle.cache_clear()
-    physics.soc_cycle_pulse_limit_w.cache_clear()
+    pulse_cycles.on_off_cycle_solution.cache_clear()
+    pulse_cycles.best_two_level_soc_cycle.cache_clear()
+    pulse_cycles.soc_cycle_pulse_limit_w.cache_clear()
 
 
 def cold_solve(planner, v_kmh):

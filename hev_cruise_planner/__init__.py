@@ -4,7 +4,7 @@ Importing the package sets ``OPENBLAS_NUM_THREADS=1`` unless it is set already, 
 NumPy is not loaded yet (the console scripts and ``python -m hev_cruise_planner`` import the package
 first). The planner's matrices are small (a few hundred rows): on a loaded 2-core machine a multithreaded
 OpenBLAS made one 200 x 200 factorisation 20-50 times slower than a single thread (measured in
-:mod:`hev_cruise_planner.newton`'s linearisation: 0.28 s against 6 ms), and the study runs one process per
+:mod:`hev_cruise_planner.solvers.kkt_newton`'s linearisation: 0.28 s against 6 ms), and the study runs one process per
 core anyway.
 """
 

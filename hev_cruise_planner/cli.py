@@ -19,9 +19,10 @@ import time
 from collections import Counter
 
 from . import jsonio
-from .params import load_params
-from .horizon import DEFAULT_GRADE_ROUNDING_STEPS
-from .planner import CruisePlanner, InvalidRequest, PlanningError
+from .errors import InvalidRequest, PlanningError
+from .planning.periodic import CruisePlanner
+from .planning.receding import DEFAULT_GRADE_ROUNDING_STEPS
+from .vehicle.loader import load_params
 
 
 def _float(text: str) -> float:
@@ -118,7 +119,7 @@ def run_solve(args) -> int:
     except PlanningError as exc:
         return _fail(f'planning failed: {exc}', code=1)
     if args.plot:
-        from .plotting import plot_plan
+        from .study.plotting import plot_plan
         try:
             plot_plan(plan, args.plot)
         except (OSError, ValueError) as exc:
@@ -162,7 +163,7 @@ def _add_closed_loop_parser(sub) -> None:
 
 def _closed_loop_case(args):
     """(case, None) after checking every argument, or (None, one-line reason); nothing is simulated before."""
-    from .plant import MAX_MASS_ERROR_PERCENT
+    from .sim.plant import MAX_MASS_ERROR_PERCENT
     from .study.closed_loop import ClosedLoopCase
     for name, value in (('--speed-kmh', args.speed_kmh), ('--duration-s', args.duration_s),
                         ('--replan-period-s', args.replan_period_s)):
@@ -187,7 +188,7 @@ def _closed_loop_case(args):
         params = load_params()
     except ValueError as exc:
         return None, f'cannot load vehicle config: {exc}'
-    from .horizon import DEFAULT_HORIZON_S
+    from .planning.receding import DEFAULT_HORIZON_S
     case = ClosedLoopCase(args.mode, args.speed_kmh, args.duration_s, args.replan_period_s,
                           initial_speed_kmh=v0, soc=args.soc, grade_file=args.grade_file,
                           mass_error_percent=args.mass_error_percent, grade_rounding_steps=args.grade_rounding_steps,
@@ -200,7 +201,7 @@ def _closed_loop_case(args):
 
 
 def run_closed_loop(args) -> int:
-    from .plant import PlantError
+    from .sim.plant import PlantError
     from .study.closed_loop import drive_case, plot_run
     case, problem = _closed_loop_case(args)
     if problem:
@@ -244,7 +245,7 @@ def run_closed_loop(args) -> int:
 def _add_closed_loop_study_parser(sub) -> None:
     """The ``closed-loop-study`` sub-command; lists are comma-separated, numbers are checked by
     :func:`_study_arguments` (so that a bad one gets one line, not argparse's usage)."""
-    from .horizon import DEFAULT_HORIZON_S, DEFAULT_MAX_WALL_TIME_S
+    from .planning.receding import DEFAULT_HORIZON_S, DEFAULT_MAX_WALL_TIME_S
     from .study.closed_loop import HILLS_WAVELENGTH_M
     st = sub.add_parser('closed-loop-study',
                         help='closed-loop drives across speeds, roads, mass errors and modes, on the study executors')
@@ -299,9 +300,9 @@ def _numbers(option: str, text: str, **limits) -> tuple:
 
 def _study_arguments(args) -> dict:
     """Every argument checked (nothing is driven before this passes); _BadArgument with a one-line reason."""
-    from .physics import cruise_speed_range_mps
-    from .plant import MAX_MASS_ERROR_PERCENT
+    from .sim.plant import MAX_MASS_ERROR_PERCENT
     from .study.closed_loop import MAX_DURATION_S, MAX_HILLS_PERCENT
+    from .vehicle.pulse_cycles import cruise_speed_range_mps
     try:
         params = load_params(args.config)
     except (OSError, ValueError) as exc:

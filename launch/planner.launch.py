@@ -10,11 +10,12 @@ activated (``ros2 lifecycle set /hev_cruise_planner configure`` then ``activate`
 import os
 
 from ament_index_python.packages import get_package_share_directory
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.conditions import IfCondition, UnlessCondition
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import LifecycleNode, Node
+
+from launch import LaunchDescription
 
 
 def generate_launch_description():

@@ -17,8 +17,8 @@ import numpy as np
 from scipy.optimize import least_squares
 
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), '..'))
-from hev_cruise_planner import model, physics  # noqa: E402
-from hev_cruise_planner.params import load_params  # noqa: E402
+from hev_cruise_planner.vehicle import model, pulse_cycles  # noqa: E402
+from hev_cruise_planner.vehicle.loader import load_params  # noqa: E402
 
 TARGET_FUEL, TARGET_POWER = 3.22, 12650.0
 SHAPE = {'iron_loss_coeff': 1.0, 'windage_loss_coeff': 5.0e-7, 'constant_loss': 200.0}
@@ -26,7 +26,7 @@ SHAPE = {'iron_loss_coeff': 1.0, 'windage_loss_coeff': 5.0e-7, 'constant_loss': 
 
 def optimum(p, speed_mps):
     """(l/100 km, pulse power W) of the best charge-balanced two-level cycle, within the real limits."""
-    power, fuel, _ = physics.best_two_level_soc_cycle(p, speed_mps)
+    power, fuel, _ = pulse_cycles.best_two_level_soc_cycle(p, speed_mps)
     return fuel, power
 
 

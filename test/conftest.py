@@ -7,8 +7,8 @@ import pytest
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from hev_cruise_planner.params import load_params  # noqa: E402
-from hev_cruise_planner.planner import CruisePlanner  # noqa: E402
+from hev_cruise_planner.planning.periodic import CruisePlanner  # noqa: E402
+from hev_cruise_planner.vehicle.loader import load_params  # noqa: E402
 
 
 @pytest.fixture(scope='session')

@@ -10,13 +10,30 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 
-from hev_cruise_planner import model, physics
-from hev_cruise_planner.analysis import (RULE_HORIZON_S, Task, bisect_break_even, bracket, eta_soc, mechanism,
-                                         optimal_pulse_power, planner_for, round_trip, rule_b_spec, run_tasks,
-                                         solve_rule_a, solve_rule_b, solve_rule_over_caps, solve_soc_png_fixed_power,
-                                         solve_spec, soc_png_break_even_eq31_kmh, soc_png_break_even_eq32_kmh,
-                                         speed_png_break_even_kmh, sweep)
+from hev_cruise_planner.analysis import (
+    RULE_HORIZON_S,
+    Task,
+    bisect_break_even,
+    bracket,
+    eta_soc,
+    mechanism,
+    optimal_pulse_power,
+    planner_for,
+    round_trip,
+    rule_b_spec,
+    run_tasks,
+    soc_png_break_even_eq31_kmh,
+    soc_png_break_even_eq32_kmh,
+    solve_rule_a,
+    solve_rule_b,
+    solve_rule_over_caps,
+    solve_soc_png_fixed_power,
+    solve_spec,
+    speed_png_break_even_kmh,
+    sweep,
+)
 from hev_cruise_planner.analysis.rules import peak_capped_accel_mps2
+from hev_cruise_planner.vehicle import model, pulse_cycles
 
 # The vehicle, the planners and memoised plans are conftest's session fixtures: params, free_planner,
 # fixed_planner, solved.
@@ -48,7 +65,7 @@ def test_eq32_with_operating_point_losses_is_the_two_level_cycle(params):
     # two-level cycle: equal to rounding error (1e-12 relative).
     for kmh, pulse in ((20, 12650.0), (20, 18513.0), (40, 13000.0), (45, 16000.0)):
         v = kmh / 3.6
-        fuel, _ = physics.two_level_soc_cycle(params, v, pulse)
+        fuel, _ = pulse_cycles.two_level_soc_cycle(params, v, pulse)
         eff_cycle = mechanism.demand_power_w(params, v) / (fuel * v / 1e5 * params.fuel.energy_per_litre)
         assert eta_soc(params, v, pulse) == pytest.approx(eff_cycle, rel=1e-12)
     ideal = params.ideal_conversion()
@@ -59,23 +76,23 @@ def test_eq32_with_operating_point_losses_is_the_two_level_cycle(params):
 
 
 def test_bounded_minimum_agrees_with_scipy_and_finds_the_best_two_level_cycle(params):
-    # physics.minimize_bounded is Brent's bounded method, written out for the hot path: the same minima as
+    # pulse_cycles.minimize_bounded is Brent's bounded method, written out for the hot path: the same minima as
     # SciPy's on smooth, kinked and boundary cases (within the tolerance asked), and the best two-level cycle
     # is no dearer than a 20,001-point scan of the pulse power at any of these speeds
     from scipy.optimize import minimize_scalar
     cases = [(lambda x: (x - 1.3) ** 2, 0.0, 4.0), (lambda x: abs(x - 0.7) + 0.1 * x, -2.0, 3.0),
              (lambda x: math.exp(x), -1.0, 2.0), (lambda x: -x * math.exp(-x), 0.0, 6.0)]
     for f, lo, hi in cases:
-        x, fx = physics.minimize_bounded(f, lo, hi, xatol=1e-6)
+        x, fx = pulse_cycles.minimize_bounded(f, lo, hi, xatol=1e-6)
         ref = minimize_scalar(f, bounds=(lo, hi), method='bounded', options={'xatol': 1e-6})
         assert x == pytest.approx(ref.x, abs=2e-6) and fx == f(x)
         assert lo <= x <= hi
     for kmh in (15, 25, 35, 45):
         v = kmh / 3.6
-        power, fuel, _ = physics.best_two_level_soc_cycle(params, v)
+        power, fuel, _ = pulse_cycles.best_two_level_soc_cycle(params, v)
         cs_power = model.constant_speed_fuel(params, v)[0]
-        grid = np.linspace(cs_power * physics.PULSE_MARGIN, physics.soc_cycle_pulse_limit_w(params, v), 20001)
-        scan = min(physics.two_level_soc_cycle(params, v, x)[0] for x in grid)
+        grid = np.linspace(cs_power * pulse_cycles.PULSE_MARGIN, pulse_cycles.soc_cycle_pulse_limit_w(params, v), 20001)
+        scan = min(pulse_cycles.two_level_soc_cycle(params, v, x)[0] for x in grid)
         assert fuel <= scan * (1 + 1e-12), (kmh, fuel, scan)
 
 

@@ -12,7 +12,7 @@ Tolerances, and why:
 
 import pytest
 
-from hev_cruise_planner import model
+from hev_cruise_planner.vehicle import model
 
 
 def test_cs_at_20_kmh(solved):

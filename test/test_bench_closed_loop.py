@@ -5,7 +5,7 @@ import sys
 
 import pytest
 
-from hev_cruise_planner.simulate import planned_fuel_l
+from hev_cruise_planner.ocp.forward_sim import planned_fuel_l
 from hev_cruise_planner.study.closed_loop import ClosedLoopCase, drive_case
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 'bench'))

@@ -7,8 +7,8 @@ import sys
 import numpy as np
 import pytest
 
-from hev_cruise_planner.drive import BaselineCruiseController, drive
-from hev_cruise_planner.horizon import HorizonController, HorizonPlanner
+from hev_cruise_planner.planning.receding import HorizonController, HorizonPlanner
+from hev_cruise_planner.sim.drive import BaselineCruiseController, drive
 
 KMH = 1 / 3.6
 

@@ -23,17 +23,24 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
+from ros_helpers import (
+    NodeProcess,
+    Spinner,
+    process_domain_id,
+    ros_context,
+    ros_env,
+    script,
+    unique_namespace,
+    wait_until,
+)
 from std_msgs.msg import Float64, Float64MultiArray, String
 
-from hev_cruise_planner.drive import BaselineCruiseController, drive, soc_fuel_equivalent_l
-from hev_cruise_planner.horizon import kinetic_fuel_equivalent_l
-from hev_cruise_planner.node import INPUT_QOS, NODE_NAME, PLAN_QOS, parse_layout
-from hev_cruise_planner.params import load_params
-from hev_cruise_planner.planner import ENGINE_ON_THRESHOLD_W
-from hev_cruise_planner.vehicle_sim import STATE_FIELDS, STATE_QOS
-
-from ros_helpers import NodeProcess, Spinner, process_domain_id, ros_context, ros_env, script, unique_namespace, \
-    wait_until
+from hev_cruise_planner.planning.periodic import ENGINE_ON_THRESHOLD_W
+from hev_cruise_planner.planning.receding import kinetic_fuel_equivalent_l
+from hev_cruise_planner.ros.node import INPUT_QOS, NODE_NAME, PLAN_QOS, parse_layout
+from hev_cruise_planner.ros.vehicle_sim import STATE_FIELDS, STATE_QOS
+from hev_cruise_planner.sim.drive import BaselineCruiseController, drive, soc_fuel_equivalent_l
+from hev_cruise_planner.vehicle.loader import load_params
 
 PARAMS = load_params()
 TARGET = 60 / 3.6

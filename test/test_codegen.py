@@ -1,4 +1,4 @@
-"""Compiled copies of CasADi functions (hev_cruise_planner.codegen): the same numbers as CasADi's virtual
+"""Compiled copies of CasADi functions (hev_cruise_planner.solvers.codegen): the same numbers as CasADi's virtual
 machine, a disk cache, and nothing at all when compiling is off. Real gcc and CasADi."""
 
 import shutil
@@ -8,8 +8,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from hev_cruise_planner import codegen
-from hev_cruise_planner.newton import KKTNewton
+from hev_cruise_planner.solvers import codegen
+from hev_cruise_planner.solvers.kkt_newton import KKTNewton
 
 pytestmark = pytest.mark.skipif(shutil.which('gcc') is None, reason='no C compiler')
 
@@ -55,7 +55,7 @@ def test_compiling_off(tmp_path, monkeypatch):
 def test_newton_takes_the_compiled_residual(params, tmp_path, monkeypatch):
     """A solve after the compile has finished uses the compiled residual, and finds the same point."""
     monkeypatch.setenv('HEV_CRUISE_PLANNER_CACHE', str(tmp_path))
-    from hev_cruise_planner.planner import CruisePlanner
+    from hev_cruise_planner.planning.periodic import CruisePlanner
     planner = CruisePlanner(params, mode='free', seed_speeds_kmh=())
     planner.solve(60 / 3.6, 0.5)
     tr = planner._transcription(planner._last.spec)
@@ -94,13 +94,13 @@ def test_barrier_newton_takes_its_compiled_functions(tmp_path, monkeypatch):
     """At the COMPILE_AFTER_SOLVES-th solve the barrier Newton's two large functions are compiled in the
     background; a later solve runs them compiled and finds the same point, to the last bit."""
     monkeypatch.setenv('HEV_CRUISE_PLANNER_CACHE', str(tmp_path))
-    from hev_cruise_planner import interior
-    monkeypatch.setattr(interior, 'COMPILE_AFTER_SOLVES', 1)
+    from hev_cruise_planner.solvers import barrier_newton
+    monkeypatch.setattr(barrier_newton, 'COMPILE_AFTER_SOLVES', 1)
     x, p = ca.SX.sym('x', 3), ca.SX.sym('p', 2)
     nlp = {'x': x, 'p': p, 'f': (x[0] - 2) ** 2 + (x[1] - 1) ** 2 + (x[2] + 1) ** 2 + p[1] * ca.sin(x[0]),
            'g': ca.vertcat(x[0] + x[1] + x[2] - p[0], x[0] - x[1])}
     bounds = dict(lbx=[-np.inf, -np.inf, 0.0], ubx=[np.inf] * 3, lbg=[0.0, -0.5], ubg=[0.0, 0.5])
-    newton = interior.BarrierNewton(nlp, **bounds)
+    newton = barrier_newton.BarrierNewton(nlp, **bounds)
     start = (np.array([1.7, 1.2, 0.1]), np.zeros(3), np.zeros(2), [3.1, 0.3])
     first = newton.solve(*start, tol=1e-8)                 # the virtual machine's; asks for the compiled copies
     ev = newton._full

@@ -7,7 +7,7 @@ reproduces the plan to better than 1e-6 at every N (the planner rejects worse po
 
 import pytest
 
-from hev_cruise_planner.planner import CruisePlanner
+from hev_cruise_planner.planning.periodic import CruisePlanner
 
 NODES = (5, 8, 10, 15, 20, 30)
 

@@ -5,16 +5,48 @@ import json
 import numpy as np
 import pytest
 
-from hev_cruise_planner import jsonio, model
-from hev_cruise_planner.drive import (BaselineCruiseController, Measurement, PeriodicPlannerAdapter,
-                                      RecedingHorizonController, charging_path_efficiency, drive,
-                                      soc_fuel_equivalent_l)
-from hev_cruise_planner.planner import PlanningError
-from hev_cruise_planner.plotting import plot_drive
-from hev_cruise_planner.road import GradePreview, GradeProfile, rolling_hills
+from hev_cruise_planner import jsonio
+from hev_cruise_planner.errors import PlanningError
+from hev_cruise_planner.sim.drive import (
+    BaselineCruiseController,
+    Measurement,
+    RecedingHorizonController,
+    charging_path_efficiency,
+    drive,
+    soc_fuel_equivalent_l,
+)
+from hev_cruise_planner.study.plotting import plot_drive
+from hev_cruise_planner.vehicle import model
+from hev_cruise_planner.vehicle.road import GradePreview, GradeProfile, rolling_hills
 
 KMH = 1 / 3.6
 HILLS = rolling_hills(3.0, 2000.0, 20000.0)
+
+
+class PeriodicPlannerAdapter(RecedingHorizonController):
+    """The periodic planner (``CruisePlanner``) in the receding-horizon seat, to exercise the harness.
+
+    Each re-plan solves the paper's periodic problem at the target speed from the measured SOC (clipped to
+    its limits) and returns ``plan.resample(setpoint_period_s)``. It ignores the measured speed and the road
+    ahead (the plan assumes the vehicle is at the cycle's start speed on a flat road), so it is a real but
+    poor closed-loop controller: re-planned once per horizon from the cycle's start speed it repeats the
+    periodic optimum; re-planned more often, or from another speed, the speed drifts.
+    """
+
+    name = 'periodic_planner'
+
+    def __init__(self, planner, target_speed_mps: float, setpoint_period_s: float):
+        self.planner = planner
+        self.target_speed_mps = float(target_speed_mps)
+        self.setpoint_period_s = float(setpoint_period_s)
+        self.last_plan = None
+
+    def plan(self, measurement: Measurement, road_ahead) -> dict:
+        b = self.planner.params.battery
+        soc = min(max(measurement.soc, b.soc_min), b.soc_max)
+        self.last_plan = self.planner.solve(self.target_speed_mps, soc)
+        return self.last_plan.resample(self.setpoint_period_s)
+
 
 
 def baseline(params, speed_kmh, **kwargs):

@@ -18,8 +18,7 @@ import numpy as np
 import pytest
 
 from hev_cruise_planner.cli import main
-from hev_cruise_planner.study import compute
-from hev_cruise_planner.study import DATA_FILE, FIGURE_FILES, compute_study
+from hev_cruise_planner.study import DATA_FILE, FIGURE_FILES, compute, compute_study
 
 TIMING_KEYS = {'timings_s', 'solve_time_s', 'wall_time_s'}     # wall-clock times: differ from run to run
 
@@ -162,6 +161,7 @@ def test_dask_cluster_gives_the_process_pools_results(quick_data, monkeypatch):
     # optima that the tests before this one left in them (with one, a request starts warm from it, and its
     # plan's start says 'warm' where the CLI's fresh process says which cold start won)
     from dask.distributed import Client, LocalCluster
+
     from hev_cruise_planner.analysis import sweeps
     monkeypatch.setattr(sweeps._LOCAL, 'planners', {})
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \

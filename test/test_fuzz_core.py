@@ -16,11 +16,13 @@ import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from hev_cruise_planner import guesses, physics
-from hev_cruise_planner.params import default_config_path, load_params
-from hev_cruise_planner.planner import CruisePlanner, InvalidRequest, PlanningError
-from hev_cruise_planner.problem import pulse_glide_spec
-from hev_cruise_planner.transcription import DEADLINE_STATUS, Transcription
+from hev_cruise_planner.errors import InvalidRequest, PlanningError
+from hev_cruise_planner.ocp import guesses
+from hev_cruise_planner.ocp.problem import pulse_glide_spec
+from hev_cruise_planner.ocp.transcription import DEADLINE_STATUS, Transcription
+from hev_cruise_planner.planning.periodic import CruisePlanner
+from hev_cruise_planner.vehicle import pulse_cycles
+from hev_cruise_planner.vehicle.loader import default_config_path, load_params
 
 SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
                                                       HealthCheck.too_slow], derandomize=True)
@@ -49,7 +51,7 @@ def assert_plan_sound(planner: CruisePlanner, plan, v: float, soc0: float) -> No
     for key, values in traj.items():
         assert np.all(np.isfinite(values)), key
     assert plan.fuel_l_per_100km <= plan.cs_fuel_l_per_100km * (1 + 1e-9)
-    assert plan.fuel_l_per_100km >= physics.fuel_lower_bound_l_per_100km(p, v) * (1 - 1e-6)
+    assert plan.fuel_l_per_100km >= pulse_cycles.fuel_lower_bound_l_per_100km(p, v) * (1 - 1e-6)
     tol = 1e-7
     assert np.all(traj['soc'] >= p.battery.soc_min - tol) and np.all(traj['soc'] <= p.battery.soc_max + tol)
     assert np.all(traj['engine_power_w'] >= -1e-3) and np.all(traj['engine_power_w'] <= p.engine.power_max + 1e-3)

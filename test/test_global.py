@@ -21,18 +21,18 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from hev_cruise_planner import model, physics
-from hev_cruise_planner.simulate import forward_simulate
-from hev_cruise_planner.lgl import lgl_nodes
-from hev_cruise_planner.problem import PhaseTrajectory, pulse_glide_spec, two_phase_spec
-from hev_cruise_planner.transcription import Transcription
+from hev_cruise_planner.ocp.forward_sim import forward_simulate
+from hev_cruise_planner.ocp.lgl import lgl_nodes
+from hev_cruise_planner.ocp.problem import PhaseTrajectory, pulse_glide_spec, two_phase_spec
+from hev_cruise_planner.ocp.transcription import Transcription
+from hev_cruise_planner.vehicle import model, pulse_cycles
 
 SPEEDS_KMH = list(range(10, 141, 10))
 TOL = 1e-6
 
 
 def on_off_cycle_fuel(p, v, horizon_s, pulse_power_w):
-    cycle = physics.shoot_on_off_cycle(p, v, horizon_s, pulse_power_w)
+    cycle = pulse_cycles.shoot_on_off_cycle(p, v, horizon_s, pulse_power_w)
     if cycle is None:
         return np.inf
     v0, t_pulse = cycle
@@ -54,7 +54,7 @@ def best_dense_check(p, mode, v):
             best = min(best, on_off_cycle_fuel(p, v, 20.0, power))
     else:
         for power in np.linspace(1.001 * cs_power, 40e3, 60):
-            best = min(best, physics.two_level_soc_cycle(p, v, power)[0])
+            best = min(best, pulse_cycles.two_level_soc_cycle(p, v, power)[0])
     return best
 
 

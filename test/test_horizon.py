@@ -3,13 +3,19 @@
 import numpy as np
 import pytest
 
-from hev_cruise_planner import horizon as H
-from hev_cruise_planner import model
-from hev_cruise_planner.problem import (CLOSED_LOOP_PARAMETERS, REGEN_SPEED_BAND, ProblemSpec, horizon_spec,
-                                        pulse_glide_spec, two_phase_spec)
-from hev_cruise_planner.road import GradePreview, rolling_hills
-from hev_cruise_planner.simulate import confirm, forward_simulate
-from hev_cruise_planner.transcription import Transcription
+from hev_cruise_planner.ocp.forward_sim import confirm, forward_simulate
+from hev_cruise_planner.ocp.problem import (
+    CLOSED_LOOP_PARAMETERS,
+    REGEN_SPEED_BAND,
+    ProblemSpec,
+    horizon_spec,
+    pulse_glide_spec,
+    two_phase_spec,
+)
+from hev_cruise_planner.ocp.transcription import Transcription
+from hev_cruise_planner.planning import receding as H
+from hev_cruise_planner.vehicle import model
+from hev_cruise_planner.vehicle.road import GradePreview, rolling_hills
 
 KMH = 1 / 3.6
 
@@ -198,7 +204,7 @@ def test_a_re_plan_after_an_engine_start_takes_newtons_method_from_the_carried_m
     # a flat drive whose controller starts the engine: the re-plan right after it has another structure
     # (pulse, glide instead of glide, pulse, glide); it starts from the shifted plan with the last optimum's
     # multipliers carried onto the new structure, and Newton's method on the barrier problem solves it
-    from hev_cruise_planner.drive import drive
+    from hev_cruise_planner.sim.drive import drive
     planner = H.HorizonPlanner(params, 'free', 60.0, max_wall_time_s=30.0)
     ctrl = H.HorizonController(planner, 60 * KMH)
     drive(params, ctrl, duration_s=90.0, initial_speed_mps=60 * KMH, soc0=0.5, replan_period_s=1.0)

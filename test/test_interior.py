@@ -1,15 +1,16 @@
-"""Newton's method on the barrier problem (hev_cruise_planner.interior): IPOPT's point on a small NLP and on
+"""Newton's method on the barrier problem (hev_cruise_planner.solvers.barrier_newton):
+IPOPT's point on a small NLP and on
 the closed-loop re-plans, its refusals, and its use by the closed-loop planner. Real CasADi/IPOPT solves."""
 
 import casadi as ca
 import numpy as np
 import pytest
 
-from hev_cruise_planner import horizon as H
-from hev_cruise_planner import interior
-from hev_cruise_planner.interior import BARRIER_STATUS, BarrierNewton
-from hev_cruise_planner.road import GradePreview
-from hev_cruise_planner.transcription import Transcription
+from hev_cruise_planner.ocp.transcription import Transcription
+from hev_cruise_planner.planning import receding as H
+from hev_cruise_planner.solvers import barrier_newton
+from hev_cruise_planner.solvers.barrier_newton import BARRIER_STATUS, BarrierNewton
+from hev_cruise_planner.vehicle.road import GradePreview
 
 KMH = 1 / 3.6
 INF = np.inf
@@ -45,7 +46,7 @@ def test_small_nlp_finds_ipopts_point_and_multipliers(p1):
     newton = BarrierNewton(nlp, **bounds, often_zero=[1])
     res = newton.solve(start['x'], start['lam_x'], start['lam_g'], new_p, tol=1e-8)
     assert res is not None, newton.last_failure
-    assert res.steps <= interior.MAX_STEPS
+    assert res.steps <= barrier_newton.MAX_STEPS
     assert np.max(np.abs(res.x - want['x'])) < 1e-8
     assert res.f == pytest.approx(float(want['f'][0]), abs=1e-8)
     # CasADi's sign convention, as IPOPT's: the lower bound x2 >= 0 has a negative multiplier, the upper
@@ -76,7 +77,7 @@ def test_refusals_say_why(monkeypatch):
     # the start is refused (IPOPT is then the one to solve it)
     far = (np.array([40.0, -30.0, 5.0]), np.zeros(3), np.zeros(2), [3.1, 0.0])
     assert newton.solve(*far, tol=1e-8).steps == 7
-    monkeypatch.setattr(interior, 'MAX_STEPS', 6)
+    monkeypatch.setattr(barrier_newton, 'MAX_STEPS', 6)
     assert newton.solve(*far, tol=1e-8) is None
     assert newton.last_failure.startswith('no convergence in 6 steps')
     bad = start['x'].copy()
@@ -84,7 +85,7 @@ def test_refusals_say_why(monkeypatch):
     assert newton.solve(bad, start['lam_x'], start['lam_g'], [3.1, 0.0], tol=1e-8) is None
     assert newton.last_failure == 'non-finite values'
     with pytest.raises(ValueError, match='barrier parameter'):
-        newton.solve(start['x'], start['lam_x'], start['lam_g'], [3.1, 0.0], tol=interior.BARRIER_MU)
+        newton.solve(start['x'], start['lam_x'], start['lam_g'], [3.1, 0.0], tol=barrier_newton.BARRIER_MU)
 
 
 def test_a_non_finite_residual_is_refused_not_passed_over():
@@ -105,10 +106,10 @@ def test_inertia_from_the_bunch_kaufman_factors(seed):
     a = rng.normal(size=(n, n))
     a = a + a.T
     a[np.arange(0, n, 3), np.arange(0, n, 3)] = 0.0         # zero diagonal entries: 2x2 pivots
-    lu, ipiv, info = interior._sytrf(np.asfortranarray(a), lower=1)
+    lu, ipiv, info = barrier_newton._sytrf(np.asfortranarray(a), lower=1)
     assert info == 0 and np.any(ipiv < 0)
     eig = np.linalg.eigvalsh(a)
-    assert interior._inertia(lu, ipiv) == (int(np.sum(eig > 0)), int(np.sum(eig < 0)))
+    assert barrier_newton._inertia(lu, ipiv) == (int(np.sum(eig > 0)), int(np.sum(eig < 0)))
 
 
 # --- the closed-loop re-plans ---------------------------------------------------------------------------
@@ -172,7 +173,7 @@ def test_a_refused_newton_re_plan_goes_to_ipopt(planner, monkeypatch):
     target = 60 * KMH
     first = planner.plan(target, 0.5, target)
     v, soc, gap = _state_after(first, 1.0, target)
-    monkeypatch.setattr(interior, 'MAX_STEPS', 0)           # no step allowed: the warm start is no KKT point
+    monkeypatch.setattr(barrier_newton, 'MAX_STEPS', 0)           # no step allowed: the warm start is no KKT point
     second = planner.plan(v, soc, target, gap_m=gap, soc_reference=0.5, engine_on=False, elapsed_s=1.0)
     assert second.kind == 'pulse_glide' and second.start == 'warm'
     assert second.rejected['warm/barrier'].startswith('no convergence in 0 steps')

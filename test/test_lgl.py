@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from numpy.polynomial import legendre
 
-from hev_cruise_planner.lgl import lagrange_interpolate, lgl_diff_matrix, lgl_nodes, lgl_weights
+from hev_cruise_planner.ocp.lgl import lagrange_interpolate, lgl_diff_matrix, lgl_nodes, lgl_weights
 
 
 def test_published_five_point_rule():

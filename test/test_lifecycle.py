@@ -6,11 +6,10 @@ Driven through the standard lifecycle service ``~/change_state`` over real DDS, 
 import pytest
 from lifecycle_msgs.msg import Transition
 from lifecycle_msgs.srv import ChangeState, GetState
-
-from hev_cruise_planner.lifecycle_node import CruisePlannerLifecycleNode
-
 from ros_helpers import Driver, node_starter, wait_until
 from test_node import KMH, check_sequences, solve_ok
+
+from hev_cruise_planner.ros.lifecycle_node import CruisePlannerLifecycleNode
 
 
 def change(driver, transition_id: int) -> bool:

@@ -5,9 +5,9 @@ import os
 import numpy as np
 import pytest
 
-from hev_cruise_planner import model
-from hev_cruise_planner.params import load_params
-from hev_cruise_planner.plotting import motor_map_grid
+from hev_cruise_planner.study.plotting import motor_map_grid
+from hev_cruise_planner.vehicle import model
+from hev_cruise_planner.vehicle.loader import load_params
 
 
 def test_engine_fit_with_corrected_p0_sign(params):

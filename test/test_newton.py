@@ -1,13 +1,14 @@
-"""Newton's method on the KKT system (hev_cruise_planner.newton): the same optima as IPOPT, refusals when
+"""Newton's method on the KKT system (hev_cruise_planner.solvers.kkt_newton): the same optima as IPOPT, refusals when
 the active set changes, and its use by the planner. Real CasADi/IPOPT solves throughout."""
 
 import numpy as np
 import pytest
 
-from hev_cruise_planner import guesses, physics
-from hev_cruise_planner import newton as newton_module
-from hev_cruise_planner.newton import NEWTON_STATUS
-from hev_cruise_planner.planner import CruisePlanner
+from hev_cruise_planner.ocp import guesses
+from hev_cruise_planner.planning.periodic import CruisePlanner
+from hev_cruise_planner.solvers import kkt_newton as newton_module
+from hev_cruise_planner.solvers.kkt_newton import NEWTON_STATUS
+from hev_cruise_planner.vehicle import pulse_cycles
 
 
 def _optimum(params, mode, speed_kmh):
@@ -93,7 +94,8 @@ def test_fixed_mode_first_request_by_newton_from_the_two_level_cycle(params, spe
     assert 'soc_png/newton' not in plan.rejected, plan.rejected
     assert plan.iterations <= 3                          # Newton's steps, no IPOPT iterations
     tr = planner._transcription(planner.spec)
-    guess = guesses.soc_pulse_and_glide(params, planner.spec, v, 0.5, physics.best_two_level_soc_cycle(params, v)[0])
+    pulse_w = pulse_cycles.best_two_level_soc_cycle(params, v)[0]
+    guess = guesses.soc_pulse_and_glide(params, planner.spec, v, 0.5, pulse_w)
     newton, ipopt = tr.solve_newton_from(guess, v, 0.5), tr.solve(v, 0.5, guess)
     assert ipopt.success and newton is not None and newton.status == NEWTON_STATUS
     assert newton.linearization is not None              # kept for the warm re-plans that follow
@@ -132,7 +134,7 @@ def test_fixed_mode_first_request_on_a_seeds_factorisation(params, fixed_seeded,
         ten, twelve = (next(s for s in seeds if abs(s.target_speed_mps * 3.6 - kmh) < 1e-9) for kmh in (10, 12.5))
         assert ten.signature != twelve.signature
         guess = guesses.soc_pulse_and_glide(params, fixed_seeded.spec, v, 0.5,
-                                            physics.best_two_level_soc_cycle(params, v)[0])
+                                            pulse_cycles.best_two_level_soc_cycle(params, v)[0])
         x0 = tr.pack(guess, v, 0.5)
         assert tr.newton.active_signature(x0, tr.parameter_vector(v, 0.5)) == twelve.signature
         assert tr.solve_newton(ten.solution.linearization, v, 0.5, x0, lam_g0=ten.solution.lam_g,

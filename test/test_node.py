@@ -12,14 +12,22 @@ import time
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from ros_helpers import Driver, node_starter, wait_until
 from std_msgs.msg import Float64MultiArray
 
-from hev_cruise_planner import model
-from hev_cruise_planner.node import (BUSY_ERROR, MAX_SAMPLES, REPLY_KEYS, SEQUENCES, CruisePlannerNode,
-                                     build_planner, layout_label, parse_layout, to_multiarray)
-from hev_cruise_planner.params import default_config_path, load_params
-
-from ros_helpers import Driver, node_starter, wait_until
+from hev_cruise_planner.ros.node import (
+    BUSY_ERROR,
+    MAX_SAMPLES,
+    REPLY_KEYS,
+    SEQUENCES,
+    CruisePlannerNode,
+    build_planner,
+    layout_label,
+    parse_layout,
+    to_multiarray,
+)
+from hev_cruise_planner.vehicle import model
+from hev_cruise_planner.vehicle.loader import default_config_path, load_params
 
 KMH = 1 / 3.6
 PARAMS = load_params()
@@ -377,7 +385,7 @@ def test_during_a_solve_a_second_request_is_busy_and_inputs_parameters_diagnosti
 def test_an_input_flood_during_a_solve_is_taken_at_most_ten_times_a_second(start_planner):
     """The mechanism that keeps a flood from starving the solver: during a solve each input topic is taken
     at most every INPUT_PERIOD_DURING_SOLVE_S; the latest value still wins afterwards."""
-    from hev_cruise_planner.node import INPUT_PERIOD_DURING_SOLVE_S
+    from hev_cruise_planner.ros.node import INPUT_PERIOD_DURING_SOLVE_S
     gated = []
 
     def factory(cfg):

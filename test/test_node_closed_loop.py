@@ -8,14 +8,13 @@ import threading
 import time
 
 import pytest
+from ros_helpers import Driver, node_starter, wait_until
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
-from hev_cruise_planner.horizon import HorizonPlanner
-from hev_cruise_planner.node import INPUT_QOS, CruisePlannerNode, build_horizon_planner, replan_budget_s
-from hev_cruise_planner.params import load_params
-from hev_cruise_planner.road import layout_label
-
-from ros_helpers import Driver, node_starter, wait_until
+from hev_cruise_planner.planning.receding import HorizonPlanner
+from hev_cruise_planner.ros.node import INPUT_QOS, CruisePlannerNode, build_horizon_planner, replan_budget_s
+from hev_cruise_planner.vehicle.loader import load_params
+from hev_cruise_planner.vehicle.road import layout_label
 
 KMH = 1 / 3.6
 PARAMS = load_params()
@@ -109,7 +108,7 @@ def test_the_timer_re_plans_from_the_measured_speed_without_requests(start):
     assert last['speed_mps']['values'].max() > 60 * KMH > last['speed_mps']['values'].min()
     values = {}
     node.publish_diagnostics()
-    from hev_cruise_planner.diagnostics import to_status
+    from hev_cruise_planner.ros.diagnostics import to_status
     for kv in to_status(node.health, 'x', 5.0).values:
         values[kv.key] = kv.value
     assert values['replan_period_s'] == '0.5' and int(values['replans']) >= 4

@@ -11,13 +11,13 @@ import re
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
-
-from hev_cruise_planner.node import CruisePlannerNode
-from hev_cruise_planner.params import default_config_path
-
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from ros_helpers import Driver, Spinner, ros_context, unique_namespace
 from test_node import KMH, PARAMS, publish_and_wait, solve_ok
+
+from hev_cruise_planner.ros.node import CruisePlannerNode
+from hev_cruise_planner.vehicle.loader import default_config_path
 
 FUZZ = settings(max_examples=15, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])

@@ -18,15 +18,23 @@ import time
 import numpy as np
 import pytest
 import rclpy
-from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterValue
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterValue
 from rcl_interfaces.srv import SetParameters
+from ros_helpers import (
+    Driver,
+    NodeProcess,
+    process_domain_id,
+    ros_context,
+    ros_env,
+    script,
+    unique_namespace,
+    wait_until,
+)
 from std_msgs.msg import Float64
-
-from hev_cruise_planner.node import SEQUENCES
-
-from ros_helpers import (Driver, NodeProcess, process_domain_id, ros_context, ros_env, script, unique_namespace,
-                         wait_until)
 from test_node import KMH, assert_nothing_published_before, check_sequences, solve_ok
+
+from hev_cruise_planner.ros.node import SEQUENCES
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PARAMS_FILE = os.path.join(REPO, 'config', 'planner.yaml')
@@ -258,7 +266,7 @@ def test_an_ordinary_client_gets_every_answer_in_bounded_time(planner_process):
     proc, driver, ns, domain = planner_process()
     solve_ok(driver, 58 * KMH, 0.5)
     sys.path.insert(0, os.path.join(REPO, 'bench'))
-    from bench_node import drive       # the benchmark's client
+    from bench_node import drive  # the benchmark's client
     result = drive(ns, 60, [58.0, 62.0], 0.5, 3, 10.0, name='ordinary_client', context=driver.context)
     assert result['lost'] == 0 and len(result['response']) == 60
     assert max(result['response']) < 1.0, sorted(result['response'])[-5:]

@@ -6,10 +6,11 @@ import math
 import numpy as np
 import pytest
 
-from hev_cruise_planner import model
-from hev_cruise_planner.lgl import lagrange_interpolate, lgl_nodes
-from hev_cruise_planner.planner import CruisePlanner, InvalidRequest, PlanningError, classify
-from hev_cruise_planner.problem import PhaseTrajectory
+from hev_cruise_planner.errors import InvalidRequest, PlanningError
+from hev_cruise_planner.ocp.lgl import lagrange_interpolate, lgl_nodes
+from hev_cruise_planner.ocp.problem import PhaseTrajectory
+from hev_cruise_planner.planning.periodic import CruisePlanner, classify
+from hev_cruise_planner.vehicle import model
 
 
 @pytest.mark.parametrize('speed, soc, reason', [
@@ -156,8 +157,8 @@ def test_engine_power_within_limits(solved, params):
 def test_pure_core_imports_without_ros():
     import subprocess
     import sys
-    code = ('import sys; import hev_cruise_planner.planner, hev_cruise_planner.cli, hev_cruise_planner.analysis, '
-            'hev_cruise_planner.study, hev_cruise_planner.simulate; '
+    code = ('import sys; import hev_cruise_planner.planning.periodic, hev_cruise_planner.cli, '
+            'hev_cruise_planner.analysis, hev_cruise_planner.study, hev_cruise_planner.ocp.forward_sim; '
             'assert "rclpy" not in sys.modules, "the core imported rclpy"')
     out = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from hev_cruise_planner import model
-from hev_cruise_planner.plant import (PlantError, VehiclePlant, engine_power_limit_w, motor_power_limits_w)
-from hev_cruise_planner.road import GradeProfile, rolling_hills
+from hev_cruise_planner.sim.plant import PlantError, VehiclePlant, engine_power_limit_w, motor_power_limits_w
+from hev_cruise_planner.vehicle import model
+from hev_cruise_planner.vehicle.road import GradeProfile, rolling_hills
 
 KMH = 1 / 3.6
 

@@ -6,10 +6,16 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from hev_cruise_planner import model
-from hev_cruise_planner.road import (MAX_GRADE_PERCENT, GradePreview, GradeProfile, layout_label,
-                                     parse_layout_label, preview_grade, rolling_hills)
-
+from hev_cruise_planner.vehicle import model
+from hev_cruise_planner.vehicle.road import (
+    MAX_GRADE_PERCENT,
+    GradePreview,
+    GradeProfile,
+    layout_label,
+    parse_layout_label,
+    preview_grade,
+    rolling_hills,
+)
 
 # --- the model's grade term ----------------------------------------------------------------------------
 

@@ -4,9 +4,9 @@ the fast on/off cycle against Runge-Kutta shooting: two implementations of the s
 import numpy as np
 import pytest
 
-from hev_cruise_planner import guesses, model, physics
-from hev_cruise_planner import simulate
-from hev_cruise_planner.simulate import forward_simulate, forward_simulate_scipy
+from hev_cruise_planner.ocp import forward_sim, guesses
+from hev_cruise_planner.ocp.forward_sim import forward_simulate, forward_simulate_scipy
+from hev_cruise_planner.vehicle import model, pulse_cycles
 
 
 @pytest.mark.parametrize('mode, speed_kmh', [('free', 20), ('free', 80), ('fixed', 20), ('fixed', 40)])
@@ -23,7 +23,7 @@ def test_cvodes_and_scipy_agree(solved, params, mode, speed_kmh):
 def test_fast_path_agrees_with_cvodes(solved, params, mode, speed_kmh):
     """The fixed-step fast path is used here (its error estimate is small) and matches CVODES."""
     phases = solved(mode, speed_kmh).phases
-    fast = simulate._forward_simulate_fast(params, phases)
+    fast = forward_sim._forward_simulate_fast(params, phases)
     assert fast is not None
     cvodes = forward_simulate(params, phases, rtol=1e-12)          # not the default tolerance: CVODES
     assert fast.fuel_l == pytest.approx(cvodes.fuel_l, rel=1e-9)
@@ -37,10 +37,10 @@ def test_fast_path_declines_when_its_estimate_is_large(solved, params):
     y = np.array([0.0, phases[0].speed_mps[0], phases[0].soc[0], 0.0])
     err = np.zeros(4)
     for ph in phases:
-        end, est = simulate._dopri_phase_function(params, ph.t_s.size, 2)(
+        end, est = forward_sim._dopri_phase_function(params, ph.t_s.size, 2)(
             y, ph.t_s[-1] - ph.t_s[0], ph.engine_power_w, ph.motor_power_w)
         y, err = np.asarray(end).ravel(), err + np.asarray(est).ravel()
-    assert err[3] > simulate.FAST_SIM_TOL['fuel'] * y[3]          # 2 steps per phase: too coarse
+    assert err[3] > forward_sim.FAST_SIM_TOL['fuel'] * y[3]          # 2 steps per phase: too coarse
     reference = forward_simulate_scipy(params, phases)
     assert abs(y[3] - reference.fuel_l) <= err[3] + 1e-12              # and the estimate bounds its error
 
@@ -60,8 +60,8 @@ def test_simulation_detects_a_wrong_plan(solved, params):
 def test_semi_analytic_cycle_matches_shooting(params, speed_kmh):
     v = speed_kmh / 3.6
     power = model.best_efficiency_point(params)[0]
-    fast = physics.OnOffCycle(params, power).solve(v, 20.0)
-    shot = physics.shoot_on_off_cycle(params, v, 20.0, power)
+    fast = pulse_cycles.OnOffCycle(params, power).solve(v, 20.0)
+    shot = pulse_cycles.shoot_on_off_cycle(params, v, 20.0, power)
     assert fast is not None and shot is not None
     assert fast[0] == pytest.approx(shot[0], abs=1e-7)        # v_low = v(0)
     assert fast[2] == pytest.approx(shot[1], abs=1e-7)        # pulse length
@@ -69,7 +69,7 @@ def test_semi_analytic_cycle_matches_shooting(params, speed_kmh):
 
 
 def test_guess_states_are_consistent(params):
-    from hev_cruise_planner.problem import pulse_glide_spec
+    from hev_cruise_planner.ocp.problem import pulse_glide_spec
     spec = pulse_glide_spec('free', 20.0)
     guess = guesses.speed_pulse_and_glide(params, spec, 30 / 3.6, 0.5)
     assert guess[0].speed_mps[0] == pytest.approx(guess[-1].speed_mps[-1], abs=1e-6)   # periodic

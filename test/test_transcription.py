@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from hev_cruise_planner import guesses
-from hev_cruise_planner.problem import rule_b_spec
-from hev_cruise_planner.transcription import Transcription, cap_structure
+from hev_cruise_planner.ocp import guesses
+from hev_cruise_planner.ocp.problem import rule_b_spec
+from hev_cruise_planner.ocp.transcription import Transcription, cap_structure
 
 V = 40 / 3.6
 

@@ -13,19 +13,33 @@ import pytest
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile
+from ros_helpers import (
+    NodeProcess,
+    Spinner,
+    process_domain_id,
+    ros_context,
+    ros_env,
+    script,
+    unique_namespace,
+    wait_until,
+)
 from rosgraph_msgs.msg import Clock
 from scipy.integrate import solve_ivp
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
-from hev_cruise_planner import model
-from hev_cruise_planner.node import to_multiarray
-from hev_cruise_planner.params import load_params
-from hev_cruise_planner.road import GradeProfile, parse_layout_label
-from hev_cruise_planner.vehicle_sim import (MEASUREMENT_QOS, PLAN_QOS, STATE_FIELDS, STATE_LABEL, STATE_QOS,
-                                            VehicleSimNode, parse_setpoints)
-
-from ros_helpers import (NodeProcess, Spinner, process_domain_id, ros_context, ros_env, script, unique_namespace,
-                         wait_until)
+from hev_cruise_planner.ros.node import to_multiarray
+from hev_cruise_planner.ros.vehicle_sim import (
+    MEASUREMENT_QOS,
+    PLAN_QOS,
+    STATE_FIELDS,
+    STATE_LABEL,
+    STATE_QOS,
+    VehicleSimNode,
+    parse_setpoints,
+)
+from hev_cruise_planner.vehicle import model
+from hev_cruise_planner.vehicle.loader import load_params
+from hev_cruise_planner.vehicle.road import GradeProfile, parse_layout_label
 
 PARAMS = load_params()
 V0 = 60 / 3.6
@@ -219,8 +233,9 @@ def test_real_time_mode_follows_the_node_clock_without_publishing_clock(sim):
 
 def test_closed_loop_with_the_planner_node_on_the_simulated_clock(sim):
     """The planner (use_sim_time) takes its SOC from vehicle_sim, plans; vehicle_sim follows the plan."""
-    from hev_cruise_planner.node import CruisePlannerNode
     from ros_helpers import Driver
+
+    from hev_cruise_planner.ros.node import CruisePlannerNode
 
     node, probe = sim()
     ns = node.get_namespace()

@@ -1,9 +1,9 @@
 """Shared pieces of the study: a light result record, plan metrics and a verified solve of a custom spec.
 
-The planner (:class:`~hev_cruise_planner.planner.CruisePlanner`) answers the paper's two problems. The study
+The planner (:class:`~hev_cruise_planner.planning.periodic.CruisePlanner`) answers the paper's two problems. The study
 also needs constrained variants (SOC-PnG with a fixed pulse power, compromise Rules A and B) that are
-written as :class:`~hev_cruise_planner.problem.ProblemSpec` objects and solved here from starts built
-for them, with the planner's acceptance test (:func:`~hev_cruise_planner.simulate.confirm`).
+written as :class:`~hev_cruise_planner.ocp.problem.ProblemSpec` objects and solved here from starts built
+for them, with the planner's acceptance test (:func:`~hev_cruise_planner.ocp.forward_sim.confirm`).
 """
 
 from __future__ import annotations
@@ -15,13 +15,13 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .. import model
-from ..lgl import lgl_weights
-from ..params import HEVParams
-from ..planner import ENGINE_ON_THRESHOLD_W, classify
-from ..simulate import confirm
-from ..problem import PhaseTrajectory, ProblemSpec
-from ..transcription import Transcription, cap_structure
+from ..ocp.forward_sim import confirm
+from ..ocp.lgl import lgl_weights
+from ..ocp.problem import PhaseTrajectory, ProblemSpec
+from ..ocp.transcription import Transcription, cap_structure
+from ..planning.periodic import ENGINE_ON_THRESHOLD_W, classify
+from ..vehicle import model
+from ..vehicle.params import HEVParams
 
 _LOCAL = threading.local()          # (params, structure, max_iter) -> Transcription, one cache per process and thread
 DEFAULT_MAX_ITER = 3000              # IPOPT iterations per start of a study solve (see also rules.RULE_MAX_ITER)

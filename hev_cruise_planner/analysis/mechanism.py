@@ -16,7 +16,7 @@ With the real model it is evaluated at the operating points of the two-level cyc
 generator absorbs eta_C (P - P_d) at the wheel side (eq. 7), the motor delivers F_r(v) v (eq. 8), and the
 battery efficiencies follow from eq. (6): eta_chg = V_oc |I| / |P_b| while charging, eta_dis = P_b / (V_oc I)
 while discharging (the SOC counts charge, so V_oc |I| dt is the stored energy). With these definitions eq.
-(32) is *exactly* the fuel of the charge-balanced two-level cycle (``physics.two_level_soc_cycle``) -
+(32) is *exactly* the fuel of the charge-balanced two-level cycle (``pulse_cycles.two_level_soc_cycle``) -
 there is no further approximation. The paper's eqs. (31)-(33) take beta constant; ``constant beta`` below
 shows what that simplification predicts.
 """
@@ -28,8 +28,8 @@ import math
 import numpy as np
 from scipy.optimize import brentq, minimize_scalar
 
-from .. import model, physics
-from ..params import HEVParams
+from ..vehicle import model, pulse_cycles
+from ..vehicle.params import HEVParams
 
 
 def demand_power_w(p: HEVParams, v_mps):
@@ -68,13 +68,14 @@ def eta_soc(p: HEVParams, v_mps: float, pulse_power_w: float, beta1: float | Non
     """eq. (32): average efficiency of SOC-PnG with the engine at ``pulse_power_w``.
 
     ``beta1`` None: evaluated at the operating points, which is exactly the two-level cycle of
-    :func:`~hev_cruise_planner.physics.two_level_soc_cycle` (its fuel converted to an efficiency, the cycle's
+    :func:`~hev_cruise_planner.vehicle.pulse_cycles.two_level_soc_cycle`
+    (its fuel converted to an efficiency, the cycle's
     limits not applied: this is the mechanism's curve); a number: held constant, the paper's reading.
     With ``pulse_power_w`` = P_S this is eq. (31), the line E-S.
     """
     pd = demand_power_w(p, v_mps)
     if beta1 is None:
-        fuel_l_per_100km, _ = physics.two_level_soc_cycle(p, v_mps, pulse_power_w, limit_w=math.inf)
+        fuel_l_per_100km, _ = pulse_cycles.two_level_soc_cycle(p, v_mps, pulse_power_w, limit_w=math.inf)
         if not math.isfinite(fuel_l_per_100km):
             return math.nan
         return float(pd * 1.0e5 / (p.fuel.energy_per_litre * v_mps * fuel_l_per_100km))
@@ -84,17 +85,17 @@ def eta_soc(p: HEVParams, v_mps: float, pulse_power_w: float, beta1: float | Non
 def optimal_pulse_power(p: HEVParams, v_mps: float, beta1: float | None = None):
     """Maximiser of eq. (32)/(33) over P in (P_d, limit]: (P W, eta_SOC). None if no room above P_d.
 
-    The limit is the cycle's own (:func:`~hev_cruise_planner.physics.soc_cycle_pulse_limit_w`: engine, CVT
+    The limit is the cycle's own (:func:`~hev_cruise_planner.vehicle.pulse_cycles.soc_cycle_pulse_limit_w`: engine, CVT
     ratio, motor and battery); with ``beta1`` None the maximiser is the planner's best two-level cycle.
     """
     if beta1 is None:
-        best = physics.best_two_level_soc_cycle(p, v_mps)
+        best = pulse_cycles.best_two_level_soc_cycle(p, v_mps)
         return None if best is None else (best[0], eta_soc(p, v_mps, best[0]))
     pd = demand_power_w(p, v_mps)
-    hi = physics.soc_cycle_pulse_limit_w(p, v_mps)
-    if hi <= pd * physics.PULSE_MARGIN:
+    hi = pulse_cycles.soc_cycle_pulse_limit_w(p, v_mps)
+    if hi <= pd * pulse_cycles.PULSE_MARGIN:
         return None
-    res = minimize_scalar(lambda x: -eta_soc(p, v_mps, x, beta1), bounds=(pd * physics.PULSE_MARGIN, hi),
+    res = minimize_scalar(lambda x: -eta_soc(p, v_mps, x, beta1), bounds=(pd * pulse_cycles.PULSE_MARGIN, hi),
                           method='bounded', options={'xatol': 0.5})
     return float(res.x), float(-res.fun)
 

@@ -42,11 +42,12 @@ import numpy as np
 from scipy.integrate import cumulative_trapezoid
 from scipy.optimize import brentq
 
-from .. import guesses, model
-from ..lgl import lgl_nodes
-from ..params import HEVParams
-from ..physics import START_PULSE_MARGIN
-from ..problem import PhaseTrajectory, ProblemSpec, battery_unused, rule_a_spec, rule_b_spec
+from ..ocp import guesses
+from ..ocp.lgl import lgl_nodes
+from ..ocp.problem import PhaseTrajectory, ProblemSpec, battery_unused, rule_a_spec, rule_b_spec
+from ..vehicle import model
+from ..vehicle.params import HEVParams
+from ..vehicle.pulse_cycles import START_PULSE_MARGIN
 from .common import StrategyResult, solve_spec
 
 RULE_HORIZON_S = 20.0

@@ -15,6 +15,7 @@ directly is converted that way). Tasks and results are plain picklable data.
 from __future__ import annotations
 
 import math
+import multiprocessing as mp
 import os
 import sys
 import threading
@@ -22,10 +23,10 @@ import time
 from concurrent.futures import Executor, ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-import multiprocessing as mp
 
-from ..params import HEVParams
-from ..planner import CruisePlanner, InvalidRequest, PlanningError
+from ..errors import InvalidRequest, PlanningError
+from ..planning.periodic import CruisePlanner
+from ..vehicle.params import HEVParams
 from .breakeven import THRESHOLD_PERCENT, bisect_break_even, bracket
 from .common import pulse_metrics
 from .rules import solve_rule_a, solve_rule_b, solve_rule_over_caps

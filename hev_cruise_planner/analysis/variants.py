@@ -11,10 +11,11 @@ from __future__ import annotations
 
 import math
 
-from .. import guesses, model
-from ..params import HEVParams
-from ..physics import PULSE_MARGIN
-from ..problem import fixed_power_spec
+from ..ocp import guesses
+from ..ocp.problem import fixed_power_spec
+from ..vehicle import model
+from ..vehicle.params import HEVParams
+from ..vehicle.pulse_cycles import PULSE_MARGIN
 from .common import StrategyResult, solve_spec
 
 FIXED_HORIZON_S = 100.0

@@ -25,7 +25,8 @@ import sys
 import tempfile
 import time
 
-from ..params import HEVParams, load_params
+from ..vehicle.loader import load_params
+from ..vehicle.params import HEVParams
 from .compute import ExecutorError, compute_study, connect_scheduler
 from .data import StudyDataError, load_data, write_data
 from .draw import draw_all

@@ -40,13 +40,20 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from .. import jsonio
-from ..drive import BaselineCruiseController, DriveResult, drive
-from ..horizon import (DEFAULT_HORIZON_S, DEFAULT_MAX_WALL_TIME_S, HorizonController,
-                       HorizonPlanner, kinetic_fuel_equivalent_l)
-from ..params import HEVParams, load_params
-from ..planner import ENGINE_ON_THRESHOLD_W, CruisePlanner, InvalidRequest, PlanningError
-from ..plant import PlantError
-from ..road import GradeProfile, rolling_hills
+from ..errors import InvalidRequest, PlanningError
+from ..planning.periodic import ENGINE_ON_THRESHOLD_W, CruisePlanner
+from ..planning.receding import (
+    DEFAULT_HORIZON_S,
+    DEFAULT_MAX_WALL_TIME_S,
+    HorizonController,
+    HorizonPlanner,
+    kinetic_fuel_equivalent_l,
+)
+from ..sim.drive import BaselineCruiseController, DriveResult, drive
+from ..sim.plant import PlantError
+from ..vehicle.loader import load_params
+from ..vehicle.params import HEVParams
+from ..vehicle.road import GradeProfile, rolling_hills
 from .compute import Runner
 
 HILLS_WAVELENGTH_M = 2000.0          # rolling hills: one rise and one descent every 2 km (docs/roads)
@@ -217,7 +224,7 @@ def drive_case(case: ClosedLoopCase) -> ClosedLoopRun:
 
 def plot_run(run: ClosedLoopRun, path: str) -> None:
     """Speed, SOC, grade and powers over distance, planner against baseline (``--plot`` of closed-loop)."""
-    from ..plotting import plot_drive
+    from .plotting import plot_drive
     c = run.case
     plot_drive([run.result, run.baseline], path, title=f'{c.mode} mode, {c.speed_kmh:g} km/h, {run.result.road}, '
                                                        f'mass error {c.mass_error_percent:+g} %')
@@ -322,7 +329,7 @@ def study_table(rows: list[dict]) -> list[str]:
 def plot_study(rows: list[dict], path: str, skipped=()) -> None:
     """Saving against target speed, one panel per mode, one line per (road, mass error); the ``skipped``
     pairs of :func:`study_cases` named in their mode's panel."""
-    from ..plotting import _pyplot
+    from .plotting import _pyplot
     plt = _pyplot()
     modes = sorted({r['case']['mode'] for r in rows}, key=('free', 'fixed').index)
     fig, axes = plt.subplots(1, len(modes), figsize=(5.2 * len(modes), 4.2), squeeze=False, sharex=True)

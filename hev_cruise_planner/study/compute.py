@@ -22,15 +22,16 @@ from contextlib import contextmanager
 
 import numpy as np
 
-from .. import model
 from ..analysis import mechanism
 from ..analysis.rules import RULE_HORIZON_S
 from ..analysis.sweeps import Task, break_even_tasks, make_executor, planner_for, run_task, run_tasks, start_tasks
 from ..jsonio import to_jsonable
-from ..params import HEVParams, load_params
-from ..planner import DEFAULT_HORIZON_S
-from ..plotting import motor_map_grid
+from ..planning.periodic import DEFAULT_HORIZON_S
+from ..vehicle import model
+from ..vehicle.loader import load_params
+from ..vehicle.params import HEVParams
 from .data import column, saved_rows
+from .plotting import motor_map_grid
 from .settings import BREAK_EVEN_DEFINITION, FIG4_KMH, FIG6_KMH, FIGURE_FILES, FIXED_12KW_W, StudyGrids
 
 ENGINE_CURVE_POINTS = 601            # Fig. 2(b): samples of the best-BSFC line over 0..P_max

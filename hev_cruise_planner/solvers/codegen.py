@@ -31,7 +31,7 @@ import time
 
 import casadi as ca
 
-from .build_lock import CASADI_BUILD_LOCK     # loading a library is a CasADi build
+from .build_lock import CASADI_BUILD_LOCK  # loading a library is a CasADi build
 
 COMPILER = ('gcc', '-O1', '-shared', '-fPIC')
 _LOAD_LOCK = threading.Lock()

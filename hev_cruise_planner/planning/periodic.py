@@ -14,14 +14,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import guesses, model, physics
-from .lgl import lagrange_basis, lgl_nodes, lgl_weights
-from .params import HEVParams, load_params
-from .problem import (PhaseTrajectory, ProblemSpec, battery_unused, pulse_glide_spec,
-                      two_phase_spec)
-from .newton import NEWTON_STATUS
-from .simulate import ForwardSimResult, confirm, forward_simulate
-from .transcription import NLPSolution, Transcription
+from ..errors import InvalidRequest, PlanningError
+from ..ocp import guesses
+from ..ocp.forward_sim import ForwardSimResult, confirm, forward_simulate
+from ..ocp.lgl import lagrange_basis, lgl_nodes, lgl_weights
+from ..ocp.problem import PhaseTrajectory, ProblemSpec, battery_unused, pulse_glide_spec, two_phase_spec
+from ..ocp.transcription import NLPSolution, Transcription
+from ..solvers.kkt_newton import NEWTON_STATUS
+from ..vehicle import model, pulse_cycles
+from ..vehicle.loader import load_params
+from ..vehicle.params import HEVParams
 
 DEFAULT_HORIZON_S = {'free': 20.0, 'fixed': 100.0}   # paper Sections IV-A and IV-B
 # Sensible problem sizes, enforced here and declared as the node's parameter ranges. Below 5 s a cycle is
@@ -50,21 +52,13 @@ DEFAULT_SEEDS_KMH = {'free': (20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0, 10
                      'fixed': tuple(10.0 + 2.5 * k for k in range(17))}
 SEED_RADIUS_MPS = 6.0 / 3.6   # a seed serves requests within 6 km/h of it
 SEED_SOC = 0.5
-# A plan whose fuel falls below physics.fuel_lower_bound_l_per_100km by more than this is refused: it can only
+# A plan whose fuel falls below pulse_cycles.fuel_lower_bound_l_per_100km by more than this is refused: it can only
 # be an artefact (of a horizon too short for the SOC tolerance, or of a vehicle file without physical sense).
 LOWER_BOUND_REL_TOL = 1e-6
 # A warm or seeded re-plan first tries Newton's method on the KKT system from the previous optimum
 # (:mod:`.newton`); a point it finds in more than this many steps gets a fresh linearisation when it is
 # next used as a start, so the factorisation follows the requests.
 NEWTON_REFRESH_STEPS = 10
-
-
-class InvalidRequest(ValueError):
-    """A request that cannot be planned as asked (bad number, out of range). Nothing was solved."""
-
-
-class PlanningError(RuntimeError):
-    """The solver did not produce a usable plan (infeasible, not converged, time limit)."""
 
 
 @dataclass
@@ -346,7 +340,7 @@ class CruisePlanner:
         self.horizon_s = self.spec.horizon_s
         self.max_wall_time_s = max_wall_time_s
         self.verify = verify
-        self.min_target_speed_mps, self.max_target_speed_mps = physics.cruise_speed_range_mps(self.params)
+        self.min_target_speed_mps, self.max_target_speed_mps = pulse_cycles.cruise_speed_range_mps(self.params)
         self.transcription = Transcription(self.params, self.spec, max_iter=max_iter,
                                            max_wall_time_s=max_wall_time_s)
         # Fallback problems are built on first use (see _starts): the paper's general two-phase problem
@@ -415,7 +409,7 @@ class CruisePlanner:
         local minimum unnoticed. It is only tried where the mechanism's cheap check says pulsing pays.
         """
         v, soc0 = request.target_speed_mps, request.soc0
-        bound = physics.mechanism_fuel(self.params, self.mode, self.horizon_s, v)
+        bound = pulse_cycles.mechanism_fuel(self.params, self.mode, self.horizon_s, v)
         confirmed = []
         if bound is not None and bound < model.constant_speed_fuel(self.params, v)[1] and not self._custom:
             warm = (self._warm_chain(v, soc0) if warm_start else None) or self._seed_chain(v, soc0)
@@ -540,7 +534,7 @@ class CruisePlanner:
 
     def _check_physics(self, best: Candidate, v: float) -> None:
         """Refuse a plan that no real vehicle could drive: cheaper than the physical lower bound."""
-        bound = physics.fuel_lower_bound_l_per_100km(self.params, v)
+        bound = pulse_cycles.fuel_lower_bound_l_per_100km(self.params, v)
         if not best.fuel_l_per_100km >= bound * (1.0 - LOWER_BOUND_REL_TOL):
             raise PlanningError(
                 f'the best plan ({best.label}, {best.fuel_l_per_100km:.4g} l/100 km) is below the physical lower '
@@ -686,7 +680,7 @@ class CruisePlanner:
         CS, nor worse than the mechanism's own cycle."""
         yield Candidate('cs', self._constant_speed_solution(v, soc0), None, None)
         if self.mode == 'fixed' and not self._custom:
-            best = physics.best_two_level_soc_cycle(self.params, v)
+            best = pulse_cycles.best_two_level_soc_cycle(self.params, v)
             guess = guesses.soc_pulse_and_glide(self.params, self.spec, v, soc0, best[0]) if best else None
             b = self.params.battery
             if guess is not None and all(b.soc_min - 1e-12 <= ph.soc.min() and ph.soc.max() <= b.soc_max + 1e-12

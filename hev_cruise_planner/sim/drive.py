@@ -8,13 +8,14 @@ controller:
 - a **receding-horizon controller** (:class:`RecedingHorizonController`): every ``replan_period_s`` the
   harness gives it the measured state (:class:`Measurement`) and the road ahead (a
   :class:`~.road.GradePreview` over ``preview_m`` metres) and it returns a plan as time-sampled setpoints,
-  the output of :meth:`hev_cruise_planner.planner.Plan.resample`: a dict with ``t_s`` (uniform, from 0),
+  the output of :meth:`hev_cruise_planner.planning.periodic.Plan.resample`: a dict with ``t_s`` (uniform, from 0),
   ``engine_power_w`` and ``motor_power_w``. The harness follows it until the next re-plan, sample and
   hold (sample k applies from t_plan + t_k until t_plan + t_(k+1); beyond its last sample the last one is
   held). The plan is applied at the instant of the measurement: the time the controller takes is measured
-  (wall clock, reported as ``replan_time_ms``) but not simulated. A :class:`~.planner.PlanningError` keeps
-  the previous plan in force (counted in ``plan_failures``); the first plan must succeed.
-  :class:`PeriodicPlannerAdapter` is one: today's :class:`~.planner.CruisePlanner`, re-planned periodically;
+  (wall clock, reported as ``replan_time_ms``) but not simulated. A
+  :class:`~hev_cruise_planner.errors.PlanningError` keeps the previous plan in force (counted in
+  ``plan_failures``); the first plan must succeed. The receding-horizon planner's controller
+  (:class:`~hev_cruise_planner.planning.receding.HorizonController`) is one;
 - a **feedback controller** (:class:`FeedbackController`), asked every step: the baseline below.
 
 The baseline cruise controller (:class:`BaselineCruiseController`)
@@ -68,12 +69,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import model
-from .params import HEVParams
+from ..errors import PlanningError
+from ..vehicle import model
+from ..vehicle.params import HEVParams
+from ..vehicle.road import DEFAULT_PREVIEW_STEP_M, GradePreview, GradeProfile
+from ..vehicle.scalar import FLOAT
 from .plant import VehiclePlant, engine_power_limit_w, motor_power_limits_w
-from .planner import CruisePlanner, PlanningError
-from .road import DEFAULT_PREVIEW_STEP_M, GradePreview, GradeProfile
-from .scalar import FLOAT
 
 DEFAULT_STEP_S = 0.1
 DEFAULT_PREVIEW_M = 3000.0
@@ -117,7 +118,8 @@ class RecedingHorizonController(ABC):
     def plan(self, measurement: Measurement, road_ahead: GradePreview) -> dict:
         """Setpoints from now on: ``t_s`` (uniform from 0), ``engine_power_w``, ``motor_power_w`` (W).
 
-        Raise :class:`~.planner.PlanningError` if no plan can be made (the previous one stays in force).
+        Raise :class:`~hev_cruise_planner.errors.PlanningError` if no plan can be made (the previous one stays
+        in force).
         """
 
 
@@ -181,31 +183,6 @@ def baseline_command(p: HEVParams, gains, target_speed_mps, soc_reference, speed
     held = ops.either(ops.either(capped, ops.abs(error) > BASELINE_INTEGRAL_BAND_MPS),
                       ops.both(ops.both(pe >= pe_max, pm >= pm_max), error > 0))
     return pe, pm, ops.select(held, lambda: integral_m, lambda: integral_m + error * dt_s)
-
-
-class PeriodicPlannerAdapter(RecedingHorizonController):
-    """Today's :class:`~.planner.CruisePlanner` in the receding-horizon seat, to exercise the harness.
-
-    Each re-plan solves the paper's periodic problem at the target speed from the measured SOC (clipped to
-    its limits) and returns ``plan.resample(setpoint_period_s)``. It ignores the measured speed and the road
-    ahead (the plan assumes the vehicle is at the cycle's start speed on a flat road), so it is a real but
-    poor closed-loop controller: re-planned once per horizon from the cycle's start speed it repeats the
-    periodic optimum; re-planned more often, or from another speed, the speed drifts.
-    """
-
-    name = 'periodic_planner'
-
-    def __init__(self, planner: CruisePlanner, target_speed_mps: float, setpoint_period_s: float = DEFAULT_STEP_S):
-        self.planner = planner
-        self.target_speed_mps = float(target_speed_mps)
-        self.setpoint_period_s = float(setpoint_period_s)
-        self.last_plan = None
-
-    def plan(self, measurement: Measurement, road_ahead: GradePreview) -> dict:
-        b = self.planner.params.battery
-        soc = min(max(measurement.soc, b.soc_min), b.soc_max)
-        self.last_plan = self.planner.solve(self.target_speed_mps, soc)
-        return self.last_plan.resample(self.setpoint_period_s)
 
 
 # --- the SOC difference in fuel ------------------------------------------------------------------------

@@ -1,14 +1,14 @@
 """The ROS 2 planner node: topics in, solve on request, setpoint sequences out, health on /diagnostics.
 
-A thin adapter over :class:`hev_cruise_planner.planner.CruisePlanner` (see ``docs/node.md``):
+A thin adapter over :class:`hev_cruise_planner.planning.periodic.CruisePlanner` (see ``docs/node.md``):
 
 - subscribes ``target_speed`` (std_msgs/Float64, m/s) and ``soc`` (std_msgs/Float64, fraction 0..1), and
   for the closed loop ``vehicle_speed`` (std_msgs/Float64, m/s, the measured speed) and ``road_grade``
-  (std_msgs/Float64MultiArray, per cent over distance ahead, :func:`hev_cruise_planner.road.layout_label`);
+  (std_msgs/Float64MultiArray, per cent over distance ahead, :func:`hev_cruise_planner.vehicle.road.layout_label`);
 - serves ``~/solve`` (std_srvs/Trigger): plans for the latest target speed and SOC; ``success`` says
   whether a new plan was published, ``message`` is one line of strict JSON (:func:`jsonio.dumps`);
 - with ``replan_period_s`` > 0, re-plans on a timer (node clock) from the latest measured speed and SOC with
-  the receding-horizon planner (:class:`hev_cruise_planner.horizon.HorizonController`) and publishes each
+  the receding-horizon planner (:class:`hev_cruise_planner.planning.receding.HorizonController`) and publishes each
   plan without a service call; ``~/solve`` then makes a closed-loop plan at once;
 - publishes the plan resampled every ``setpoint_period_s`` seconds from the plan's start on the six
   sequence topics of :data:`SEQUENCES` (std_msgs/Float64MultiArray, one dimension labelled by
@@ -39,6 +39,7 @@ import time
 
 import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
@@ -47,22 +48,21 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
-from diagnostic_msgs.msg import DiagnosticArray
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension, String
 from std_srvs.srv import Trigger
 
-from . import jsonio
+from .. import jsonio
+from ..errors import InvalidRequest, PlanningError
+from ..planning.periodic import DEFAULT_HORIZON_S, HORIZON_RANGE_S, NODES_PER_PHASE_RANGE, CruisePlanner
+from ..planning.receding import DEFAULT_HORIZON_S as CLOSED_LOOP_HORIZON_S
+from ..planning.receding import DEFAULT_MAX_WALL_TIME_S as CLOSED_LOOP_MAX_WALL_TIME_S
+from ..planning.receding import DEFAULT_NODES as CLOSED_LOOP_NODES
+from ..planning.receding import HorizonController, HorizonPlanner
+from ..sim.drive import Measurement
+from ..vehicle.loader import default_config_path, load_params
+from ..vehicle.model import constant_speed_fuel
+from ..vehicle.road import MAX_GRADE_PERCENT, GradeProfile, parse_layout_label
 from .diagnostics import Health, to_array, to_status
-from .drive import Measurement
-from .horizon import DEFAULT_HORIZON_S as CLOSED_LOOP_HORIZON_S
-from .horizon import DEFAULT_MAX_WALL_TIME_S as CLOSED_LOOP_MAX_WALL_TIME_S
-from .horizon import DEFAULT_NODES as CLOSED_LOOP_NODES
-from .horizon import HorizonController, HorizonPlanner
-from .model import constant_speed_fuel
-from .params import default_config_path, load_params
-from .planner import (DEFAULT_HORIZON_S, HORIZON_RANGE_S, NODES_PER_PHASE_RANGE, CruisePlanner, InvalidRequest,
-                      PlanningError)
-from .road import MAX_GRADE_PERCENT, GradeProfile, parse_layout_label
 
 NODE_NAME = 'hev_cruise_planner'
 
@@ -185,7 +185,7 @@ PARAMETERS = {
         float_range=(0.001, 10.0), choices=f'horizon / period + 1 <= {MAX_SAMPLES} samples')),
     'vehicle_config': ('', _descriptor(
         'Path of the vehicle parameter file (YAML, see config/vehicle.yaml). Empty = the bundled file.',
-        choices='a file that hev_cruise_planner.params.load_params accepts')),
+        choices='a file that hev_cruise_planner.vehicle.loader.load_params accepts')),
     'max_iter': (3000, _descriptor('IPOPT iteration limit per start.', int_range=(1, 100000))),
     'max_wall_time_s': (30.0, _descriptor(
         'Wall-clock budget of one solve, s; a solve that exceeds it fails (success=false).',

@@ -24,15 +24,23 @@ import threading
 import casadi as ca
 import numpy as np
 
-from . import codegen, model
-from .build_lock import CASADI_BUILD_LOCK
-from .drive import BaselineCruiseController, baseline_command
-from .newton import _bind
-from .params import HEVParams
-from .road import GradeProfile
-from .plant import (applied_powers, clamped_soc, derivatives, engine_power_limit_w, motor_power_limits, rk4,
-                    substeps)
-from .scalar import SXOps
+from ..sim.drive import BaselineCruiseController, baseline_command
+from ..sim.plant import (
+    applied_powers,
+    clamped_soc,
+    derivatives,
+    engine_power_limit_w,
+    motor_power_limits,
+    rk4,
+    substeps,
+)
+from ..solvers import codegen
+from ..solvers.build_lock import CASADI_BUILD_LOCK
+from ..solvers.kkt_newton import _bind
+from ..vehicle import model
+from ..vehicle.params import HEVParams
+from ..vehicle.road import GradeProfile
+from ..vehicle.scalar import SXOps
 
 STEPS = 128                  # steps of one call (holds up to this many steps; longer ones run in Python)
 _STATE = 7                   # distance, speed, SOC, fuel, the controller's integral, engine on (0/1), starts

@@ -35,18 +35,26 @@ from functools import lru_cache
 
 import numpy as np
 
-from . import hold, model, physics
-from .drive import BASELINE_MAX_ACCEL_MPS2, BaselineCruiseController, Measurement, RecedingHorizonController
-from .drive import soc_fuel_equivalent_l
-from .lgl import lagrange_interpolate, lgl_nodes
-from .params import HEVParams, load_params
-from .planner import DEFAULT_HORIZON_S as PERIODIC_HORIZON_S
-from .planner import ENGINE_ON_THRESHOLD_W, InvalidRequest, Plan, PlanningError
-from .plant import PlantError, VehiclePlant
-from .problem import CLOSED_LOOP_PARAMETERS, PhaseTrajectory, ProblemSpec, horizon_spec
-from .road import GradePreview
-from .simulate import confirm, planned_fuel_l
-from .transcription import DEADLINE_STATUS, Transcription
+from ..errors import InvalidRequest, PlanningError
+from ..ocp.forward_sim import confirm, planned_fuel_l
+from ..ocp.lgl import lagrange_interpolate, lgl_nodes
+from ..ocp.problem import CLOSED_LOOP_PARAMETERS, PhaseTrajectory, ProblemSpec, horizon_spec
+from ..ocp.transcription import DEADLINE_STATUS, Transcription
+from ..sim.drive import (
+    BASELINE_MAX_ACCEL_MPS2,
+    BaselineCruiseController,
+    Measurement,
+    RecedingHorizonController,
+    soc_fuel_equivalent_l,
+)
+from ..sim.plant import PlantError, VehiclePlant
+from ..vehicle import model, pulse_cycles
+from ..vehicle.loader import load_params
+from ..vehicle.params import HEVParams
+from ..vehicle.road import GradePreview
+from . import hold
+from .periodic import DEFAULT_HORIZON_S as PERIODIC_HORIZON_S
+from .periodic import ENGINE_ON_THRESHOLD_W, Plan
 
 # Engine starts (docs/closed_loop.md): a warm restart of a conventional car with its starter costs about
 # the fuel of 10 s of idling (US DOE Vehicle Technologies Office, Fact of the Week #1239, 2022, after
@@ -145,7 +153,7 @@ def reference_cycle(p: HEVParams, mode: str, target_speed_mps: float, start_pena
     cs_rate = float(cs_fuel) * v / 1e5
     none = ReferenceCycle(mode, v, math.nan, 0.0, v, v, float(cs_power), float(cs_fuel), cs_rate, cs_rate, False)
     if mode == 'fixed':
-        best = physics.best_two_level_soc_cycle(p, v)
+        best = pulse_cycles.best_two_level_soc_cycle(p, v)
         if best is None:
             return none
         power, fuel, fraction = best
@@ -158,7 +166,7 @@ def reference_cycle(p: HEVParams, mode: str, target_speed_mps: float, start_pena
     sweet = model.best_efficiency_point(p)[0]
     best = None
     for period in np.arange(PERIOD_RANGE_S[0], PERIOD_RANGE_S[1] + 1e-9, 1.0):
-        cycle = physics.on_off_cycle_solution(p, sweet, v, float(period))
+        cycle = pulse_cycles.on_off_cycle_solution(p, sweet, v, float(period))
         if cycle is None:
             continue
         v_low, v_high, t_pulse, fuel = cycle
@@ -195,7 +203,7 @@ def mechanism_start(p: HEVParams, spec: ProblemSpec, cycle: ReferenceCycle, v0: 
     v_e = cycle.target_speed_mps
     seg = []                       # (duration, states) with states relative to the segment start
     if spec.mode == 'free':
-        on_off = physics.OnOffCycle(p, cycle.pulse_power_w)
+        on_off = pulse_cycles.OnOffCycle(p, cycle.pulse_power_w)
 
         def pulse(a, b):
             if b <= a + 1e-6:
@@ -686,7 +694,7 @@ class HorizonPlanner:
         self.max_iter = int(max_iter)
         self._transcriptions: dict[ProblemSpec, Transcription] = {}
         self._last = None                 # (spec, phases, solution x) of the last confirmed NLP plan
-        self.min_target_speed_mps, self.max_target_speed_mps = physics.cruise_speed_range_mps(self.params)
+        self.min_target_speed_mps, self.max_target_speed_mps = pulse_cycles.cruise_speed_range_mps(self.params)
 
     # --- structure -------------------------------------------------------------------------------------
 

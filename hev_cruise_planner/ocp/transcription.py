@@ -34,14 +34,14 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 
-from . import model
-from .build_lock import CASADI_BUILD_LOCK
-from .interior import BARRIER_STATUS, BarrierNewton
+from ..solvers.barrier_newton import BARRIER_STATUS, BarrierNewton
+from ..solvers.build_lock import CASADI_BUILD_LOCK
+from ..solvers.kkt_newton import NEWTON_STATUS, KKTNewton, Linearization
+from ..vehicle import model
+from ..vehicle.params import HEVParams
+from ..vehicle.road import preview_grade
 from .lgl import lgl_diff_matrix, lgl_nodes, lgl_weights
-from .newton import NEWTON_STATUS, KKTNewton, Linearization
-from .params import HEVParams
 from .problem import CLOSED_LOOP_PARAMETERS, TRANSIENT_MIN_ACCEL_MPS2, PhaseSpec, PhaseTrajectory, ProblemSpec
-from .road import preview_grade
 
 POWER_SCALE_W = 1.0e4      # decision variables hold power / 10 kW
 SOC_SCALE = 100.0          # decision variables hold the SOC in per cent

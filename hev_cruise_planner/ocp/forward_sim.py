@@ -24,13 +24,14 @@ import numpy as np
 from numpy.polynomial import legendre
 from scipy.integrate import solve_ivp
 
-from . import codegen, model
+from ..solvers import codegen
+from ..solvers.build_lock import CASADI_BUILD_LOCK
+from ..vehicle import model
+from ..vehicle.params import HEVParams
+from ..vehicle.road import GradePreview, preview_grade
+from ..vehicle.scalar import SXOps
 from .lgl import lagrange_interpolate, lgl_nodes, lgl_weights
-from .params import HEVParams
 from .problem import PhaseTrajectory
-from .road import GradePreview, preview_grade
-from .scalar import SXOps
-from .build_lock import CASADI_BUILD_LOCK
 
 
 @dataclass

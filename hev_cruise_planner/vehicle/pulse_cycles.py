@@ -1,6 +1,6 @@
 """The fuel-saving mechanism of paper Section V, as functions: one home for each relation.
 
-* the sweet spot of the engine: :func:`hev_cruise_planner.model.best_efficiency_point` (the one function;
+* the sweet spot of the engine: :func:`hev_cruise_planner.vehicle.model.best_efficiency_point` (the one function;
   nothing wraps it);
 * the engine-on/engine-off cycle with the battery unused (Speed-PnG's mechanism): :class:`OnOffCycle`
   (semi-analytic, about a millisecond) and :func:`shoot_on_off_cycle` (Runge-Kutta shooting, the slow
@@ -27,6 +27,7 @@ from scipy.integrate import solve_ivp
 from scipy.optimize import brentq, fsolve, least_squares
 
 from . import model
+
 if TYPE_CHECKING:                     # annotations only: params imports this module for its checks
     from .params import HEVParams
 

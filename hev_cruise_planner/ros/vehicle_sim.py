@@ -52,11 +52,11 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
+from ..sim.drive import BaselineCruiseController, Measurement
+from ..sim.plant import PlantError, VehiclePlant
+from ..vehicle.loader import default_config_path, load_params
+from ..vehicle.road import GradeProfile
 from . import node as planner_node
-from .drive import BaselineCruiseController, Measurement
-from .params import default_config_path, load_params
-from .plant import PlantError, VehiclePlant
-from .road import GradeProfile
 
 NODE_NAME = 'vehicle_sim'
 # The plan topics as the planner publishes them (a late subscriber gets the latest plan), and the

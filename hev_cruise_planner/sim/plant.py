@@ -32,11 +32,10 @@ import math
 from dataclasses import dataclass
 from functools import lru_cache
 
-
-from . import model
-from .params import HEVParams
-from .scalar import FLOAT
-from .road import GradeProfile
+from ..vehicle import model
+from ..vehicle.params import HEVParams
+from ..vehicle.road import GradeProfile
+from ..vehicle.scalar import FLOAT
 
 MAX_MASS_ERROR_PERCENT = 50.0
 DEFAULT_MAX_SUBSTEP_S = 0.05

@@ -66,7 +66,7 @@ import numpy as np
 from scipy.linalg import blas, lapack
 
 from . import codegen
-from .newton import _bind, _rows_cols
+from .kkt_newton import _bind, _rows_cols
 
 BARRIER_STATUS = 'Barrier_Newton_Converged'   # NLPSolution.status of a point found here
 BARRIER_MU = 1e-9           # the barrier parameter held (IPOPT's warm solver starts at 1e-8, ends near 1e-9)

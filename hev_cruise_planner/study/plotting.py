@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from . import model
-from .params import HEVParams
+from ..vehicle import model
+from ..vehicle.params import HEVParams
 
 
 def _pyplot():
@@ -91,7 +91,7 @@ def plot_motor_map(p: HEVParams, path: str) -> None:
 def plot_drive(results, path: str, title: str | None = None) -> None:
     """Speed, SOC, grade and powers over distance of closed-loop drives (e.g. planner against baseline).
 
-    ``results``: one or more :class:`hev_cruise_planner.drive.DriveResult` on the same road; each is drawn
+    ``results``: one or more :class:`hev_cruise_planner.sim.drive.DriveResult` on the same road; each is drawn
     in its own colour and labelled with its controller's name.
     """
     plt = _pyplot()

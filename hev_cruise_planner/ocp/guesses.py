@@ -18,11 +18,18 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
-from . import model
+from ..vehicle import model
+from ..vehicle.params import HEVParams
+from ..vehicle.pulse_cycles import (
+    best_two_level_soc_cycle,
+    mechanism_beats_cs,
+    on_off_cycle,
+    on_off_cycle_solution,
+    on_off_rhs,
+    shoot_on_off_cycle,
+    two_level_soc_cycle,
+)
 from .lgl import lgl_nodes
-from .params import HEVParams
-from .physics import (best_two_level_soc_cycle, mechanism_beats_cs, on_off_cycle, on_off_cycle_solution,
-                      on_off_rhs, shoot_on_off_cycle, two_level_soc_cycle)
 from .problem import PhaseTrajectory, ProblemSpec
 
 

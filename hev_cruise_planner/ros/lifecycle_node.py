@@ -1,6 +1,6 @@
 """The planner as a managed (lifecycle) node, for stacks that bring nodes up in order.
 
-Same interface and behaviour as :class:`hev_cruise_planner.node.CruisePlannerNode` (topics, ~/solve,
+Same interface and behaviour as :class:`hev_cruise_planner.ros.node.CruisePlannerNode` (topics, ~/solve,
 parameters, /diagnostics), driven by the standard lifecycle services (``~/change_state``, ``~/get_state``):
 
 - configure: builds the planner from the parameters (FAILURE with the reason logged if they do not work)

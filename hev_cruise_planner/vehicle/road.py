@@ -25,7 +25,7 @@ CasADi: for a relative distance expression ``s`` (the collocated distance state 
 and a parameter vector ``g`` it is ``sum_k g[k] * max(0, 1 - |(s - s0_m) / step_m - k|)``, i.e. exactly
 :meth:`GradePreview.grade_percent` over the samples (outside them it falls linearly to 0 over one step,
 where NumPy steps to 0: the expression stays continuous; make the preview reach beyond the horizon);
-with :func:`hev_cruise_planner.model.road_load_force` (argument ``grade_percent``) it gives the dynamics
+with :func:`hev_cruise_planner.vehicle.model.road_load_force` (argument ``grade_percent``) it gives the dynamics
 on the grade. The hat sum costs n terms per evaluation point. (CasADi's parametric linear interpolant gives
 the same values at O(log n) per point, but inside an SX graph each call costs microseconds: no faster here.)
 
