@@ -28,6 +28,7 @@ DEFAULT_MIN_ON_S, DEFAULT_MIN_OFF_S. Pure Python (NumPy, SciPy, CasADi), no ROS.
 
 from __future__ import annotations
 
+import enum
 import math
 import time
 from dataclasses import dataclass, field
@@ -558,10 +559,18 @@ def hold_candidate(p: HEVParams, v0: float, soc0: float, target_speed_mps: float
 
 # --- the planner ------------------------------------------------------------------------------------------
 
+class HoldReason(enum.Enum):
+    """Why a closed-loop plan is the hold candidate."""
+
+    CYCLE_DOES_NOT_PAY = 'cycle_does_not_pay'    # pulse-and-glide saves nothing at this target: no NLP tried
+    CHEAPER = 'cheaper'                          # the confirmed NLP plan was no cheaper than holding the target
+    NO_PLAN_CONFIRMED = 'no_plan_confirmed'      # every NLP start was refused (solver, check or budget)
+
+
 @dataclass
 class HorizonPlan:
     """One closed-loop plan (SI units; times from the measurement). ``kind``: 'pulse_glide' (an NLP plan,
-    forward-simulated) or 'hold' (the hold candidate was cheaper, or no NLP point was confirmed)."""
+    forward-simulated) or 'hold' (the hold candidate, for ``hold_reason``)."""
 
     kind: str
     target_speed_mps: float
@@ -580,6 +589,12 @@ class HorizonPlan:
     rejected: dict = field(default_factory=dict)
     spec: ProblemSpec | None = None
     params: HEVParams | None = field(default=None, repr=False)   # the model's vehicle (engine speed, CVT)
+    hold_reason: HoldReason | None = None                        # set on a hold plan
+
+    @property
+    def fallback(self) -> bool:
+        """A hold plan for want of a confirmed pulse-and-glide plan (not because holding is cheaper)."""
+        return self.hold_reason is HoldReason.NO_PLAN_CONFIRMED
 
     @property
     def corrected_l_per_100km(self) -> float:
@@ -969,8 +984,11 @@ class HorizonPlanner:
                                    engine_starts=starts, start=label, converged=sol.converged, plan=plan, spec=spec,
                                    **common)
             rejected[label] = 'no cheaper than holding the target'
+            reason = HoldReason.CHEAPER
+        else:
+            reason = HoldReason.NO_PLAN_CONFIRMED if rejected else HoldReason.CYCLE_DOES_NOT_PAY
         return HorizonPlan(kind='hold', corrected_fuel_l=hold_cost, distance_m=hold.distance_m,
-                           engine_starts=hold.starts, start='hold', converged=True, **common)
+                           engine_starts=hold.starts, start='hold', converged=True, hold_reason=reason, **common)
 
     def validate(self, v0_mps: float, soc0: float, target_speed_mps: float) -> None:
         """Raise :class:`~.planner.InvalidRequest` if :meth:`plan` would refuse this state and target."""

@@ -53,14 +53,14 @@ from std_srvs.srv import Trigger
 
 from .. import jsonio
 from ..errors import InvalidRequest, PlanningError
+from ..planning.closed_loop import ClosedLoop, PlanKept, plan_summary
 from ..planning.periodic import DEFAULT_HORIZON_S, HORIZON_RANGE_S, NODES_PER_PHASE_RANGE, CruisePlanner
 from ..planning.receding import DEFAULT_HORIZON_S as CLOSED_LOOP_HORIZON_S
 from ..planning.receding import DEFAULT_MAX_WALL_TIME_S as CLOSED_LOOP_MAX_WALL_TIME_S
 from ..planning.receding import DEFAULT_NODES as CLOSED_LOOP_NODES
-from ..planning.receding import HorizonController, HorizonPlanner
+from ..planning.receding import HorizonPlanner
 from ..sim.drive import Measurement
 from ..vehicle.loader import default_config_path, load_params
-from ..vehicle.model import constant_speed_fuel
 from ..vehicle.road import MAX_GRADE_PERCENT, GradeProfile, parse_layout_label
 from .diagnostics import Health, to_array, to_status
 
@@ -376,77 +376,12 @@ class ClosedLoopRequest:
     trigger: str                     # 'timer' or 'service'
 
 
-NO_CHEAPER = 'no cheaper than holding the target'    # horizon.HorizonPlanner's reason for a chosen hold plan
-
-
-class PlanKept(Exception):
-    """A re-plan found no pulse-and-glide plan in its budget, and the plan being followed still runs."""
-
-
-class ClosedLoop:
-    """The receding-horizon controller of the node, used only in the worker thread.
-
-    One :class:`~.horizon.HorizonController` per (planner, target speed, generation): it keeps what a vehicle
-    controller knows between re-plans (the engine state it commanded and since when, the SOC to sustain, the
-    virtual vehicle at the target that the gap is measured to) and warm-starts each plan from the last one.
-    Making one builds its NLPs (about a second per structure): :meth:`prepare`.
-    """
-
-    def __init__(self):
-        self.controller: HorizonController | None = None
-        self.key = None
-        self.build_time_s = 0.0
-        self.following: tuple[float, str] | None = None    # (end on the node clock s, kind) of the last plan
-
-    def prepare(self, planner: HorizonPlanner, target: float, generation: int, period_s: float) -> bool:
-        """Make the controller for this key if it is not the current one; True if one was made."""
-        key = (id(planner), float(target), generation, float(period_s))
-        if self.key == key:
-            return False
-        self.controller, self.key, self.following = None, None, None
-        controller = HorizonController(planner, target, period_s)
-        self.controller, self.key, self.build_time_s = controller, key, controller.build_time_s
-        return True
-
-    def plan(self, req: ClosedLoopRequest):
-        """(HorizonPlan, setpoints dict, built now) for one request; raises InvalidRequest, PlanningError or
-        :class:`PlanKept`.
-
-        A hold plan that the planner fell back to (no pulse-and-glide point confirmed in its budget: IPOPT
-        or the forward simulation refused every start, or time ran out) is not published while the
-        pulse-and-glide plan being followed still runs: switching to cruise-control powers would be a jump
-        that only the computer's speed caused. The controller is put back on the plan being followed, and
-        the next re-plan starts warm from it. A hold plan chosen because it is cheaper is published.
-        """
-        req.periodic.validate(req.target_speed_mps, req.measurement.soc)     # target and SOC in range
-        built = self.prepare(req.planner, req.target_speed_mps, req.generation, req.period_s)
-        planner, controller, t = req.planner, self.controller, req.measurement.t_s
-        length = planner.preview_length_m(req.target_speed_mps) + 2.0 * planner.preview_step_m
-        ahead = req.road.preview(req.measurement.distance_m, length)
-        checkpoint = controller.checkpoint()
-        samples = controller.plan(req.measurement, ahead)
-        result = controller.plans[-1]
-        del controller.plans[:-1]               # the controller keeps every plan of a drive; the node the last
-        fallback = result.kind == 'hold' and bool(result.rejected) and NO_CHEAPER not in result.rejected.values()
-        finite = all(key in samples and np.all(np.isfinite(samples[key])) for key in SEQUENCES)
-        if (fallback or not finite) and self.following is not None and self.following[1] == 'pulse_glide' \
-                and t < self.following[0]:
-            controller.restore(checkpoint)
-            why = '; '.join(f'{k}: {v}' for k, v in result.rejected.items()) if finite else 'non-finite samples'
-            raise PlanKept(f'no pulse-and-glide plan confirmed within {planner.max_wall_time_s:g} s ({why}); '
-                           'the plan being followed stays')
-        if not finite:
-            controller.restore(checkpoint)
-            raise PlanningError('the plan has missing or non-finite samples; nothing published')
-        self.following = (t + float(samples['t_s'][-1]), result.kind)
-        return result, samples, built
-
-
 def closed_loop_job(loop: ClosedLoop, req: ClosedLoopRequest) -> Outcome:
     """One closed-loop plan, resampled, with every message built (pure computation: no rcl call)."""
     start = time.perf_counter()
     try:
-        result, samples, built = loop.plan(req)
+        result, samples, built = loop.plan(req.planner, req.periodic, req.target_speed_mps, req.measurement,
+                                           req.road, req.generation, req.period_s)
     except InvalidRequest as exc:
         return Outcome('invalid_request', str(exc), time.perf_counter() - start)
     except PlanningError as exc:
@@ -456,25 +391,13 @@ def closed_loop_job(loop: ClosedLoop, req: ClosedLoopRequest) -> Outcome:
     m = req.measurement
     messages = {key: to_multiarray(samples[key], req.period_s, req.plan_id, unit, req.stamp_ns)
                 for key, (_topic, unit) in SEQUENCES.items()}
-    if result.plan is not None:
-        info = result.plan.to_dict(include_trajectory=False)
-    else:                                   # holding the target was cheaper: cruise-control powers
-        cs_fuel = float(constant_speed_fuel(req.planner.params, req.target_speed_mps)[1])
-        fuel = result.hold.fuel_l / result.hold.distance_m * 1e5
-        info = {'mode': req.planner.mode, 'strategy': 'hold', 'target_speed_mps': req.target_speed_mps,
-                'target_speed_kmh': req.target_speed_mps * 3.6, 'soc0': m.soc, 'horizon_s': result.horizon_s,
-                'fuel_l_per_100km': fuel, 'cs_fuel_l_per_100km': cs_fuel,
-                'fuel_saving_percent': (cs_fuel - fuel) / cs_fuel * 100.0, 'converged': True,
-                'iterations': result.iterations, 'start': 'hold'}
+    info = plan_summary(result, req.planner.mode, req.target_speed_mps, m.soc)
     info.update({
-        'family': 'closed_loop', 'trigger': req.trigger, 'plan_kind': result.kind,
-        'solve_time_s': result.solve_time_s, 'build_time_s': loop.build_time_s if built else 0.0,
+        'family': 'closed_loop', 'trigger': req.trigger, 'build_time_s': loop.build_time_s if built else 0.0,
         'measured_speed_mps': m.speed_mps, 'measured_soc': m.soc, 'odometer_m': m.distance_m,
-        'corrected_fuel_l_per_100km': result.corrected_l_per_100km,
-        'hold_corrected_fuel_l_per_100km': result.hold_corrected_l_per_100km,
-        'engine_starts': result.engine_starts, 'grade_source': req.grade_source,
-        'plan_id': req.plan_id, 'setpoint_period_s': req.period_s, 'num_samples': int(samples['t_s'].size),
-        'stamp_s': req.stamp_ns * 1e-9, 'stamp_ns': req.stamp_ns, 'topics': req.topics})
+        'grade_source': req.grade_source, 'plan_id': req.plan_id, 'setpoint_period_s': req.period_s,
+        'num_samples': int(samples['t_s'].size), 'stamp_s': req.stamp_ns * 1e-9, 'stamp_ns': req.stamp_ns,
+        'topics': req.topics})
     return Outcome('plan', elapsed_s=time.perf_counter() - start, messages=messages, info=info,
                    info_json=jsonio.dumps(info))
 
