@@ -18,6 +18,8 @@ setup(
     install_requires=['setuptools'],
     extras_require={
         'dask': ['dask[distributed]>=2026.8.0'],     # the study on a Dask cluster (hev_cruise_planner.study)
+        'traffic': ['fastsim>=3.1.0', 'eclipse-sumo>=1.28.0', 'libsumo>=1.28.0', 'sumolib>=1.28.0',
+                    'traci>=1.28.0'],                 # drive cycles and the SUMO co-simulation (traffic)
     },
     zip_safe=True,
     maintainer='hev_cruise_planner developers',

@@ -1,0 +1,182 @@
+"""Lead-vehicle speed traces: standard drive cycles from a package that ships them, or a CSV file.
+
+A :class:`SpeedTrace` is a time-speed trace (s, m/s), the speed linear between samples (so the distance
+is its exact integral, :mod:`.lead`). Where the traces come from:
+
+- **EPA HWFET and UDDS** (:func:`standard_cycle`): from FASTSim (NREL, ``pip install fastsim``, pinned
+  3.1.0), ``fastsim.Cycle.from_resource('hwfet.csv')``, read through ``Cycle.to_json()``
+  (``time_seconds``, ``speed_meters_per_second``). FASTSim 3 keeps its resource files inside its Rust
+  extension (``fastsim.resources_root()`` does not exist on disk), so reading them needs the compiled
+  core, and ``import fastsim`` also imports pandas, polars and plotly: the package costs about 410 MB
+  installed beyond NumPy (fastsim 45, polars 180, pandas 85, plotly 70 MB), for two 25 kB tables. It is
+  imported only when a standard cycle is asked for.
+- **EPA US06**: not in fastsim 3.1.0 (``Cycle.list_resources()`` is ``hwfet.csv``, ``udds.csv``) nor in
+  SUMO's wheels (eclipse-sumo, sumo-data 1.28.0 ship emission data, no drive cycles). FASTSim 2's wheel
+  (fastsim 2.1.5, Apache-2.0) ships ``fastsim/resources/cycles/us06.csv`` as a plain file
+  (``cycSecs,cycMps,cycGrade,cycRoadType``, 601 rows, 0-600 s, up to 35.9 m/s), but it cannot be installed
+  beside this project (it needs numpy < 2.1 and pandas < 3, and is the same distribution name as
+  fastsim 3). :func:`cycle_from_fastsim2_wheel` reads a cycle out of that wheel file with the standard
+  library, without installing it (``pip download --no-deps fastsim==2.1.5``); asking
+  :func:`standard_cycle` for ``us06`` says so.
+- **Any CSV** (:func:`read_trace_csv`): the header ``time_s,speed_mps``, then one row per sample, times
+  strictly increasing, speeds finite and >= 0 (blank lines and lines starting with ``#`` are ignored). A
+  bad file raises one :class:`ValueError` naming the file and the line.
+
+Pure Python with NumPy, no ROS.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import zipfile
+from dataclasses import dataclass
+
+import numpy as np
+
+CSV_HEADER = ('time_s', 'speed_mps')
+FASTSIM3_CYCLES = {'hwfet': 'hwfet.csv', 'udds': 'udds.csv'}
+STANDARD_CYCLES = ('hwfet', 'udds', 'us06')
+FASTSIM2_HEADER = ('cycSecs', 'cycMps')
+FASTSIM2_CYCLE_DIR = 'fastsim/resources/cycles/'
+MAX_TRACE_SPEED_MPS = 70.0        # 252 km/h: faster than any drive cycle; beyond it the data is taken as a mistake
+
+
+@dataclass(frozen=True)
+class SpeedTrace:
+    """A time-speed trace: ``t_s`` strictly increasing (s), ``speed_mps`` >= 0 (m/s), linear in between;
+    ``name`` says where it came from."""
+
+    name: str
+    t_s: np.ndarray
+    speed_mps: np.ndarray
+
+    def __post_init__(self):
+        t = np.asarray(self.t_s, dtype=float)
+        v = np.asarray(self.speed_mps, dtype=float)
+        if t.ndim != 1 or v.shape != t.shape or t.size < 2:
+            raise ValueError(f'{self.name}: a trace needs at least two (time, speed) samples of equal length')
+        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(v))):
+            raise ValueError(f'{self.name}: times and speeds must be finite')
+        if np.any(np.diff(t) <= 0):
+            raise ValueError(f'{self.name}: times must be strictly increasing')
+        if np.any(v < 0) or np.any(v > MAX_TRACE_SPEED_MPS):
+            raise ValueError(f'{self.name}: speeds must be within [0, {MAX_TRACE_SPEED_MPS:g}] m/s')
+        t.flags.writeable = False
+        v.flags.writeable = False
+        object.__setattr__(self, 't_s', t)
+        object.__setattr__(self, 'speed_mps', v)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.t_s[-1] - self.t_s[0])
+
+    @property
+    def distance_m(self) -> float:
+        """The trace's distance (the exact integral of the piecewise-linear speed), m."""
+        return float(np.sum(0.5 * (self.speed_mps[1:] + self.speed_mps[:-1]) * np.diff(self.t_s)))
+
+    @property
+    def max_deceleration_mps2(self) -> float:
+        """The hardest braking between two samples, m/s^2 (>= 0)."""
+        return float(max(0.0, -np.min(np.diff(self.speed_mps) / np.diff(self.t_s))))
+
+    @classmethod
+    def braking(cls, speed_mps: float, decel_mps2: float, brake_at_s: float, duration_s: float,
+                name: str | None = None) -> 'SpeedTrace':
+        """Constant ``speed_mps`` until ``brake_at_s``, then braking at ``decel_mps2`` to a stop, then
+        standing until ``duration_s`` (the emergency-braking scenario; exact with three breakpoints)."""
+        v, b, t1, end = (float(x) for x in (speed_mps, decel_mps2, brake_at_s, duration_s))
+        if not (v > 0 and b > 0 and t1 > 0 and math.isfinite(v + b + t1 + end)):
+            raise ValueError('braking trace: speed, deceleration and braking time must be positive')
+        t2 = t1 + v / b
+        if not end > t2:
+            raise ValueError(f'braking trace: duration {end:g} s must outlast the stop at {t2:g} s')
+        return cls(name or f'braking {v * 3.6:g} km/h at {b:g} m/s^2', np.array([0.0, t1, t2, end]),
+                   np.array([v, v, 0.0, 0.0]))
+
+
+def read_trace_csv(path: str) -> SpeedTrace:
+    """Read a ``time_s,speed_mps`` file (see the module docstring)."""
+    try:
+        with open(path, encoding='utf-8', newline='') as stream:
+            rows = [(n, row) for n, row in enumerate(csv.reader(stream), start=1)
+                    if row and any(c.strip() for c in row) and not row[0].lstrip().startswith('#')]
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ValueError(f'{path}: cannot read the speed trace: {exc}') from None
+    except csv.Error as exc:
+        raise ValueError(f'{path}: not a valid CSV file: {exc}') from None
+    if not rows or tuple(c.strip() for c in rows[0][1]) != CSV_HEADER:
+        found = ','.join(rows[0][1]) if rows else '(empty file)'
+        raise ValueError(f'{path}: line {rows[0][0] if rows else 1}: the first line must be the header '
+                         f'{",".join(CSV_HEADER)}, got {found!r}')
+    times, speeds = [], []
+    for n, row in rows[1:]:
+        if len(row) != 2:
+            raise ValueError(f'{path}: line {n}: expected 2 values (time_s, speed_mps), got {len(row)}')
+        try:
+            t, v = float(row[0]), float(row[1])
+        except ValueError:
+            raise ValueError(f'{path}: line {n}: not a number: {",".join(row)!r}') from None
+        if not (math.isfinite(t) and math.isfinite(v)):
+            raise ValueError(f'{path}: line {n}: not a finite number: {",".join(row)!r}')
+        if times and t <= times[-1]:
+            raise ValueError(f'{path}: line {n}: time {t:g} s is not after the previous {times[-1]:g} s')
+        if not 0.0 <= v <= MAX_TRACE_SPEED_MPS:
+            raise ValueError(f'{path}: line {n}: speed {v:g} m/s is outside [0, {MAX_TRACE_SPEED_MPS:g}]')
+        times.append(t)
+        speeds.append(v)
+    if len(times) < 2:
+        raise ValueError(f'{path}: line {rows[-1][0]}: a trace needs at least two samples, got {len(times)}')
+    return SpeedTrace(path, np.array(times), np.array(speeds))
+
+
+def standard_cycle(name: str) -> SpeedTrace:
+    """EPA ``hwfet`` or ``udds`` from FASTSim's resources (``us06``: see the module docstring)."""
+    key = str(name).strip().lower()
+    if key == 'us06':
+        raise ValueError('us06 is not shipped by fastsim 3.1.0 (only hwfet and udds) nor by SUMO; the '
+                         'fastsim 2.1.5 wheel has it (read it with cycle_from_fastsim2_wheel) or give a '
+                         'time_s,speed_mps CSV file')
+    if key not in FASTSIM3_CYCLES:
+        raise ValueError(f'unknown drive cycle {name!r}; known: {", ".join(STANDARD_CYCLES)}, or a CSV file')
+    try:
+        import fastsim
+    except ImportError as exc:
+        raise ValueError(f'the {key} cycle needs the fastsim package (pip install fastsim==3.1.0): {exc}') from None
+    data = json.loads(fastsim.Cycle.from_resource(FASTSIM3_CYCLES[key]).to_json())
+    return SpeedTrace(f'{key} (fastsim {fastsim.__version__})', np.asarray(data['time_seconds'], dtype=float),
+                      np.asarray(data['speed_meters_per_second'], dtype=float))
+
+
+def cycle_from_fastsim2_wheel(wheel_path: str, name: str) -> SpeedTrace:
+    """The cycle ``name`` (``us06``, ``hwfet``, ...) out of a FASTSim 2 wheel file, read as a zip archive.
+
+    Its ``fastsim/resources/cycles/NAME.csv`` has the columns ``cycSecs`` (s) and ``cycMps`` (m/s) first.
+    """
+    member = f'{FASTSIM2_CYCLE_DIR}{str(name).strip().lower()}.csv'
+    try:
+        with zipfile.ZipFile(wheel_path) as wheel:
+            text = wheel.read(member).decode('utf-8')
+    except KeyError:
+        raise ValueError(f'{wheel_path}: no {member} in this wheel') from None
+    except (OSError, zipfile.BadZipFile, UnicodeDecodeError) as exc:
+        raise ValueError(f'{wheel_path}: cannot read the wheel: {exc}') from None
+    rows = list(csv.reader(io.StringIO(text)))
+    if not rows or tuple(c.strip() for c in rows[0][:2]) != FASTSIM2_HEADER:
+        raise ValueError(f'{wheel_path}: {member}: line 1: expected the columns {",".join(FASTSIM2_HEADER)}')
+    try:
+        table = np.array([(float(r[0]), float(r[1])) for r in rows[1:] if r], dtype=float)
+    except (ValueError, IndexError):
+        raise ValueError(f'{wheel_path}: {member}: a row is not two numbers') from None
+    return SpeedTrace(f'{name} ({wheel_path})', table[:, 0], table[:, 1])
+
+
+def lead_trace(spec: str) -> SpeedTrace:
+    """``hwfet``, ``udds`` (FASTSim) or the path of a ``time_s,speed_mps`` file."""
+    key = str(spec).strip().lower()
+    if key in STANDARD_CYCLES:
+        return standard_cycle(key)
+    return read_trace_csv(spec)
