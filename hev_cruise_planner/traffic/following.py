@@ -25,8 +25,9 @@ controller returns None or raises PlanningError, the **fallback** drives for tha
 (``replan_time_ms``) but does not simulate it.
 
 Below 2 m/s (:mod:`.stop_and_go`), the controller is not asked: the car creeps and stops under the safe law,
-``a = min(+1 m/s^2, the filter's bound)`` (the ACC's gap law at ``h_min``, by the force model of the same car),
-counted in ``low_speed_fraction``. The model the planner optimises (eq. 4) does not reach there.
+``a = min(+1 m/s^2, the filter's bound)`` (the ACC's gap law at ``h_min``, by the force model of the same car;
+below STANDSTILL_SPEED_MPS a demand <= 0 brakes the car to rest: the law alone would creep towards the stop
+exponentially), counted in ``low_speed_fraction``. The model the planner optimises (eq. 4) does not reach there.
 
 The harness (:func:`follow`)
 ----------------------------
@@ -40,8 +41,8 @@ numbers. The report (:class:`FollowingResult`) has the issue's keys: ``collision
 (l, l/100 km, and with the SOC difference as fuel, :func:`~hev_cruise_planner.sim.drive.soc_fuel_equivalent_l`),
 ``band_fraction`` (share of the moving steps with the gap inside ``[d0 + h_min v, d0 + h_max v]``; a follower
 that holds the lower edge, as the ACC does, is below it on about half the steps, by at most 3 cm on HWFET and
-5 cm on UDDS for the ACC: ``below_band_fraction``) and ``time_gap_band_fraction`` (share of the moving steps with gap / speed inside
-``[h_min, h_max]``, the issue's "time gap within [1.2, 3.0] s").
+5 cm on UDDS for the ACC: ``below_band_fraction``) and ``time_gap_band_fraction`` (share of the moving steps
+with gap / speed inside ``[h_min, h_max]``, the issue's "time gap within [1.2, 3.0] s").
 
 Pure Python, no ROS.
 """
@@ -65,6 +66,7 @@ from .safety import BrakingLimits, GapBand, SafetyFilter
 from .stop_and_go import STOP_AND_GO_SPEED_MPS, StopAndGoPlant
 
 LOW_SPEED_MAX_ACCEL_MPS2 = 1.0
+STANDSTILL_SPEED_MPS = 0.1          # below it, a demand to slow down stops the car (the brake holds it)
 TRACE_KEYS = ('t_s', 'distance_m', 'speed_mps', 'soc', 'fuel_l', 'gap_m', 'lead_speed_mps')
 STEP_KEYS = ('engine_power_w', 'motor_power_w', 'brake_power_w', 'requested_accel_mps2', 'overridden',
              'low_speed', 'failed')
@@ -113,6 +115,8 @@ class Ego:
         if self.car.low_speed():
             bound, _ = self.filter.allowed_acceleration(lead, v, dt)
             accel = min(LOW_SPEED_MAX_ACCEL_MPS2, bound)
+            if v < STANDSTILL_SPEED_MPS and accel <= 0.0:
+                accel = -self.limits.ego_max_decel_mps2         # nearly at rest and not to go: hold it there
             applied = self.car.step(0.0, 0.0, dt, low_speed_accel_mps2=accel)
             self._record(applied, accel, False, False, 'low_speed')
             return

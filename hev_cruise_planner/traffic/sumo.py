@@ -14,7 +14,7 @@ lanes (SUMO's LC2013 model) and may cut in between the ego and its lead. On it, 
   the lead, or whoever cut in), the plant steps, and SUMO is given the plant's new speed the same way as the
   lead's; where SUMO's trapezoid of the speeds has drifted more than POSITION_TOLERANCE_M (0.1 mm) from the
   plant's distance (mostly at stops within a step), the ego is moved back onto it (``vehicle.moveTo``, counted
-  in ``ego_position_corrections``; 552 times over UDDS, none needed on most HWFET steps);
+  in ``ego_position_corrections``: 641 of the 13 690 steps of UDDS, 46 of the 7650 of HWFET);
 - ``followers`` SUMO vehicles behind it, departing at rest, each with SUMO's own car following (IDM by default,
   SUMO's parameters), its own lane changing, and the HBEFA4 petrol Euro 6 emission model for their fuel.
 
