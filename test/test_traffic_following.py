@@ -82,7 +82,7 @@ def test_acc_behind_udds_stops_and_goes(params):
 
 
 class Flaky:
-    """A controller that fails on every third step and has no plan on every fifth."""
+    """A controller that fails on every third step, has no plan on every fifth, a NaN on every seventh."""
 
     name = 'flaky'
     target_speed_mps = 100 * KMH
@@ -97,6 +97,8 @@ class Flaky:
             raise PlanningError('no plan')
         if self.calls % 5 == 0:
             return None
+        if self.calls % 7 == 0:
+            return float('nan'), 0.0
         return 60e3, 30e3
 
 
@@ -104,7 +106,8 @@ def test_failing_controller_falls_back_to_the_acc(params, hwfet):
     ctl = Flaky(params)
     r = follow(params, ctl, LeadVehicle(hwfet), duration_s=300.0)
     asked = ctl.calls
-    assert r.controller_failures == asked // 3 + asked // 5 - asked // 15
+    k = np.arange(1, asked + 1)
+    assert r.controller_failures == int(np.sum((k % 3 == 0) | (k % 5 == 0) | (k % 7 == 0)))
     assert r.collisions == 0 and r.min_gap_m >= 5.0
     assert r.safety_override_fraction >= r.controller_failures / len(r.traces['failed'])
 

@@ -8,7 +8,7 @@ their speed and distance controllers):
 - the **speed controller**: the baseline's own command (:func:`~hev_cruise_planner.sim.drive.baseline_command`
   with its PI on speed, feed-forward, regeneration and charge-sustaining rule, imported, not copied); its
   integral moves only on the steps where the speed controller is the one applied;
-- the **gap controller**, a constant-time-gap law (Rajamani, Vehicle Dynamics and Control, sec. 6.5):
+- the **gap controller**, a constant-time-gap law (Rajamani, Vehicle Dynamics and Control, the chapter on ACC):
   ``a = (v_lead - v + lambda (gap - d0 - h v)) / h``, so that the gap error ``e = gap - d0 - h v`` decays as
   ``de/dt = -lambda e`` where the demand is not limited; ``h`` = the band's ``h_min`` (1.2 s: the same minimum
   gap as the planner's, :class:`~.safety.GapBand`), ``lambda`` = the safety filter's barrier rate (0.4 1/s), so

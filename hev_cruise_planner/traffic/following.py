@@ -13,7 +13,8 @@ A following controller is a callable, asked every step (``step_s``, 0.1 s: 10 Hz
 - returns the command for the next ``dt_s`` seconds: engine power at the crankshaft and motor power at the
   wheels, W (a negative motor power beyond the motor's range is friction braking, as in the plant), or None
   when it has nothing (no plan yet); it may raise :class:`~hev_cruise_planner.errors.PlanningError` (a failed
-  re-plan). It also has ``name`` (str) and ``target_speed_mps``.
+  re-plan); a command that is not two finite numbers counts as None. It also has ``name`` (str) and
+  ``target_speed_mps``.
 
 A receding-horizon planner plugs in as a callable that re-plans from ``measurement`` and ``lead`` (predicting
 the lead with :func:`~.lead.predict_constant_speed`) and returns the first setpoint of its plan, or holds its
@@ -72,6 +73,13 @@ STEP_KEYS = ('engine_power_w', 'motor_power_w', 'brake_power_w', 'requested_acce
              'low_speed', 'failed')
 
 
+def _is_command(command) -> bool:
+    try:
+        return len(command) == 2 and all(math.isfinite(float(x)) for x in command)
+    except (TypeError, ValueError):
+        return False
+
+
 class Ego:
     """The ego car stepped one step at a time: plant (with stop and go), controller, filter, fallback;
     records what happened. Used by :func:`follow` and the SUMO co-simulation (:mod:`.sumo`)."""
@@ -127,6 +135,8 @@ class Ego:
         except PlanningError:
             command = None
         self.call_times_s.append(time.perf_counter() - start)
+        if command is not None and not _is_command(command):
+            command = None                          # a malformed command is a failure like any other
         failed = command is None
         if failed:
             command = self.fallback(meas, lead, grade, dt)

@@ -29,8 +29,8 @@ ALLOWED_TOLERANCE_MPS2), or overrides it with the bound, realised by the baselin
   ``e = gap - d0 - h_min v``, ``de/dt = v_lead - v - h_min a``, and the condition ``de/dt >= -lambda e`` is
   ``a <= (v_lead - v + lambda e) / h_min``. It lets the car approach the edge no faster than ``e(t) >= e(0)
   exp(-lambda t)`` and pulls it back as fast when it is inside; ``lambda`` = DEFAULT_BARRIER_RATE_PER_S. It is
-  also the constant-time-gap law (Rajamani, Vehicle Dynamics and Control, sec. 6.5, ``a = -(1/h) (de_s/dt +
-  lambda delta)``) at ``h = h_min``: the ACC baseline (:mod:`.acc`) follows with it.
+  also the constant-time-gap law (Rajamani, Vehicle Dynamics and Control, the chapter on ACC: ``a = -(1/h)
+  (de_s/dt + lambda delta)``) at ``h = h_min``: the ACC baseline (:mod:`.acc`) follows with it.
 - ``a_stop``, the worst case (:func:`stopping_acceleration_limit`): the largest acceleration for the next step
   such that if the lead brakes at ``b_lead`` to a stop from now on and the ego, after this step, brakes at
   ``b_ego`` to a stop, the gap never falls below ``d0`` (:func:`worst_case_min_gap_m`, exact for these

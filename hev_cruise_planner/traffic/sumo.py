@@ -23,12 +23,13 @@ overrides; here the gap is to the ego's leader in SUMO); ``collisions`` as SUMO 
 (``simulation.getCollisions()``, with ``--collision.action warn`` so that nothing is removed, and
 ``--collision.mingap-factor 0``: a collision is bodies touching, not a follower inside its ``minGap``; counted
 once per pair of vehicles) and ``emergency_braking`` as SUMO reports them (its warnings "performs emergency
-braking", a deceleration beyond the vehicle's ``emergencyDecel`` share set by SUMO's default threshold; counted
-per vehicle role); the followers' fuel (SUMO's ``getFuelConsumption``, mg/s in SUMO 1.28 (the traci
-docstring: "the fuel consumption in mg/s for the last time step"; before 1.14 it was ml/s), summed over the
-steps; in litres with the project's fuel density) per 100 km of their own distance, and their travel time
-(the mean time the followers take from the start to a finish line at FINISH_FRACTION of the distance the lead
-covers). :func:`compare` runs two controllers in the same traffic and adds the followers' changes.
+braking": with ``--emergencydecel.warning-threshold`` at its default 1, where a vehicle brakes at its
+``emergencyDecel`` or harder; counted per vehicle role); the followers' fuel per 100 km of their own distance
+(SUMO's ``getFuelConsumption``, mg/s in SUMO 1.28: the traci docstring says "the fuel consumption in mg/s for
+the last time step"; ``--emissions.volumetric-fuel``, not used, would give the legacy volumetric unit; summed
+over the steps, in litres with the project's fuel density), and their travel time (the mean time the followers
+take from the start to a finish line at FINISH_FRACTION of the distance the lead covers). :func:`compare` sets
+two runs in the same traffic side by side (a controller against the ACC) and adds the changes.
 
 The ego's SUMO type declares the ACC's deceleration (3.5 m/s^2) as its ``decel`` and the filter's full braking
 as its ``emergencyDecel`` (8 m/s^2), so that SUMO reports the ego's own emergency braking, and the followers
