@@ -1,0 +1,141 @@
+"""The road study: the closed loop on generated roads it was never tuned on, reported as distributions.
+
+Each road is a (family, seed) pair of :mod:`~hev_cruise_planner.vehicle.road_families`, written once into the
+study's folder as a grade file (``<family>_<seed>.csv``), so every drive can be run again alone with
+``python -m hev_cruise_planner closed-loop ... --grade-file FILE``. The cases are the closed-loop study's
+(:class:`~.closed_loop.ClosedLoopCase`), one per road x target speed x mode x mass error, run on the same
+executors (:func:`~.closed_loop.run_study`: a process pool, or a Dask cluster).
+
+:func:`summarise` groups the drives by (mode, speed, mass error) and gives, per group, the distribution over
+the roads of the fuel saving against the baseline (worst, p10, median, with the worst road named), of the mean
+speed's error against the target (the largest in size), of the SOC's change over the drive (the largest in size),
+of the re-plans out of their budget (all of them), and the slowest re-plan's p99 and maximum.
+Pure Python, no ROS.
+"""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+
+from ..vehicle import road_families
+from ..vehicle.loader import load_params
+from .closed_loop import ClosedLoopCase, pulse_and_glide_pays
+
+
+def write_roads(roads, folder: str, length_m: float = road_families.DEFAULT_LENGTH_M) -> list[str]:
+    """Write each (family, seed) road as ``folder/<family>_<seed>.csv``; the paths, in order."""
+    os.makedirs(folder, exist_ok=True)
+    paths = []
+    for family, seed in roads:
+        path = os.path.join(folder, f'{family}_{seed}.csv')
+        road_families.write_csv(road_families.generated_road(family, seed, length_m), path)
+        paths.append(path)
+    return paths
+
+
+def road_cases(roads, folder: str, speeds_kmh, modes=('free', 'fixed'), mass_errors_percent=(0.0,), *,
+               duration_s: float, params=None, **options):
+    """(cases, skipped): every road x speed x mode x mass error as a :class:`ClosedLoopCase` on the road's grade
+    file, and the (mode, speed) pairs not driven because pulse-and-glide does not pay there."""
+    p = params or load_params()
+    reach = max(road_families.DEFAULT_LENGTH_M, 1.2 * max(speeds_kmh) / 3.6 * duration_s)
+    paths = write_roads(roads, folder, reach)
+    cases, skipped = [], []
+    for mode in modes:
+        speeds = []
+        for v in speeds_kmh:
+            if pulse_and_glide_pays(p, mode, v):
+                speeds.append(float(v))
+            else:
+                skipped.append({'mode': mode, 'speed_kmh': float(v),
+                                'reason': f'{mode}-mode pulse-and-glide does not beat constant speed at {v:g} km/h'})
+        for path in paths:
+            for error in mass_errors_percent:
+                cases += [ClosedLoopCase(mode, v, duration_s, grade_file=path, mass_error_percent=float(error),
+                                         params=p, **options) for v in speeds]
+    return cases, skipped
+
+
+def road_label(row: dict) -> str:
+    return os.path.splitext(os.path.basename(row['case']['grade_file']))[0]
+
+
+def summarise(rows: list[dict]) -> list[dict]:
+    """One dict per (mode, speed_kmh, mass_error_percent) group (see the module docstring); failed drives are
+    counted and named, never left out silently."""
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        c = r['case']
+        groups.setdefault((c['mode'], c['speed_kmh'], c['mass_error_percent']), []).append(r)
+    out = []
+    for (mode, speed, error), members in groups.items():
+        ok = [r for r in members if r['success']]
+        entry = {'mode': mode, 'speed_kmh': speed, 'mass_error_percent': error, 'roads': len(members),
+                 'failed': [f"{road_label(r)}: {r['status']}" for r in members if not r['success']]}
+        if ok:
+            saving = np.array([r['fuel_saving_percent'] for r in ok])
+            speed_error = np.array([(r['mean_speed_mps'] / r['target_speed_mps'] - 1.0) * 100.0 for r in ok])
+            soc_change = np.array([(r['soc_final'] - r['soc_initial']) * 100.0 for r in ok])
+            worst = int(np.argmin(saving))
+            k_speed, k_soc = int(np.argmax(np.abs(speed_error))), int(np.argmax(np.abs(soc_change)))
+            k_p99 = int(np.argmax([r['replan_time_ms']['p99'] for r in ok]))
+            entry.update({
+                'saving_percent': {'worst': float(saving[worst]), 'worst_road': road_label(ok[worst]),
+                                   'p10': float(np.percentile(saving, 10)), 'median': float(np.median(saving))},
+                'mean_speed_error_percent': {'largest': float(speed_error[k_speed]), 'road': road_label(ok[k_speed]),
+                                             'median': float(np.median(speed_error))},
+                'soc_change_points': {'largest': float(soc_change[k_soc]), 'road': road_label(ok[k_soc]),
+                                      'median': float(np.median(soc_change))},
+                'replans_out_of_budget': int(sum(r['replans_out_of_time'] for r in ok)),
+                'replan_p99_ms': {'largest': float(ok[k_p99]['replan_time_ms']['p99']), 'road': road_label(ok[k_p99])},
+                'replan_max_ms': float(max(r['replan_time_ms']['max'] for r in ok)),
+            })
+        out.append(entry)
+    return out
+
+
+def summary_table(summary: list[dict]) -> list[str]:
+    """The summary as a Markdown table, a line per group."""
+    lines = ['| mode | km/h | mass error | roads | saving worst (road) / p10 / median | mean speed error, largest '
+             '(road) | SOC change, largest (road) | out of budget | re-plan p99 largest / max ms |',
+             '| --- | ---: | ---: | ---: | --- | --- | --- | ---: | --- |']
+    for e in summary:
+        head = f"| {e['mode']} | {e['speed_kmh']:g} | {e['mass_error_percent']:+g} % | {e['roads']} |"
+        if 'saving_percent' not in e:
+            lines.append(f"{head} all failed: {'; '.join(e['failed'])} | | | | |")
+            continue
+        s, v, q = e['saving_percent'], e['mean_speed_error_percent'], e['soc_change_points']
+        failed = f" ({len(e['failed'])} failed)" if e['failed'] else ''
+        lines.append(f"{head} {s['worst']:.2f} % ({s['worst_road']}) / {s['p10']:.2f} / {s['median']:.2f} %{failed} | "
+                     f"{v['largest']:+.2f} % ({v['road']}) | {q['largest']:+.2f} ({q['road']}) | "
+                     f"{e['replans_out_of_budget']} | {e['replan_p99_ms']['largest']:.0f} / {e['replan_max_ms']:.0f} |")
+    return lines
+
+
+def plot_summary(rows: list[dict], path: str) -> None:
+    """The saving on every road, one column of points per (mode, speed, mass error), the median marked."""
+    from .plotting import _pyplot
+    plt = _pyplot()
+    groups: dict[tuple, list[float]] = {}
+    for r in rows:
+        if r['success']:
+            c = r['case']
+            groups.setdefault((c['mode'], c['speed_kmh'], c['mass_error_percent']), []).append(
+                r['fuel_saving_percent'])
+    keys = sorted(groups, key=lambda k: (('free', 'fixed').index(k[0]), k[1], k[2]))
+    fig, ax = plt.subplots(figsize=(max(5.0, 0.8 * len(keys) + 2.0), 4.2))
+    for i, key in enumerate(keys):
+        values = np.array(groups[key])
+        ax.plot(np.full(values.size, i) + np.linspace(-0.15, 0.15, values.size), values, 'o', ms=3,
+                color='C0' if key[0] == 'free' else 'C1')
+        ax.plot([i - 0.3, i + 0.3], [np.median(values)] * 2, 'k-', lw=1.5)
+    ax.axhline(0.0, color='k', lw=0.6)
+    ax.set_xticks(range(len(keys)), [f'{m}\n{v:g} km/h\n{e:+g} %' for m, v, e in keys], fontsize=7)
+    ax.set_ylabel('fuel saving against the baseline (%)')
+    ax.set_title('closed loop on generated roads (each point a road; bar: median)', fontsize=9, loc='left')
+    ax.grid(alpha=0.3, axis='y')
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)

@@ -1,0 +1,61 @@
+"""The road study on real short drives: cases on written grade files, the distribution summarised with the
+worst road named, and a drive of the study run again alone from its file gives the same numbers."""
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+
+import pytest
+
+from hev_cruise_planner.study import roads as study_roads
+from hev_cruise_planner.study.closed_loop import run_case, run_study
+from hev_cruise_planner.vehicle.road import GradeProfile
+
+ROADS = [('piecewise', 0), ('climb', 0)]
+
+
+@pytest.fixture(scope='module')
+def study(tmp_path_factory, params):
+    folder = str(tmp_path_factory.mktemp('roads'))
+    cases, skipped = study_roads.road_cases(ROADS, folder, [60.0], modes=('free',), duration_s=20.0,
+                                            params=params)
+    with ThreadPoolExecutor(1) as pool:
+        rows = run_study(cases, executor=pool, progress=False)
+    return folder, cases, skipped, rows
+
+
+def test_every_road_is_a_grade_file_a_user_can_drive_again(study):
+    folder, cases, skipped, rows = study
+    assert not skipped and len(cases) == len(ROADS)
+    for (family, seed), case in zip(ROADS, cases):
+        assert case.grade_file == os.path.join(folder, f'{family}_{seed}.csv')
+        assert GradeProfile.from_csv(case.grade_file).grades_percent.size > 100
+    again = run_case(cases[1])
+    assert again['fuel_saving_percent'] == rows[1]['fuel_saving_percent']
+
+
+def test_the_summary_names_the_worst_road_and_the_distribution(study):
+    _folder, _cases, _skipped, rows = study
+    assert all(r['success'] for r in rows), [r['status'] for r in rows]
+    (entry,) = study_roads.summarise(rows)
+    savings = {study_roads.road_label(r): r['fuel_saving_percent'] for r in rows}
+    worst = min(savings, key=savings.get)
+    assert entry['saving_percent']['worst_road'] == worst
+    assert entry['saving_percent']['worst'] == savings[worst]
+    assert entry['saving_percent']['worst'] <= entry['saving_percent']['p10'] <= entry['saving_percent']['median']
+    assert entry['roads'] == len(ROADS) and entry['failed'] == []
+    table = study_roads.summary_table([entry])
+    assert worst in table[2] and len(table) == 3
+
+
+def test_a_failed_drive_is_counted_and_named():
+    rows = [{'case': {'mode': 'free', 'speed_kmh': 60.0, 'mass_error_percent': 0.0, 'grade_file': '/x/climb_3.csv'},
+             'success': False, 'status': 'PlantError: stalled'}]
+    (entry,) = study_roads.summarise(rows)
+    assert entry['failed'] == ['climb_3: PlantError: stalled'] and 'saving_percent' not in entry
+    assert 'all failed' in study_roads.summary_table([entry])[2]
+
+
+def test_the_plot_is_written(study, tmp_path):
+    path = tmp_path / 'roads.png'
+    study_roads.plot_summary(study[3], str(path))
+    assert path.stat().st_size > 5000
