@@ -3,7 +3,14 @@
 import numpy as np
 import pytest
 
-from hev_cruise_planner.ocp.forward_sim import confirm, forward_simulate
+from hev_cruise_planner.ocp.forward_sim import (
+    VERIFY_FUEL_REL_TOL,
+    VERIFY_SOC_TOL,
+    VERIFY_SPEED_REL_TOL,
+    confirm,
+    forward_simulate,
+    forward_simulate_scipy,
+)
 from hev_cruise_planner.ocp.problem import (
     CLOSED_LOOP_PARAMETERS,
     REGEN_SPEED_BAND,
@@ -77,7 +84,23 @@ def test_closed_loop_nlp_meets_its_start_terminal_set_and_mean_speed(params):
     durations = [ph.t_s[-1] - ph.t_s[0] for ph in sol.phases]
     assert durations[0] >= 1.0 - 1e-7 and durations[1] >= 2.0 - 1e-7 and durations[2] >= 2.0 - 1e-7
     assert np.all(np.diff(np.concatenate([ph.speed_mps for ph in sol.phases[1:2]])) >= -1e-6)   # pulse accelerates
-    check, problem = confirm(params, sol.phases, target)
+    # The plan is a real trajectory. Two limits, each for the error it bounds (a plan that exploits the
+    # discretisation misses by 1e-3 or more):
+    # - the collocation's own error: simulated with each phase's battery relation as the NLP states it (eq. 7
+    #   in a charging phase, eq. 8 otherwise), the plan is reproduced within the periodic plans' limits
+    #   (confirm's defaults): ~1e-8 at any optimum, as the dynamics are then as smooth as the paper's;
+    # - the closed-loop planner's own acceptance of the plan (HorizonPlanner._solve_nlp on a flat road), where
+    #   the battery takes the sign of the interpolated P_m, as the plant does. Where the motor is nearly idle
+    #   the interpolant between LGL points crosses the sign its phase holds at the points, and there the plant
+    #   discharges instead of charging: PLAN_SOC_TOL allows for it, the periodic plans' 1e-5 does not. (IPOPT
+    #   does not find the same local optimum with every BLAS kernel: with OpenBLAS's SkylakeX kernels it is one
+    #   0.5 % dearer whose pulse charges at 0.6-270 W, its interpolant positive over 38 % of the pulse, and the
+    #   simulated SOC ends 1.6e-5 below the plan's, fuel and speed agreeing to 3e-9.)
+    own = forward_simulate_scipy(params, sol.phases, charging_modes=sol.charging_modes)
+    assert abs(own.fuel_rel_error) <= VERIFY_FUEL_REL_TOL, own
+    assert abs(own.terminal_speed_error_mps) <= VERIFY_SPEED_REL_TOL * target, own
+    assert abs(own.terminal_soc_error) <= VERIFY_SOC_TOL, own
+    check, problem = confirm(params, sol.phases, target, soc_tol=H.PLAN_SOC_TOL, rtol=H.PLAN_SIM_RTOL)
     assert problem is None, problem
 
 

@@ -285,31 +285,38 @@ def _forward_simulate_fast(p: HEVParams, phases: list[PhaseTrajectory],
     return None
 
 
-def forward_simulate_scipy(p: HEVParams, phases: list[PhaseTrajectory], rtol: float = 1e-11) -> ForwardSimResult:
+def forward_simulate_scipy(p: HEVParams, phases: list[PhaseTrajectory], rtol: float = 1e-11,
+                           charging_modes: list[bool] | None = None) -> ForwardSimResult:
     """Independent reference of :func:`forward_simulate`: SciPy DOP853 with a pure-Python right-hand side.
 
     The battery power takes the sign of the interpolated motor power (eqs. 7, 8), as the real plant does:
     between LGL points an interpolated P_m may cross zero by a few mW where the plan holds it at zero.
-    Raises RuntimeError if the integration fails (e.g. the speed collapses under a bad plan).
+    With ``charging_modes`` (one bool per phase, as :attr:`NLPSolution.charging_modes`), each phase's battery
+    relation is instead the one its NLP states (eq. 7 where True, eq. 8 where False) whatever the sign of the
+    interpolant: what remains of the mismatch is the collocation's own error, without the effect of an
+    interpolated P_m that crosses zero. Raises RuntimeError if the integration fails (e.g. the speed
+    collapses under a bad plan).
     """
     y = np.array([phases[0].distance_m[0], phases[0].speed_mps[0], phases[0].soc[0], 0.0])
     # absolute tolerances per state: distance m, speed m/s, SOC, fuel l
     atol = rtol * np.array([10.0, 1.0, 1e-2, 1e-4])
-    for ph in phases:
+    for q, ph in enumerate(phases):
         t0, t1 = float(ph.t_s[0]), float(ph.t_s[-1])
         if t1 <= t0:
             continue
         tau_nodes = lgl_nodes(ph.t_s.size)
         controls = np.column_stack([ph.engine_power_w, ph.motor_power_w])
+        charging = None if charging_modes is None else bool(charging_modes[q])
 
-        def rhs(t, state, t0=t0, t1=t1, controls=controls, tau_nodes=tau_nodes):
+        def rhs(t, state, t0=t0, t1=t1, controls=controls, tau_nodes=tau_nodes, charging=charging):
             tau = 2.0 * (t - t0) / (t1 - t0) - 1.0                       # eq. (16)
             pe, pm = lagrange_interpolate(tau_nodes, controls, tau)[0]
             pe = max(pe, 0.0)      # an engine delivers no negative power (as in Plan.resample)
             v = state[1]
             if v <= 0:
                 raise RuntimeError('forward simulation: the speed reached zero')
-            pb = float(model.battery_power_any_sign(p, v, pm))
+            pb = float(model.battery_power_any_sign(p, v, pm) if charging is None
+                       else model.battery_power_w(p, v, pm, charging))
             return [v, model.acceleration(p, v, pe, pm), model.soc_rate(p, pb),
                     model.fuel_rate_l_per_s(p, pe)]
 
