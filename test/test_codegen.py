@@ -62,12 +62,13 @@ def test_newton_takes_the_compiled_residual(params, tmp_path, monkeypatch):
     sol = planner._last.solution
     vm = KKTNewton.__new__(KKTNewton)      # a second instance of the same NLP, on the virtual machine
     monkeypatch.setenv('HEV_CRUISE_PLANNER_CODEGEN', '0')
-    vm.__init__(tr._nlp, tr._lbw, tr._ubw, tr._lbg, tr._ubg)
+    nlp = tr.nlp
+    vm.__init__(nlp.problem, nlp.lbx, nlp.ubx, nlp.lbg, nlp.ubg)
     monkeypatch.setenv('HEV_CRUISE_PLANNER_CODEGEN', '1')
     lin = vm.linearize(sol.x, sol.lam_x, sol.lam_g, sol.parameters)
     p = tr.parameter_vector(62 / 3.6, 0.5)
     reference = vm.solve(lin, sol.x, p)
-    compiled_newton = KKTNewton(tr._nlp, tr._lbw, tr._ubw, tr._lbg, tr._ubg)
+    compiled_newton = KKTNewton(nlp.problem, nlp.lbx, nlp.ubx, nlp.lbg, nlp.ubg)
     for _ in range(360):                   # the compile runs in the background
         if compiled_newton._pending is not None:
             break

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from reference_sim import forward_simulate_scipy
 
 from hev_cruise_planner.ocp.forward_sim import (
     VERIFY_FUEL_REL_TOL,
@@ -9,7 +10,6 @@ from hev_cruise_planner.ocp.forward_sim import (
     VERIFY_SPEED_REL_TOL,
     confirm,
     forward_simulate,
-    forward_simulate_scipy,
 )
 from hev_cruise_planner.ocp.problem import (
     CLOSED_LOOP_PARAMETERS,

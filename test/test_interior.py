@@ -46,7 +46,7 @@ def test_small_nlp_finds_ipopts_point_and_multipliers(p1):
     newton = BarrierNewton(nlp, **bounds, often_zero=[1])
     res = newton.solve(start['x'], start['lam_x'], start['lam_g'], new_p, tol=1e-8)
     assert res is not None, newton.last_failure
-    assert res.steps <= barrier_newton.MAX_STEPS
+    assert res.steps <= barrier_newton.BARRIER_MAX_STEPS
     assert np.max(np.abs(res.x - want['x'])) < 1e-8
     assert res.f == pytest.approx(float(want['f'][0]), abs=1e-8)
     # CasADi's sign convention, as IPOPT's: the lower bound x2 >= 0 has a negative multiplier, the upper
@@ -77,7 +77,7 @@ def test_refusals_say_why(monkeypatch):
     # the start is refused (IPOPT is then the one to solve it)
     far = (np.array([40.0, -30.0, 5.0]), np.zeros(3), np.zeros(2), [3.1, 0.0])
     assert newton.solve(*far, tol=1e-8).steps == 7
-    monkeypatch.setattr(barrier_newton, 'MAX_STEPS', 6)
+    monkeypatch.setattr(barrier_newton, 'BARRIER_MAX_STEPS', 6)
     assert newton.solve(*far, tol=1e-8) is None
     assert newton.last_failure.startswith('no convergence in 6 steps')
     bad = start['x'].copy()
@@ -173,7 +173,7 @@ def test_a_refused_newton_re_plan_goes_to_ipopt(planner, monkeypatch):
     target = 60 * KMH
     first = planner.plan(target, 0.5, target)
     v, soc, gap = _state_after(first, 1.0, target)
-    monkeypatch.setattr(barrier_newton, 'MAX_STEPS', 0)           # no step allowed: the warm start is no KKT point
+    monkeypatch.setattr(barrier_newton, 'BARRIER_MAX_STEPS', 0)    # no step allowed: the warm start is no KKT point
     second = planner.plan(v, soc, target, gap_m=gap, soc_reference=0.5, engine_on=False, elapsed_s=1.0)
     assert second.kind == 'pulse_glide' and second.start == 'warm'
     assert second.rejected['warm/barrier'].startswith('no convergence in 0 steps')

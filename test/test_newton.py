@@ -135,7 +135,7 @@ def test_fixed_mode_first_request_on_a_seeds_factorisation(params, fixed_seeded,
         assert ten.signature != twelve.signature
         guess = guesses.soc_pulse_and_glide(params, fixed_seeded.spec, v, 0.5,
                                             pulse_cycles.best_two_level_soc_cycle(params, v)[0])
-        x0 = tr.pack(guess, v, 0.5)
+        x0 = tr.pack(guess, v)
         assert tr.newton.active_signature(x0, tr.parameter_vector(v, 0.5)) == twelve.signature
         assert tr.solve_newton(ten.solution.linearization, v, 0.5, x0, lam_g0=ten.solution.lam_g,
                                lam_x0=ten.solution.lam_x) is None

@@ -1,11 +1,13 @@
-"""Forward simulation (its Dormand-Prince fast path and CVODES) against the independent SciPy reference, and
-the fast on/off cycle against Runge-Kutta shooting: two implementations of the same physics must agree."""
+"""Forward simulation (its Dormand-Prince fast path and CVODES) against the independent SciPy reference
+(reference_sim.py), and the fast on/off cycle against Runge-Kutta shooting: two implementations of the same
+physics must agree."""
 
 import numpy as np
 import pytest
+from reference_sim import forward_simulate_scipy
 
 from hev_cruise_planner.ocp import forward_sim, guesses
-from hev_cruise_planner.ocp.forward_sim import forward_simulate, forward_simulate_scipy
+from hev_cruise_planner.ocp.forward_sim import forward_simulate
 from hev_cruise_planner.vehicle import model, pulse_cycles
 
 

@@ -7,10 +7,12 @@ plan's users are told.
 
 :func:`forward_simulate` uses CasADi's CVODES (BDF/Adams with error control, rtol 1e-11), with the
 interpolating polynomial written in the Legendre basis; one integrator per (vehicle, points per phase) is
-built once and cached, so a check costs about a millisecond. :func:`forward_simulate_scipy` is an
-independent reference with SciPy's DOP853 (pure Python, ~10 ms), used by the tests to cross-check.
-Both take an optional road grade ahead of the plan's start (a :class:`~.road.GradePreview`, the
-closed-loop plans); without it the road is flat, as in the paper, and nothing changes.
+built once and cached, so a check costs about a millisecond; on a flat road a fixed-step Dormand-Prince
+integration with its own error estimate serves first. It takes an optional road grade ahead of the plan's
+start (a :class:`~.road.GradePreview`, the closed-loop plans); without it the road is flat, as in the paper,
+and nothing changes. :func:`confirm` is the acceptance check of a solved point; its limits and the
+integrators' tolerances are in :mod:`..solvers.options`. (The tests cross-check against an independent
+reference with SciPy's DOP853, test/reference_sim.py.)
 """
 
 from __future__ import annotations
@@ -22,10 +24,17 @@ from functools import lru_cache
 import casadi as ca
 import numpy as np
 from numpy.polynomial import legendre
-from scipy.integrate import solve_ivp
 
 from ..solvers import codegen
 from ..solvers.build_lock import CASADI_BUILD_LOCK
+from ..solvers.options import (
+    FAST_SIM_RTOL,
+    FAST_SIM_STEPS,
+    FAST_SIM_TOL,
+    VERIFY_FUEL_REL_TOL,
+    VERIFY_SOC_TOL,
+    VERIFY_SPEED_REL_TOL,
+)
 from ..vehicle import model
 from ..vehicle.params import HEVParams
 from ..vehicle.road import GradePreview, preview_grade
@@ -60,7 +69,8 @@ def planned_fuel_l(p: HEVParams, phases: list[PhaseTrajectory]) -> float:
     return total
 
 
-def _result(p: HEVParams, phases: list[PhaseTrajectory], y) -> ForwardSimResult:
+def result_from_end_state(p: HEVParams, phases: list[PhaseTrajectory], y) -> ForwardSimResult:
+    """The result of a simulation that ended in the state y = (s, v, SOC, fuel), against the plan."""
     planned = planned_fuel_l(p, phases)
     last = phases[-1]
     return ForwardSimResult(
@@ -117,14 +127,6 @@ _DP_A = [[], [1 / 5], [3 / 40, 9 / 40], [44 / 45, -56 / 15, 32 / 9],
          [35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84]]
 _DP_B5 = np.array([35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0.0])
 _DP_B4 = np.array([5179 / 57600, 0.0, 7571 / 16695, 393 / 640, -92097 / 339200, 187 / 2100, 1 / 40])
-FAST_SIM_STEPS = 12             # Dormand-Prince steps per phase of the fast path of forward_simulate
-# The fast path's result is used only if its error estimate is below these (else CVODES): fuel relative,
-# SOC absolute, speed relative to the start speed. Measured at 20-95 km/h (both modes): the estimate is
-# 1e-12..1e-10 and bounds the difference from CVODES at rtol 1e-11 (1e-14..5e-11); at 12 km/h in free
-# mode it is 2e-9, and CVODES is used. These are for FAST_SIM_RTOL; a looser rtol scales them with it.
-FAST_SIM_TOL = {'fuel': 1e-9, 'soc': 1e-9, 'speed': 1e-8}
-FAST_SIM_RTOL = 1e-11            # forward_simulate's default tolerance; the fast path serves rtol >= this
-
 
 @lru_cache(maxsize=8)
 def _dopri_step(p: HEVParams) -> ca.Function:
@@ -213,7 +215,7 @@ def forward_simulate(p: HEVParams, phases: list[PhaseTrajectory], rtol: float = 
         y = np.asarray(out['xf']).ravel()[:4]
         if not np.all(np.isfinite(y)) or y[1] <= 0:
             raise RuntimeError('forward simulation failed: the speed collapsed')
-    return _result(p, phases, y)
+    return result_from_end_state(p, phases, y)
 
 
 class _PhaseEvaluator:
@@ -281,61 +283,11 @@ def _forward_simulate_fast(p: HEVParams, phases: list[PhaseTrajectory],
             return None
     if (err[3] <= tol_scale * FAST_SIM_TOL['fuel'] * abs(y[3]) and err[2] <= tol_scale * FAST_SIM_TOL['soc']
             and err[1] <= tol_scale * FAST_SIM_TOL['speed'] * phases[0].speed_mps[0]):
-        return _result(p, phases, y)
+        return result_from_end_state(p, phases, y)
     return None
 
 
-def forward_simulate_scipy(p: HEVParams, phases: list[PhaseTrajectory], rtol: float = 1e-11,
-                           charging_modes: list[bool] | None = None) -> ForwardSimResult:
-    """Independent reference of :func:`forward_simulate`: SciPy DOP853 with a pure-Python right-hand side.
-
-    The battery power takes the sign of the interpolated motor power (eqs. 7, 8), as the real plant does:
-    between LGL points an interpolated P_m may cross zero by a few mW where the plan holds it at zero.
-    With ``charging_modes`` (one bool per phase, as :attr:`NLPSolution.charging_modes`), each phase's battery
-    relation is instead the one its NLP states (eq. 7 where True, eq. 8 where False) whatever the sign of the
-    interpolant: what remains of the mismatch is the collocation's own error, without the effect of an
-    interpolated P_m that crosses zero. Raises RuntimeError if the integration fails (e.g. the speed
-    collapses under a bad plan).
-    """
-    y = np.array([phases[0].distance_m[0], phases[0].speed_mps[0], phases[0].soc[0], 0.0])
-    # absolute tolerances per state: distance m, speed m/s, SOC, fuel l
-    atol = rtol * np.array([10.0, 1.0, 1e-2, 1e-4])
-    for q, ph in enumerate(phases):
-        t0, t1 = float(ph.t_s[0]), float(ph.t_s[-1])
-        if t1 <= t0:
-            continue
-        tau_nodes = lgl_nodes(ph.t_s.size)
-        controls = np.column_stack([ph.engine_power_w, ph.motor_power_w])
-        charging = None if charging_modes is None else bool(charging_modes[q])
-
-        def rhs(t, state, t0=t0, t1=t1, controls=controls, tau_nodes=tau_nodes, charging=charging):
-            tau = 2.0 * (t - t0) / (t1 - t0) - 1.0                       # eq. (16)
-            pe, pm = lagrange_interpolate(tau_nodes, controls, tau)[0]
-            pe = max(pe, 0.0)      # an engine delivers no negative power (as in Plan.resample)
-            v = state[1]
-            if v <= 0:
-                raise RuntimeError('forward simulation: the speed reached zero')
-            pb = float(model.battery_power_any_sign(p, v, pm) if charging is None
-                       else model.battery_power_w(p, v, pm, charging))
-            return [v, model.acceleration(p, v, pe, pm), model.soc_rate(p, pb),
-                    model.fuel_rate_l_per_s(p, pe)]
-
-        sol = solve_ivp(rhs, (t0, t1), y, method='DOP853', rtol=rtol, atol=atol)
-        if not sol.success:  # a kink of P_b at P_m = 0 can stall the explicit method; retry implicit
-            sol = solve_ivp(rhs, (t0, t1), y, method='Radau', rtol=rtol, atol=atol)
-        if not sol.success:
-            raise RuntimeError(f'forward simulation failed: {sol.message}')
-        y = sol.y[:, -1]
-    return _result(p, phases, y)
-
-
 # --- the acceptance check of a solved point, used by the planner and the study alike ---------------------
-
-# A converged point is accepted only if forward simulation reproduces it this closely. At the paper's
-# settings the mismatch is ~1e-11; a point that exploits discretisation error misses by 1e-3 or more.
-VERIFY_FUEL_REL_TOL = 1e-5
-VERIFY_SPEED_REL_TOL = 1e-4           # terminal speed error relative to the target speed
-VERIFY_SOC_TOL = 1e-5
 
 
 def phases_finite(phases: list[PhaseTrajectory]) -> bool:
@@ -356,8 +308,8 @@ def confirm(p: HEVParams, phases: list[PhaseTrajectory], target_speed_mps: float
     The one acceptance check of the project: the values are finite and, with ``simulate``, a forward
     simulation from the plan's initial state (on ``grade``, default flat) reproduces its fuel, terminal
     speed and terminal SOC within VERIFY_FUEL_REL_TOL, ``speed_rel_tol`` x target and ``soc_tol`` (defaults
-    VERIFY_SPEED_REL_TOL and VERIFY_SOC_TOL; the closed-loop plans on a grade use their own, see
-    :mod:`.horizon`). ``rtol``: the simulation's tolerance (:func:`forward_simulate`).
+    VERIFY_SPEED_REL_TOL and VERIFY_SOC_TOL; the closed-loop plans use their own, see
+    :mod:`~hev_cruise_planner.planning.receding`). ``rtol``: the simulation's tolerance (:func:`forward_simulate`).
     """
     if not phases_finite(phases):
         return None, 'the point has non-finite values'

@@ -18,6 +18,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
+from ..kinds import Mode
 from ..vehicle import model
 from ..vehicle.params import HEVParams
 from ..vehicle.pulse_cycles import (
@@ -67,7 +68,7 @@ def speed_pulse_and_glide(p: HEVParams, spec: ProblemSpec, speed_mps: float, soc
     With three phases the pulse is split where the CVT-ratio cap on engine power stops binding, so that
     each phase is smooth; with two, phase 1 is the whole pulse.
     """
-    if spec.mode != 'free' or len(spec.phases) not in (2, 3):
+    if spec.mode is not Mode.FREE or len(spec.phases) not in (2, 3):
         return None
     if pulse_power_w is None:
         pulse_power_w = model.best_efficiency_point(p)[0]
@@ -75,8 +76,8 @@ def speed_pulse_and_glide(p: HEVParams, spec: ProblemSpec, speed_mps: float, soc
     solution = on_off_cycle_solution(p, float(pulse_power_w), float(speed_mps), float(spec.horizon_s))
     if solution is not None:
         v_low, v_high, t_pulse, _ = solution
-        t_cap = cycle._pulse_integrals(v_low, cycle.v_kink)[0] if v_low < cycle.v_kink < v_high else None
-        s_pulse_end = cycle._pulse_integrals(v_low, v_high)[1]
+        t_cap = cycle.pulse_integrals(v_low, cycle.v_kink)[0] if v_low < cycle.v_kink < v_high else None
+        s_pulse_end = cycle.pulse_integrals(v_low, v_high)[1]
 
         def states(q, t):
             if q < len(spec.phases) - 1:
@@ -177,7 +178,7 @@ def all_guesses(p: HEVParams, spec: ProblemSpec, speed_mps: float, soc0: float):
     out = []
     if not mechanism_beats_cs(p, spec.mode, spec.horizon_s, speed_mps):
         return out
-    if spec.mode == 'free':
+    if spec.mode is Mode.FREE:
         g = speed_pulse_and_glide(p, spec, speed_mps, soc0, model.best_efficiency_point(p)[0])
         if g is not None:
             out.append(('speed_png', g))

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
+from ..kinds import Mode
 from ..vehicle import model
 from ..vehicle.params import HEVParams
 from ..vehicle.road import preview_grade
@@ -166,15 +167,15 @@ class _Assembly:
         n = ph.n_points
         sl = {}
         s, sl['s'] = nlp.variable(f's_{q}', n, -np.inf, np.inf)
-        if mode == 'fixed' and ph.free_speed:   # closed loop: v / v_e free (the band is a constraint)
+        if mode is Mode.FIXED and ph.free_speed:   # closed loop: v / v_e free (the band is a constraint)
             v, sl['v'] = nlp.variable(f'v_{q}', n, 0.1, 3.0)
-        elif mode == 'fixed' and ph.speed_band > 0:
+        elif mode is Mode.FIXED and ph.speed_band > 0:
             # closed loop on a grade: v / v_e within 1 +- band inside, the target at its ends (where it meets
             # the phases that hold the speed, and at the plan's start and end)
             lo, hi = np.full(n, 1.0 - ph.speed_band), np.full(n, 1.0 + ph.speed_band)
             lo[[0, -1]] = hi[[0, -1]] = 1.0
             v, sl['v'] = nlp.variable(f'v_{q}', n, lo, hi)
-        elif mode == 'fixed':     # v / v_e, fixed at 1 (IPOPT removes fixed variables)
+        elif mode is Mode.FIXED:     # v / v_e, fixed at 1 (IPOPT removes fixed variables)
             v, sl['v'] = nlp.variable(f'v_{q}', n, 1.0, 1.0)
         else:                     # v / V_REF, with the speed limits as plain bounds
             v, sl['v'] = nlp.variable(f'v_{q}', n, p.vehicle.min_speed / SPEED_REF_MPS,
@@ -200,7 +201,7 @@ class _Assembly:
         else:
             theta, sl['theta'] = ph.duration_fraction, None
         phase = _Phase(spec=ph, s=s, v=v, soc=soc, pe=pe, pm=pm, theta=theta, slices=sl)
-        phase.speed_mps = v * (target if mode == 'fixed' else SPEED_REF_MPS)
+        phase.speed_mps = v * (target if mode is Mode.FIXED else SPEED_REF_MPS)
         phase.engine_power_w = pe * POWER_SCALE_W
         phase.motor_power_w = pm * POWER_SCALE_W
         phase.half_dt_s = theta * self.spec.horizon_s / 2.0
@@ -222,7 +223,7 @@ class _Assembly:
         D = ca.DM(lgl_diff_matrix(phase.spec.n_points))
         speed, acc, pb, half_dt = phase.speed_mps, phase.accel_mps2, phase.battery_power_w, phase.half_dt_s
         nlp.constraint(ca.mtimes(D, phase.s) - half_dt / tf * speed / target, 0.0, 0.0, 'defect_s')
-        if self.spec.mode == 'free':
+        if self.spec.mode is Mode.FREE:
             nlp.constraint(ca.mtimes(D, phase.v) - half_dt * acc / SPEED_REF_MPS, 0.0, 0.0, 'defect_v')
         elif phase.spec.free_speed or phase.spec.speed_band > 0:       # closed loop: transient, speed band
             nlp.constraint(ca.mtimes(D, phase.v) - half_dt * acc / target, 0.0, 0.0, 'defect_v')
@@ -261,7 +262,7 @@ class _Assembly:
         if extra is not None and ph.free_speed:                    # fixed mode's transient: towards the target
             nlp.constraint(extra['transient_direction'] * phase.accel_mps2 - TRANSIENT_MIN_ACCEL_MPS2, 0.0, np.inf,
                            'transient')
-        if extra is not None and (self.spec.mode == 'free' or ph.free_speed):
+        if extra is not None and (self.spec.mode is Mode.FREE or ph.free_speed):
             nlp.constraint((speed - extra['v_min_mps']) / SPEED_REF_MPS, 0.0, np.inf, 'v_min')
             nlp.constraint((extra['v_max_mps'] - speed) / SPEED_REF_MPS, 0.0, np.inf, 'v_max')
         if extra is not None and ph.motor_power_w != (0.0, 0.0):     # the plan's SOC band
@@ -282,7 +283,7 @@ class _Assembly:
             self._closed_loop_boundary(nlp, phases, extra)
             return
         nlp.constraint(last.soc[-1] - SOC_SCALE * soc0, 0.0, 0.0)          # SOC(t_f) = SOC(0), eq. (14)
-        if self.spec.mode == 'free':
+        if self.spec.mode is Mode.FREE:
             nlp.constraint(first.v[0] - last.v[-1], 0.0, 0.0)              # eq. (13)
             nlp.constraint(last.s[-1], 1.0, 1.0)                           # s_f / t_f = v_e, eq. (25)
         self._knots(nlp, phases)
@@ -317,16 +318,16 @@ class _Assembly:
         nlp.constraint(current * tf - extra['first_min_s'], 0.0, np.inf, 'first_min')
         for group, min_s in cl.min_groups:             # an engine-off block lasts its minimum in all
             nlp.constraint(sum(phases[q].theta for q in group) * tf - min_s, 0.0, np.inf)
-        if self.spec.mode == 'free' or first.spec.free_speed:
+        if self.spec.mode is Mode.FREE or first.spec.free_speed:
             nlp.constraint((first.speed_mps[0] - extra['v0_mps']) / SPEED_REF_MPS, 0.0, 0.0, 'v0')
         banded = [q for q, phase in enumerate(phases) if phase.spec.speed_band > 0]
-        if self.spec.mode == 'fixed' and banded:
+        if self.spec.mode is Mode.FIXED and banded:
             # the speed moves within a band in some phases: the phases after the transient (if any) cover the
             # distance at the target in their time, so that the plan gains nothing by running below it
             held = [phase for phase in phases if not phase.spec.free_speed]
             nlp.constraint(held[-1].s[-1] - held[0].s[0] - sum(phase.theta for phase in held), 0.0, 0.0,
                            'held_distance')
-        if self.spec.mode == 'free':
+        if self.spec.mode is Mode.FREE:
             nlp.constraint((last.speed_mps[-1] - extra['v_end_mps']) / SPEED_REF_MPS, 0.0, np.inf, 'v_end_min')
             nlp.constraint((extra['v_end_max_mps'] - last.speed_mps[-1]) / SPEED_REF_MPS, 0.0, np.inf, 'v_end_max')
             # s / (v_e t_f) at T equals T / t_f + gap / (v_e t_f)

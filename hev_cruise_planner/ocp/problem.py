@@ -15,7 +15,7 @@ LGL points, its motor mode and its extra bounds. The builders below are the fami
   regenerating phases (:class:`ClosedLoopSpec`; see docs/closed_loop.md).
 
 :class:`PhaseTrajectory` is the other plain record: the values of one phase at its LGL points, used for
-starts (:mod:`.guesses`), solutions (:mod:`.transcription`) and their checks (:mod:`.simulate`).
+starts (:mod:`.guesses`), solutions (:mod:`.transcription`) and their checks (:mod:`.forward_sim`).
 Nothing here imports CasADi or ROS.
 """
 
@@ -27,7 +27,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-MODES = ('free', 'fixed')
+from ..kinds import Mode
+
+MODES = tuple(Mode)        # 'free', 'fixed'
 
 
 @dataclass(frozen=True)
@@ -177,7 +179,7 @@ class ProblemSpec:
     (eq. 27). Both: SOC(0) = SOC(t_f) = SOC_0 (eqs. 13, 14).
     """
 
-    mode: str
+    mode: Mode                  # given as the member or its name ('free', 'fixed'); held as the member
     horizon_s: float
     phases: tuple[PhaseSpec, ...]
     closed_loop: ClosedLoopSpec | None = None    # None: the paper's periodic problem
@@ -185,6 +187,7 @@ class ProblemSpec:
     def __post_init__(self):
         if self.mode not in MODES:
             raise ValueError(f"mode must be 'free' or 'fixed', got {self.mode!r}")
+        object.__setattr__(self, 'mode', Mode(self.mode))       # the member, whether given it or its name
         if not (np.isfinite(self.horizon_s) and self.horizon_s > 0):
             raise ValueError('horizon_s must be a positive number of seconds')
         if not self.phases:
@@ -209,11 +212,11 @@ class ProblemSpec:
             if any(not 0 <= q < len(self.phases) for g in groups for q in g):
                 raise ValueError('closed_loop phase groups must index phases')
         for ph in self.phases:
-            if ph.regenerating and (self.closed_loop is None or self.mode != 'fixed' or not ph.charging
+            if ph.regenerating and (self.closed_loop is None or self.mode is not Mode.FIXED or not ph.charging
                                     or not ph.engine_off or ph.free_speed):
                 raise ValueError('a regenerating phase is a fixed-mode closed-loop phase in charge mode with the '
                                  'engine off')
-            if ph.speed_band and (self.closed_loop is None or self.mode != 'fixed' or ph.free_speed
+            if ph.speed_band and (self.closed_loop is None or self.mode is not Mode.FIXED or ph.free_speed
                                   or not 0 < ph.speed_band < 0.5):
                 raise ValueError('a speed band is for a fixed-mode closed-loop phase that holds the speed, '
                                  'a fraction in (0, 0.5)')
@@ -273,7 +276,7 @@ def rule_a_spec(sweet_spot_w: float, max_accel_mps2: float, horizon_s: float, n_
     :mod:`.analysis.rules`.
     """
     ps = float(sweet_spot_w)
-    return ProblemSpec(mode='free', horizon_s=horizon_s, phases=(
+    return ProblemSpec(mode=Mode.FREE, horizon_s=horizon_s, phases=(
         PhaseSpec(n_points=n_points, charging=True, engine_power_w=(ps, ps), max_accel_mps2=max_accel_mps2),
         PhaseSpec(n_points=n_points, charging=False, engine_power_w=(0.0, 0.0), motor_power_w=(0.0, 0.0)),
         PhaseSpec(n_points=drive_points, charging=False, engine_power_w=(0.0, 0.0),
@@ -282,14 +285,14 @@ def rule_a_spec(sweet_spot_w: float, max_accel_mps2: float, horizon_s: float, n_
 
 def rule_b_spec(max_accel_mps2: float, horizon_s: float, n_points: int = 15) -> ProblemSpec:
     """Rule B: battery unused; pulse with the engine free under the acceleration cap, then a coast."""
-    return battery_unused(ProblemSpec(mode='free', horizon_s=horizon_s, phases=(
+    return battery_unused(ProblemSpec(mode=Mode.FREE, horizon_s=horizon_s, phases=(
         PhaseSpec(n_points=n_points, charging=True, max_accel_mps2=max_accel_mps2),
         PhaseSpec(n_points=n_points, charging=False, engine_power_w=(0.0, 0.0)))))
 
 
 def fixed_power_spec(pulse_power_w: float, horizon_s: float, n_points: int = 15) -> ProblemSpec:
     """SOC-PnG at a fixed speed with the engine pinned at ``pulse_power_w`` while on, off in the glide."""
-    return ProblemSpec(mode='fixed', horizon_s=horizon_s, phases=(
+    return ProblemSpec(mode=Mode.FIXED, horizon_s=horizon_s, phases=(
         PhaseSpec(n_points=n_points, charging=True, engine_power_w=(pulse_power_w, pulse_power_w)),
         PhaseSpec(n_points=n_points, charging=False, engine_power_w=(0.0, 0.0))))
 
@@ -332,9 +335,10 @@ def horizon_spec(mode: str, horizon_s: float, cycles: int, *, engine_on: bool, t
     """
     if mode not in MODES:
         raise ValueError(f"mode must be 'free' or 'fixed', got {mode!r}")
+    mode = Mode(mode)
     if int(cycles) != cycles or cycles < 1:
         raise ValueError('cycles must be an integer >= 1')
-    if transient and mode != 'fixed':
+    if transient and mode is not Mode.FIXED:
         raise ValueError('a speed transient phase is for fixed mode only (free mode: the speed is free)')
 
     def pulse(min_s):
@@ -351,7 +355,7 @@ def horizon_spec(mode: str, horizon_s: float, cycles: int, *, engine_on: bool, t
         if len(patterns) != n_blocks or any(not x or set(x) - {'G', 'R'} for x in patterns):
             raise ValueError(f"regenerate: one pattern of 'G' and 'R' per engine-off block ({n_blocks})")
     regenerate = patterns is not None
-    if regenerate and mode != 'fixed':
+    if regenerate and mode is not Mode.FIXED:
         raise ValueError('regenerating phases are for fixed mode only (free mode: the speed absorbs a descent)')
     pattern = iter(patterns or ())
 

@@ -1,11 +1,12 @@
 """The knotted multi-phase LGL transcription of the cruising OCP (paper Section III) as one object to solve.
 
 A :class:`Transcription` is the NLP of one :class:`~.problem.ProblemSpec` for one vehicle, built once
-(:mod:`.nlp_assembly`) and solved many times: by IPOPT cold or warm (:mod:`..solvers.ipopt`), by Newton's
-method on its KKT system from a nearby optimum (:mod:`..solvers.kkt_newton`) or on its barrier problem
-(:mod:`..solvers.barrier_newton`). It packs SI trajectories into the scaled decision vector and unpacks
-solutions into them (:class:`NLPSolution`), carries multipliers from one structure onto another, and gives
-the parameter values of a call (:func:`~.closed_loop_parameters.parameter_vector`). Nothing here imports ROS.
+(:mod:`.nlp_assembly`) and solved many times by the backends of :mod:`..solvers.backend`: IPOPT cold or warm,
+Newton's method on its KKT system from a nearby optimum or on its barrier problem. It packs SI trajectories
+into the scaled decision vector (:meth:`Transcription.start`: a backend's :class:`~..solvers.backend.Start`)
+and unpacks a backend's result into them (:class:`NLPSolution`), carries multipliers from one structure onto
+another, and gives the parameter values of a call (:func:`~.closed_loop_parameters.parameter_vector`).
+Nothing here imports ROS.
 """
 
 from __future__ import annotations
@@ -17,10 +18,27 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..kinds import Mode
+from ..solvers.backend import (
+    NLP,
+    Backend,
+    BarrierNewtonBackend,
+    IpoptBackend,
+    KKTNewtonBackend,
+    SolverResult,
+    Start,
+)
 from ..solvers.barrier_newton import BARRIER_STATUS, BarrierNewton
 from ..solvers.build_lock import CASADI_BUILD_LOCK
 from ..solvers.ipopt import DEADLINE_STATUS, Ipopt
 from ..solvers.kkt_newton import NEWTON_STATUS, KKTNewton, Linearization
+from ..solvers.options import (
+    CLOSED_LOOP_ACCEPTABLE_CONSTR_VIOL_TOL,
+    IPOPT_ACCEPTABLE_CONSTR_VIOL_TOL,
+    IPOPT_MAX_ITER,
+    IPOPT_MAX_WALL_TIME_S,
+    IPOPT_TOL,
+)
 from ..vehicle.params import HEVParams
 from .closed_loop_parameters import parameter_vector
 from .lgl import lgl_nodes
@@ -51,7 +69,8 @@ class NLPSolution:
     @property
     def converged(self) -> bool:
         """IPOPT met its full tolerance (not only the acceptable level), Newton's method on the KKT system
-        met its (:mod:`.newton`) or on the barrier problem IPOPT's (:mod:`.interior`), or the plan is exact."""
+        met its (:mod:`~..solvers.kkt_newton`) or on the barrier problem IPOPT's (:mod:`~..solvers.barrier_newton`),
+        or the plan is exact."""
         return self.status in ('Solve_Succeeded', NEWTON_STATUS, BARRIER_STATUS, 'exact')
 
 
@@ -65,8 +84,8 @@ def cap_structure(spec: ProblemSpec) -> ProblemSpec:
 class Transcription:
     """The NLP of one :class:`ProblemSpec` for one vehicle, built once and solved many times."""
 
-    def __init__(self, params: HEVParams, spec: ProblemSpec, *, max_iter: int = 500,
-                 max_wall_time_s: float = 10.0, tol: float = 1e-9, print_level: int = 0):
+    def __init__(self, params: HEVParams, spec: ProblemSpec, *, max_iter: int = IPOPT_MAX_ITER,
+                 max_wall_time_s: float = IPOPT_MAX_WALL_TIME_S, tol: float = IPOPT_TOL, print_level: int = 0):
         self.params = params
         self.spec = spec
         self.max_iter = int(max_iter)
@@ -78,13 +97,17 @@ class Transcription:
         self._lbw, self._ubw, self._lbg, self._ubg = built.lbw, built.ubw, built.lbg, built.ubg
         self._slices, self._w_blocks, self._g_blocks = built.slices, built.w_blocks, built.g_blocks
         self._accel_rows = built.accel_rows
-        # closed loop: a plan is re-made a second later and every point is forward-simulated; accept a point
-        # whose constraints hold to 1e-7 (the free horizon can stall IPOPT at ~4e-9)
+        viol_tol = (CLOSED_LOOP_ACCEPTABLE_CONSTR_VIOL_TOL if spec.closed_loop is not None
+                    else IPOPT_ACCEPTABLE_CONSTR_VIOL_TOL)
         self._ipopt = Ipopt(self._nlp, max_iter=self.max_iter, max_wall_time_s=self.max_wall_time_s, tol=self.tol,
-                            print_level=print_level,
-                            acceptable_constr_viol_tol=1e-7 if spec.closed_loop is not None else 1e-9)
+                            print_level=print_level, acceptable_constr_viol_tol=viol_tol)
         self._newton = None
         self._barrier = None
+
+    @property
+    def nlp(self) -> NLP:
+        """The NLP with its bounds, as the backends take it."""
+        return NLP(self._nlp, self._lbw, self._ubw, self._lbg, self._ubg)
 
     @property
     def solver(self):
@@ -98,7 +121,8 @@ class Transcription:
 
     @property
     def barrier_newton(self) -> BarrierNewton:
-        """Newton's method on this NLP's barrier problem (:mod:`.interior`), built on first use (~0.2 s);
+        """Newton's method on this NLP's barrier problem (:mod:`~..solvers.barrier_newton`), built on first use
+        (~0.2 s);
         for a closed-loop NLP with the grade preview as the parameters often all zero (a flat road)."""
         if self._barrier is None:
             cl = self.spec.closed_loop
@@ -110,7 +134,7 @@ class Transcription:
 
     @property
     def newton(self) -> KKTNewton:
-        """Newton's method on this NLP's KKT system (:mod:`.newton`), built on first use (~0.1 s)."""
+        """Newton's method on this NLP's KKT system (:mod:`~..solvers.kkt_newton`), built on first use (~0.1 s)."""
         if self._newton is None:
             with CASADI_BUILD_LOCK:
                 self._newton = KKTNewton(self._nlp, self._lbw, self._ubw, self._lbg, self._ubg)
@@ -131,8 +155,20 @@ class Transcription:
         caps = [ph.max_accel_mps2 for ph in spec.phases if ph.max_accel_mps2 is not None]
         for rows, cap in zip(self._accel_rows, caps):
             other._ubg[rows] = cap
-        other._newton = None          # Newton's method keeps its own bounds: built for the copy on first use
+        other._newton = None          # the Newton methods keep their own bounds: built for the copy on first use
+        other._barrier = None
         return other
+
+    def backend(self, name: str) -> Backend:
+        """The backend ``name`` (:data:`~..solvers.backend.BACKENDS`) on this NLP; the Newton methods' are built
+        on first use."""
+        if name == 'ipopt' or name == 'ipopt_warm':
+            return IpoptBackend(self.nlp, self._ipopt, warm=name == 'ipopt_warm')
+        if name == 'kkt_newton':
+            return KKTNewtonBackend(self.newton)
+        if name == 'barrier_newton':
+            return BarrierNewtonBackend(self.barrier_newton, self.tol)
+        raise ValueError(f'no backend {name!r}')
 
     # --- packing -------------------------------------------------------------------------------------
 
@@ -142,14 +178,14 @@ class Transcription:
             out.append(float(x[sl['theta']][0]) if sl['theta'] is not None else ph.duration_fraction)
         return out
 
-    def pack(self, guess: list[PhaseTrajectory], target_speed_mps: float, soc0: float) -> np.ndarray:
+    def pack(self, guess: list[PhaseTrajectory], target_speed_mps: float) -> np.ndarray:
         """Decision vector from SI trajectories at each phase's LGL points (absolute times)."""
         x = np.zeros(self.n_w)
         tf = self.spec.horizon_s
         scale = target_speed_mps * tf
         for sl, ph, tr in zip(self._slices, self.spec.phases, guess):
             x[sl['s']] = tr.distance_m / scale
-            x[sl['v']] = tr.speed_mps / (target_speed_mps if self.spec.mode == 'fixed' else SPEED_REF_MPS)
+            x[sl['v']] = tr.speed_mps / (target_speed_mps if self.spec.mode is Mode.FIXED else SPEED_REF_MPS)
             x[sl['soc']] = tr.soc * SOC_SCALE
             x[sl['pe']] = tr.engine_power_w / POWER_SCALE_W
             x[sl['pm']] = tr.motor_power_w / POWER_SCALE_W
@@ -187,7 +223,7 @@ class Transcription:
             x[sl['soc']] += dsoc * SOC_SCALE
         return x
 
-    def unpack(self, x: np.ndarray, target_speed_mps: float, soc0: float) -> list[PhaseTrajectory]:
+    def unpack(self, x: np.ndarray, target_speed_mps: float) -> list[PhaseTrajectory]:
         tf = self.spec.horizon_s
         scale = target_speed_mps * tf
         out, t0 = [], 0.0
@@ -197,7 +233,7 @@ class Transcription:
             out.append(PhaseTrajectory(
                 t_s=t0 + (tau + 1.0) * dur / 2.0,                        # inverse of eq. (16)
                 distance_m=x[sl['s']] * scale,
-                speed_mps=x[sl['v']] * (target_speed_mps if self.spec.mode == 'fixed' else SPEED_REF_MPS),
+                speed_mps=x[sl['v']] * (target_speed_mps if self.spec.mode is Mode.FIXED else SPEED_REF_MPS),
                 soc=x[sl['soc']] / SOC_SCALE,
                 engine_power_w=x[sl['pe']] * POWER_SCALE_W,
                 motor_power_w=x[sl['pm']] * POWER_SCALE_W,
@@ -207,34 +243,47 @@ class Transcription:
 
     # --- solving -------------------------------------------------------------------------------------
 
+    def start(self, target_speed_mps: float, soc0: float, guess: list[PhaseTrajectory] | None = None,
+              x0: np.ndarray | None = None, lam_x0=None, lam_g0=None, deadline: float = float('inf'),
+              parameters=None, linearization: Linearization | None = None) -> Start:
+        """A backend's start: the scaled point from a guess (SI trajectories) or ``x0`` itself, at the
+        parameters of (target speed m/s, SOC_0 as a fraction and, closed-loop family only, ``parameters``:
+        the values of CLOSED_LOOP_PARAMETERS then the grade preview, per cent)."""
+        if x0 is None:
+            x0 = self.pack(guess, target_speed_mps)
+        p = np.asarray(self.parameter_vector(target_speed_mps, soc0, parameters), float)
+        return Start(x0=x0, p=p, lam_x0=lam_x0, lam_g0=lam_g0, linearization=linearization, deadline=deadline)
+
+    def solution(self, result: SolverResult, start: Start, target_speed_mps: float) -> NLPSolution:
+        """A backend's result as an NLPSolution (SI trajectories, the start's parameter values)."""
+        phases = self.unpack(result.x, target_speed_mps)
+        knots = [ph.t_s[-1] for ph in phases[:-1]]
+        return NLPSolution(
+            phases=phases, knot_times_s=knots, fuel_l_per_100km=float(result.f), success=result.success,
+            status=result.status, iterations=result.iterations, solve_time_s=result.solve_time_s, x=result.x,
+            lam_x=result.lam_x, lam_g=result.lam_g, charging_modes=[ph.charging for ph in self.spec.phases],
+            parameters=start.p)
+
     def solve(self, target_speed_mps: float, soc0: float, guess: list[PhaseTrajectory] | None = None,
               x0: np.ndarray | None = None, lam_x0=None, lam_g0=None,
               deadline: float = float('inf'), parameters=None) -> NLPSolution:
-        """Solve from a guess (SI trajectories), or from a scaled point x0; with both multipliers given,
-        the warm-start solver is used. Target speed in m/s, SOC as a fraction. ``deadline``: a
+        """IPOPT from a guess (SI trajectories), or from a scaled point x0; with both multipliers given,
+        the warm-start solver. Target speed in m/s, SOC as a fraction. ``deadline``: a
         ``time.perf_counter()`` value after which IPOPT stops (status ``DEADLINE_STATUS``).
         ``parameters``: closed-loop family only, the values of CLOSED_LOOP_PARAMETERS then the grade
         preview (per cent)."""
-        if x0 is None:
-            x0 = self.pack(guess, target_speed_mps, soc0)
-        p = self.parameter_vector(target_speed_mps, soc0, parameters)
-        res = self._ipopt.solve(x0, p, self._lbw, self._ubw, self._lbg, self._ubg, lam_x0, lam_g0, deadline)
-        return self._solution(res.x, res.f, res.success, res.status, res.iterations, res.solve_time_s,
-                              res.lam_x, res.lam_g, target_speed_mps, soc0, p)
+        start = self.start(target_speed_mps, soc0, guess, x0, lam_x0, lam_g0, deadline, parameters)
+        warm = lam_x0 is not None and lam_g0 is not None
+        return self.solution(self.backend('ipopt_warm' if warm else 'ipopt').solve(start), start, target_speed_mps)
 
     def solve_barrier(self, target_speed_mps: float, soc0: float, guess: list[PhaseTrajectory], lam_x0, lam_g0,
                       deadline: float = float('inf'), parameters=None) -> NLPSolution | None:
-        """A warm re-plan by Newton's method on the barrier problem (:mod:`.interior`) from a guess near the
-        optimum and the multipliers of a previous optimum, to this transcription's tolerance; None if it
-        does not converge (``barrier_newton.last_failure`` says why: then solve with IPOPT)."""
-        start = time.perf_counter()
-        x0 = self.pack(guess, target_speed_mps, soc0)
-        p = self.parameter_vector(target_speed_mps, soc0, parameters)
-        result = self.barrier_newton.solve(x0, lam_x0, lam_g0, np.asarray(p, float), tol=self.tol, deadline=deadline)
-        if result is None:
-            return None
-        return self._solution(result.x, result.f, True, BARRIER_STATUS, result.steps, time.perf_counter() - start,
-                              result.lam_x, result.lam_g, target_speed_mps, soc0, p)
+        """A warm re-plan by Newton's method on the barrier problem (:mod:`~..solvers.barrier_newton`) from a
+        guess near the optimum and the multipliers of a previous optimum, to this transcription's tolerance;
+        None if it does not converge (``barrier_newton.last_failure`` says why: then solve with IPOPT)."""
+        began = time.perf_counter()
+        start = self.start(target_speed_mps, soc0, guess, None, lam_x0, lam_g0, deadline, parameters)
+        return self._newton_solution(self.backend('barrier_newton').solve(start), start, target_speed_mps, began)
 
     def parameter_vector(self, target_speed_mps: float, soc0: float, parameters=None) -> list[float]:
         """The NLP's parameter values (:func:`~.closed_loop_parameters.parameter_vector`)."""
@@ -257,13 +306,9 @@ class Transcription:
                      parameters=None) -> NLPSolution | None:
         """Newton's method from a nearby optimum's point ``x0`` on its linearisation ``lin``
         (:meth:`KKTNewton.solve`): the optimum as an NLPSolution, or None (then solve with IPOPT)."""
-        start = time.perf_counter()
-        p = self.parameter_vector(target_speed_mps, soc0, parameters)
-        res = self.newton.solve(lin, x0, p, lam_g0=lam_g0, lam_x0=lam_x0, deadline=deadline)
-        if res is None:
-            return None
-        return self._solution(res.x, res.f, True, NEWTON_STATUS, res.steps, time.perf_counter() - start,
-                              res.lam_x, res.lam_g, target_speed_mps, soc0, p)
+        began = time.perf_counter()
+        start = self.start(target_speed_mps, soc0, None, x0, lam_x0, lam_g0, deadline, parameters, lin)
+        return self._newton_solution(self.backend('kkt_newton').solve(start), start, target_speed_mps, began)
 
     def solve_newton_from(self, guess: list[PhaseTrajectory], target_speed_mps: float, soc0: float,
                           deadline: float = float('inf')) -> NLPSolution | None:
@@ -272,27 +317,19 @@ class Transcription:
         (:meth:`KKTNewton.estimate_multipliers`), the KKT matrix factorised there, then the chord steps of
         :meth:`solve_newton`. The optimum (with that linearisation kept for later re-plans), or None (then
         solve with IPOPT)."""
-        start = time.perf_counter()
-        x = self.pack(guess, target_speed_mps, soc0)
-        p = self.parameter_vector(target_speed_mps, soc0)
-        lam = self.newton.estimate_multipliers(x, p)
-        # not inverted: this linearisation serves 0-1 steps here, and the warm re-plans after it take its
-        # triangular solves (16 us a step against 8) rather than this request the inverse (about 1.5 ms)
-        lin = self.newton.linearize(x, lam[0], lam[1], p, invert=False) if lam is not None else None
-        if lin is None:
-            self.newton.last_failure = ('the start is not feasible' if lam is None
-                                        else 'the KKT matrix at the start is singular')
-            return None
-        sol = self.solve_newton(lin, target_speed_mps, soc0, x, deadline=deadline)
+        began = time.perf_counter()
+        start = self.start(target_speed_mps, soc0, guess, deadline=deadline)
+        result = self.backend('kkt_newton').solve(start)
+        sol = self._newton_solution(result, start, target_speed_mps, began)   # time with the estimate and the LU
         if sol is not None:
-            sol.solve_time_s = time.perf_counter() - start        # with the estimate and the factorisation
-            sol.linearization = lin
+            sol.linearization = result.linearization
         return sol
 
-    def _solution(self, x, f, success, status, iterations, elapsed, lam_x, lam_g, target_speed_mps, soc0, p):
-        phases = self.unpack(x, target_speed_mps, soc0)
-        knots = [ph.t_s[-1] for ph in phases[:-1]]
-        return NLPSolution(
-            phases=phases, knot_times_s=knots, fuel_l_per_100km=float(f), success=success, status=status,
-            iterations=iterations, solve_time_s=elapsed, x=x, lam_x=lam_x, lam_g=lam_g,
-            charging_modes=[ph.charging for ph in self.spec.phases], parameters=np.asarray(p, float))
+    def _newton_solution(self, result: SolverResult, start: Start, target_speed_mps: float,
+                         began: float) -> NLPSolution | None:
+        """A Newton method's result as an NLPSolution timed from ``began``, or None where it declined."""
+        if not result.success:
+            return None
+        sol = self.solution(result, start, target_speed_mps)
+        sol.solve_time_s = time.perf_counter() - began
+        return sol

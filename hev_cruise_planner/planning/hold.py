@@ -36,7 +36,7 @@ from ..sim.plant import (
 )
 from ..solvers import codegen
 from ..solvers.build_lock import CASADI_BUILD_LOCK
-from ..solvers.kkt_newton import _bind
+from ..solvers.evaluation import bind
 from ..vehicle import model
 from ..vehicle.params import HEVParams
 from ..vehicle.road import GradeProfile
@@ -103,7 +103,7 @@ class _Compiled:
         self.road_points = road_points
         self.initial, self.par = np.zeros(_STATE), np.zeros((2 + 2 * road_points) * STEPS)
         self.states, self.outputs = np.zeros(_STATE * STEPS), np.zeros(_OUTPUTS * STEPS)
-        self.call = _bind(function, (self.initial, self.par), (self.states, self.outputs))
+        self.call = bind(function, (self.initial, self.par), (self.states, self.outputs))
         self.lock = threading.Lock()
 
 

@@ -491,7 +491,7 @@ class CruisePlanner:
         seeds = self._factorisations.get(attempt.spec)
         if not seeds:
             return None
-        x = tr.pack(attempt.start, v, soc0)
+        x = tr.pack(attempt.start, v)
         signature = tr.newton.active_signature(x, tr.parameter_vector(v, soc0))
         near = [s for s in seeds if s.signature == signature and abs(s.target_speed_mps - v) <= SEED_RADIUS_MPS]
         if not near:
@@ -613,7 +613,7 @@ class CruisePlanner:
                     sol = tr.solve_newton_from(attempt.start, v, SEED_SOC)
                     if sol is None:
                         continue
-                    x = tr.pack(attempt.start, v, SEED_SOC)
+                    x = tr.pack(attempt.start, v)
                     signature = tr.newton.active_signature(x, tr.parameter_vector(v, SEED_SOC))
                     if signature is not None:
                         library.setdefault(attempt.spec, []).append(Factorisation(v, signature, sol))

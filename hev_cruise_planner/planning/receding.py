@@ -49,6 +49,7 @@ from ..sim.drive import (
     soc_fuel_equivalent_l,
 )
 from ..sim.plant import PlantError, VehiclePlant
+from ..solvers.options import NLP_TOL, PLAN_GRADE_SPEED_REL_TOL, PLAN_SIM_RTOL, PLAN_SOC_TOL
 from ..vehicle import model, pulse_cycles
 from ..vehicle.loader import load_params
 from ..vehicle.params import HEVParams
@@ -84,24 +85,6 @@ DEFAULT_MAX_WALL_TIME_S = 0.8        # per plan (all attempts), s
 # with the rounding more of its cold starts end infeasible (135 against 58 in a 600 s drive at 40 km/h) and it
 # saves less (-0.27 % against +1.05 %, without a deadline). docs/closed_loop.md.
 DEFAULT_GRADE_ROUNDING_STEPS = {'free': 0.5, 'fixed': 0.0}
-# SOC tolerance of a plan's forward simulation (simulate.confirm; fuel and speed keep theirs): on hills the
-# motor regenerates and drives by turns, and between LGL points an interpolated P_m near zero crosses its
-# sign, which moves the simulated SOC by up to a few 1e-4 over a plan; a plan is followed for one re-plan
-# period and the SOC it leaves is measured, so 1e-3 (0.1 point) is what matters here
-PLAN_SOC_TOL = 1e-3
-# Speed tolerance of a plan's forward simulation on a grade, relative to the target (flat: VERIFY_SPEED_REL_TOL,
-# 1e-4): a grade that changes within a phase (a kink of the piecewise-linear preview, the crest of a hill) is
-# not a polynomial, and the LGL solution then misses the simulated speed at the end of a long plan by up to a
-# few 1e-3 of the target; the first seconds, the part that is driven, are much closer
-PLAN_GRADE_SPEED_REL_TOL = 5e-3
-NLP_TOL = 1e-7                       # IPOPT tolerance (each plan is re-made a second later; confirm checks it)
-# Tolerance of a plan's forward simulation (simulate.confirm; the periodic plans' is 1e-11). Measured over 991
-# closed-loop plans (757 flat, 234 on the 3 % hills; both modes) against rtol 1e-13: at 1e-9 it errs by at most
-# 1.3e-7 in fuel (relative), 3.1e-7 in SOC and 1.2e-7 in speed (relative), 77 times below the tightest
-# tolerance it checks (fuel, 1e-5). On the hills CVODES then takes 6-9 ms instead of 12-14; on a flat road the
-# fixed-step integration (its bound scaled with rtol) serves 87 % of the plans instead of 44 %: median
-# 0.11 ms against 2.9 ms
-PLAN_SIM_RTOL = 1e-9
 PERIOD_RANGE_S = (6.0, 120.0)        # periods searched for the reference cycle (free mode)
 PULSE_MIN_POWER_FRACTION = 0.5      # a pulse runs the engine at >= this x min(sweet spot, CVT cap at 0.7 v_low)
 # hill_schedule: stretches of the engine-off blocks shorter than this are joined to their neighbours, s
@@ -209,7 +192,7 @@ def mechanism_start(p: HEVParams, spec: ProblemSpec, cycle: ReferenceCycle, v0: 
         def pulse(a, b):
             if b <= a + 1e-6:
                 return 0.2, lambda t: (a * t, np.full(t.size, a), on_off.engine_power(np.full(t.size, a)))
-            dur = float(on_off._pulse_integrals(a, b)[0])
+            dur = float(on_off.pulse_integrals(a, b)[0])
 
             def states(t):
                 s, v = on_off.pulse_states(a, b, t)

@@ -1,11 +1,11 @@
 """Warm re-plans by primal-dual Newton steps on an NLP's barrier problem, at a fixed barrier parameter.
 
-The closed-loop re-plans (:mod:`.horizon`) start from the last plan shifted by the time elapsed, with its
-multipliers: a point that is nearly the new optimum. IPOPT reaches it in 2-4 iterations, but a call costs
-several milliseconds beyond its NLP evaluations (its set-up, MUMPS's analysis at every call). Newton's
-method on the KKT system with the active set held (:mod:`.newton`) does not converge there: IPOPT leaves the
-inactive constraints of this NLP with multipliers of about mu / slack, so no threshold tells the active
-ones from the others, and on the active set the KKT matrices are nearly singular.
+The closed-loop re-plans (:mod:`~hev_cruise_planner.planning.receding`) start from the last plan shifted by the
+time elapsed, with its multipliers: a point that is nearly the new optimum. IPOPT reaches it in 2-4 iterations,
+but a call costs several milliseconds beyond its NLP evaluations (its set-up, MUMPS's analysis at every call).
+Newton's method on the KKT system with the active set held (:mod:`.kkt_newton`) does not converge there: IPOPT
+leaves the inactive constraints of this NLP with multipliers of about mu / slack, so no threshold tells the
+active ones from the others, and on the active set the KKT matrices are nearly singular.
 
 This module takes IPOPT's own path instead, without its overheads: the same primal-dual interior-point
 Newton step, at a barrier parameter mu held at ``BARRIER_MU`` (no barrier updates: the start is already
@@ -45,7 +45,7 @@ diverged, from an error of 3e-6 (the blocked factorisation rounds differently fr
 
 A point is accepted when the unscaled optimality error (stationarity in the free variables and the
 slacks, equality and inequality residuals, and the complementarity products themselves, not their
-distance to mu) is at most the transcription's IPOPT tolerance, within ``MAX_STEPS`` steps; anything else
+distance to mu) is at most the transcription's IPOPT tolerance, within ``BARRIER_MAX_STEPS`` steps; anything else
 (no convergence, a singular matrix, wrong inertia, non-finite values, a deadline) gives ``None`` and the
 caller solves with IPOPT as before. The point is then checked like any other (forward simulation).
 
@@ -66,21 +66,18 @@ import numpy as np
 from scipy.linalg import blas, lapack
 
 from . import codegen
-from .kkt_newton import _bind, _rows_cols
+from .evaluation import bind, rows_cols
+from .options import (
+    BARRIER_MAX_GROWTH,
+    BARRIER_MAX_STEPS,
+    BARRIER_MU,
+    BOUND_PUSH,
+    COMPILE_AFTER_SOLVES,
+    FRACTION_TO_BOUNDARY,
+    JACOBIAN_REGULARISATIONS,
+)
 
 BARRIER_STATUS = 'Barrier_Newton_Converged'   # NLPSolution.status of a point found here
-BARRIER_MU = 1e-9           # the barrier parameter held (IPOPT's warm solver starts at 1e-8, ends near 1e-9)
-FRACTION_TO_BOUNDARY = 0.99
-BOUND_PUSH = 1e-9           # a start on a bound is moved this far inside (x max(1, |bound|)), as IPOPT's
-MAX_STEPS = 8               # IPOPT's warm start takes 2-4 iterations from these starts; more: a far start
-# -delta on the equality rows' diagonal, in turn, until the matrix is nonsingular with the inertia of a
-# minimum (IPOPT's regularisation of dependent constraints; it limits a step's accuracy on those rows to about
-# delta times the multipliers' change, so none first)
-JACOBIAN_REGULARISATIONS = (0.0, 1e-10, 1e-8)
-MAX_GROWTH = 1e3            # give up when a step multiplies the optimality error by more than this
-# the solve of one parameter set-up at which its two large functions are compiled (:mod:`.codegen`, in the
-# background: 5 s each; then 8x faster): a planner that re-plans for a while, not every short-lived one
-COMPILE_AFTER_SOLVES = 20
 
 _sytrf, _sytrs, _symv = lapack.dsytrf, lapack.dsytrs, blas.dsymv
 
@@ -218,26 +215,26 @@ class _Evaluation:
         self.f, self.error, self.total, self.sigma_min = np.zeros(1), np.zeros(1), np.zeros(1), np.zeros(1)
         self.kkt_nz, self.rhs, self.aux = np.zeros(scaled.nnz()), np.zeros(nf + ne), np.zeros(aux.numel())
         self.solution, self.following = np.zeros(nf + ne), np.zeros(z.numel())
-        self.initial = _bind(initial, (self.x0, self.lam_x0, self.lam_g0, self.p, self.mu), (self.z,))
+        self.initial = bind(initial, (self.x0, self.lam_x0, self.lam_g0, self.p, self.mu), (self.z,))
         self._bind_measure(measure)
         self._bind_step(step)
         self._keep = (initial, measure, step)
         self.solves = 0
         self._pending: dict = {}            # name -> compiled copy, from the compiling thread
         k = nf + ne
-        rows, cols = _rows_cols(scaled.sparsity())
+        rows, cols = rows_cols(scaled.sparsity())
         self.kkt_flat = np.zeros(k * k)            # column-major (LAPACK's order): entry (r, c) at r + c k
         self.kkt = self.kkt_flat.reshape((k, k), order='F')
         self.kkt_index = rows + cols * k
         self.lwork = max(1, int(lapack.dsytrf_lwork(k, lower=1)[0]))    # the blocked factorisation's
 
     def _bind_measure(self, function: ca.Function) -> None:
-        self.measure = _bind(function, (self.z, self.p, self.mu),
+        self.measure = bind(function, (self.z, self.p, self.mu),
                              (self.f, self.error, self.total, self.sigma_min, self.kkt_nz, self.rhs, self.aux))
         self.measure_function = function
 
     def _bind_step(self, function: ca.Function) -> None:
-        self.step = _bind(function, (self.z, self.mu, self.solution, self.aux), (self.following,))
+        self.step = bind(function, (self.z, self.mu, self.solution, self.aux), (self.following,))
         self.step_function = function
 
     def count_solve(self) -> None:
@@ -302,7 +299,7 @@ class BarrierNewton:
         nf, ne = ev.nf, ev.ne
         equality_diagonal = np.arange(nf, nf + ne)
         best = np.inf
-        for step in range(MAX_STEPS + 1):
+        for step in range(BARRIER_MAX_STEPS + 1):
             ev.measure()
             error = float(ev.error[0])
             if not np.isfinite(ev.total[0]):
@@ -310,10 +307,10 @@ class BarrierNewton:
                 return None
             if error <= tol:
                 return self._result(ev, step)
-            if step == MAX_STEPS:
-                self.last_failure = f'no convergence in {MAX_STEPS} steps (error {error:.1e})'
+            if step == BARRIER_MAX_STEPS:
+                self.last_failure = f'no convergence in {BARRIER_MAX_STEPS} steps (error {error:.1e})'
                 return None
-            if error > MAX_GROWTH * best:
+            if error > BARRIER_MAX_GROWTH * best:
                 self.last_failure = f'divergence (error {error:.1e})'
                 return None
             best = min(best, error)

@@ -1,7 +1,7 @@
 """Compiled copies of CasADi functions, cached on disk and built in the background.
 
 CasADi evaluates an SX function in its virtual machine at about 8 ns an instruction; the same function as
-C code compiled with gcc -O1 runs about twice as fast (the KKT residual of :mod:`.newton`: 31 us against
+C code compiled with gcc -O1 runs about twice as fast (the KKT residual of :mod:`.kkt_newton`: 31 us against
 57 us). Compiling takes seconds, which start-up cannot afford, so :func:`compiled` works like a cache:
 
 - the function's C source (``casadi.CodeGenerator``, ~0.05 s) names the entry: the SHA-256 of the source,

@@ -2,9 +2,10 @@
 
 :class:`Ipopt` builds CasADi's ``nlpsol`` for an NLP ``{'x', 'f', 'g', 'p'}`` (SX) once: the cold solver at
 once, the warm one (a start from a previous primal-dual point) on first use. The bounds and the parameter
-values are given at each call, so one object serves every request of one NLP structure. IPOPT's own
-``max_wall_time`` is fixed when a solver is built; :class:`Deadline`, an iteration callback, stops a call
-once ``time.perf_counter()`` passes the deadline of that call (status ``DEADLINE_STATUS``).
+values are given at each call, so one object serves every request of one NLP structure (the backends of
+:mod:`.backend` call it). IPOPT's own ``max_wall_time`` is fixed when a solver is built; :class:`Deadline`, an
+iteration callback, stops a call once ``time.perf_counter()`` passes the deadline of that call (status
+``DEADLINE_STATUS``). The options are :mod:`.options`'.
 
 Pure CasADi/NumPy, no ROS.
 """
@@ -18,13 +19,15 @@ import casadi as ca
 import numpy as np
 
 from .build_lock import CASADI_BUILD_LOCK
+from .options import (
+    DEADLINE_CHECK_EVERY,
+    IPOPT_ACCEPTABLE,
+    IPOPT_ACCEPTABLE_CONSTR_VIOL_TOL,
+    IPOPT_OPTIONS,
+    IPOPT_WARM_OPTIONS,
+)
 
 DEADLINE_STATUS = 'User_Requested_Stop'   # IPOPT's status when the deadline callback stopped it
-# The deadline is checked every this many IPOPT iterations (~1 ms each), so a start overruns what is left of
-# its budget by at most ~10 ms. Each check re-enters Python and needs the GIL: checked at every iteration, a
-# node whose executor thread is busy with a flood of input messages made solves 6x slower (1.3x this way).
-DEADLINE_CHECK_EVERY = 10
-
 
 class Deadline(ca.Callback):
     """IPOPT iteration callback that stops the solve once ``perf_counter()`` passes ``deadline``.
@@ -78,7 +81,7 @@ class Ipopt:
     """
 
     def __init__(self, nlp: dict, *, max_iter: int, max_wall_time_s: float, tol: float, print_level: int = 0,
-                 acceptable_constr_viol_tol: float = 1e-9):
+                 acceptable_constr_viol_tol: float = IPOPT_ACCEPTABLE_CONSTR_VIOL_TOL):
         self.nlp = nlp
         with CASADI_BUILD_LOCK:
             self.deadline = Deadline(int(nlp['x'].numel()), int(nlp['g'].numel()), int(nlp['p'].numel()))
@@ -91,18 +94,10 @@ class Ipopt:
             'ipopt.max_iter': max_iter,
             'ipopt.max_wall_time': max_wall_time_s,
             'ipopt.tol': tol,
-            # stop at an "acceptable" point if progress stalls there: every point is checked by forward
-            # simulation afterwards, and the objective is then within ~1e-7 of the optimum
-            'ipopt.acceptable_tol': 1e-7,
-            'ipopt.acceptable_iter': 5,
-            'ipopt.acceptable_constr_viol_tol': 1e-9,
-            'ipopt.acceptable_compl_inf_tol': 1e-7,
-            'ipopt.acceptable_dual_inf_tol': 1e-5,
-            'ipopt.mu_strategy': 'adaptive',
-            'ipopt.bound_relax_factor': 0.0,     # engine-off nodes exactly at P_e = 0, not slightly below
-            'ipopt.linear_solver': 'mumps',
+            **IPOPT_ACCEPTABLE,
+            'ipopt.acceptable_constr_viol_tol': acceptable_constr_viol_tol,
+            **IPOPT_OPTIONS,
         }
-        self.options['ipopt.acceptable_constr_viol_tol'] = acceptable_constr_viol_tol
         with CASADI_BUILD_LOCK:
             self.solver = ca.nlpsol('hev_lgl', 'ipopt', self.nlp, self.options)
         self._warm_solver = None
@@ -111,27 +106,21 @@ class Ipopt:
     def warm_solver(self):
         """IPOPT set up for a warm start from a previous primal-dual point (built on first use)."""
         if self._warm_solver is None:
-            opts = dict(self.options)
-            # monotone barrier from a small mu: from a nearby optimum this takes 5-7 iterations, where the
-            # adaptive strategy sometimes wanders for 10 or more (bench/bench_solve.py, 2 km/h steps)
-            opts.update({'ipopt.warm_start_init_point': 'yes', 'ipopt.mu_init': 1e-8,
-                         'ipopt.mu_strategy': 'monotone',
-                         'ipopt.warm_start_bound_push': 1e-9, 'ipopt.warm_start_mult_bound_push': 1e-9,
-                         'ipopt.warm_start_slack_bound_push': 1e-9})
+            opts = {**self.options, **IPOPT_WARM_OPTIONS}
             with CASADI_BUILD_LOCK:
                 self._warm_solver = ca.nlpsol('hev_lgl_warm', 'ipopt', self.nlp, opts)
         return self._warm_solver
 
-    def solve(self, x0, p, lbx, ubx, lbg, ubg, lam_x0=None, lam_g0=None,
-              deadline: float = float('inf')) -> IpoptResult:
-        """One IPOPT call from x0 at parameters p; with both multipliers given, by the warm solver.
-        ``deadline``: a ``time.perf_counter()`` value after which IPOPT stops (status ``DEADLINE_STATUS``)."""
+    def run(self, solver, x0, p, lbx, ubx, lbg, ubg, lam_x0=None, lam_g0=None,
+            deadline: float = float('inf')) -> IpoptResult:
+        """One call of ``solver`` (:attr:`solver` or :attr:`warm_solver`) from x0 at parameters p, with the
+        multipliers that are given. ``deadline``: a ``time.perf_counter()`` value after which IPOPT stops
+        (status ``DEADLINE_STATUS``)."""
         args = dict(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=p)
         if lam_x0 is not None:
             args['lam_x0'] = lam_x0
         if lam_g0 is not None:
             args['lam_g0'] = lam_g0
-        solver = self.warm_solver if (lam_x0 is not None and lam_g0 is not None) else self.solver
         self.deadline.deadline = deadline
         start = time.perf_counter()
         res = solver(**args)

@@ -42,19 +42,21 @@ import scipy.optimize
 from scipy.linalg import lapack
 
 from . import codegen
+from .evaluation import bind, rows_cols
+from .options import (
+    DEPENDENT_REL_TOL,
+    FEASIBILITY_TOL,
+    KKT_MAX_GROWTH,
+    KKT_MAX_STEPS,
+    KKT_TOL,
+    MULTIPLIER_ACTIVE,
+    MULTIPLIER_SIGN_TOL,
+)
 
 _getrf, _getrs = lapack.dgetrf, lapack.dgetrs
 _max, _min = np.maximum.reduce, np.minimum.reduce     # np.max/np.min without their wrappers (a few us a call)
 
 NEWTON_STATUS = 'Newton_Converged'   # NLPSolution.status of a point found here
-# convergence (IPOPT's tolerance here): max |residual| of stationarity and active constraints (scaled units)
-KKT_TOL = 1e-9
-FEASIBILITY_TOL = 1e-9      # inactive bounds and constraints must hold to this (scaled units)
-MULTIPLIER_ACTIVE = 1e-8    # at the linearisation point, |multiplier| above this marks a bound as active
-MULTIPLIER_SIGN_TOL = 1e-9  # an active multiplier may have the wrong sign by at most this
-DEPENDENT_REL_TOL = 1e-9    # a constraint row whose QR pivot is below this x the largest is dependent
-MAX_STEPS = 20
-MAX_GROWTH = 2.0            # give up when a step multiplies the residual by more than this (divergence)
 
 
 @dataclass
@@ -113,15 +115,15 @@ class KKTNewton:
         grad = ca.gradient(lagrangian, w)
         hess = ca.hessian(lagrangian, w)[0]
         jac = ca.jacobian(g, w)
-        self._hess_rc = _rows_cols(hess.sparsity())
-        self._jac_rc = _rows_cols(jac.sparsity())
+        self._hess_rc = rows_cols(hess.sparsity())
+        self._jac_rc = rows_cols(jac.sparsity())
         residual = ca.Function('kkt_residual', [w, lam, p], [f, grad, g])
         matrices = ca.Function('kkt_matrices', [w, lam, p], [hess, jac])
         # zero-copy evaluation into NumPy arrays (FunctionBuffer): a call costs the arithmetic only
         self._x, self._lam, self._p = np.zeros(self.n), np.zeros(self.m), np.zeros(self.n_p)
         self._f, self._grad, self._g = np.zeros(1), np.zeros(self.n), np.zeros(self.m)
         self._hess_nz, self._jac_nz = np.zeros(hess.nnz()), np.zeros(jac.nnz())
-        self._matrices = _bind(matrices, (self._x, self._lam, self._p), (self._hess_nz, self._jac_nz))
+        self._matrices = bind(matrices, (self._x, self._lam, self._p), (self._hess_nz, self._jac_nz))
         self._keep = (residual, matrices)        # the buffers refer to these Functions
         # the residual is what every step evaluates: its compiled copy when there is one (:mod:`.codegen`;
         # compiled in the background on first use and swapped in at the start of a later solve)
@@ -130,7 +132,7 @@ class KKTNewton:
         self.last_failure = ''                   # why the last solve gave None
 
     def _bind_residual(self, function: ca.Function) -> None:
-        self._residual = _bind(function, (self._x, self._lam, self._p), (self._f, self._grad, self._g))
+        self._residual = bind(function, (self._x, self._lam, self._p), (self._f, self._grad, self._g))
         self.residual_function = function       # the virtual machine's or the compiled one
 
     def _compiled_ready(self, function: ca.Function) -> None:
@@ -271,7 +273,7 @@ class KKTNewton:
         r, magnitude, d = np.empty(nf + active.size), np.empty(nf + active.size), np.empty(nf + active.size)
         r_x, r_g = r[:nf], r[nf:]
         first = None
-        for step in range(MAX_STEPS + 1):
+        for step in range(KKT_MAX_STEPS + 1):
             self._residual()
             self._grad.take(free, out=r_x)
             self._g.take(active, out=r_g)
@@ -283,7 +285,7 @@ class KKTNewton:
                 return self._accept(lin, x.copy(), lam_g.copy(), self._f[0], self._grad.copy(), self._g.copy(),
                                     step, reference)
             first = norm if first is None else first
-            if step == MAX_STEPS or norm > MAX_GROWTH * first:
+            if step == KKT_MAX_STEPS or norm > KKT_MAX_GROWTH * first:
                 return self._fail(f'no convergence: residual {norm:.1e} after {step} steps')
             if time.perf_counter() > deadline:
                 return self._fail('deadline')
@@ -385,23 +387,3 @@ def _rank_decomposition(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return np.sort(piv), np.zeros((na, 0))
     return np.sort(piv[:rank]), np.linalg.svd(a, full_matrices=True)[0][:, rank:]
 
-
-def _rows_cols(sp: ca.Sparsity) -> tuple[np.ndarray, np.ndarray]:
-    """Row and column of each structural nonzero, in CasADi's (column-major) order."""
-    rows = np.asarray(sp.row(), dtype=np.intp)
-    cols = np.repeat(np.arange(sp.size2(), dtype=np.intp), np.diff(np.asarray(sp.colind())))
-    return rows, cols
-
-
-def _bind(function: ca.Function, inputs, outputs):
-    """A no-argument callable that evaluates ``function`` from and into the given NumPy arrays."""
-    buf, evaluate = function.buffer()
-    for i, a in enumerate(inputs):
-        buf.set_arg(i, memoryview(a))
-    for i, a in enumerate(outputs):
-        buf.set_res(i, memoryview(a))
-
-    def call():
-        evaluate()
-    call.buffer = buf          # keep the buffer alive as long as the callable
-    return call

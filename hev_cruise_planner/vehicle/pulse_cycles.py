@@ -26,6 +26,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq, fsolve, least_squares
 
+from ..kinds import Mode
 from . import model
 
 if TYPE_CHECKING:                     # annotations only: params imports this module for its checks
@@ -123,7 +124,7 @@ class OnOffCycle:
             return min(self.power, max(float(model.engine_power_cap_w(self.p, v)), 0.0))
         return np.minimum(self.power, np.maximum(model.engine_power_cap_w(self.p, v), 0.0))
 
-    def _pulse_integrals(self, v_low: float, v_high: float):
+    def pulse_integrals(self, v_low: float, v_high: float):
         """(time s, distance m, fuel l) of the pulse from v_low to v_high."""
         edges = [v_low, v_high]
         if v_low < self.v_kink < v_high:
@@ -188,7 +189,7 @@ class OnOffCycle:
             v_low, v_high = lows(z), z[1]
             if not 0 < v_low < v_high:
                 return [1e3, 1e3]
-            last[:] = [v_low, v_high, self._pulse_integrals(v_low, v_high)]
+            last[:] = [v_low, v_high, self.pulse_integrals(v_low, v_high)]
             t_p, s_p, _ = last[2]
             t_g, s_g = self._glide(v_high, v_low)
             if not np.isfinite(t_p):
@@ -210,7 +211,7 @@ class OnOffCycle:
         if v_low < self.p.vehicle.min_speed or v_high > self.p.max_speed:
             return None
         # the last residual's integrals if they are of this point (they are after Newton's last step)
-        t_p, s_p, fuel_p = last[2] if last and last[:2] == [v_low, v_high] else self._pulse_integrals(v_low, v_high)
+        t_p, s_p, fuel_p = last[2] if last and last[:2] == [v_low, v_high] else self.pulse_integrals(v_low, v_high)
         return v_low, v_high, float(t_p), float(model.l_per_100km(fuel_p, distance))
 
     def _newton(self, residual, lows, z0, horizon_s: float, distance: float, max_steps: int = 30):
@@ -258,7 +259,7 @@ class OnOffCycle:
         times = np.concatenate(([0.0], np.cumsum(0.5 * (dtdv[1:] + dtdv[:-1]) * np.diff(grid))))
         dist = np.concatenate(([0.0], np.cumsum(0.5 * (dtdv[1:] * grid[1:] + dtdv[:-1] * grid[:-1])
                                                  * np.diff(grid))))
-        times *= times[-1] and self._pulse_integrals(v_low, v_high)[0] / times[-1]   # exact end time
+        times *= times[-1] and self.pulse_integrals(v_low, v_high)[0] / times[-1]   # exact end time
         return np.interp(t, times, dist), np.interp(t, times, grid)
 
 
@@ -406,7 +407,7 @@ def mechanism_fuel(p: HEVParams, mode: str, horizon_s: float, speed_mps: float) 
     cycle. inf if the cycle does not exist (the sweet spot cannot sustain the speed; no two-level cycle),
     None if it exists but its fast solution failed (the optimiser must decide)."""
     cs_power, _ = model.constant_speed_fuel(p, speed_mps)
-    if mode == 'free':
+    if Mode(mode) is Mode.FREE:
         sweet = model.best_efficiency_point(p)[0]
         if sweet <= PULSE_MARGIN * cs_power:
             return np.inf

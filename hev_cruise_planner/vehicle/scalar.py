@@ -7,7 +7,7 @@ state. They are written against one of two sets of operations, passed as ``ops``
   chosen one), as plain ``if`` statements would (``where`` picks one of two values already computed);
 - :class:`SXOps` works on CasADi SX: fmin/fmax, and both branches are built and one is selected
   (``if_else``), so that the same code traces into a CasADi function (the hold candidate of
-  :mod:`.horizon`, compiled by :mod:`.codegen`).
+  :mod:`~hev_cruise_planner.planning.receding`, compiled by :mod:`~hev_cruise_planner.solvers.codegen`).
 
 On finite numbers the two give the same values to the last bit: the same IEEE operations in the same order
 (fmin and fmax differ from min and max only on NaN and on the sign of a zero). Iterations that stop when
