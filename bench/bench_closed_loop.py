@@ -35,7 +35,8 @@ sys.path.insert(0, ROOT)
 
 from hev_cruise_planner.ocp.transcription import Transcription  # noqa: E402
 from hev_cruise_planner.planning import receding  # noqa: E402
-from hev_cruise_planner.planning.receding import HorizonController, HorizonPlanner  # noqa: E402
+from hev_cruise_planner.planning.controller import HorizonController  # noqa: E402
+from hev_cruise_planner.planning.receding import HorizonPlanner  # noqa: E402
 from hev_cruise_planner.study.closed_loop import ClosedLoopCase, run_study  # noqa: E402
 
 PLAIN_SOLVE = Transcription.solve      # IPOPT itself, not Breakdown's timed wrapper of it

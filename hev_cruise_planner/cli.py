@@ -188,11 +188,11 @@ def _closed_loop_case(args):
         params = load_params()
     except ValueError as exc:
         return None, f'cannot load vehicle config: {exc}'
-    from .planning.receding import DEFAULT_HORIZON_S
+    from .planning.receding import CLOSED_LOOP_HORIZON_S
     case = ClosedLoopCase(args.mode, args.speed_kmh, args.duration_s, args.replan_period_s,
                           initial_speed_kmh=v0, soc=args.soc, grade_file=args.grade_file,
                           mass_error_percent=args.mass_error_percent, grade_rounding_steps=args.grade_rounding_steps,
-                          horizon_s=DEFAULT_HORIZON_S if args.horizon_s is None else args.horizon_s, params=params)
+                          horizon_s=CLOSED_LOOP_HORIZON_S if args.horizon_s is None else args.horizon_s, params=params)
     try:
         case.road()
     except ValueError as exc:
@@ -245,7 +245,7 @@ def run_closed_loop(args) -> int:
 def _add_closed_loop_study_parser(sub) -> None:
     """The ``closed-loop-study`` sub-command; lists are comma-separated, numbers are checked by
     :func:`_study_arguments` (so that a bad one gets one line, not argparse's usage)."""
-    from .planning.receding import DEFAULT_HORIZON_S, DEFAULT_MAX_WALL_TIME_S
+    from .planning.receding import CLOSED_LOOP_HORIZON_S, DEFAULT_MAX_WALL_TIME_S
     from .study.closed_loop import HILLS_WAVELENGTH_M
     st = sub.add_parser('closed-loop-study',
                         help='closed-loop drives across speeds, roads, mass errors and modes, on the study executors')
@@ -261,8 +261,8 @@ def _add_closed_loop_study_parser(sub) -> None:
     st.add_argument('--replan-period-s', default='1', help='time between re-plans, s (default 1)')
     st.add_argument('--replan-budget-s', default=str(DEFAULT_MAX_WALL_TIME_S),
                     help=f'wall-time budget of a re-plan, s (default {DEFAULT_MAX_WALL_TIME_S:g})')
-    st.add_argument('--horizon-s', default=str(DEFAULT_HORIZON_S),
-                    help=f'nominal plan horizon, s (default {DEFAULT_HORIZON_S:g})')
+    st.add_argument('--horizon-s', default=str(CLOSED_LOOP_HORIZON_S),
+                    help=f'nominal plan horizon, s (default {CLOSED_LOOP_HORIZON_S:g})')
     st.add_argument('--soc', default='0.5', help='initial SOC, fraction (default 0.5), also sustained')
     st.add_argument('--workers', default=None, help='worker processes (default: the CPU count)')
     st.add_argument('--scheduler', default=None, metavar='ADDR',

@@ -7,8 +7,10 @@ import sys
 import numpy as np
 import pytest
 
-from hev_cruise_planner.planning.receding import HorizonController, HorizonPlanner
-from hev_cruise_planner.sim.drive import BaselineCruiseController, drive
+from hev_cruise_planner.planning.controller import HorizonController
+from hev_cruise_planner.planning.receding import HorizonPlanner
+from hev_cruise_planner.sim.baseline import BaselineCruiseController
+from hev_cruise_planner.sim.drive import drive
 
 KMH = 1 / 3.6
 

@@ -7,16 +7,11 @@ import pytest
 
 from hev_cruise_planner import jsonio
 from hev_cruise_planner.errors import PlanningError
-from hev_cruise_planner.sim.drive import (
-    BaselineCruiseController,
-    Measurement,
-    RecedingHorizonController,
-    charging_path_efficiency,
-    drive,
-    soc_fuel_equivalent_l,
-)
+from hev_cruise_planner.sim.baseline import BaselineCruiseController
+from hev_cruise_planner.sim.drive import Measurement, RecedingHorizonController, drive
 from hev_cruise_planner.study.plotting import plot_drive
 from hev_cruise_planner.vehicle import model
+from hev_cruise_planner.vehicle.equivalence import charging_path_efficiency, soc_fuel_equivalent_l
 from hev_cruise_planner.vehicle.road import GradePreview, GradeProfile, rolling_hills
 
 KMH = 1 / 3.6

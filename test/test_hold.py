@@ -8,7 +8,8 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from hev_cruise_planner.planning import hold, receding
+from hev_cruise_planner.planning import hold
+from hev_cruise_planner.planning.plan import ENGINE_ON_THRESHOLD_W
 from hev_cruise_planner.vehicle.road import GradePreview
 from hev_cruise_planner.vehicle.scalar import FLOAT, SXOps
 
@@ -21,7 +22,7 @@ SCALARS = ('fuel_l', 'distance_m', 'final_speed_mps', 'final_soc', 'starts')
 @pytest.fixture(scope='module')
 def compiled(params):
     """This vehicle's compiled hold, waited for (built and compiled in the background on first use)."""
-    key = (params, receding.HOLD_STEP_S, receding.ENGINE_ON_THRESHOLD_W)
+    key = (params, hold.HOLD_STEP_S, ENGINE_ON_THRESHOLD_W)
     for _ in range(600):
         ready = hold.compiled_hold(*key)
         if ready is not None:
@@ -33,7 +34,7 @@ def compiled(params):
 def _python_path(monkeypatch, *args):
     with monkeypatch.context() as m:
         m.setattr(hold, 'compiled_hold', lambda *a: None)
-        return receding.hold_candidate(*args)
+        return hold.hold_candidate(*args)
 
 
 def _cases(params, n, seed):
@@ -55,7 +56,7 @@ def test_compiled_hold_gives_the_python_paths_numbers_to_the_last_bit(params, co
     real_run = hold.run
     monkeypatch.setattr(hold, 'run', lambda *a: runs.append(real_run(*a)) or runs[-1])
     for args in _cases(params, 120, seed=3):
-        fast = receding.hold_candidate(*args)
+        fast = hold.hold_candidate(*args)
         assert runs and runs[-1] is not None, args              # the compiled path gave it
         slow = _python_path(monkeypatch, *args)
         for name in FIELDS:
@@ -81,7 +82,7 @@ def test_on_a_grade_too(params, monkeypatch):
     monkeypatch.setattr(hold, 'run', lambda *a: runs.append(real_run(*a)) or runs[-1])
     rng = np.random.default_rng(11)
     for n in (60, 130):
-        key = (params, receding.HOLD_STEP_S, receding.ENGINE_ON_THRESHOLD_W, n)
+        key = (params, hold.HOLD_STEP_S, ENGINE_ON_THRESHOLD_W, n)
         for _ in range(600):
             if hold.compiled_hold(*key) is not None:
                 break
@@ -89,7 +90,7 @@ def test_on_a_grade_too(params, monkeypatch):
         assert hold.compiled_hold(*key) is not None
         for case in _cases(params, 30, seed=n):
             args = case[:6] + (_road(rng, n),) + case[7:]
-            fast = receding.hold_candidate(*args)
+            fast = hold.hold_candidate(*args)
             assert runs and runs[-1] is not None, args[1:6]
             slow = _python_path(monkeypatch, *args)
             for name in FIELDS:
@@ -102,10 +103,10 @@ def test_longer_than_its_steps_runs_in_python(params, compiled, monkeypatch):
     runs = []
     monkeypatch.setattr(hold, 'run', lambda *a: runs.append(1))
     long = (params, 60 * KMH, 0.5, 60 * KMH, 0.5, hold.STEPS + 0.5, None, True)
-    assert receding.hold_candidate(*long).engine_power_w.size == hold.STEPS + 1
+    assert hold.hold_candidate(*long).engine_power_w.size == hold.STEPS + 1
     assert runs == []
     flat = GradePreview(10.0, 0.0, np.zeros(50))                 # a flat preview is a flat road
-    receding.hold_candidate(params, 60 * KMH, 0.5, 60 * KMH, 0.5, 30.0, flat, True)
+    hold.hold_candidate(params, 60 * KMH, 0.5, 60 * KMH, 0.5, 30.0, flat, True)
     assert runs == [1]
 
 
@@ -116,7 +117,7 @@ def test_a_speed_at_the_models_minimum_sends_a_call_back(params, compiled):
     assert np.all(compiled.outputs.reshape((hold.STEPS, -1))[:30, 5] == 1.0)    # every inverse converged
     assert hold.run(compiled, params, params.vehicle.min_speed, 0.5, 60 * KMH, 0.5, 30, True) is None
     with pytest.raises(ValueError, match='initial speed'):
-        receding.hold_candidate(params, params.vehicle.min_speed, 0.5, 60 * KMH, 0.5, 30.0, None, True)
+        hold.hold_candidate(params, params.vehicle.min_speed, 0.5, 60 * KMH, 0.5, 30.0, None, True)
 
 
 def test_sx_iterations_and_branches_keep_their_guards():

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from hev_cruise_planner.ocp.closed_loop_starts import mechanism_start, shifted_start_sources
 from hev_cruise_planner.ocp.forward_sim import confirm, forward_simulate
 from hev_cruise_planner.ocp.problem import (
     CLOSED_LOOP_PARAMETERS,
@@ -14,7 +15,10 @@ from hev_cruise_planner.ocp.problem import (
 )
 from hev_cruise_planner.ocp.transcription import Transcription
 from hev_cruise_planner.planning import receding as H
+from hev_cruise_planner.planning import reference
+from hev_cruise_planner.planning.controller import HorizonController, engine_state
 from hev_cruise_planner.vehicle import model
+from hev_cruise_planner.vehicle.equivalence import corrected_fuel_l, kinetic_fuel_equivalent_l
 from hev_cruise_planner.vehicle.road import GradePreview, rolling_hills
 
 KMH = 1 / 3.6
@@ -56,7 +60,7 @@ def test_horizon_spec_structure_and_the_paper_specs_untouched():
 def test_closed_loop_nlp_meets_its_start_terminal_set_and_mean_speed(params):
     """One cycle after a glide, from a measured speed off the orbit, with a gap to close."""
     target = 60 * KMH
-    cycle = H.reference_cycle(params, 'free', target)
+    cycle = reference.reference_cycle(params, 'free', target)
     spec = horizon_spec('free', cycle.period_s, 1, engine_on=False, n_points=8, min_on_s=2.0, min_off_s=2.0,
                         max_accel_mps2=1.0)
     tr = Transcription(params, spec, tol=1e-8)
@@ -65,7 +69,7 @@ def test_closed_loop_nlp_meets_its_start_terminal_set_and_mean_speed(params):
     values = dict(v0_mps=v0, soc_end=0.5, gap_m=gap, first_min_s=1.0, ref_rate_l_per_s=cycle.rate_l_per_s,
                   v_min_mps=1.0, v_max_mps=40.0, v_end_mps=cycle.v_low_mps, v_end_max_mps=cycle.v_low_mps,
                   soc_low=0.4, soc_high=0.8, transient_direction=0.0)
-    guess = H.mechanism_start(params, spec, cycle, v0, 0.5, 0.5)
+    guess = mechanism_start(params, spec, cycle, v0, 0.5, 0.5)
     sol = tr.solve(target, 0.5, guess, parameters=[values[k] for k in CLOSED_LOOP_PARAMETERS])
     assert sol.success, sol.status
     first, last = sol.phases[0], sol.phases[-1]
@@ -90,17 +94,17 @@ def test_paper_problem_keeps_two_parameters(params):
 
 def test_reference_cycle_start_penalty_and_minimum_durations(params):
     v = 20 * KMH
-    bare = H.reference_cycle(params, 'free', v, 0.0, 0.0, 0.0)
-    default = H.reference_cycle(params, 'free', v)
+    bare = reference.reference_cycle(params, 'free', v, 0.0, 0.0, 0.0)
+    default = reference.reference_cycle(params, 'free', v)
     # without a start cost the shortest cycle is the cheapest (the impossible-pulse artefact) ...
-    assert bare.period_s == H.PERIOD_RANGE_S[0] and bare.pulse_s < 1.0
+    assert bare.period_s == reference.PERIOD_RANGE_S[0] and bare.pulse_s < 1.0
     # ... with it, the period is longer, the pulse lasts at least the minimum, and it still beats CS
-    assert default.period_s > 20.0 and default.pulse_s >= H.DEFAULT_MIN_ON_S
-    assert default.period_s - default.pulse_s >= H.DEFAULT_MIN_OFF_S
+    assert default.period_s > 20.0 and default.pulse_s >= reference.DEFAULT_MIN_ON_S
+    assert default.period_s - default.pulse_s >= reference.DEFAULT_MIN_OFF_S
     assert default.pays and default.rate_l_per_s > bare.rate_l_per_s
-    high = H.reference_cycle(params, 'free', 120 * KMH)       # above Speed-PnG's break-even: CS
+    high = reference.reference_cycle(params, 'free', 120 * KMH)       # above Speed-PnG's break-even: CS
     assert not high.pays
-    fixed = H.reference_cycle(params, 'fixed', 30 * KMH)
+    fixed = reference.reference_cycle(params, 'fixed', 30 * KMH)
     assert fixed.pays and fixed.period_s == pytest.approx(100.0) and fixed.v_low_mps == fixed.v_high_mps
 
 
@@ -154,23 +158,23 @@ def test_shifted_start_from_a_plan_with_more_phases_than_the_new_structure(param
     cycle = planner.cycle(target)
     off, on = planner.spec(target, engine_on=False), planner.spec(target, engine_on=True)
     assert len(off.phases) == len(on.phases) + 1
-    old = H.mechanism_start(params, off, cycle, target, 0.5, 0.5)
+    old = mechanism_start(params, off, cycle, target, 0.5, 0.5)
     assert old[0].t_s[-1] > 0.5
-    assert H.shifted_start(old, off, on, 0.5, cycle) is None
-    same = H.shifted_start(old, off, off, 0.5, cycle)                      # the structure it was made for fits
-    assert same is not None and len(same) == len(off.phases)
+    assert shifted_start_sources(old, off, on, 0.5) is None
+    same, sources = shifted_start_sources(old, off, off, 0.5)              # the structure it was made for fits
+    assert len(same) == len(off.phases) and sources == list(range(len(off.phases)))
     assert same[0].t_s[0] == pytest.approx(0.0) and same[-1].t_s[-1] == pytest.approx(old[-1].t_s[-1] - 0.5)
 
 
 def test_engine_state_is_the_sample_in_force_and_a_switch_due_now_counts_as_made():
     # setpoints every 0.1 s from t0 = 10 s: off for samples 0-9, on from sample 10 (t = 11 s)
     power = np.r_[np.zeros(10), np.full(10, 20e3)]
-    assert H.engine_state(power, 10.0, 0.1, 10.95, 3.0) == (False, pytest.approx(7.95))   # off since 3 s
-    on, age = H.engine_state(power, 10.0, 0.1, 11.0, 3.0)        # the switch due now: made, just now
+    assert engine_state(power, 10.0, 0.1, 10.95, 3.0) == (False, pytest.approx(7.95))   # off since 3 s
+    on, age = engine_state(power, 10.0, 0.1, 11.0, 3.0)        # the switch due now: made, just now
     assert on and age == pytest.approx(0.0, abs=1e-9)
-    on, age = H.engine_state(power, 10.0, 0.1, 11.34, 3.0)
+    on, age = engine_state(power, 10.0, 0.1, 11.34, 3.0)
     assert on and age == pytest.approx(0.34)
-    assert H.engine_state(power, 10.0, 0.1, 20.0, 3.0)[0]        # past the last sample: the last one holds
+    assert engine_state(power, 10.0, 0.1, 20.0, 3.0)[0]        # past the last sample: the last one holds
 
 
 def test_multipliers_carried_onto_another_structure_phase_by_phase(free_planner):
@@ -206,7 +210,7 @@ def test_a_re_plan_after_an_engine_start_takes_newtons_method_from_the_carried_m
     # multipliers carried onto the new structure, and Newton's method on the barrier problem solves it
     from hev_cruise_planner.sim.drive import drive
     planner = H.HorizonPlanner(params, 'free', 60.0, max_wall_time_s=30.0)
-    ctrl = H.HorizonController(planner, 60 * KMH)
+    ctrl = HorizonController(planner, 60 * KMH)
     drive(params, ctrl, duration_s=90.0, initial_speed_mps=60 * KMH, soc0=0.5, replan_period_s=1.0)
     structures = [len(p.spec.phases) if p.spec is not None else None for p in ctrl.plans]
     after_start = [p for p, before, now in zip(ctrl.plans[1:], structures, structures[1:])
@@ -311,14 +315,14 @@ def test_bad_requests_are_refused(free_planner):
 
 def test_corrected_fuel_counts_soc_and_speed_left(params):
     v = 60 * KMH
-    base = H.corrected_fuel_l(params, 0.01, 0, 1e-3, 0.5, 0.5, v, v)
+    base = corrected_fuel_l(params, 0.01, 0, 1e-3, 0.5, 0.5, v, v)
     assert base == 0.01
-    assert H.corrected_fuel_l(params, 0.01, 2, 1e-3, 0.5, 0.5, v, v) == pytest.approx(0.012)
-    assert H.corrected_fuel_l(params, 0.01, 0, 1e-3, 0.5, 0.49, v, v) > base      # ended emptier: owes fuel
-    assert H.corrected_fuel_l(params, 0.01, 0, 1e-3, 0.5, 0.5, 0.9 * v, v) > base  # ended slower: owes fuel
-    assert H.kinetic_fuel_equivalent_l(params, v, v) == 0.0
+    assert corrected_fuel_l(params, 0.01, 2, 1e-3, 0.5, 0.5, v, v) == pytest.approx(0.012)
+    assert corrected_fuel_l(params, 0.01, 0, 1e-3, 0.5, 0.49, v, v) > base      # ended emptier: owes fuel
+    assert corrected_fuel_l(params, 0.01, 0, 1e-3, 0.5, 0.5, 0.9 * v, v) > base  # ended slower: owes fuel
+    assert kinetic_fuel_equivalent_l(params, v, v) == 0.0
     eta = model.best_efficiency_point(params)[1] * params.vehicle.cvt_efficiency
-    assert H.kinetic_fuel_equivalent_l(params, 0.0, v) == pytest.approx(
+    assert kinetic_fuel_equivalent_l(params, 0.0, v) == pytest.approx(
         0.5 * params.vehicle.mass * v ** 2 / eta / params.fuel.energy_per_litre)
 
 

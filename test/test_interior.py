@@ -6,6 +6,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from hev_cruise_planner.ocp.closed_loop_starts import restrict_phase
 from hev_cruise_planner.ocp.transcription import Transcription
 from hev_cruise_planner.planning import receding as H
 from hev_cruise_planner.solvers import barrier_newton
@@ -124,7 +125,7 @@ def planner(params):
 def _state_after(plan: H.HorizonPlan, t: float, target: float):
     """Speed, SOC and gap t seconds into a plan, on its collocation polynomials (a vehicle that follows it)."""
     phase = next(ph for ph in plan.plan.phases if ph.t_s[-1] > t)
-    at = H._restrict(phase, t, 3, 0.0, 0.0)
+    at = restrict_phase(phase, t, 3, 0.0, 0.0)
     return float(at.speed_mps[0]), float(at.soc[0]), target * t - float(at.distance_m[0])
 
 

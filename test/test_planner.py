@@ -9,7 +9,8 @@ import pytest
 from hev_cruise_planner.errors import InvalidRequest, PlanningError
 from hev_cruise_planner.ocp.lgl import lagrange_interpolate, lgl_nodes
 from hev_cruise_planner.ocp.problem import PhaseTrajectory
-from hev_cruise_planner.planning.periodic import CruisePlanner, classify
+from hev_cruise_planner.planning.periodic import CruisePlanner
+from hev_cruise_planner.planning.plan import classify
 from hev_cruise_planner.vehicle import model
 
 
@@ -95,7 +96,7 @@ def test_resample_takes_each_sample_from_its_phase_and_the_later_phase_at_a_knot
         [first.distance_m, first.speed_mps, first.soc, first.engine_power_w, first.motor_power_w]), tau9)
     mixed = dataclasses.replace(plan, phases=[PhaseTrajectory(t9, *values9.T)] + pieces[1:])
     period = plan.phases[0].t_s[-1] / 8.0           # a sample exactly on the first knot (a power of 2)
-    p_max = plan._params.engine.power_max
+    p_max = plan.params.engine.power_max
     for p in (plan, mixed):
         grid = p.resample(period)
         assert grid['t_s'][8] == p.phases[1].t_s[0]

@@ -19,7 +19,7 @@ from ..ocp.forward_sim import confirm
 from ..ocp.lgl import lgl_weights
 from ..ocp.problem import PhaseTrajectory, ProblemSpec
 from ..ocp.transcription import Transcription, cap_structure
-from ..planning.periodic import ENGINE_ON_THRESHOLD_W, classify
+from ..planning.plan import ENGINE_ON_THRESHOLD_W, classify
 from ..vehicle import model
 from ..vehicle.params import HEVParams
 

@@ -1,6 +1,6 @@
 """The closed loop's re-plan policy for a host that re-plans on a clock (the ROS node's worker thread).
 
-:class:`ClosedLoop` keeps one :class:`~.receding.HorizonController` per (planner, target speed, generation,
+:class:`ClosedLoop` keeps one :class:`~.controller.HorizonController` per (planner, target speed, generation,
 period) and answers each re-plan with a plan to publish, or :class:`PlanKept` when the pulse-and-glide plan
 being followed should stay. :func:`plan_summary` is the plan's reply (fuel per 100 km, strategy, ...). The
 host only adds its own fields (stamps, topics) and publishes.
@@ -14,8 +14,9 @@ from ..errors import PlanningError
 from ..sim.drive import Measurement
 from ..vehicle.model import constant_speed_fuel
 from ..vehicle.road import GradeProfile
+from .controller import HorizonController
 from .periodic import CruisePlanner
-from .receding import HorizonController, HorizonPlan, HorizonPlanner
+from .receding import HorizonPlan, HorizonPlanner
 
 # what every published plan carries, sampled on the setpoint grid (the keys of Plan.resample)
 SETPOINT_KEYS = ('engine_power_w', 'motor_power_w', 'speed_mps', 'soc', 'engine_speed_radps', 'cvt_ratio')
@@ -28,7 +29,7 @@ class PlanKept(Exception):
 class ClosedLoop:
     """The receding-horizon controller of a re-planning host, used from one thread.
 
-    One :class:`~.receding.HorizonController` per (planner, target speed, generation, period): it keeps what
+    One :class:`~.controller.HorizonController` per (planner, target speed, generation, period): it keeps what
     a vehicle controller knows between re-plans (the engine state it commanded and since when, the SOC to
     sustain, the virtual vehicle at the target that the gap is measured to) and warm-starts each plan from
     the last one. Making one builds its NLPs (about a second per structure): :meth:`prepare`.

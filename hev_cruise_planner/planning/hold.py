@@ -1,8 +1,9 @@
-"""The closed loop's hold candidate, compiled: the same plant and cruise control, traced.
+"""The closed loop's hold candidate: what holding the target costs from the measured state, on the road ahead.
 
-:func:`.horizon.hold_candidate` drives the model under the baseline cruise control for the plan's horizon,
-48-100 steps of :data:`~.horizon.HOLD_STEP_S`, in Python: 2.3-4.4 ms of every re-plan on a flat road, about
-3 ms on the hills; compiled 0.2 ms and 0.8 ms (a preview of 221 points). The plant's limits
+:func:`hold_candidate` drives the model under the baseline cruise control
+(:class:`~hev_cruise_planner.sim.baseline.BaselineCruiseController`) for the plan's horizon, 48-100 steps of
+HOLD_STEP_S: the plant (:mod:`~hev_cruise_planner.sim.plant`) in Python takes 2.3-4.4 ms of every re-plan on a
+flat road, about 3 ms on the hills; compiled 0.2 ms and 0.8 ms (a preview of 221 points). The plant's limits
 and step and the controller's command are written once for floats and for CasADi SX (:mod:`.scalar`), so
 the same code traces into a CasADi function of one step, run ``STEPS`` times (``mapaccum``) and compiled by
 :mod:`.codegen` in the background on first use; until it is ready, or where it does not apply, the Python
@@ -19,13 +20,17 @@ no ROS.
 
 from __future__ import annotations
 
+import math
 import threading
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
-from ..sim.drive import BaselineCruiseController, baseline_command
+from ..sim.baseline import BaselineCruiseController, baseline_command
+from ..sim.drive import Measurement
 from ..sim.plant import (
+    VehiclePlant,
     applied_powers,
     clamped_soc,
     derivatives,
@@ -39,9 +44,11 @@ from ..solvers.build_lock import CASADI_BUILD_LOCK
 from ..solvers.kkt_newton import _bind
 from ..vehicle import model
 from ..vehicle.params import HEVParams
-from ..vehicle.road import GradeProfile
+from ..vehicle.road import GradePreview, GradeProfile
 from ..vehicle.scalar import SXOps
+from .plan import ENGINE_ON_THRESHOLD_W
 
+HOLD_STEP_S = 1.0                    # step of the hold candidate's simulation, s
 STEPS = 128                  # steps of one call (holds up to this many steps; longer ones run in Python)
 _STATE = 7                   # distance, speed, SOC, fuel, the controller's integral, engine on (0/1), starts
 _OUTPUTS = 6                 # engine power, motor + brake power, speed and SOC at the step's start, checks
@@ -149,3 +156,55 @@ def run(compiled: _Compiled, p: HEVParams, v0: float, soc0: float, target_speed_
         last = states[-1]
         return (out[:, 0].copy(), out[:, 1].copy(), out[:, 2].copy(), out[:, 3].copy(),
                 float(last[0]), float(last[1]), float(last[2]), float(last[3]), int(round(last[6])))
+
+
+@dataclass
+class HoldCandidate:
+    """Holding the target from the measured state (the baseline cruise control on the model), sampled."""
+
+    step_s: float
+    engine_power_w: np.ndarray
+    motor_power_w: np.ndarray
+    fuel_l: float
+    distance_m: float
+    final_speed_mps: float
+    final_soc: float
+    starts: int
+    speed_mps: np.ndarray | None = None      # the model's speed and SOC at the start of each step
+    soc: np.ndarray | None = None
+
+
+def hold_candidate(p: HEVParams, v0: float, soc0: float, target_speed_mps: float, soc_end: float,
+                   duration_s: float, grade: GradePreview | None, engine_on: bool) -> HoldCandidate:
+    """Drive the model (no mass error) on the road ahead under
+    :class:`~hev_cruise_planner.sim.baseline.BaselineCruiseController` for ``duration_s``, charge-sustaining
+    towards ``soc_end``; at HOLD_STEP_S. By the compiled copy of the same steps once there is one (:func:`run`:
+    the same numbers)."""
+    road = grade.to_profile(0.0) if grade is not None and np.any(grade.values != 0.0) else None
+    # the plant and the controller check the request (and clip the SOC) for the compiled path too
+    plant = VehiclePlant(p, v0, min(max(soc0, p.battery.soc_min), p.battery.soc_max), road=road,
+                         max_substep_s=HOLD_STEP_S)
+    ctrl = BaselineCruiseController(p, target_speed_mps, soc_reference=soc_end)
+    n = max(1, int(math.ceil(duration_s / HOLD_STEP_S)))
+    if n <= STEPS and (road is None or road.constant_percent is None):
+        points = 0 if road is None else road.distance_m.size
+        compiled = compiled_hold(p, HOLD_STEP_S, ENGINE_ON_THRESHOLD_W, points)
+        reference = plant.state.soc if ctrl.soc_reference is None else ctrl.soc_reference
+        result = (run(compiled, p, plant.state.speed_mps, plant.state.soc, ctrl.target_speed_mps, reference, n,
+                           engine_on, road) if compiled is not None else None)
+        if result is not None:
+            pe, pm, speed, soc, distance, final_speed, final_soc, fuel, starts = result
+            return HoldCandidate(HOLD_STEP_S, pe, pm, fuel, distance, final_speed, final_soc, starts, speed, soc)
+    pe, pm, speed, soc = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    starts, on = 0, engine_on
+    for k in range(n):
+        st = plant.state
+        speed[k], soc[k] = st.speed_mps, st.soc
+        meas = Measurement(st.t_s, st.distance_m, st.speed_mps, st.soc)
+        applied = plant.step(*ctrl.command(meas, plant.grade_percent(), HOLD_STEP_S), HOLD_STEP_S)
+        pe[k], pm[k] = applied.engine_power_w, applied.motor_power_w + applied.brake_power_w
+        now_on = applied.engine_power_w > ENGINE_ON_THRESHOLD_W
+        starts += int(now_on and not on)
+        on = now_on
+    st = plant.state
+    return HoldCandidate(HOLD_STEP_S, pe, pm, st.fuel_l, st.distance_m, st.speed_mps, st.soc, starts, speed, soc)

@@ -54,11 +54,11 @@ from std_srvs.srv import Trigger
 from .. import jsonio
 from ..errors import InvalidRequest, PlanningError
 from ..planning.closed_loop import ClosedLoop, PlanKept, plan_summary
-from ..planning.periodic import DEFAULT_HORIZON_S, HORIZON_RANGE_S, NODES_PER_PHASE_RANGE, CruisePlanner
-from ..planning.receding import DEFAULT_HORIZON_S as CLOSED_LOOP_HORIZON_S
+from ..planning.periodic import HORIZON_RANGE_S, NODES_PER_PHASE_RANGE, PERIODIC_HORIZON_S, CruisePlanner
+from ..planning.receding import CLOSED_LOOP_HORIZON_RANGE_S as REPLAN_HORIZON_RANGE_S
+from ..planning.receding import CLOSED_LOOP_HORIZON_S, LONGEST_PLAN_FRACTION, HorizonPlanner
 from ..planning.receding import DEFAULT_MAX_WALL_TIME_S as CLOSED_LOOP_MAX_WALL_TIME_S
 from ..planning.receding import DEFAULT_NODES as CLOSED_LOOP_NODES
-from ..planning.receding import HorizonPlanner
 from ..sim.drive import Measurement
 from ..vehicle.loader import default_config_path, load_params
 from ..vehicle.road import MAX_GRADE_PERCENT, GradeProfile, parse_layout_label
@@ -105,7 +105,6 @@ PLANNER_PARAMETERS = ('mode', 'vehicle_config', 'horizon_s', 'nodes_per_phase', 
 # Parameters that change the closed-loop HorizonPlanner (rebuilt, and the closed loop restarted, when one changes).
 HORIZON_PARAMETERS = ('mode', 'vehicle_config', 'replan_horizon_s', 'replan_nodes_per_phase', 'max_iter',
                       'max_wall_time_s', 'replan_period_s')
-REPLAN_HORIZON_RANGE_S = (5.0, 600.0)      # HorizonPlanner's own range
 REPLAN_BUDGET_FRACTION = 0.8               # a re-plan's wall-time budget: this share of the period, <= max_wall_time_s
 # Keys every ~/solve reply carries (null when there is no plan).
 REPLY_KEYS = ('strategy', 'fuel_l_per_100km', 'cs_fuel_l_per_100km', 'fuel_saving_percent', 'solve_time_s')
@@ -212,12 +211,12 @@ PARAMETERS = {
 
 
 def horizon_of(cfg: dict) -> float:
-    return float(cfg['horizon_s']) or DEFAULT_HORIZON_S[cfg['mode']]
+    return float(cfg['horizon_s']) or PERIODIC_HORIZON_S[cfg['mode']]
 
 
 def check_config(cfg: dict) -> None:
     """The checks that need no planner: mode, horizon range, sample count. :class:`ConfigError` if bad."""
-    if cfg['mode'] not in DEFAULT_HORIZON_S:
+    if cfg['mode'] not in PERIODIC_HORIZON_S:
         raise ConfigError(f"mode must be 'free' or 'fixed', got {cfg['mode']!r}")
     horizon = horizon_of(cfg)
     if not HORIZON_RANGE_S[0] <= horizon <= HORIZON_RANGE_S[1]:
@@ -229,7 +228,7 @@ def check_config(cfg: dict) -> None:
         raise ConfigError(f'horizon {horizon:g} s / setpoint_period_s {period:g} s gives {samples} samples, '
                           f'more than {MAX_SAMPLES}; raise setpoint_period_s or shorten horizon_s')
     if float(cfg['replan_period_s']) > 0:
-        longest = 2.0 * float(cfg['replan_horizon_s'])      # a free-mode plan may run 2 x the nominal horizon
+        longest = LONGEST_PLAN_FRACTION * float(cfg['replan_horizon_s'])     # a free-mode plan's longest
         samples = math.floor(longest / period + 1e-9) + 1
         if samples > MAX_SAMPLES:
             raise ConfigError(f'closed-loop plans up to {longest:g} s / setpoint_period_s {period:g} s give {samples} '

@@ -52,7 +52,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
-from ..sim.drive import BaselineCruiseController, Measurement
+from ..sim.baseline import BaselineCruiseController
+from ..sim.drive import Measurement
 from ..sim.plant import PlantError, VehiclePlant
 from ..vehicle.loader import default_config_path, load_params
 from ..vehicle.road import GradeProfile

@@ -8,54 +8,19 @@ controller:
 - a **receding-horizon controller** (:class:`RecedingHorizonController`): every ``replan_period_s`` the
   harness gives it the measured state (:class:`Measurement`) and the road ahead (a
   :class:`~.road.GradePreview` over ``preview_m`` metres) and it returns a plan as time-sampled setpoints,
-  the output of :meth:`hev_cruise_planner.planning.periodic.Plan.resample`: a dict with ``t_s`` (uniform, from 0),
+  the output of :meth:`hev_cruise_planner.planning.plan.Plan.resample`: a dict with ``t_s`` (uniform, from 0),
   ``engine_power_w`` and ``motor_power_w``. The harness follows it until the next re-plan, sample and
   hold (sample k applies from t_plan + t_k until t_plan + t_(k+1); beyond its last sample the last one is
   held). The plan is applied at the instant of the measurement: the time the controller takes is measured
   (wall clock, reported as ``replan_time_ms``) but not simulated. A
   :class:`~hev_cruise_planner.errors.PlanningError` keeps the previous plan in force (counted in
   ``plan_failures``); the first plan must succeed. The receding-horizon planner's controller
-  (:class:`~hev_cruise_planner.planning.receding.HorizonController`) is one;
-- a **feedback controller** (:class:`FeedbackController`), asked every step: the baseline below.
+  (:class:`~hev_cruise_planner.planning.controller.HorizonController`) is one;
+- a **feedback controller** (:class:`FeedbackController`), asked every step: the baseline cruise control
+  (:class:`~.baseline.BaselineCruiseController`) is one.
 
-The baseline cruise controller (:class:`BaselineCruiseController`)
---------------------------------------------------------------------
-What a conventional hybrid cruise control does: hold the target speed with the engine, regenerate with the
-motor wherever it would otherwise brake, keep the battery charge-sustaining. Its law, every step, from the
-measured speed v, SOC and the grade under the vehicle (theta), with the model's (nominal) vehicle:
-
-- wheel power demand ``P_w = F_r(v, theta) v + M v (K_p e + K_i int e dt)``, ``e = v_target - v``:
-  feed-forward of the road load on the current grade plus a PI on speed written as an acceleration
-  demand (so the gains do not depend on the vehicle). ``K_p = 0.5 1/s`` (a 2 s speed time constant,
-  quick against the road-load dynamics, slow against the 0.1 s step) and ``K_i = K_p^2 / 4 = 0.0625 1/s^2``
-  (critically damped error dynamics e'' + K_p e' + K_i e = 0 when the feed-forward is exact); the integral
-  removes what the feed-forward misses (a mass error, the grade changing under the car). The acceleration
-  demand is capped at +-BASELINE_MAX_ACCEL_MPS2 = 1 m/s^2 (a comfortable cruise-control acceleration), and
-  the integral only runs while the demand is not capped, the error is within BASELINE_INTEGRAL_BAND_MPS =
-  1 m/s and the powertrain is not saturated (integral separation and anti-windup: the critically damped
-  loop overshoots by e^-2 = 13.5 % of the error it starts from, so a large speed change is left to the
-  capped P part; from 40 to 60 km/h the overshoot is then below 1 %).
-- ``P_w >= 0``: the engine supplies it, except a charge-sustaining motor share
-  ``P_m = K_soc (SOC - SOC_ref)`` with ``K_soc = 100 kW per unit SOC`` (1 kW per SOC point; SOC_ref = the
-  initial SOC): above the reference the motor assists, below it the engine also charges the battery.
-  The battery then returns to SOC_ref with a time constant of about V_oc Q / K_soc = 49 s, slow enough
-  to leave the speed loop alone and to spend the energy regenerated on one downhill on the next rise.
-  ``P_e = (P_w - P_m) / eta_C``, within [0, engine limit] (the CVT-ratio cap included); if the engine is
-  at its limit the motor assists with what is missing, within its limits.
-- ``P_w < 0``: engine off, ``P_m = P_w``: the motor regenerates up to its torque, power, battery and SOC
-  limits; the plant's friction brake takes the rest.
-
-On a flat road at the target speed and SOC_ref this is exactly constant-speed cruising (P_m = 0,
-P_e = F_r v / eta_C): its fuel equals :func:`model.constant_speed_fuel` (``test/test_drive.py``).
-
-Comparing drives: the SOC difference in fuel
---------------------------------------------
-A drive that ends with less charge than it started has borrowed from the battery. :func:`soc_fuel_equivalent_l`
-converts the difference: the open-circuit (chemical) energy Delta SOC x Q x V_oc divided by the engine's
-sweet-spot efficiency and by the charging-path efficiency at the drive's mean speed for a reference
-charging power of CHARGE_REFERENCE_W at the wheels (eta_C x eta_m(generator) x V_oc I / P_b, from the model),
-i.e. the fuel an engine at its best point would burn to put the charge back; negative (a credit) if the
-battery ended fuller. ``DriveResult.corrected_fuel_l_per_100km`` adds it to the fuel burnt.
+The SOC a drive ends with is counted as fuel (:func:`~hev_cruise_planner.vehicle.equivalence.soc_fuel_equivalent_l`)
+in ``DriveResult.corrected_fuel_l_per_100km``. The baseline cruise control is :mod:`.baseline`.
 
 Pure Python, no ROS.
 """
@@ -71,20 +36,13 @@ import numpy as np
 
 from ..errors import PlanningError
 from ..vehicle import model
+from ..vehicle.equivalence import soc_fuel_equivalent_l
 from ..vehicle.params import HEVParams
 from ..vehicle.road import DEFAULT_PREVIEW_STEP_M, GradePreview, GradeProfile
-from ..vehicle.scalar import FLOAT
-from .plant import VehiclePlant, engine_power_limit_w, motor_power_limits_w
+from .plant import VehiclePlant
 
 DEFAULT_STEP_S = 0.1
 DEFAULT_PREVIEW_M = 3000.0
-CHARGE_REFERENCE_W = 5000.0          # wheel power of the reference charging point of the SOC conversion
-# Baseline gains (see the module docstring)
-BASELINE_KP_PER_S = 0.5
-BASELINE_KI_PER_S2 = BASELINE_KP_PER_S ** 2 / 4.0
-BASELINE_K_SOC_W = 100e3             # W per unit SOC (1 kW per SOC point)
-BASELINE_MAX_ACCEL_MPS2 = 1.0
-BASELINE_INTEGRAL_BAND_MPS = 1.0
 
 
 @dataclass(frozen=True)
@@ -121,85 +79,6 @@ class RecedingHorizonController(ABC):
         Raise :class:`~hev_cruise_planner.errors.PlanningError` if no plan can be made (the previous one stays
         in force).
         """
-
-
-class BaselineCruiseController(FeedbackController):
-    """The baseline cruise control of the module docstring (engine, regeneration, charge-sustaining)."""
-
-    name = 'baseline'
-
-    def __init__(self, params: HEVParams, target_speed_mps: float, soc_reference: float | None = None, *,
-                 kp_per_s: float = BASELINE_KP_PER_S, ki_per_s2: float = BASELINE_KI_PER_S2,
-                 k_soc_w: float = BASELINE_K_SOC_W):
-        v = float(target_speed_mps)
-        if not (math.isfinite(v) and params.vehicle.min_speed < v <= params.max_speed):
-            raise ValueError(f'target speed {target_speed_mps!r} m/s is outside ({params.vehicle.min_speed:g}, '
-                             f'{params.max_speed:.3f}] m/s')
-        self.params = params
-        self.target_speed_mps = v
-        self.soc_reference = soc_reference      # None: the SOC at the first command
-        self.kp, self.ki, self.k_soc = float(kp_per_s), float(ki_per_s2), float(k_soc_w)
-        self.integral_m = 0.0                   # int (v_target - v) dt, m
-
-    def command(self, measurement: Measurement, grade_percent: float, dt_s: float) -> tuple[float, float]:
-        p = self.params
-        v, soc = measurement.speed_mps, measurement.soc
-        if self.soc_reference is None:
-            self.soc_reference = soc
-        pe_max = engine_power_limit_w(p, v)
-        pm_min, pm_max = motor_power_limits_w(p, v, soc, dt_s)
-        pe, pm, self.integral_m = baseline_command(
-            p, (self.kp, self.ki, self.k_soc), self.target_speed_mps, self.soc_reference, v, soc, self.integral_m,
-            grade_percent if grade_percent != 0.0 else None, dt_s, (pe_max, pm_min, pm_max))
-        return pe, pm
-
-
-def baseline_command(p: HEVParams, gains, target_speed_mps, soc_reference, speed_mps, soc, integral_m, grade_percent,
-                     dt_s, limits, ops=FLOAT):
-    """:class:`BaselineCruiseController`'s command, for floats and (with ops a :class:`~.scalar.SXOps`) CasADi
-    SX alike: (engine power W, motor power W, the integral after this step, m). ``gains``: (kp, ki, k_soc);
-    ``limits``: (engine max, motor min, motor max) at this state, W; ``grade_percent``: None on a flat road."""
-    kp, ki, k_soc = gains
-    pe_max, pm_min, pm_max = limits
-    v = speed_mps
-    error = target_speed_mps - v
-    demand = kp * error + ki * integral_m
-    capped = ops.abs(demand) > BASELINE_MAX_ACCEL_MPS2
-    demand = ops.min(ops.max(demand, -BASELINE_MAX_ACCEL_MPS2), BASELINE_MAX_ACCEL_MPS2)
-    wheel = ops.scalar(model.cruise_wheel_power(p, v, grade_percent) + p.vehicle.mass * v * demand)
-    eta_c = p.vehicle.cvt_efficiency
-
-    def traction():
-        pm = ops.min(ops.min(ops.max(k_soc * (soc - soc_reference), pm_min), pm_max), wheel)
-        pe = (wheel - pm) / eta_c
-        # engine at its limit: the motor assists with the rest
-        return ops.select(pe > pe_max, lambda: (pe_max, ops.min(wheel - eta_c * pe_max, pm_max)), lambda: (pe, pm))
-
-    # regenerate; the plant's friction brake takes the rest
-    pe, pm = ops.select(wheel >= 0.0, traction, lambda: (0.0, wheel))
-    # integral separation and anti-windup: not for large errors, not while the demand is capped, not
-    # while engine and motor are both at their upper limits and the car is still too slow (braking
-    # never saturates: the friction brake takes any excess)
-    held = ops.either(ops.either(capped, ops.abs(error) > BASELINE_INTEGRAL_BAND_MPS),
-                      ops.both(ops.both(pe >= pe_max, pm >= pm_max), error > 0))
-    return pe, pm, ops.select(held, lambda: integral_m, lambda: integral_m + error * dt_s)
-
-
-# --- the SOC difference in fuel ------------------------------------------------------------------------
-
-def charging_path_efficiency(p: HEVParams, speed_mps: float, wheel_power_w: float = CHARGE_REFERENCE_W) -> float:
-    """Crankshaft-to-chemical efficiency of charging: eta_C x (V_oc I / P_m) at P_m = -wheel_power_w."""
-    pm = -float(wheel_power_w)
-    pb = float(model.battery_power_w(p, speed_mps, pm, True))
-    chemical = p.battery.open_circuit_voltage * float(model.battery_current_a(p, pb))
-    return p.vehicle.cvt_efficiency * chemical / pm
-
-
-def soc_fuel_equivalent_l(p: HEVParams, soc_initial: float, soc_final: float, speed_mps: float) -> float:
-    """Fuel (l) that puts the battery back from soc_final to soc_initial (negative: a credit), see above."""
-    energy_j = (soc_initial - soc_final) * p.battery.charge_capacity * p.battery.open_circuit_voltage
-    eta = model.best_efficiency_point(p)[1] * charging_path_efficiency(p, speed_mps)
-    return energy_j / eta / p.fuel.energy_per_litre
 
 
 # --- the result ----------------------------------------------------------------------------------------

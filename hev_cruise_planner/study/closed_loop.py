@@ -41,16 +41,14 @@ import numpy as np
 
 from .. import jsonio
 from ..errors import InvalidRequest, PlanningError
-from ..planning.periodic import ENGINE_ON_THRESHOLD_W, CruisePlanner
-from ..planning.receding import (
-    DEFAULT_HORIZON_S,
-    DEFAULT_MAX_WALL_TIME_S,
-    HorizonController,
-    HorizonPlanner,
-    kinetic_fuel_equivalent_l,
-)
-from ..sim.drive import BaselineCruiseController, DriveResult, drive
+from ..planning.controller import HorizonController
+from ..planning.periodic import CruisePlanner
+from ..planning.plan import ENGINE_ON_THRESHOLD_W
+from ..planning.receding import CLOSED_LOOP_HORIZON_S, DEFAULT_MAX_WALL_TIME_S, HorizonPlanner
+from ..sim.baseline import BaselineCruiseController
+from ..sim.drive import DriveResult, drive
 from ..sim.plant import PlantError
+from ..vehicle.equivalence import kinetic_fuel_equivalent_l
 from ..vehicle.loader import load_params
 from ..vehicle.params import HEVParams
 from ..vehicle.road import GradeProfile, rolling_hills
@@ -86,7 +84,7 @@ class ClosedLoopCase:
     hills_wavelength_m: float = HILLS_WAVELENGTH_M
     grade_file: str | None = None
     mass_error_percent: float = 0.0
-    horizon_s: float = DEFAULT_HORIZON_S
+    horizon_s: float = CLOSED_LOOP_HORIZON_S
     replan_budget_s: float = DEFAULT_MAX_WALL_TIME_S
     grade_rounding_steps: float | None = None      # None: the mode's default (HorizonPlanner)
     plot_path: str | None = None

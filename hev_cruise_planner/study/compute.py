@@ -26,7 +26,7 @@ from ..analysis import mechanism
 from ..analysis.rules import RULE_HORIZON_S
 from ..analysis.sweeps import Task, break_even_tasks, make_executor, planner_for, run_task, run_tasks, start_tasks
 from ..jsonio import to_jsonable
-from ..planning.periodic import DEFAULT_HORIZON_S
+from ..planning.periodic import PERIODIC_HORIZON_S
 from ..vehicle import model
 from ..vehicle.loader import load_params
 from ..vehicle.params import HEVParams
@@ -309,7 +309,7 @@ def _timed(timings: dict, log, key: str):
 
 def settings_entry(p: HEVParams, grids: StudyGrids, quick: bool) -> dict:
     return {'quick': quick, 'config': p.source_path, 'grids': grids.to_dict(),
-            'free_horizon_s': DEFAULT_HORIZON_S['free'], 'fixed_horizon_s': DEFAULT_HORIZON_S['fixed'],
+            'free_horizon_s': PERIODIC_HORIZON_S['free'], 'fixed_horizon_s': PERIODIC_HORIZON_S['fixed'],
             'rule_horizon_s': RULE_HORIZON_S, 'break_even_definition': BREAK_EVEN_DEFINITION}
 
 

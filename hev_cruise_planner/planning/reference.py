@@ -1,0 +1,102 @@
+"""The periodic orbit that every closed-loop plan ends on, and the reference fuel rate of its cost (Section V).
+
+:func:`reference_cycle` finds, from the Section V mechanism, the cycle that minimises fuel plus engine-start
+penalties per distance at a target speed: in free mode the engine-on/off cycle at the sweet spot
+(:class:`~hev_cruise_planner.vehicle.pulse_cycles.OnOffCycle`), its period searched in PERIOD_RANGE_S; in fixed
+mode the best two-level SOC cycle over the paper's fixed-mode horizon. The start penalty and the minimum
+engine-on/off durations (defaults below, documented in docs/closed_loop.md) shape it; its period sets the
+number of cycles in a plan's horizon. Pure Python, no ROS.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from ..kinds import Mode
+from ..vehicle import model, pulse_cycles
+from ..vehicle.params import HEVParams
+from .periodic import PERIODIC_HORIZON_S
+
+# Engine starts (docs/closed_loop.md): a warm restart of a conventional car with its starter costs about
+# the fuel of 10 s of idling (US DOE Vehicle Technologies Office, Fact of the Week #1239, 2022, after
+# Argonne National Laboratory 2013). An HEV spins its warm engine up with the motor-generator in a
+# fraction of a second and has no idle phase; we charge a third of that: 3 s at an assumed warm idle rate
+# of 0.6 l/h = 0.5 ml per start (a chosen value, not a measurement; the model itself has no idle).
+DEFAULT_START_PENALTY_L = 0.5e-3
+# Minimum engine-on and engine-off times, s: a start or stop takes a few hundred milliseconds in which the
+# quasi-static model does not hold; below a couple of seconds a pulse is an artefact of the model, not a
+# drivable command (a chosen value).
+DEFAULT_MIN_ON_S = 2.0
+DEFAULT_MIN_OFF_S = 2.0
+PERIOD_RANGE_S = (6.0, 120.0)        # periods searched for the reference cycle (free mode)
+
+
+@dataclass(frozen=True)
+class ReferenceCycle:
+    """The periodic orbit at a target speed (SI units): what every plan ends on, and the cost's reference.
+
+    ``rate_l_per_s`` is the orbit's fuel per second with the start penalty spread over its period; the
+    closed-loop cost is fuel - rate x T. ``pays`` says whether the orbit beats holding the target (CS).
+    """
+
+    mode: str
+    target_speed_mps: float
+    period_s: float
+    pulse_s: float
+    v_low_mps: float
+    v_high_mps: float
+    pulse_power_w: float
+    fuel_l_per_100km: float              # the orbit's own fuel, without start penalties
+    rate_l_per_s: float                  # with the start penalty, l/s
+    cs_rate_l_per_s: float
+    pays: bool
+    soc_swing: float = 0.0               # fixed mode: SOC gained in the pulse (and spent in the glide)
+
+
+@lru_cache(maxsize=64)
+def reference_cycle(p: HEVParams, mode: str, target_speed_mps: float, start_penalty_l: float = DEFAULT_START_PENALTY_L,
+                    min_on_s: float = DEFAULT_MIN_ON_S, min_off_s: float = DEFAULT_MIN_OFF_S) -> ReferenceCycle:
+    """The periodic cycle that minimises fuel plus start penalties per distance (Section V mechanism).
+
+    Free mode: the engine-on/off cycle at the sweet spot
+    (:class:`~hev_cruise_planner.vehicle.pulse_cycles.OnOffCycle`), its period chosen in PERIOD_RANGE_S: a
+    longer cycle swings the speed more (more drag), a shorter one starts the engine more often; pulse >=
+    min_on_s, glide >= min_off_s. Fixed mode: the best two-level SOC cycle, whose fuel per distance does not
+    depend on the period, over the paper's 100 s (longer only if the minimum durations ask for it).
+    """
+    v = float(target_speed_mps)
+    cs_power, cs_fuel = model.constant_speed_fuel(p, v)
+    cs_rate = float(cs_fuel) * v / 1e5
+    none = ReferenceCycle(mode, v, math.nan, 0.0, v, v, float(cs_power), float(cs_fuel), cs_rate, cs_rate, False)
+    if mode == 'fixed':
+        best = pulse_cycles.best_two_level_soc_cycle(p, v)
+        if best is None:
+            return none
+        power, fuel, fraction = best
+        period = max(float(PERIODIC_HORIZON_S[Mode.FIXED]), min_on_s / fraction, min_off_s / max(1.0 - fraction, 1e-9))
+        rate = fuel * v / 1e5 + start_penalty_l / period
+        pm_charge = float(model.cruise_wheel_power(p, v)) - p.vehicle.cvt_efficiency * power
+        swing = float(model.soc_rate(p, model.battery_power_w(p, v, pm_charge, True))) * fraction * period
+        return ReferenceCycle(mode, v, period, fraction * period, v, v, float(power), float(fuel), float(rate),
+                              cs_rate, rate < cs_rate, swing)
+    sweet = model.best_efficiency_point(p)[0]
+    best = None
+    for period in np.arange(PERIOD_RANGE_S[0], PERIOD_RANGE_S[1] + 1e-9, 1.0):
+        cycle = pulse_cycles.on_off_cycle_solution(p, sweet, v, float(period))
+        if cycle is None:
+            continue
+        v_low, v_high, t_pulse, fuel = cycle
+        if t_pulse < min_on_s or period - t_pulse < min_off_s:
+            continue
+        rate = fuel * v / 1e5 + start_penalty_l / period
+        if best is None or rate < best[0]:
+            best = (rate, float(period), cycle)
+    if best is None:
+        return none
+    rate, period, (v_low, v_high, t_pulse, fuel) = best
+    return ReferenceCycle(mode, v, period, float(t_pulse), float(v_low), float(v_high), float(sweet), float(fuel),
+                          float(rate), cs_rate, rate < cs_rate)
