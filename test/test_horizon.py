@@ -404,3 +404,18 @@ def test_flat_fixed_mode_plans_keep_their_structure(params):
     free = H.HorizonPlanner(params, 'free', 60.0)
     req = free._request(60 * KMH, 0.5, 60 * KMH, 0.0, None, False, 0.0)
     assert free.regeneration(req, _descent(300.0, 900.0), False) == (False, None)
+
+
+def test_out_of_time_is_decided_by_the_rejections_kind_not_its_text(free_planner):
+    import pickle
+
+    from hev_cruise_planner.planning.outcomes import PlanKind, Rejection, RejectionKind, Start, solver_rejection
+    r = free_planner.plan(60 * KMH, 0.5, 60 * KMH)
+    assert r.kind is PlanKind.PULSE_GLIDE and r.start in (Start.WARM, Start.SHIFTED, Start.MECHANISM)
+    r.rejected = {'warm': Rejection(RejectionKind.CHECK, 'no time left')}       # the old text, another kind
+    assert not r.out_of_time
+    r.rejected = {'warm': solver_rejection('User_Requested_Stop')}
+    assert r.out_of_time and r.rejected['warm'] == 'IPOPT: User_Requested_Stop'
+    assert solver_rejection('Infeasible_Problem_Detected').kind is RejectionKind.SOLVER
+    copy = pickle.loads(pickle.dumps(r.rejected['warm']))
+    assert copy.kind is RejectionKind.STOPPED and copy == 'IPOPT: User_Requested_Stop'

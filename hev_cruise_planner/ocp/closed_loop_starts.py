@@ -18,6 +18,7 @@ from typing import Protocol
 
 import numpy as np
 
+from ..kinds import Mode
 from ..vehicle import model, pulse_cycles
 from ..vehicle.params import HEVParams
 from ..vehicle.road import GradePreview
@@ -57,7 +58,7 @@ def mechanism_start(p: HEVParams, spec: ProblemSpec, cycle: Orbit, v0: float, so
     n_list = [ph.n_points for ph in spec.phases]
     v_e = cycle.target_speed_mps
     seg = []                       # (duration, states) with states relative to the segment start
-    if spec.mode == 'free':
+    if spec.mode == Mode.FREE:
         on_off = pulse_cycles.OnOffCycle(p, cycle.pulse_power_w)
 
         def pulse(a, b):
@@ -105,11 +106,11 @@ def mechanism_start(p: HEVParams, spec: ProblemSpec, cycle: Orbit, v0: float, so
     for (dur, states), n, ph in zip(seg, n_list, spec.phases):
         def full(t, states=states, t0=t0, s0=s0, ph=ph):
             s, v, pe = states(t)
-            if spec.mode == 'fixed' and ph.free_speed:
+            if spec.mode == Mode.FIXED and ph.free_speed:
                 pm = np.full(t.size, max(wheel, 0.0))
-            elif spec.mode == 'fixed' and ph.regenerating:
+            elif spec.mode == Mode.FIXED and ph.regenerating:
                 pm = np.full(t.size, min(wheel, 0.0))
-            elif spec.mode == 'fixed':
+            elif spec.mode == Mode.FIXED:
                 pm = np.full(t.size, wheel if ph.engine_off else pm_charge)
             else:
                 pm = np.zeros(t.size)

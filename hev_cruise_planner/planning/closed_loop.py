@@ -11,10 +11,12 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import PlanningError
+from ..kinds import Strategy
 from ..sim.drive import Measurement
 from ..vehicle.model import constant_speed_fuel
 from ..vehicle.road import GradeProfile
 from .controller import HorizonController
+from .outcomes import PlanKind, Start
 from .periodic import CruisePlanner
 from .receding import HorizonPlan, HorizonPlanner
 
@@ -39,7 +41,7 @@ class ClosedLoop:
         self.controller: HorizonController | None = None
         self.key = None
         self.build_time_s = 0.0
-        self.following: tuple[float, str] | None = None    # (end on the host's clock s, kind) of the last plan
+        self.following: tuple[float, PlanKind] | None = None   # (end on the host's clock s, kind) of the last plan
 
     def prepare(self, planner: HorizonPlanner, target: float, generation: int, period_s: float) -> bool:
         """Make the controller for this key if it is not the current one; True if one was made."""
@@ -75,7 +77,7 @@ class ClosedLoop:
         del controller.plans[:-1]               # the controller keeps every plan of a drive; the host the last
         finite = all(key in samples and np.all(np.isfinite(samples[key])) for key in SETPOINT_KEYS)
         if (result.fallback or not finite) and self.following is not None \
-                and self.following[1] == 'pulse_glide' and t < self.following[0]:
+                and self.following[1] is PlanKind.PULSE_GLIDE and t < self.following[0]:
             controller.restore(checkpoint)
             why = '; '.join(f'{k}: {v}' for k, v in result.rejected.items()) if finite else 'non-finite samples'
             raise PlanKept(f'no pulse-and-glide plan confirmed within {planner.max_wall_time_s:g} s ({why}); '
@@ -95,11 +97,11 @@ def plan_summary(result: HorizonPlan, mode: str, target_speed_mps: float, measur
     else:                                   # holding the target was cheaper: cruise-control powers
         cs_fuel = float(constant_speed_fuel(result.params, target_speed_mps)[1])
         fuel = result.hold.fuel_l / result.hold.distance_m * 1e5
-        info = {'mode': mode, 'strategy': 'hold', 'target_speed_mps': target_speed_mps,
+        info = {'mode': mode, 'strategy': Strategy.HOLD, 'target_speed_mps': target_speed_mps,
                 'target_speed_kmh': target_speed_mps * 3.6, 'soc0': measured_soc, 'horizon_s': result.horizon_s,
                 'fuel_l_per_100km': fuel, 'cs_fuel_l_per_100km': cs_fuel,
                 'fuel_saving_percent': (cs_fuel - fuel) / cs_fuel * 100.0, 'converged': True,
-                'iterations': result.iterations, 'start': 'hold'}
+                'iterations': result.iterations, 'start': Start.HOLD}
     info.update({'plan_kind': result.kind, 'solve_time_s': result.solve_time_s,
                  'corrected_fuel_l_per_100km': result.corrected_l_per_100km,
                  'hold_corrected_fuel_l_per_100km': result.hold_corrected_l_per_100km,

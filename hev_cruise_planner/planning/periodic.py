@@ -25,6 +25,7 @@ from ..solvers.kkt_newton import NEWTON_STATUS
 from ..vehicle import model, pulse_cycles
 from ..vehicle.loader import load_params
 from ..vehicle.params import HEVParams
+from .outcomes import Rejection, RejectionKind, solver_rejection
 from .plan import Plan
 
 PERIODIC_HORIZON_S = {Mode.FREE: 20.0, Mode.FIXED: 100.0}   # default plan length, paper Sections IV-A, IV-B
@@ -46,8 +47,8 @@ WARM_START_SOC = 0.05         # ... and the SOC by at most 5 points
 # instead of estimating the multipliers and factorising at the request (the SVD of the active constraints'
 # Jacobian: about 5 of the 6 ms of such a request). A seed's point is not used as a start there: one 5 km/h away
 # sometimes lands in a worse local minimum (measured when fixed mode had no seeds).
-DEFAULT_SEEDS_KMH = {'free': (20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0, 100.0),
-                     'fixed': tuple(10.0 + 2.5 * k for k in range(17))}
+DEFAULT_SEEDS_KMH = {Mode.FREE: (20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0, 100.0),
+                     Mode.FIXED: tuple(10.0 + 2.5 * k for k in range(17))}
 SEED_RADIUS_MPS = 6.0 / 3.6   # a seed serves requests within 6 km/h of it
 SEED_SOC = 0.5
 # A plan whose fuel falls below pulse_cycles.fuel_lower_bound_l_per_100km by more than this is refused: it can only
@@ -165,12 +166,14 @@ class CruisePlanner:
         none.
     """
 
-    def __init__(self, params: HEVParams | None = None, *, mode: str = 'free', horizon_s: float | None = None,
+    def __init__(self, params: HEVParams | None = None, *, mode: Mode | str = Mode.FREE, horizon_s: float | None = None,
                  nodes_per_phase: int = 15, max_iter: int = 3000, max_wall_time_s: float = 30.0,
                  verify: bool = True, spec: ProblemSpec | None = None,
                  seed_speeds_kmh: tuple[float, ...] | None = None):
-        if mode not in PERIODIC_HORIZON_S:
-            raise InvalidRequest(f"mode must be 'free' or 'fixed', got {mode!r}")
+        try:
+            mode = Mode(mode)
+        except (TypeError, ValueError):
+            raise InvalidRequest(f"mode must be 'free' or 'fixed', got {mode!r}") from None
         nodes_per_phase = _integer(nodes_per_phase, 'nodes_per_phase', *NODES_PER_PHASE_RANGE)
         horizon_s = PERIODIC_HORIZON_S[mode] if horizon_s is None else _number(horizon_s, 'horizon_s')
         lo_h, hi_h = HORIZON_RANGE_S
@@ -183,7 +186,7 @@ class CruisePlanner:
         max_iter = _integer(max_iter, 'max_iter', 1, 10 ** 6)
         self.params = params or load_params()
         self.spec = spec or pulse_glide_spec(mode, horizon_s, int(nodes_per_phase))
-        self.mode = self.spec.mode
+        self.mode = Mode(self.spec.mode)
         self.horizon_s = self.spec.horizon_s
         self.max_wall_time_s = max_wall_time_s
         self.verify = verify
@@ -287,13 +290,13 @@ class CruisePlanner:
             request.iterations += sol.iterations
             if not sol.success:
                 request.candidates[label] = None
-                request.rejected[label] = f'IPOPT: {sol.status}'
+                request.rejected[label] = solver_rejection(sol.status)
                 continue
             request.candidates[label] = sol.fuel_l_per_100km
             check, problem = confirm(self.params, sol.phases, v, simulate=self.verify)
             if problem is None:
                 return Candidate(label, sol, attempt.spec, check)
-            request.rejected[label] = problem
+            request.rejected[label] = Rejection(RejectionKind.CHECK, problem)
         return None
 
     def _solve_attempt(self, attempt: Attempt, v: float, soc0: float, deadline: float,
@@ -305,7 +308,7 @@ class CruisePlanner:
         a warm point whose Newton's method fails gives None instead of IPOPT's warm solve: the cold starts,
         on the seeds' factorisations, are cheaper (about 1 ms against 5-13 ms where the active set changed)."""
         tr = self._transcription(attempt.spec)
-        if self.mode == 'fixed' and not self._custom and not isinstance(attempt.start, WarmPoint):
+        if self.mode is Mode.FIXED and not self._custom and not isinstance(attempt.start, WarmPoint):
             sol = self._solve_newton_seeded(tr, attempt, v, soc0, deadline, rejected, label)
             if sol is not None:
                 return sol
@@ -313,7 +316,7 @@ class CruisePlanner:
             if sol is not None:
                 return sol
             if rejected is not None:
-                rejected[f'{label}/newton'] = tr.newton.last_failure
+                rejected[f'{label}/newton'] = Rejection(RejectionKind.NEWTON, tr.newton.last_failure)
         if isinstance(attempt.start, WarmPoint):
             w = attempt.start
             # fixed mode with seeds (only fixed mode has factorisations): no factorisation at a warm point
@@ -323,8 +326,8 @@ class CruisePlanner:
             if sol is not None:
                 return sol
             if rejected is not None and w.source is not None:
-                rejected[f'{label}/newton'] = (tr.newton.last_failure if w.source.linearization
-                                               else 'no linearisation')
+                rejected[f'{label}/newton'] = Rejection(RejectionKind.NEWTON, tr.newton.last_failure
+                                                        if w.source.linearization else 'no linearisation')
             if seeded:
                 return None
             return tr.solve(v, soc0, x0=w.x, lam_x0=w.lam_x, lam_g0=w.lam_g, deadline=deadline)
@@ -343,14 +346,15 @@ class CruisePlanner:
         near = [s for s in seeds if s.signature == signature and abs(s.target_speed_mps - v) <= SEED_RADIUS_MPS]
         if not near:
             if rejected is not None:
-                rejected[f'{label}/seed'] = 'no seed whose start is at the same bounds nearby'
+                rejected[f'{label}/seed'] = Rejection(RejectionKind.NEWTON,
+                                                      'no seed whose start is at the same bounds nearby')
             return None
         seed = min(near, key=lambda s: abs(s.target_speed_mps - v)).solution
         sol = tr.solve_newton(seed.linearization, v, soc0, x, lam_g0=seed.lam_g, lam_x0=seed.lam_x,
                               deadline=deadline)
         if sol is None:
             if rejected is not None:
-                rejected[f'{label}/seed'] = tr.newton.last_failure
+                rejected[f'{label}/seed'] = Rejection(RejectionKind.NEWTON, tr.newton.last_failure)
             return None
         sol.linearization = seed.linearization if sol.iterations <= NEWTON_REFRESH_STEPS else None
         return sol
@@ -444,7 +448,7 @@ class CruisePlanner:
         multipliers estimated there, :meth:`Transcription.solve_newton_from`), and its factorisation is kept
         where it converges; no IPOPT, so a vehicle whose cycles are no NLP optima costs only the failed
         estimates (a few ms a speed)."""
-        if self.mode == 'fixed':
+        if self.mode is Mode.FIXED:
             library: dict[ProblemSpec, list[Factorisation]] = {}
             for speed_kmh in speeds_kmh:
                 v = speed_kmh / 3.6
@@ -497,12 +501,12 @@ class CruisePlanner:
                 yield StartChain(name, [Attempt('', self.spec, guess)])
                 continue
             first = guess[0]
-            if self.mode == 'free' and (model.engine_power_cap_w(self.params, first.speed_mps[0])
+            if self.mode is Mode.FREE and (model.engine_power_cap_w(self.params, first.speed_mps[0])
                                         < first.engine_power_w.max()):
                 yield from self._capped_starts(name, guess, v, soc0)
                 continue
             attempts = [Attempt('', self.spec, guess)]
-            if self.mode == 'free':
+            if self.mode is Mode.FREE:
                 attempts.append(Attempt('/engine_only', battery_unused(self.spec), guess))
             attempts.append(Attempt('/general', two_phase_spec(self.mode, self.horizon_s, self._nodes), guess))
             yield StartChain(name, attempts)
@@ -510,7 +514,7 @@ class CruisePlanner:
     def _capped_starts(self, name: str, guess: list[PhaseTrajectory], v: float, soc0: float):
         """Low speed: the CVT-ratio cap binds and the optimum is flat, with nearby local minima; solve the
         split-pulse problem from several pulse powers and keep the best confirmed point."""
-        capped_spec = pulse_glide_spec('free', self.horizon_s, self._nodes, pulse_phases=2)
+        capped_spec = pulse_glide_spec(Mode.FREE, self.horizon_s, self._nodes, pulse_phases=2)
         sweet = float(guess[0].engine_power_w.max())
         capped = None
         for fraction in CAPPED_START_FRACTIONS:
@@ -526,7 +530,7 @@ class CruisePlanner:
         SOC linear): both satisfy the collocated dynamics exactly, so the planner never returns worse than
         CS, nor worse than the mechanism's own cycle."""
         yield Candidate('cs', self._constant_speed_solution(v, soc0), None, None)
-        if self.mode == 'fixed' and not self._custom:
+        if self.mode is Mode.FIXED and not self._custom:
             best = pulse_cycles.best_two_level_soc_cycle(self.params, v)
             guess = guesses.soc_pulse_and_glide(self.params, self.spec, v, soc0, best[0]) if best else None
             b = self.params.battery

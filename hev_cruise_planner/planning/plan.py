@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..kinds import Strategy
 from ..ocp.forward_sim import ForwardSimResult
 from ..ocp.lgl import lagrange_basis, lgl_nodes, lgl_weights
 from ..ocp.problem import PhaseTrajectory
@@ -50,8 +51,8 @@ class Plan:
     # --- derived figures -------------------------------------------------------------------------------
 
     @property
-    def strategy(self) -> str:
-        """'speed_png' | 'soc_png' | 'cs', from the plan's swings (see :func:`classify`)."""
+    def strategy(self) -> Strategy:
+        """Strategy.SPEED_PNG, SOC_PNG or CS, from the plan's swings (see :func:`classify`)."""
         return classify(self.speed_swing_percent, self.soc_swing_percent)
 
     @property
@@ -166,10 +167,10 @@ class Plan:
         return d
 
 
-def classify(speed_swing_percent: float, soc_swing_percent: float) -> str:
-    """Strategy of a solution: speed swings -> 'speed_png'; else SOC swings -> 'soc_png'; else 'cs'."""
+def classify(speed_swing_percent: float, soc_swing_percent: float) -> Strategy:
+    """Strategy of a solution: speed swings -> SPEED_PNG; else SOC swings -> SOC_PNG; else CS."""
     if speed_swing_percent > SPEED_PNG_MIN_SWING_PERCENT:
-        return 'speed_png'
+        return Strategy.SPEED_PNG
     if soc_swing_percent > SOC_PNG_MIN_SWING_PERCENT:
-        return 'soc_png'
-    return 'cs'
+        return Strategy.SOC_PNG
+    return Strategy.CS

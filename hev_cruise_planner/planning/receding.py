@@ -27,7 +27,6 @@ Defaults (documented in docs/closed_loop.md with their reasons): the start penal
 
 from __future__ import annotations
 
-import enum
 import math
 import time
 from dataclasses import dataclass, field
@@ -39,7 +38,7 @@ from ..kinds import Mode
 from ..ocp.closed_loop_starts import hill_schedule, mechanism_start, scheduled_start, shifted_start_sources
 from ..ocp.forward_sim import confirm, planned_fuel_l
 from ..ocp.problem import CLOSED_LOOP_PARAMETERS, PhaseTrajectory, ProblemSpec, horizon_spec
-from ..ocp.transcription import DEADLINE_STATUS, Transcription
+from ..ocp.transcription import Transcription
 from ..sim.baseline import BASELINE_MAX_ACCEL_MPS2
 from ..vehicle import model, pulse_cycles
 from ..vehicle.equivalence import corrected_fuel_l
@@ -47,6 +46,7 @@ from ..vehicle.loader import load_params
 from ..vehicle.params import HEVParams
 from ..vehicle.road import GradePreview
 from .hold import HoldCandidate, hold_candidate
+from .outcomes import BUDGET_REJECTIONS, HoldReason, PlanKind, Rejection, RejectionKind, Start, solver_rejection
 from .plan import ENGINE_ON_THRESHOLD_W, Plan
 from .reference import (
     DEFAULT_MIN_OFF_S,
@@ -79,7 +79,7 @@ DEFAULT_MAX_WALL_TIME_S = 0.8        # per plan (all attempts), s
 # hill re-plans are as slow either way (p99 0.84-0.86 s, the NLP builds of new regenerating structures), and
 # with the rounding more of its cold starts end infeasible (135 against 58 in a 600 s drive at 40 km/h) and it
 # saves less (-0.27 % against +1.05 %, without a deadline). docs/closed_loop.md.
-DEFAULT_GRADE_ROUNDING_STEPS = {'free': 0.5, 'fixed': 0.0}
+DEFAULT_GRADE_ROUNDING_STEPS = {Mode.FREE: 0.5, Mode.FIXED: 0.0}
 # SOC tolerance of a plan's forward simulation (simulate.confirm; fuel and speed keep theirs): on hills the
 # motor regenerates and drives by turns, and between LGL points an interpolated P_m near zero crosses its
 # sign, which moves the simulated SOC by up to a few 1e-4 over a plan; a plan is followed for one re-plan
@@ -103,25 +103,14 @@ SOC_BAND_MARGIN = 0.25              # fixed mode: the plan's SOC band is the orb
 SOC_END_STEP = 0.1                   # a plan ends at the SOC reference, at most this far from the measured SOC
 SPEED_AT_TARGET_MPS = 0.05           # fixed mode: closer than this to the target needs no speed transient
 GAP_LIMIT_S = 10.0                   # the gap to the virtual vehicle is clipped to this many seconds at target
-NO_TIME_LEFT = 'no time left'        # an NLP start not tried: the plan's budget was spent
-# rejections that depend on the wall clock: a plan with one of them may come out otherwise on another machine
-OUT_OF_TIME_REASONS = (NO_TIME_LEFT, f'IPOPT: {DEADLINE_STATUS}', 'IPOPT: Maximum_WallTime_Exceeded')
-
-
-class HoldReason(enum.Enum):
-    """Why a closed-loop plan is the hold candidate."""
-
-    CYCLE_DOES_NOT_PAY = 'cycle_does_not_pay'    # pulse-and-glide saves nothing at this target: no NLP tried
-    CHEAPER = 'cheaper'                          # the confirmed NLP plan was no cheaper than holding the target
-    NO_PLAN_CONFIRMED = 'no_plan_confirmed'      # every NLP start was refused (solver, check or budget)
 
 
 @dataclass
 class HorizonPlan:
-    """One closed-loop plan (SI units; times from the measurement). ``kind``: 'pulse_glide' (an NLP plan,
-    forward-simulated) or 'hold' (the hold candidate, for ``hold_reason``)."""
+    """One closed-loop plan (SI units; times from the measurement). ``kind``: PlanKind.PULSE_GLIDE (an NLP plan,
+    forward-simulated) or PlanKind.HOLD (the hold candidate, for ``hold_reason``)."""
 
-    kind: str
+    kind: PlanKind
     target_speed_mps: float
     horizon_s: float
     corrected_fuel_l: float             # by corrected_fuel_l
@@ -130,13 +119,13 @@ class HorizonPlan:
     hold_distance_m: float
     engine_starts: int
     solve_time_s: float
-    start: str                          # 'warm', 'mechanism' or 'hold'
+    start: Start
     converged: bool
     iterations: int
     params: HEVParams = field(repr=False)   # the model's vehicle (engine speed, CVT)
     plan: Plan | None = None            # the NLP plan ('pulse_glide')
     hold: HoldCandidate | None = None
-    rejected: dict = field(default_factory=dict)
+    rejected: dict[str, Rejection] = field(default_factory=dict)     # start (/ method) -> why not used
     spec: ProblemSpec | None = None
     hold_reason: HoldReason | None = None                        # set on a hold plan
 
@@ -151,9 +140,10 @@ class HorizonPlan:
 
     @property
     def out_of_time(self) -> bool:
-        """An NLP start was stopped by, or not tried for, the wall-time budget: the plan depends on the
-        machine's speed and load. A drive none of whose plans ran out of time is deterministic."""
-        return any(reason in OUT_OF_TIME_REASONS for reason in self.rejected.values())
+        """An NLP start was stopped by, or not tried for, the plan's budget (BUDGET_REJECTIONS): with a
+        wall-time budget the plan depends on the machine's speed and load; a drive none of whose plans ran out
+        of time is deterministic."""
+        return any(reason.kind in BUDGET_REJECTIONS for reason in self.rejected.values())
 
     @property
     def hold_corrected_l_per_100km(self) -> float:
@@ -224,15 +214,18 @@ class HorizonPlanner:
         Budget of one :meth:`plan`, s.
     """
 
-    def __init__(self, params: HEVParams | None = None, mode: str = 'free', horizon_s: float = CLOSED_LOOP_HORIZON_S,
-                 *, nodes_per_phase: int = DEFAULT_NODES, start_penalty_l: float = DEFAULT_START_PENALTY_L,
-                 min_on_s: float = DEFAULT_MIN_ON_S, min_off_s: float = DEFAULT_MIN_OFF_S,
+    def __init__(self, params: HEVParams | None = None, mode: Mode | str = Mode.FREE,
+                 horizon_s: float = CLOSED_LOOP_HORIZON_S, *, nodes_per_phase: int = DEFAULT_NODES,
+                 start_penalty_l: float = DEFAULT_START_PENALTY_L, min_on_s: float = DEFAULT_MIN_ON_S,
+                 min_off_s: float = DEFAULT_MIN_OFF_S,
                  max_accel_mps2: float = BASELINE_MAX_ACCEL_MPS2, speed_band_mps=None, speed_band_percent=None,
                  preview_step_m: float = DEFAULT_PREVIEW_STEP_M, grade: bool = True,
                  grade_rounding_steps: float | None = None,
                  max_wall_time_s: float = DEFAULT_MAX_WALL_TIME_S, max_iter: int = 300):
-        if mode not in ('free', 'fixed'):
-            raise InvalidRequest(f"mode must be 'free' or 'fixed', got {mode!r}")
+        try:
+            mode = Mode(mode)
+        except (TypeError, ValueError):
+            raise InvalidRequest(f"mode must be 'free' or 'fixed', got {mode!r}") from None
         if grade_rounding_steps is None:
             grade_rounding_steps = DEFAULT_GRADE_ROUNDING_STEPS[mode]
         for name, value in (('horizon_s', horizon_s), ('start_penalty_l', start_penalty_l), ('min_on_s', min_on_s),
@@ -301,7 +294,7 @@ class HorizonPlanner:
         lo, hi = HORIZON_FRACTION_RANGE[self.mode]
         floor = PULSE_MIN_POWER_FRACTION * min(model.best_efficiency_point(self.params)[0], max(
             0.0, float(model.engine_power_cap_w(self.params, 0.7 * cycle.v_low_mps))))
-        if not (self.mode == 'fixed' and n_grade > 0):
+        if not (self.mode is Mode.FIXED and n_grade > 0):
             regenerate = False
         nodes = self.nodes
         spec = horizon_spec(self.mode, nominal, cycles, engine_on=engine_on, transient=transient, n_points=nodes,
@@ -319,7 +312,7 @@ class HorizonPlanner:
         mode, or where the road needs no regenerating phase; else the engine-off blocks' patterns of
         :func:`hill_schedule`, the cold start on the road ahead, whose :func:`scheduled_start` is the second
         (None with False)."""
-        if not (self.mode == 'fixed' and self.grade and grade_preview is not None
+        if not (self.mode is Mode.FIXED and self.grade and grade_preview is not None
                 and np.any(np.asarray(grade_preview.values) != 0.0)):
             return False, None
         base = self.spec(req.target, req.engine_on, transient)
@@ -348,7 +341,7 @@ class HorizonPlanner:
         warm-start solver). The fixed-mode structures with regenerating phases depend on the road ahead: each is built
         by the first re-plan that needs it (that re-plan then runs out of its budget and holds the target)."""
         for engine_on in (False, True):
-            for transient in ((False, True) if self.mode == 'fixed' else (False,)):
+            for transient in ((False, True) if self.mode is Mode.FIXED else (False,)):
                 tr = self.transcription(self.spec(target_speed_mps, engine_on, transient))
                 _ = tr.warm_solver          # built on first use: here rather than in a re-plan
                 _ = tr.barrier_newton
@@ -421,7 +414,7 @@ class HorizonPlanner:
                   'v_end_mps': cycle.v_low_mps, 'v_end_max_mps': cycle.v_high_mps,
                   'transient_direction': float(np.sign(req.target - req.v0)) if spec.phases[0].free_speed else 0.0,
                   'soc_low': b.soc_min, 'soc_high': b.soc_max}
-        if self.mode == 'fixed':     # the orbit's SOC swing from SOC_end, with a margin, and room for now
+        if self.mode is Mode.FIXED:     # the orbit's SOC swing from SOC_end, with a margin, and room for now
             values['soc_low'], values['soc_high'] = self._soc_band(req)
         return np.concatenate(([values[k] for k in CLOSED_LOOP_PARAMETERS], grade.values))
 
@@ -446,23 +439,23 @@ class HorizonPlanner:
                 warm, sources = shifted
                 last, carried = self._last[2], None
                 if self._last[0] == spec:
-                    starts.append(('warm', warm, {'lam_x0': last.lam_x, 'lam_g0': last.lam_g}))
+                    starts.append((Start.WARM, warm, {'lam_x0': last.lam_x, 'lam_g0': last.lam_g}))
                 else:
                     carried = dict(zip(('lam_x0', 'lam_g0'), self.transcription(spec).carry_multipliers(
                         self.transcription(self._last[0]), last.lam_x, last.lam_g, sources)))
-                starts.append(('shifted', [PhaseTrajectory(*(np.copy(a) for a in (
+                starts.append((Start.SHIFTED, [PhaseTrajectory(*(np.copy(a) for a in (
                     ph.t_s, ph.distance_m, ph.speed_mps, ph.soc, ph.engine_power_w, ph.motor_power_w)))
                     for ph in warm], carried))
         if cold is None:
-            starts.append(('mechanism', lambda: mechanism_start(self.params, spec, req.cycle, req.v0, req.soc_in,
+            starts.append((Start.MECHANISM, lambda: mechanism_start(self.params, spec, req.cycle, req.v0, req.soc_in,
                                                                  req.soc_end), None))
         else:
-            starts.append(('mechanism', cold, None))
+            starts.append((Start.MECHANISM, cold, None))
         return starts
 
     def _solve_nlp(self, req: '_PlanRequest', grade_preview, elapsed_s, deadline: float, rejected: dict):
         """((label, spec, solution, check) of the first confirmed start or None, IPOPT iterations)."""
-        transient = self.mode == 'fixed' and abs(req.v0 - req.target) > SPEED_AT_TARGET_MPS
+        transient = self.mode is Mode.FIXED and abs(req.v0 - req.target) > SPEED_AT_TARGET_MPS
         patterns, hill_start = self.regeneration(req, grade_preview, transient)
         spec = self.spec(req.target, req.engine_on, transient, patterns)
         tr = self.transcription(spec)
@@ -476,7 +469,7 @@ class HorizonPlanner:
         for i, (label, guess, start_multipliers) in enumerate(starts):
             now = time.perf_counter()
             if now > deadline:
-                rejected[label] = NO_TIME_LEFT
+                rejected[label] = Rejection(RejectionKind.NOT_TRIED, 'no time left')
                 continue
             # an attempt but the last gets half of what is left, so that a stalled one leaves time for the next
             attempt_deadline = deadline if i == len(starts) - 1 else now + 0.5 * (deadline - now)
@@ -484,7 +477,7 @@ class HorizonPlanner:
                 guess = guess()
             guess[0].speed_mps[0], guess[0].soc[0] = req.v0, req.soc_in
             # IPOPT's warm start only on the same structure ('shifted' then starts without multipliers)
-            multipliers = start_multipliers if label == 'warm' else {}
+            multipliers = start_multipliers if label is Start.WARM else {}
             sol = None
             if flat and start_multipliers is not None:
                 # Newton's method on the barrier problem first (solvers.barrier_newton), IPOPT if it fails; where the
@@ -493,17 +486,17 @@ class HorizonPlanner:
                 sol = tr.solve_barrier(req.target, req.soc_in, guess, deadline=attempt_deadline,
                                        parameters=parameters, **start_multipliers)
                 if sol is None:
-                    rejected[f'{label}/barrier'] = tr.barrier_newton.last_failure
+                    rejected[f'{label}/barrier'] = Rejection(RejectionKind.NEWTON, tr.barrier_newton.last_failure)
             if sol is None:
                 sol = tr.solve(req.target, req.soc_in, guess, deadline=attempt_deadline, parameters=parameters,
                                **multipliers)
             iterations += sol.iterations
             if not sol.success:
-                rejected[label] = f'IPOPT: {sol.status}'
+                rejected[label] = solver_rejection(sol.status)
                 continue
             check, problem = confirm(self.params, sol.phases, req.target, grade=None if flat else grade, **tolerances)
             if problem is not None:
-                rejected[label] = problem
+                rejected[label] = Rejection(RejectionKind.CHECK, problem)
                 continue
             return (label, spec, sol.phases, sol, check), iterations
         return None, iterations
@@ -536,15 +529,15 @@ class HorizonPlanner:
                             converged=sol.converged, solve_time_s=0.0, phases=phases,
                             charging_modes=sol.charging_modes, start=label, iterations=iterations,
                             forward_sim=check, rejected=rejected, params=p)
-                return HorizonPlan(kind='pulse_glide', corrected_fuel_l=cost, distance_m=distance,
+                return HorizonPlan(kind=PlanKind.PULSE_GLIDE, corrected_fuel_l=cost, distance_m=distance,
                                    engine_starts=starts, start=label, converged=sol.converged, plan=plan, spec=spec,
                                    **common)
-            rejected[label] = 'no cheaper than holding the target'
+            rejected[label] = Rejection(RejectionKind.DEARER, 'no cheaper than holding the target')
             reason = HoldReason.CHEAPER
         else:
             reason = HoldReason.NO_PLAN_CONFIRMED if rejected else HoldReason.CYCLE_DOES_NOT_PAY
-        return HorizonPlan(kind='hold', corrected_fuel_l=hold_cost, distance_m=hold.distance_m,
-                           engine_starts=hold.starts, start='hold', converged=True, hold_reason=reason, **common)
+        return HorizonPlan(kind=PlanKind.HOLD, corrected_fuel_l=hold_cost, distance_m=hold.distance_m,
+                           engine_starts=hold.starts, start=Start.HOLD, converged=True, hold_reason=reason, **common)
 
     def validate(self, v0_mps: float, soc0: float, target_speed_mps: float) -> None:
         """Raise :class:`~hev_cruise_planner.errors.InvalidRequest` if :meth:`plan` would refuse this state and

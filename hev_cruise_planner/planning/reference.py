@@ -72,7 +72,7 @@ def reference_cycle(p: HEVParams, mode: str, target_speed_mps: float, start_pena
     cs_power, cs_fuel = model.constant_speed_fuel(p, v)
     cs_rate = float(cs_fuel) * v / 1e5
     none = ReferenceCycle(mode, v, math.nan, 0.0, v, v, float(cs_power), float(cs_fuel), cs_rate, cs_rate, False)
-    if mode == 'fixed':
+    if mode == Mode.FIXED:
         best = pulse_cycles.best_two_level_soc_cycle(p, v)
         if best is None:
             return none

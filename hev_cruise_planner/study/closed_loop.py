@@ -171,7 +171,7 @@ def closed_loop_report(case: ClosedLoopCase, result: DriveResult, baseline: Driv
         'plans': result.plans, 'plan_failures': result.plan_failures, 'replan_time_ms': result.replan_time_ms,
         'replan_budget_s': planner.max_wall_time_s, 'grade_rounding_steps': planner.grade_rounding_steps,
         'replans_out_of_time': sum(p.out_of_time for p in controller.plans),
-        'plan_kinds': dict(Counter(p.kind for p in controller.plans)),
+        'plan_kinds': dict(Counter(str(p.kind) for p in controller.plans)),
         'engine_starts': starts, 'baseline_engine_starts': base_starts, 'start_penalty_l': penalty,
         'fuel_saving_with_start_penalty_percent': saving_starts,
         'energy_corrected_fuel_l_per_100km': energy, 'baseline_energy_corrected_fuel_l_per_100km': base_energy,
