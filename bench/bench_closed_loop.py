@@ -40,7 +40,7 @@ from hev_cruise_planner.planning.receding import HorizonPlanner  # noqa: E402
 from hev_cruise_planner.study.closed_loop import ClosedLoopCase, run_study  # noqa: E402
 
 PLAIN_SOLVE = Transcription.solve      # IPOPT itself, not Breakdown's timed wrapper of it
-PLANNER_STARTS = HorizonPlanner._starts  # not PlainYardstick's recording wrapper of it
+PLANNER_STARTS = HorizonPlanner.starts  # not PlainYardstick's recording wrapper of it
 HILLS = os.path.join('docs', 'roads', 'rolling_hills_3pct.csv')     # relative: it appears in the figures' titles
 
 SCENARIOS = [     # (name, mode, target km/h, other ClosedLoopCase fields)
@@ -153,7 +153,7 @@ class PlainYardstick:
         self._seen = 0
 
     def __enter__(self):
-        self._saved = (HorizonController.plan, HorizonPlanner._starts, HorizonPlanner._parameters)
+        self._saved = (HorizonController.plan, HorizonPlanner.starts, HorizonPlanner.nlp_parameters)
         plan, starts, parameters = self._saved
         problem = {}
 
@@ -178,12 +178,12 @@ class PlainYardstick:
             return setpoints
 
         HorizonController.plan = timed_plan
-        HorizonPlanner._starts = recorded_starts
-        HorizonPlanner._parameters = recorded_parameters
+        HorizonPlanner.starts = recorded_starts
+        HorizonPlanner.nlp_parameters = recorded_parameters
         return self
 
     def __exit__(self, *exc):
-        HorizonController.plan, HorizonPlanner._starts, HorizonPlanner._parameters = self._saved
+        HorizonController.plan, HorizonPlanner.starts, HorizonPlanner.nlp_parameters = self._saved
 
     @staticmethod
     def solve_plain(problem: dict, transcriptions: dict) -> tuple[float, int, bool]:
@@ -194,7 +194,7 @@ class PlainYardstick:
                                                  max_wall_time_s=1e9, tol=receding.NLP_TOL)
         tr = transcriptions[spec]
         # the planner's own cold start, the last of its starts (without a previous plan, the only one)
-        _, guess, _ = PLANNER_STARTS(planner, req, spec, None, problem['cold'])[-1]
+        guess = PLANNER_STARTS(planner, req, spec, None, problem['cold'])[-1].start
         guess = guess() if callable(guess) else copy.deepcopy(guess)     # not the planner's own arrays
         guess[0].speed_mps[0], guess[0].soc[0] = req.v0, req.soc_in      # as the planner sets its starts
         started = time.perf_counter()

@@ -279,7 +279,7 @@ def test_rounded_grade_is_the_road_of_both_the_nlp_and_its_check(params):
     r = planner.plan(target, 0.5, target, preview)
     assert r.kind == 'pulse_glide', r.rejected
     assert r.spec.closed_loop.preview_rounding_steps == 1.0
-    nlp_grade = planner._nlp_grade(r.spec, preview)
+    nlp_grade = planner.nlp_grade(r.spec, preview)
     assert nlp_grade.rounding_steps == 1.0
     rounded = forward_simulate(params, r.plan.phases, grade=nlp_grade)
     linear = forward_simulate(params, r.plan.phases, grade=GradePreview(nlp_grade.step_m, 0.0, nlp_grade.values))
@@ -390,7 +390,7 @@ def test_fixed_mode_regenerates_down_a_descent(params, engine_on):
     assert last.distance_m[-1] == pytest.approx(target * r.horizon_s, rel=1e-6)    # at the target on average
     # the same request in the structure without regenerating phases: no NLP plan
     planner.regeneration = lambda *args: (False, None)
-    planner._last = None
+    planner.restore(None)
     old = planner.plan(target, 0.5, target, road, engine_on=engine_on)
     assert old.kind == 'hold', old.rejected
 
@@ -402,7 +402,7 @@ def test_flat_fixed_mode_plans_keep_their_structure(params):
     assert r.kind == 'pulse_glide', r.rejected
     assert r.spec == planner.spec(target, False) and not any(ph.regenerating for ph in r.spec.phases)
     free = H.HorizonPlanner(params, 'free', 60.0)
-    req = free._request(60 * KMH, 0.5, 60 * KMH, 0.0, None, False, 0.0)
+    req = free.request(60 * KMH, 0.5, 60 * KMH)
     assert free.regeneration(req, _descent(300.0, 900.0), False) == (False, None)
 
 

@@ -122,7 +122,7 @@ def planner(params):
     return planner
 
 
-def _state_after(plan: H.HorizonPlan, t: float, target: float):
+def _state_after(plan, t: float, target: float):
     """Speed, SOC and gap t seconds into a plan, on its collocation polynomials (a vehicle that follows it)."""
     phase = next(ph for ph in plan.plan.phases if ph.t_s[-1] > t)
     at = restrict_phase(phase, t, 3, 0.0, 0.0)

@@ -16,9 +16,9 @@ from ..sim.drive import Measurement
 from ..vehicle.model import constant_speed_fuel
 from ..vehicle.road import GradeProfile
 from .controller import HorizonController
-from .outcomes import PlanKind, Start
+from .outcomes import HorizonPlan, PlanKind, Start
 from .periodic import CruisePlanner
-from .receding import HorizonPlan, HorizonPlanner
+from .receding import HorizonPlanner
 
 # what every published plan carries, sampled on the setpoint grid (the keys of Plan.resample)
 SETPOINT_KEYS = ('engine_power_w', 'motor_power_w', 'speed_mps', 'soc', 'engine_speed_radps', 'cvt_ratio')

@@ -18,8 +18,9 @@ from ..errors import InvalidRequest, PlanningError
 from ..sim.drive import Measurement, RecedingHorizonController
 from ..sim.plant import PlantError
 from ..vehicle.road import GradePreview
+from .outcomes import HorizonPlan
 from .plan import ENGINE_ON_THRESHOLD_W
-from .receding import HorizonPlan, HorizonPlanner
+from .receding import HorizonPlanner
 
 
 def engine_state(engine_power_w, t0_s: float, period_s: float, t_s: float, switch_t_s: float) -> tuple[bool, float]:

@@ -1,4 +1,5 @@
-"""What a plan came out as, in types: its kind, the start it came from, why a start's point was not used.
+"""What a plan came out as: a closed-loop plan (:class:`HorizonPlan`), its kind, the start it came from, why
+a start's point was not used.
 
 Decide on these (``plan.kind is PlanKind.HOLD``, ``rejection.kind in BUDGET_REJECTIONS``), never on message
 text. The enums are :class:`enum.StrEnum`, so a member is its own wire name (``PlanKind.HOLD == 'hold'``, in
@@ -9,12 +10,21 @@ for people, that carries its :class:`RejectionKind`. Pure Python, no ROS.
 from __future__ import annotations
 
 import enum
+import math
+from dataclasses import dataclass, field
 
+import numpy as np
+
+from ..ocp.problem import ProblemSpec
 from ..ocp.transcription import DEADLINE_STATUS
+from ..vehicle import model
+from ..vehicle.params import HEVParams
+from .hold import HoldCandidate
+from .plan import ENGINE_ON_THRESHOLD_W, Plan
 
 
 class PlanKind(enum.StrEnum):
-    """What a closed-loop plan is (:class:`~.receding.HorizonPlan`)."""
+    """What a closed-loop plan is (:class:`HorizonPlan`)."""
 
     PULSE_GLIDE = 'pulse_glide'    # an NLP plan, forward-simulated
     HOLD = 'hold'                  # the hold candidate: the baseline cruise control's powers
@@ -80,3 +90,69 @@ def solver_rejection(status: str) -> Rejection:
     """The rejection of an IPOPT solve that ended with ``status`` (its return status) without success."""
     kind = RejectionKind.STOPPED if status in BUDGET_STATUSES else RejectionKind.SOLVER
     return Rejection(kind, f'IPOPT: {status}')
+
+
+@dataclass
+class HorizonPlan:
+    """One closed-loop plan (SI units; times from the measurement). ``kind``: PlanKind.PULSE_GLIDE (an NLP plan,
+    forward-simulated) or PlanKind.HOLD (the hold candidate, for ``hold_reason``)."""
+
+    kind: PlanKind
+    target_speed_mps: float
+    horizon_s: float
+    corrected_fuel_l: float             # by corrected_fuel_l
+    distance_m: float
+    hold_corrected_fuel_l: float
+    hold_distance_m: float
+    engine_starts: int
+    solve_time_s: float
+    start: Start
+    converged: bool
+    iterations: int
+    params: HEVParams = field(repr=False)   # the model's vehicle (engine speed, CVT)
+    plan: Plan | None = None            # the NLP plan ('pulse_glide')
+    hold: HoldCandidate | None = None
+    rejected: dict[str, Rejection] = field(default_factory=dict)     # start (/ method) -> why not used
+    spec: ProblemSpec | None = None
+    hold_reason: HoldReason | None = None                        # set on a hold plan
+
+    @property
+    def fallback(self) -> bool:
+        """A hold plan for want of a confirmed pulse-and-glide plan (not because holding is cheaper)."""
+        return self.hold_reason is HoldReason.NO_PLAN_CONFIRMED
+
+    @property
+    def corrected_l_per_100km(self) -> float:
+        return model.l_per_100km(self.corrected_fuel_l, self.distance_m)
+
+    @property
+    def out_of_time(self) -> bool:
+        """An NLP start was stopped by, or not tried for, the plan's budget (BUDGET_REJECTIONS): with a
+        wall-time budget the plan depends on the machine's speed and load; a drive none of whose plans ran out
+        of time is deterministic."""
+        return any(reason.kind in BUDGET_REJECTIONS for reason in self.rejected.values())
+
+    @property
+    def hold_corrected_l_per_100km(self) -> float:
+        return model.l_per_100km(self.hold_corrected_fuel_l, self.hold_distance_m)
+
+    def resample(self, period_s: float) -> dict:
+        """Setpoints on t_k = k period_s from the measurement, the keys of :meth:`~.plan.Plan.resample`
+        (``t_s``, ``engine_power_w``, ``motor_power_w``, ``speed_mps``, ``soc``, ``engine_speed_radps``,
+        ``cvt_ratio``). A hold plan's powers are held over each of its steps; its speed and SOC are the
+        model's at the start of the step (piecewise constant, exact at the step boundaries)."""
+        if self.plan is not None:
+            return self.plan.resample(period_s)
+        h = self.hold
+        n = int(math.floor(h.step_s * h.engine_power_w.size / period_s + 1e-9)) + 1
+        t = np.arange(n) * period_s
+        k = np.minimum((t / h.step_s + 1e-9).astype(int), h.engine_power_w.size - 1)
+        out = {'t_s': t, 'engine_power_w': h.engine_power_w[k], 'motor_power_w': h.motor_power_w[k]}
+        if h.speed_mps is not None:
+            p = self.params
+            pe, v = out['engine_power_w'], h.speed_mps[k]
+            on = pe > ENGINE_ON_THRESHOLD_W
+            out.update(speed_mps=v, soc=h.soc[k],
+                       engine_speed_radps=np.where(on, model.engine_speed_radps(p, pe), 0.0),
+                       cvt_ratio=np.where(on, model.cvt_ratio(p, v, pe), 0.0))
+        return out

@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..errors import InvalidRequest, PlanningError
 from ..kinds import Mode
 from ..ocp import guesses
-from ..ocp.forward_sim import ForwardSimResult, confirm, forward_simulate
+from ..ocp.forward_sim import confirm, forward_simulate
 from ..ocp.lgl import lgl_nodes
 from ..ocp.problem import PhaseTrajectory, ProblemSpec, battery_unused, pulse_glide_spec, two_phase_spec
 from ..ocp.transcription import NLPSolution, Transcription
@@ -25,7 +25,9 @@ from ..solvers.kkt_newton import NEWTON_STATUS
 from ..vehicle import model, pulse_cycles
 from ..vehicle.loader import load_params
 from ..vehicle.params import HEVParams
-from .outcomes import Rejection, RejectionKind, solver_rejection
+from .chain import Attempt, Candidate, Share, StartChain, Tally, WallClock, run_chain, run_chains
+from .checks import finite_number, integer_in
+from .outcomes import Rejection, RejectionKind
 from .plan import Plan
 
 PERIODIC_HORIZON_S = {Mode.FREE: 20.0, Mode.FIXED: 100.0}   # default plan length, paper Sections IV-A, IV-B
@@ -35,7 +37,7 @@ PERIODIC_HORIZON_S = {Mode.FREE: 20.0, Mode.FIXED: 100.0}   # default plan lengt
 HORIZON_RANGE_S = (5.0, 3600.0)
 NODES_PER_PHASE_RANGE = (3, 60)
 CAPPED_START_FRACTIONS = (1.0, 0.65)  # pulse powers (x sweet spot) tried where i_C caps the pulse
-FALLBACK = 'speed_png/fallback'                   # start used only if no other start was confirmed
+FALLBACK = 'speed_png/fallback'       # the chain tried only if no other start was confirmed
 WARM_START_SPEED_REL = 0.1    # re-plan from the last optimum if the target moved by at most 10 % ...
 WARM_START_SPEED_ABS_MPS = 1.0  # ... or 1 m/s (3.6 km/h), whichever is larger, ...
 WARM_START_SOC = 0.05         # ... and the SOC by at most 5 points
@@ -72,37 +74,6 @@ class WarmPoint:
 
 
 @dataclass(frozen=True)
-class Attempt:
-    """One NLP solve to try: a problem, and a start (SI trajectories or a warm point)."""
-
-    label: str
-    spec: ProblemSpec
-    start: list[PhaseTrajectory] | WarmPoint
-
-
-@dataclass(frozen=True)
-class StartChain:
-    """A named start with its fallback chain: attempts tried in order until one is confirmed."""
-
-    name: str
-    attempts: list[Attempt]
-
-
-@dataclass(frozen=True)
-class Candidate:
-    """A confirmed plan: from an NLP (``spec`` set: it can seed a warm re-plan) or exact (``spec`` None)."""
-
-    label: str
-    solution: NLPSolution
-    spec: ProblemSpec | None
-    check: ForwardSimResult | None
-
-    @property
-    def fuel_l_per_100km(self) -> float:
-        return self.solution.fuel_l_per_100km
-
-
-@dataclass(frozen=True)
 class Optimum:
     """A confirmed NLP optimum and the request it answered (the last plan, or a seed)."""
 
@@ -124,17 +95,13 @@ class Factorisation:
     solution: NLPSolution
 
 
-@dataclass
+@dataclass(frozen=True)
 class _Request:
-    """The bookkeeping of one ``solve``: its clock, and what each attempt gave."""
+    """One ``solve``: the checked request, and the tally of its attempts (its clock: a strict WallClock)."""
 
     target_speed_mps: float
     soc0: float
-    started: float
-    deadline: float
-    candidates: dict = field(default_factory=dict)    # label -> l/100 km (None if IPOPT failed)
-    rejected: dict = field(default_factory=dict)      # label -> why it was not used
-    iterations: int = 0
+    tally: Tally
 
 
 class CruisePlanner:
@@ -174,16 +141,16 @@ class CruisePlanner:
             mode = Mode(mode)
         except (TypeError, ValueError):
             raise InvalidRequest(f"mode must be 'free' or 'fixed', got {mode!r}") from None
-        nodes_per_phase = _integer(nodes_per_phase, 'nodes_per_phase', *NODES_PER_PHASE_RANGE)
-        horizon_s = PERIODIC_HORIZON_S[mode] if horizon_s is None else _number(horizon_s, 'horizon_s')
+        nodes_per_phase = integer_in(nodes_per_phase, 'nodes_per_phase', *NODES_PER_PHASE_RANGE)
+        horizon_s = PERIODIC_HORIZON_S[mode] if horizon_s is None else finite_number(horizon_s, 'horizon_s')
         lo_h, hi_h = HORIZON_RANGE_S
         if not lo_h <= horizon_s <= hi_h:
             raise InvalidRequest(f'horizon_s must be within [{lo_h:g}, {hi_h:g}] s, got {horizon_s:g}: a shorter '
                                  'cycle has no room for a real pulse, a longer one cannot be resolved by two phases')
-        max_wall_time_s = _number(max_wall_time_s, 'max_wall_time_s')
+        max_wall_time_s = finite_number(max_wall_time_s, 'max_wall_time_s')
         if not max_wall_time_s > 0:
             raise InvalidRequest(f'max_wall_time_s must be positive, got {max_wall_time_s:g}')
-        max_iter = _integer(max_iter, 'max_iter', 1, 10 ** 6)
+        max_iter = integer_in(max_iter, 'max_iter', 1, 10 ** 6)
         self.params = params or load_params()
         self.spec = spec or pulse_glide_spec(mode, horizon_s, int(nodes_per_phase))
         self.mode = Mode(self.spec.mode)
@@ -237,12 +204,11 @@ class CruisePlanner:
         always candidates, and the cheapest candidate wins.
         """
         v, soc0 = self.validate(target_speed_mps, soc0)
-        started = time.perf_counter()
-        request = _Request(v, soc0, started, started + self.max_wall_time_s)
+        request = _Request(v, soc0, Tally(WallClock(self.max_wall_time_s, strict=True)))
         confirmed = self._solve_nlp(request, warm_start) + list(self._exact_candidates(v, soc0))
         for candidate in confirmed:
-            request.candidates[candidate.label] = candidate.fuel_l_per_100km
-        self._check_time(request)
+            request.tally.candidates[candidate.label] = candidate.fuel_l_per_100km
+        request.tally.budget.check()
         best = min(confirmed, key=lambda c: c.fuel_l_per_100km)
         self._check_physics(best, v)
         if best.spec is not None:
@@ -258,46 +224,24 @@ class CruisePlanner:
         mechanism's own cycle (an upper bound on the optimum), so a warm start cannot settle in a worse
         local minimum unnoticed. It is only tried where the mechanism's cheap check says pulsing pays.
         """
-        v, soc0 = request.target_speed_mps, request.soc0
+        v, soc0, tally = request.target_speed_mps, request.soc0, request.tally
         bound = pulse_cycles.mechanism_fuel(self.params, self.mode, self.horizon_s, v)
+
+        def solve(attempt: Attempt, share: Share, tally: Tally) -> NLPSolution | None:
+            return self._solve_attempt(attempt, v, soc0, share.deadline, tally.rejected, attempt.label)
+
+        def check(attempt: Attempt, sol: NLPSolution):
+            return confirm(self.params, sol.phases, v, simulate=self.verify)
         confirmed = []
         if bound is not None and bound < model.constant_speed_fuel(self.params, v)[1] and not self._custom:
             warm = (self._warm_chain(v, soc0) if warm_start else None) or self._seed_chain(v, soc0)
             if warm is not None:
-                candidate = self._run_chain(warm, request)
+                candidate = run_chain(warm, solve, check, tally)
                 if candidate is not None:
                     if candidate.fuel_l_per_100km <= bound * (1 + 1e-9):
                         return [candidate]
                     confirmed.append(candidate)
-        for chain in self._starts(v, soc0):
-            if chain.name == FALLBACK and confirmed:
-                continue
-            candidate = self._run_chain(chain, request)
-            if candidate is not None:
-                confirmed.append(candidate)
-        return confirmed
-
-    def _run_chain(self, chain: StartChain, request: _Request) -> Candidate | None:
-        """Try the attempts of a chain in order; the first one that converges and is confirmed."""
-        v, soc0 = request.target_speed_mps, request.soc0
-        for attempt in chain.attempts:
-            label = chain.name + attempt.label
-            self._check_time(request)
-            sol = self._solve_attempt(attempt, v, soc0, request.deadline, request.rejected, label)
-            if sol is None:                    # Newton's method failed, and the cold starts come next
-                request.candidates[label] = None
-                continue
-            request.iterations += sol.iterations
-            if not sol.success:
-                request.candidates[label] = None
-                request.rejected[label] = solver_rejection(sol.status)
-                continue
-            request.candidates[label] = sol.fuel_l_per_100km
-            check, problem = confirm(self.params, sol.phases, v, simulate=self.verify)
-            if problem is None:
-                return Candidate(label, sol, attempt.spec, check)
-            request.rejected[label] = Rejection(RejectionKind.CHECK, problem)
-        return None
+        return run_chains(self._starts(v, soc0), solve, check, tally, confirmed)
 
     def _solve_attempt(self, attempt: Attempt, v: float, soc0: float, deadline: float,
                        rejected: dict | None = None, label: str = '') -> NLPSolution | None:
@@ -377,12 +321,6 @@ class CruisePlanner:
             sol.linearization = lin if sol.iterations <= NEWTON_REFRESH_STEPS else None
         return sol
 
-    def _check_time(self, request: _Request) -> None:
-        elapsed = time.perf_counter() - request.started
-        if elapsed > self.max_wall_time_s:
-            raise PlanningError(f'solve exceeded max_wall_time_s = {self.max_wall_time_s:g} s '
-                                f'(after {elapsed:.2f} s)')
-
     def _check_physics(self, best: Candidate, v: float) -> None:
         """Refuse a plan that no real vehicle could drive: cheaper than the physical lower bound."""
         bound = pulse_cycles.fuel_lower_bound_l_per_100km(self.params, v)
@@ -393,7 +331,7 @@ class CruisePlanner:
                 'plan; check the vehicle file and the horizon')
 
     def _plan(self, best: Candidate, request: _Request) -> Plan:
-        v, sol = request.target_speed_mps, best.solution
+        v, sol, tally = request.target_speed_mps, best.solution, request.tally
         cs_power, cs_fuel = model.constant_speed_fuel(self.params, v)
         check = best.check
         if self.verify and check is None:
@@ -401,10 +339,10 @@ class CruisePlanner:
         return Plan(mode=self.mode, target_speed_mps=v, soc0=request.soc0, horizon_s=self.horizon_s,
                     fuel_l_per_100km=sol.fuel_l_per_100km, cs_fuel_l_per_100km=float(cs_fuel),
                     cs_engine_power_w=float(cs_power), knot_times_s=list(sol.knot_times_s),
-                    converged=sol.converged, solve_time_s=time.perf_counter() - request.started,
+                    converged=sol.converged, solve_time_s=time.perf_counter() - tally.budget.started,
                     phases=sol.phases, charging_modes=sol.charging_modes, start=best.label,
-                    iterations=request.iterations, candidates=request.candidates, forward_sim=check,
-                    rejected=request.rejected, params=self.params)
+                    iterations=tally.iterations, candidates=tally.candidates, forward_sim=check,
+                    rejected=tally.rejected, params=self.params)
 
     # --- problems and starts -------------------------------------------------------------------------
 
@@ -424,7 +362,7 @@ class CruisePlanner:
                                                  WARM_START_SPEED_ABS_MPS)
                 or abs(soc0 - last.soc0) > WARM_START_SOC):
             return None
-        return StartChain('warm', [Attempt('', last.spec, self._shifted(last, soc0))])
+        return StartChain('warm', [Attempt('warm', last.spec, self._shifted(last, soc0))])
 
     def _seed_chain(self, v: float, soc0: float) -> StartChain | None:
         """'seed@<km/h>': the nearest optimum of the seed library, within SEED_RADIUS_MPS."""
@@ -433,8 +371,8 @@ class CruisePlanner:
         seed = min(self._seeds, key=lambda item: abs(item.target_speed_mps - v))
         if abs(seed.target_speed_mps - v) > SEED_RADIUS_MPS:
             return None
-        return StartChain(f'seed@{seed.target_speed_mps * 3.6:.0f}',
-                          [Attempt('', seed.spec, self._shifted(seed, soc0))])
+        name = f'seed@{seed.target_speed_mps * 3.6:.0f}'
+        return StartChain(name, [Attempt(name, seed.spec, self._shifted(seed, soc0))])
 
     def _shifted(self, optimum: Optimum, soc0: float) -> WarmPoint:
         """A previous optimum as a warm point, its SOC trajectory moved to start at ``soc0``."""
@@ -498,17 +436,17 @@ class CruisePlanner:
         """
         for name, guess in guesses.all_guesses(self.params, self.spec, v, soc0):
             if self._custom:
-                yield StartChain(name, [Attempt('', self.spec, guess)])
+                yield StartChain(name, [Attempt(name, self.spec, guess)])
                 continue
             first = guess[0]
             if self.mode is Mode.FREE and (model.engine_power_cap_w(self.params, first.speed_mps[0])
                                         < first.engine_power_w.max()):
                 yield from self._capped_starts(name, guess, v, soc0)
                 continue
-            attempts = [Attempt('', self.spec, guess)]
+            attempts = [Attempt(name, self.spec, guess)]
             if self.mode is Mode.FREE:
-                attempts.append(Attempt('/engine_only', battery_unused(self.spec), guess))
-            attempts.append(Attempt('/general', two_phase_spec(self.mode, self.horizon_s, self._nodes), guess))
+                attempts.append(Attempt(f'{name}/engine_only', battery_unused(self.spec), guess))
+            attempts.append(Attempt(f'{name}/general', two_phase_spec(self.mode, self.horizon_s, self._nodes), guess))
             yield StartChain(name, attempts)
 
     def _capped_starts(self, name: str, guess: list[PhaseTrajectory], v: float, soc0: float):
@@ -520,10 +458,12 @@ class CruisePlanner:
         for fraction in CAPPED_START_FRACTIONS:
             capped = guesses.speed_pulse_and_glide(self.params, capped_spec, v, soc0, fraction * sweet)
             if capped is not None:
-                yield StartChain(f'{name}/capped@{fraction:g}', [Attempt('', capped_spec, capped)])
+                label = f'{name}/capped@{fraction:g}'
+                yield StartChain(label, [Attempt(label, capped_spec, capped)])
         if capped is not None:
-            yield StartChain(FALLBACK, [Attempt('/capped/engine_only', battery_unused(capped_spec), capped),
-                                        Attempt('/engine_only', battery_unused(self.spec), guess)])
+            yield StartChain(FALLBACK, [Attempt(f'{FALLBACK}/capped/engine_only', battery_unused(capped_spec), capped),
+                                        Attempt(f'{FALLBACK}/engine_only', battery_unused(self.spec), guess)],
+                             fallback=True)
 
     def _exact_candidates(self, v: float, soc0: float):
         """Constant speed, and in fixed mode the best two-level SOC cycle (constant controls in each phase,
@@ -555,27 +495,3 @@ def _exact_solution(phases: list[PhaseTrajectory], fuel_l_per_100km: float,
                        fuel_l_per_100km=float(fuel_l_per_100km), success=True, status='exact', iterations=0,
                        solve_time_s=0.0, x=np.empty(0), lam_x=np.empty(0), lam_g=np.empty(0),
                        charging_modes=charging_modes or [True, False])
-
-
-def _number(value, name: str) -> float:
-    """``value`` as a finite float, or :class:`InvalidRequest` naming ``name``."""
-    try:
-        value = float(value)
-    except (TypeError, ValueError, OverflowError):
-        raise InvalidRequest(f'{name} must be a number, got {value!r}') from None
-    if not math.isfinite(value):
-        raise InvalidRequest(f'{name} must be a finite number, got {value}')
-    return value
-
-
-def _integer(value, name: str, lo: int, hi: int) -> int:
-    """``value`` as an int within [lo, hi] (an integral float is accepted), or :class:`InvalidRequest`."""
-    ok = not isinstance(value, (bool, np.bool_)) and isinstance(value, (int, float, np.number))
-    if ok:
-        try:
-            ok = float(value) == int(value)
-        except (ValueError, OverflowError):
-            ok = False
-    if not ok or not lo <= int(value) <= hi:
-        raise InvalidRequest(f'{name} must be an integer in [{lo}, {hi}], got {value!r}')
-    return int(value)

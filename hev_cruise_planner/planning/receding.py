@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -45,9 +45,10 @@ from ..vehicle.equivalence import corrected_fuel_l
 from ..vehicle.loader import load_params
 from ..vehicle.params import HEVParams
 from ..vehicle.road import GradePreview
-from .hold import HoldCandidate, hold_candidate
-from .outcomes import BUDGET_REJECTIONS, HoldReason, PlanKind, Rejection, RejectionKind, Start, solver_rejection
-from .plan import ENGINE_ON_THRESHOLD_W, Plan
+from .chain import Attempt, Candidate, Share, StartChain, Tally, WallClock, run_chain
+from .hold import hold_candidate
+from .outcomes import HoldReason, HorizonPlan, PlanKind, Rejection, RejectionKind, Start
+from .plan import Plan
 from .reference import (
     DEFAULT_MIN_OFF_S,
     DEFAULT_MIN_ON_S,
@@ -105,74 +106,8 @@ SPEED_AT_TARGET_MPS = 0.05           # fixed mode: closer than this to the targe
 GAP_LIMIT_S = 10.0                   # the gap to the virtual vehicle is clipped to this many seconds at target
 
 
-@dataclass
-class HorizonPlan:
-    """One closed-loop plan (SI units; times from the measurement). ``kind``: PlanKind.PULSE_GLIDE (an NLP plan,
-    forward-simulated) or PlanKind.HOLD (the hold candidate, for ``hold_reason``)."""
-
-    kind: PlanKind
-    target_speed_mps: float
-    horizon_s: float
-    corrected_fuel_l: float             # by corrected_fuel_l
-    distance_m: float
-    hold_corrected_fuel_l: float
-    hold_distance_m: float
-    engine_starts: int
-    solve_time_s: float
-    start: Start
-    converged: bool
-    iterations: int
-    params: HEVParams = field(repr=False)   # the model's vehicle (engine speed, CVT)
-    plan: Plan | None = None            # the NLP plan ('pulse_glide')
-    hold: HoldCandidate | None = None
-    rejected: dict[str, Rejection] = field(default_factory=dict)     # start (/ method) -> why not used
-    spec: ProblemSpec | None = None
-    hold_reason: HoldReason | None = None                        # set on a hold plan
-
-    @property
-    def fallback(self) -> bool:
-        """A hold plan for want of a confirmed pulse-and-glide plan (not because holding is cheaper)."""
-        return self.hold_reason is HoldReason.NO_PLAN_CONFIRMED
-
-    @property
-    def corrected_l_per_100km(self) -> float:
-        return model.l_per_100km(self.corrected_fuel_l, self.distance_m)
-
-    @property
-    def out_of_time(self) -> bool:
-        """An NLP start was stopped by, or not tried for, the plan's budget (BUDGET_REJECTIONS): with a
-        wall-time budget the plan depends on the machine's speed and load; a drive none of whose plans ran out
-        of time is deterministic."""
-        return any(reason.kind in BUDGET_REJECTIONS for reason in self.rejected.values())
-
-    @property
-    def hold_corrected_l_per_100km(self) -> float:
-        return model.l_per_100km(self.hold_corrected_fuel_l, self.hold_distance_m)
-
-    def resample(self, period_s: float) -> dict:
-        """Setpoints on t_k = k period_s from the measurement, the keys of :meth:`~.plan.Plan.resample`
-        (``t_s``, ``engine_power_w``, ``motor_power_w``, ``speed_mps``, ``soc``, ``engine_speed_radps``,
-        ``cvt_ratio``). A hold plan's powers are held over each of its steps; its speed and SOC are the
-        model's at the start of the step (piecewise constant, exact at the step boundaries)."""
-        if self.plan is not None:
-            return self.plan.resample(period_s)
-        h = self.hold
-        n = int(math.floor(h.step_s * h.engine_power_w.size / period_s + 1e-9)) + 1
-        t = np.arange(n) * period_s
-        k = np.minimum((t / h.step_s + 1e-9).astype(int), h.engine_power_w.size - 1)
-        out = {'t_s': t, 'engine_power_w': h.engine_power_w[k], 'motor_power_w': h.motor_power_w[k]}
-        if h.speed_mps is not None:
-            p = self.params
-            pe, v = out['engine_power_w'], h.speed_mps[k]
-            on = pe > ENGINE_ON_THRESHOLD_W
-            out.update(speed_mps=v, soc=h.soc[k],
-                       engine_speed_radps=np.where(on, model.engine_speed_radps(p, pe), 0.0),
-                       cvt_ratio=np.where(on, model.cvt_ratio(p, v, pe), 0.0))
-        return out
-
-
 @dataclass(frozen=True)
-class _PlanRequest:
+class PlanRequest:
     """One checked request of :meth:`HorizonPlanner.plan` (SI units; soc_in: the SOC inside its limits)."""
 
     v0: float
@@ -251,7 +186,7 @@ class HorizonPlanner:
         self.max_wall_time_s = float(max_wall_time_s)
         self.max_iter = int(max_iter)
         self._transcriptions: dict[ProblemSpec, Transcription] = {}
-        self._last = None                 # (spec, phases, solution x) of the last confirmed NLP plan
+        self._last: Candidate | None = None   # the last confirmed NLP plan: the next one's warm start
         self.min_target_speed_mps, self.max_target_speed_mps = pulse_cycles.cruise_speed_range_mps(self.params)
 
     def checkpoint(self):
@@ -305,7 +240,7 @@ class HorizonPlanner:
                             min_horizon_fraction=lo, max_horizon_fraction=hi, regenerate=regenerate)
         return spec
 
-    def regeneration(self, req: '_PlanRequest', grade_preview: GradePreview | None,
+    def regeneration(self, req: PlanRequest, grade_preview: GradePreview | None,
                      transient: bool) -> tuple[bool | tuple[str, ...], list[PhaseTrajectory] | None]:
         """(regenerating phases of the plan, its cold start): the first is ``regenerate`` of
         :func:`~.problem.horizon_spec`, False on a flat road ahead (exactly the structure without them), in free
@@ -318,7 +253,7 @@ class HorizonPlanner:
         base = self.spec(req.target, req.engine_on, transient)
         if len(base.phases) - int(transient) > 3:       # more than one pulse: not a structure it knows
             return False, None
-        grade = self._nlp_grade(base, grade_preview)
+        grade = self.nlp_grade(base, grade_preview)
         schedule = hill_schedule(self.params, base, req.cycle, req.v0, req.soc_in, req.soc_end, grade,
                                  req.first_min_s, self.min_on_s, self.min_off_s, self._soc_band(req))
         if schedule is None or 'R' not in ''.join(schedule[0]):
@@ -359,7 +294,7 @@ class HorizonPlanner:
             return np.zeros(n)
         return np.asarray(preview.grade_percent(self.preview_step_m * np.arange(n)), dtype=float)
 
-    def _nlp_grade(self, spec: ProblemSpec, preview: GradePreview | None) -> GradePreview:
+    def nlp_grade(self, spec: ProblemSpec, preview: GradePreview | None) -> GradePreview:
         """The road ahead as the NLP of ``spec`` sees it: its grade samples, joined with its rounding."""
         return GradePreview(self.preview_step_m, 0.0, self._grade_samples(spec, preview),
                             spec.closed_loop.preview_rounding_steps)
@@ -380,19 +315,18 @@ class HorizonPlanner:
         hold candidate if no NLP point is confirmed in time).
         """
         started = time.perf_counter()
-        req = self._request(v0_mps, soc0, target_speed_mps, gap_m, soc_reference, engine_on, first_min_s)
-        rejected, iterations, candidate = {}, 0, None
-        if req.cycle.pays:
-            candidate, iterations = self._solve_nlp(req, grade_preview, elapsed_s, started + self.max_wall_time_s,
-                                                    rejected)
-        self._last = candidate[1:] if candidate is not None else None
-        result = self._choose(req, candidate, grade_preview, rejected, iterations)
+        req = self.request(v0_mps, soc0, target_speed_mps, gap_m, soc_reference, engine_on, first_min_s)
+        tally = Tally(WallClock(self.max_wall_time_s, started, split=True))
+        candidate = self._solve_nlp(req, grade_preview, elapsed_s, tally) if req.cycle.pays else None
+        self._last = candidate
+        result = self._choose(req, candidate, grade_preview, tally)
         result.solve_time_s = time.perf_counter() - started
         return result
 
     # --- the steps of a plan ---------------------------------------------------------------------------
 
-    def _request(self, v0, soc0, target, gap_m, soc_reference, engine_on, first_min_s) -> '_PlanRequest':
+    def request(self, v0, soc0, target, gap_m=0.0, soc_reference=None, engine_on=None,
+                first_min_s=0.0) -> PlanRequest:
         """The checked request: measured state inside the model's limits, the gap clipped, the terminal SOC."""
         v0, soc0, target = self._validate(v0, soc0, target)
         b = self.params.battery
@@ -400,13 +334,13 @@ class HorizonPlanner:
         soc_ref = soc0 if soc_reference is None else float(soc_reference)
         soc_end = float(np.clip(soc_in + np.clip(soc_ref - soc_in, -SOC_END_STEP, SOC_END_STEP),
                                 b.soc_min + 0.01, b.soc_max - 0.01))
-        return _PlanRequest(v0=v0, soc0=soc0, soc_in=soc_in, target=target,
-                            gap_m=float(np.clip(gap_m, -GAP_LIMIT_S * target, GAP_LIMIT_S * target)),
-                            soc_end=soc_end, engine_on=bool(engine_on), first_min_s=max(0.0, float(first_min_s)),
-                            cycle=self.cycle(target))
+        return PlanRequest(v0=v0, soc0=soc0, soc_in=soc_in, target=target,
+                           gap_m=float(np.clip(gap_m, -GAP_LIMIT_S * target, GAP_LIMIT_S * target)),
+                           soc_end=soc_end, engine_on=bool(engine_on), first_min_s=max(0.0, float(first_min_s)),
+                           cycle=self.cycle(target))
 
-    def _parameters(self, req: '_PlanRequest', spec: ProblemSpec, grade: GradePreview) -> np.ndarray:
-        """The values of CLOSED_LOOP_PARAMETERS and the grade samples (``grade``: :meth:`_nlp_grade`)."""
+    def nlp_parameters(self, req: PlanRequest, spec: ProblemSpec, grade: GradePreview) -> np.ndarray:
+        """The values of CLOSED_LOOP_PARAMETERS and the grade samples (``grade``: :meth:`nlp_grade`)."""
         b, cycle = self.params.battery, req.cycle
         lo, hi = self.band(req.target)
         values = {'v0_mps': req.v0, 'soc_end': req.soc_end, 'gap_m': req.gap_m, 'first_min_s': req.first_min_s,
@@ -418,103 +352,95 @@ class HorizonPlanner:
             values['soc_low'], values['soc_high'] = self._soc_band(req)
         return np.concatenate(([values[k] for k in CLOSED_LOOP_PARAMETERS], grade.values))
 
-    def _soc_band(self, req: '_PlanRequest') -> tuple[float, float]:
+    def _soc_band(self, req: PlanRequest) -> tuple[float, float]:
         """Fixed mode: the plan's SOC band, the orbit's swing from SOC_end with a margin, and room for now."""
         b, cycle = self.params.battery, req.cycle
         margin = SOC_BAND_MARGIN * cycle.soc_swing
         return (max(b.soc_min, min(req.soc_end - margin, req.soc_in)),
                 min(b.soc_max, max(req.soc_end + cycle.soc_swing + margin, req.soc_in)))
 
-    def _starts(self, req: '_PlanRequest', spec: ProblemSpec, elapsed_s, cold=None) -> list:
-        """(label, guess, multipliers) in the order tried: the last plan shifted, with its multipliers when the
-        structure is the same ('warm'), then without them ('shifted': where the structure differs, the last
-        optimum's multipliers carried onto it phase by phase, for Newton's method on the barrier problem only),
-        then the cold start 'mechanism': ``cold`` if given (on a grade with regenerating phases, the
-        :func:`scheduled_start` of :meth:`regeneration`), else :func:`mechanism_start`, as a function that makes
-        it (most re-plans never try it). ``multipliers``: {'lam_x0', 'lam_g0'} or None."""
+    def starts(self, req: PlanRequest, spec: ProblemSpec, elapsed_s, cold=None) -> list[Attempt]:
+        """The NLP's attempts in the order tried: the last plan shifted, with its optimum's multipliers when the
+        structure is the same (Start.WARM), then without IPOPT's warm start (Start.SHIFTED: where the structure
+        differs, the last optimum's multipliers carried onto it phase by phase, for Newton's method on the
+        barrier problem only), then the cold start (Start.MECHANISM): ``cold`` if given (on a grade with
+        regenerating phases, the :func:`~hev_cruise_planner.ocp.closed_loop_starts.scheduled_start` of
+        :meth:`regeneration`), else :func:`~hev_cruise_planner.ocp.closed_loop_starts.mechanism_start`, as a
+        function that makes it (most re-plans never try it)."""
         starts = []
-        if elapsed_s is not None and self._last is not None:
-            shifted = shifted_start_sources(self._last[1], self._last[0], spec, float(elapsed_s))
+        last = self._last
+        if elapsed_s is not None and last is not None:
+            shifted = shifted_start_sources(last.solution.phases, last.spec, spec, float(elapsed_s))
             if shifted is not None:
                 warm, sources = shifted
-                last, carried = self._last[2], None
-                if self._last[0] == spec:
-                    starts.append((Start.WARM, warm, {'lam_x0': last.lam_x, 'lam_g0': last.lam_g}))
+                optimum, carried = last.solution, None
+                if last.spec == spec:
+                    starts.append(Attempt(Start.WARM, spec, warm, {'lam_x0': optimum.lam_x, 'lam_g0': optimum.lam_g}))
                 else:
                     carried = dict(zip(('lam_x0', 'lam_g0'), self.transcription(spec).carry_multipliers(
-                        self.transcription(self._last[0]), last.lam_x, last.lam_g, sources)))
-                starts.append((Start.SHIFTED, [PhaseTrajectory(*(np.copy(a) for a in (
+                        self.transcription(last.spec), optimum.lam_x, optimum.lam_g, sources)))
+                starts.append(Attempt(Start.SHIFTED, spec, [PhaseTrajectory(*(np.copy(a) for a in (
                     ph.t_s, ph.distance_m, ph.speed_mps, ph.soc, ph.engine_power_w, ph.motor_power_w)))
                     for ph in warm], carried))
         if cold is None:
-            starts.append((Start.MECHANISM, lambda: mechanism_start(self.params, spec, req.cycle, req.v0, req.soc_in,
-                                                                 req.soc_end), None))
+            starts.append(Attempt(Start.MECHANISM, spec, lambda: mechanism_start(
+                self.params, spec, req.cycle, req.v0, req.soc_in, req.soc_end)))
         else:
-            starts.append((Start.MECHANISM, cold, None))
+            starts.append(Attempt(Start.MECHANISM, spec, cold))
         return starts
 
-    def _solve_nlp(self, req: '_PlanRequest', grade_preview, elapsed_s, deadline: float, rejected: dict):
-        """((label, spec, solution, check) of the first confirmed start or None, IPOPT iterations)."""
+    def _solve_nlp(self, req: PlanRequest, grade_preview, elapsed_s, tally: Tally) -> Candidate | None:
+        """The first of :meth:`starts` whose point is solved and confirmed, or None (every outcome in ``tally``)."""
         transient = self.mode is Mode.FIXED and abs(req.v0 - req.target) > SPEED_AT_TARGET_MPS
         patterns, hill_start = self.regeneration(req, grade_preview, transient)
         spec = self.spec(req.target, req.engine_on, transient, patterns)
         tr = self.transcription(spec)
-        grade = self._nlp_grade(spec, grade_preview)
-        parameters = self._parameters(req, spec, grade)
+        grade = self.nlp_grade(spec, grade_preview)
+        parameters = self.nlp_parameters(req, spec, grade)
         flat = not np.any(grade.values)
         tolerances = {'soc_tol': PLAN_SOC_TOL, 'rtol': PLAN_SIM_RTOL,
                       **({} if flat else {'speed_rel_tol': PLAN_GRADE_SPEED_REL_TOL})}
-        starts = self._starts(req, spec, elapsed_s, hill_start)
-        iterations = 0
-        for i, (label, guess, start_multipliers) in enumerate(starts):
-            now = time.perf_counter()
-            if now > deadline:
-                rejected[label] = Rejection(RejectionKind.NOT_TRIED, 'no time left')
-                continue
-            # an attempt but the last gets half of what is left, so that a stalled one leaves time for the next
-            attempt_deadline = deadline if i == len(starts) - 1 else now + 0.5 * (deadline - now)
-            if callable(guess):
-                guess = guess()
-            guess[0].speed_mps[0], guess[0].soc[0] = req.v0, req.soc_in
-            # IPOPT's warm start only on the same structure ('shifted' then starts without multipliers)
-            multipliers = start_multipliers if label is Start.WARM else {}
-            sol = None
-            if flat and start_multipliers is not None:
-                # Newton's method on the barrier problem first (solvers.barrier_newton), IPOPT if it fails; where the
-                # preview is flat only: on a grade the road's new stretch moves the optimum, the attempt converged
-                # in half the re-plans of the hilly drive, and the NLP's functions cost 10x
-                sol = tr.solve_barrier(req.target, req.soc_in, guess, deadline=attempt_deadline,
-                                       parameters=parameters, **start_multipliers)
-                if sol is None:
-                    rejected[f'{label}/barrier'] = Rejection(RejectionKind.NEWTON, tr.barrier_newton.last_failure)
-            if sol is None:
-                sol = tr.solve(req.target, req.soc_in, guess, deadline=attempt_deadline, parameters=parameters,
-                               **multipliers)
-            iterations += sol.iterations
-            if not sol.success:
-                rejected[label] = solver_rejection(sol.status)
-                continue
-            check, problem = confirm(self.params, sol.phases, req.target, grade=None if flat else grade, **tolerances)
-            if problem is not None:
-                rejected[label] = Rejection(RejectionKind.CHECK, problem)
-                continue
-            return (label, spec, sol.phases, sol, check), iterations
-        return None, iterations
 
-    def _choose(self, req: '_PlanRequest', candidate, grade_preview, rejected: dict, iterations: int) -> HorizonPlan:
+        def solve(attempt: Attempt, share: Share, tally: Tally):
+            guess = attempt.start() if callable(attempt.start) else attempt.start
+            guess[0].speed_mps[0], guess[0].soc[0] = req.v0, req.soc_in
+            sol = None
+            if flat and attempt.multipliers is not None:
+                # Newton's method on the barrier problem first (solvers.barrier_newton), IPOPT if it fails; where
+                # the preview is flat only: on a grade the road's new stretch moves the optimum, the attempt
+                # converged in half the re-plans of the hilly drive, and the NLP's functions cost 10x
+                sol = tr.solve_barrier(req.target, req.soc_in, guess, deadline=share.deadline,
+                                       parameters=parameters, **attempt.multipliers)
+                if sol is None:
+                    tally.rejected[f'{attempt.label}/barrier'] = Rejection(RejectionKind.NEWTON,
+                                                                          tr.barrier_newton.last_failure)
+            if sol is None:
+                # IPOPT's warm start only on the same structure (Start.SHIFTED starts without multipliers)
+                multipliers = attempt.multipliers if attempt.label is Start.WARM else {}
+                sol = tr.solve(req.target, req.soc_in, guess, deadline=share.deadline, parameters=parameters,
+                               **multipliers)
+            return sol
+
+        def check(attempt: Attempt, sol):
+            return confirm(self.params, sol.phases, req.target, grade=None if flat else grade, **tolerances)
+        return run_chain(StartChain('closed_loop', self.starts(req, spec, elapsed_s, hill_start)), solve, check,
+                         tally)
+
+    def _choose(self, req: PlanRequest, candidate: Candidate | None, grade_preview, tally: Tally) -> HorizonPlan:
         """The NLP plan if it is no dearer than holding the target (by corrected_fuel_l per distance), else
         the hold plan, over the NLP plan's horizon (or the nominal one)."""
-        p, target = self.params, req.target
-        horizon = (sum(float(ph.t_s[-1] - ph.t_s[0]) for ph in candidate[2]) if candidate is not None
+        p, target, rejected = self.params, req.target, tally.rejected
+        horizon = (sum(float(ph.t_s[-1] - ph.t_s[0]) for ph in candidate.solution.phases) if candidate is not None
                    else self.horizon_s)
         hold = hold_candidate(p, req.v0, req.soc0, target, req.soc_end, horizon, grade_preview, req.engine_on)
         hold_cost = corrected_fuel_l(p, hold.fuel_l, hold.starts, self.start_penalty_l, req.soc_end, hold.final_soc,
                                      hold.final_speed_mps, target)
         common = dict(target_speed_mps=target, horizon_s=horizon, hold_corrected_fuel_l=hold_cost,
-                      hold_distance_m=hold.distance_m, solve_time_s=0.0, iterations=iterations, hold=hold,
+                      hold_distance_m=hold.distance_m, solve_time_s=0.0, iterations=tally.iterations, hold=hold,
                       rejected=rejected, params=p)
         if candidate is not None:
-            label, spec, phases, sol, check = candidate
+            label, spec, sol = candidate.label, candidate.spec, candidate.solution
+            phases = sol.phases
             last = phases[-1]
             fuel = planned_fuel_l(p, phases)
             starts = spec.closed_loop.engine_starts(spec)
@@ -527,8 +453,8 @@ class HorizonPlanner:
                             fuel_l_per_100km=model.l_per_100km(fuel, distance), cs_fuel_l_per_100km=float(cs_fuel),
                             cs_engine_power_w=float(cs_power), knot_times_s=list(sol.knot_times_s),
                             converged=sol.converged, solve_time_s=0.0, phases=phases,
-                            charging_modes=sol.charging_modes, start=label, iterations=iterations,
-                            forward_sim=check, rejected=rejected, params=p)
+                            charging_modes=sol.charging_modes, start=label, iterations=tally.iterations,
+                            forward_sim=candidate.check, rejected=rejected, params=p)
                 return HorizonPlan(kind=PlanKind.PULSE_GLIDE, corrected_fuel_l=cost, distance_m=distance,
                                    engine_starts=starts, start=label, converged=sol.converged, plan=plan, spec=spec,
                                    **common)
