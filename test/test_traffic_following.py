@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from hev_cruise_planner.errors import PlanningError
-from hev_cruise_planner.sim.drive import BaselineCruiseController, drive
+from hev_cruise_planner.sim.baseline import BaselineCruiseController
+from hev_cruise_planner.sim.drive import drive
 from hev_cruise_planner.traffic.acc import AccController
 from hev_cruise_planner.traffic.cycles import SpeedTrace, standard_cycle
 from hev_cruise_planner.traffic.following import count_collisions, follow

@@ -1,6 +1,6 @@
 """The closed loop's re-plan policy for a host that re-plans on a clock (the ROS node's worker thread).
 
-:class:`ClosedLoop` keeps one :class:`~.receding.HorizonController` per (planner, target speed, generation,
+:class:`ClosedLoop` keeps one :class:`~.controller.HorizonController` per (planner, target speed, generation,
 period) and answers each re-plan with a plan to publish, or :class:`PlanKept` when the pulse-and-glide plan
 being followed should stay. :func:`plan_summary` is the plan's reply (fuel per 100 km, strategy, ...). The
 host only adds its own fields (stamps, topics) and publishes.
@@ -11,11 +11,14 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import PlanningError
+from ..kinds import Strategy
 from ..sim.drive import Measurement
 from ..vehicle.model import constant_speed_fuel
 from ..vehicle.road import GradeProfile
+from .controller import HorizonController
+from .outcomes import HorizonPlan, PlanKind, Start
 from .periodic import CruisePlanner
-from .receding import HorizonController, HorizonPlan, HorizonPlanner
+from .receding import HorizonPlanner
 
 # what every published plan carries, sampled on the setpoint grid (the keys of Plan.resample)
 SETPOINT_KEYS = ('engine_power_w', 'motor_power_w', 'speed_mps', 'soc', 'engine_speed_radps', 'cvt_ratio')
@@ -28,7 +31,7 @@ class PlanKept(Exception):
 class ClosedLoop:
     """The receding-horizon controller of a re-planning host, used from one thread.
 
-    One :class:`~.receding.HorizonController` per (planner, target speed, generation, period): it keeps what
+    One :class:`~.controller.HorizonController` per (planner, target speed, generation, period): it keeps what
     a vehicle controller knows between re-plans (the engine state it commanded and since when, the SOC to
     sustain, the virtual vehicle at the target that the gap is measured to) and warm-starts each plan from
     the last one. Making one builds its NLPs (about a second per structure): :meth:`prepare`.
@@ -38,7 +41,7 @@ class ClosedLoop:
         self.controller: HorizonController | None = None
         self.key = None
         self.build_time_s = 0.0
-        self.following: tuple[float, str] | None = None    # (end on the host's clock s, kind) of the last plan
+        self.following: tuple[float, PlanKind] | None = None   # (end on the host's clock s, kind) of the last plan
 
     def prepare(self, planner: HorizonPlanner, target: float, generation: int, period_s: float) -> bool:
         """Make the controller for this key if it is not the current one; True if one was made."""
@@ -74,7 +77,7 @@ class ClosedLoop:
         del controller.plans[:-1]               # the controller keeps every plan of a drive; the host the last
         finite = all(key in samples and np.all(np.isfinite(samples[key])) for key in SETPOINT_KEYS)
         if (result.fallback or not finite) and self.following is not None \
-                and self.following[1] == 'pulse_glide' and t < self.following[0]:
+                and self.following[1] is PlanKind.PULSE_GLIDE and t < self.following[0]:
             controller.restore(checkpoint)
             why = '; '.join(f'{k}: {v}' for k, v in result.rejected.items()) if finite else 'non-finite samples'
             raise PlanKept(f'no pulse-and-glide plan confirmed within {planner.max_wall_time_s:g} s ({why}); '
@@ -94,11 +97,11 @@ def plan_summary(result: HorizonPlan, mode: str, target_speed_mps: float, measur
     else:                                   # holding the target was cheaper: cruise-control powers
         cs_fuel = float(constant_speed_fuel(result.params, target_speed_mps)[1])
         fuel = result.hold.fuel_l / result.hold.distance_m * 1e5
-        info = {'mode': mode, 'strategy': 'hold', 'target_speed_mps': target_speed_mps,
+        info = {'mode': mode, 'strategy': Strategy.HOLD, 'target_speed_mps': target_speed_mps,
                 'target_speed_kmh': target_speed_mps * 3.6, 'soc0': measured_soc, 'horizon_s': result.horizon_s,
                 'fuel_l_per_100km': fuel, 'cs_fuel_l_per_100km': cs_fuel,
                 'fuel_saving_percent': (cs_fuel - fuel) / cs_fuel * 100.0, 'converged': True,
-                'iterations': result.iterations, 'start': 'hold'}
+                'iterations': result.iterations, 'start': Start.HOLD}
     info.update({'plan_kind': result.kind, 'solve_time_s': result.solve_time_s,
                  'corrected_fuel_l_per_100km': result.corrected_l_per_100km,
                  'hold_corrected_fuel_l_per_100km': result.hold_corrected_l_per_100km,

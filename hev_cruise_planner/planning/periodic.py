@@ -10,33 +10,34 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
 from ..errors import InvalidRequest, PlanningError
+from ..kinds import Mode
 from ..ocp import guesses
-from ..ocp.forward_sim import ForwardSimResult, confirm, forward_simulate
-from ..ocp.lgl import lagrange_basis, lgl_nodes, lgl_weights
+from ..ocp.forward_sim import confirm, forward_simulate
+from ..ocp.lgl import lgl_nodes
 from ..ocp.problem import PhaseTrajectory, ProblemSpec, battery_unused, pulse_glide_spec, two_phase_spec
 from ..ocp.transcription import NLPSolution, Transcription
 from ..solvers.kkt_newton import NEWTON_STATUS
 from ..vehicle import model, pulse_cycles
 from ..vehicle.loader import load_params
 from ..vehicle.params import HEVParams
+from .chain import Attempt, Candidate, Share, StartChain, Tally, WallClock, run_chain, run_chains
+from .checks import finite_number, integer_in
+from .outcomes import Rejection, RejectionKind
+from .plan import Plan
 
-DEFAULT_HORIZON_S = {'free': 20.0, 'fixed': 100.0}   # paper Sections IV-A and IV-B
+PERIODIC_HORIZON_S = {Mode.FREE: 20.0, Mode.FIXED: 100.0}   # default plan length, paper Sections IV-A, IV-B
 # Sensible problem sizes, enforced here and declared as the node's parameter ranges. Below 5 s a cycle is
 # shorter than any engine start and pulse could take (the plans become artefacts of the horizon); above an
 # hour two phases cannot resolve a cruise, and IPOPT's time per iteration grows without bound.
 HORIZON_RANGE_S = (5.0, 3600.0)
 NODES_PER_PHASE_RANGE = (3, 60)
-ENGINE_ON_THRESHOLD_W = 10.0          # P_e above this counts as "engine on" (off is ~1e-6 W after IPOPT)
-MOTOR_OFF_THRESHOLD_W = 1.0           # resampled |P_m| below this is published as 0 (unused: ~1e-4 W)
-SPEED_PNG_MIN_SWING_PERCENT = 0.5     # classification thresholds (see Plan.strategy)
-SOC_PNG_MIN_SWING_PERCENT = 0.05
 CAPPED_START_FRACTIONS = (1.0, 0.65)  # pulse powers (x sweet spot) tried where i_C caps the pulse
-FALLBACK = 'speed_png/fallback'                   # start used only if no other start was confirmed
+FALLBACK = 'speed_png/fallback'       # the chain tried only if no other start was confirmed
 WARM_START_SPEED_REL = 0.1    # re-plan from the last optimum if the target moved by at most 10 % ...
 WARM_START_SPEED_ABS_MPS = 1.0  # ... or 1 m/s (3.6 km/h), whichever is larger, ...
 WARM_START_SOC = 0.05         # ... and the SOC by at most 5 points
@@ -48,8 +49,8 @@ WARM_START_SOC = 0.05         # ... and the SOC by at most 5 points
 # instead of estimating the multipliers and factorising at the request (the SVD of the active constraints'
 # Jacobian: about 5 of the 6 ms of such a request). A seed's point is not used as a start there: one 5 km/h away
 # sometimes lands in a worse local minimum (measured when fixed mode had no seeds).
-DEFAULT_SEEDS_KMH = {'free': (20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0, 100.0),
-                     'fixed': tuple(10.0 + 2.5 * k for k in range(17))}
+DEFAULT_SEEDS_KMH = {Mode.FREE: (20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0, 100.0),
+                     Mode.FIXED: tuple(10.0 + 2.5 * k for k in range(17))}
 SEED_RADIUS_MPS = 6.0 / 3.6   # a seed serves requests within 6 km/h of it
 SEED_SOC = 0.5
 # A plan whose fuel falls below pulse_cycles.fuel_lower_bound_l_per_100km by more than this is refused: it can only
@@ -61,157 +62,6 @@ LOWER_BOUND_REL_TOL = 1e-6
 NEWTON_REFRESH_STEPS = 10
 
 
-@dataclass
-class Plan:
-    """A solved cruise plan. SI units unless the name says otherwise; times from the plan's start."""
-
-    mode: str
-    target_speed_mps: float
-    soc0: float
-    horizon_s: float
-    fuel_l_per_100km: float
-    cs_fuel_l_per_100km: float
-    cs_engine_power_w: float
-    knot_times_s: list[float]
-    converged: bool                  # the winner met IPOPT's full tolerance, or is exact (CS, two-level)
-    solve_time_s: float
-    phases: list[PhaseTrajectory]
-    charging_modes: list[bool]
-    start: str                       # name of the initial guess the winner came from
-    iterations: int
-    candidates: dict = field(default_factory=dict)   # start name -> l/100 km (None if not converged)
-    forward_sim: ForwardSimResult | None = None
-    rejected: dict = field(default_factory=dict)     # start name -> why its cheaper point was not used
-    _params: HEVParams | None = field(default=None, repr=False)   # the vehicle: limits, engine speed line
-
-    # --- derived figures -------------------------------------------------------------------------------
-
-    @property
-    def strategy(self) -> str:
-        """'speed_png' | 'soc_png' | 'cs', from the plan's swings (see :func:`classify`)."""
-        return classify(self.speed_swing_percent, self.soc_swing_percent)
-
-    @property
-    def fuel_saving_percent(self) -> float:
-        """eta_F = (J_CS - J) / J_CS x 100, eq. (26)."""
-        return (self.cs_fuel_l_per_100km - self.fuel_l_per_100km) / self.cs_fuel_l_per_100km * 100.0
-
-    def _concat(self, name: str) -> np.ndarray:
-        return np.concatenate([getattr(ph, name) for ph in self.phases])
-
-    @property
-    def speed_swing_percent(self) -> float:
-        """(v_max - v_min) / (2 v_mean) x 100, at the collocation points."""
-        v = self._concat('speed_mps')
-        return float((v.max() - v.min()) / (2.0 * self.target_speed_mps) * 100.0)
-
-    @property
-    def soc_swing_percent(self) -> float:
-        """(SOC_max - SOC_min) x 100, percentage points."""
-        soc = self._concat('soc')
-        return float((soc.max() - soc.min()) * 100.0)
-
-    @property
-    def pulse_engine_power_kw(self) -> float:
-        """Mean engine power while the engine is on (time-weighted by LGL quadrature), kW."""
-        on_time = on_energy = 0.0
-        for ph in self.phases:
-            w = lgl_weights(ph.t_s.size) * (ph.t_s[-1] - ph.t_s[0]) / 2.0
-            on = ph.engine_power_w > ENGINE_ON_THRESHOLD_W
-            on_time += float(np.sum(w[on]))
-            on_energy += float(np.sum(w[on] * ph.engine_power_w[on]))
-        return on_energy / on_time / 1e3 if on_time > 0 else 0.0
-
-    def trajectory(self) -> dict:
-        """Plan values at the collocation points (knot points appear once per adjacent phase)."""
-        return {'t_s': self._concat('t_s'), 'distance_m': self._concat('distance_m'),
-                'speed_mps': self._concat('speed_mps'), 'soc': self._concat('soc'),
-                'engine_power_w': self._concat('engine_power_w'),
-                'motor_power_w': self._concat('motor_power_w')}
-
-    def resample(self, period_s: float) -> dict:
-        """The plan on a uniform time grid t_k = k * period_s, 0 <= t_k <= horizon.
-
-        Each phase is Lagrange-interpolated through its LGL values (eq. 18); at a knot the later phase is
-        used. Engine power is clipped to its physical range [0, P_max] (interpolation can dip a few mW
-        below zero next to an engine-off node) and the SOC to its limits. Besides ``t_s``, ``speed_mps``,
-        ``soc``, ``engine_power_w`` (at the crankshaft, before the CVT) and ``motor_power_w`` (mechanical, as
-        delivered to the wheels, eq. 4), it gives ``engine_speed_radps`` (on the best-BSFC line) and
-        ``cvt_ratio`` (i_C of eq. 5), both 0 where the engine is off (P_e <= ENGINE_ON_THRESHOLD_W).
-        """
-        if not (math.isfinite(period_s) and period_s > 0):
-            raise ValueError('period_s must be a positive number of seconds')
-        n = int(math.floor(self.horizon_s / period_s + 1e-9)) + 1
-        t = np.arange(n) * period_s
-        # phase q holds the samples from its start (the later phase at a knot) to the next one's: a slice
-        bounds = np.fromiter((ph.t_s[0] for ph in self.phases[1:]), float, len(self.phases) - 1)
-        edges = np.concatenate(([0], np.searchsorted(t, bounds, side='left'), [n]))
-        tau = np.zeros(n)
-        for q, ph in enumerate(self.phases):
-            a, b = edges[q], edges[q + 1]
-            dur = ph.t_s[-1] - ph.t_s[0]
-            if b > a and dur > 0:
-                tau[a:b] = np.clip(2.0 * (t[a:b] - ph.t_s[0]) / dur - 1.0, -1.0, 1.0)
-        sizes = {ph.t_s.size for ph in self.phases}
-        basis = lagrange_basis(lgl_nodes(sizes.pop()), tau) if len(sizes) == 1 else None   # one set of nodes
-        values = np.empty((n, 4))      # speed, SOC, engine power, motor power
-        for q, ph in enumerate(self.phases):
-            a, b = edges[q], edges[q + 1]
-            if b > a:
-                rows = basis[a:b] if basis is not None else lagrange_basis(lgl_nodes(ph.t_s.size), tau[a:b])
-                values[a:b] = rows @ np.column_stack([ph.speed_mps, ph.soc, ph.engine_power_w, ph.motor_power_w])
-        out = {k: np.ascontiguousarray(values[:, j])
-               for j, k in enumerate(('speed_mps', 'soc', 'engine_power_w', 'motor_power_w'))}
-        out['engine_power_w'] = np.clip(out['engine_power_w'], 0.0, self._params.engine.power_max)
-        out['soc'] = np.clip(out['soc'], self._params.battery.soc_min, self._params.battery.soc_max)
-        # IPOPT leaves an unused motor at a few mW of either sign: a setpoint that means "off" says 0
-        out['motor_power_w'] = np.where(np.abs(out['motor_power_w']) < MOTOR_OFF_THRESHOLD_W, 0.0,
-                                        out['motor_power_w'])
-        on = out['engine_power_w'] > ENGINE_ON_THRESHOLD_W
-        out['engine_speed_radps'] = np.where(
-            on, model.engine_speed_radps(self._params, out['engine_power_w']), 0.0)
-        out['cvt_ratio'] = np.where(
-            on, model.cvt_ratio(self._params, out['speed_mps'], out['engine_power_w']), 0.0)
-        out['t_s'] = t
-        return out
-
-    def to_dict(self, include_trajectory: bool = True) -> dict:
-        """The stable JSON contract (see README, "JSON output")."""
-        d = {
-            'mode': self.mode,
-            'strategy': self.strategy,
-            'target_speed_mps': self.target_speed_mps,
-            'target_speed_kmh': self.target_speed_mps * 3.6,
-            'soc0': self.soc0,
-            'horizon_s': self.horizon_s,
-            'fuel_l_per_100km': self.fuel_l_per_100km,
-            'cs_fuel_l_per_100km': self.cs_fuel_l_per_100km,
-            'fuel_saving_percent': self.fuel_saving_percent,
-            'pulse_engine_power_kw': self.pulse_engine_power_kw,
-            'cs_engine_power_kw': self.cs_engine_power_w / 1e3,
-            'speed_swing_percent': self.speed_swing_percent,
-            'soc_swing_percent': self.soc_swing_percent,
-            'knot_times_s': [float(t) for t in self.knot_times_s],
-            'converged': self.converged,
-            'solve_time_s': self.solve_time_s,
-            'iterations': self.iterations,
-            'start': self.start,
-            'forward_sim': self.forward_sim.to_dict() if self.forward_sim else None,
-        }
-        if include_trajectory:
-            d['trajectory'] = {k: v.tolist() for k, v in self.trajectory().items()}
-        return d
-
-
-def classify(speed_swing_percent: float, soc_swing_percent: float) -> str:
-    """Strategy of a solution: speed swings -> 'speed_png'; else SOC swings -> 'soc_png'; else 'cs'."""
-    if speed_swing_percent > SPEED_PNG_MIN_SWING_PERCENT:
-        return 'speed_png'
-    if soc_swing_percent > SOC_PNG_MIN_SWING_PERCENT:
-        return 'soc_png'
-    return 'cs'
-
-
 @dataclass(frozen=True)
 class WarmPoint:
     """A previous NLP optimum (scaled primal point and multipliers), to start Newton's method or IPOPT
@@ -221,37 +71,6 @@ class WarmPoint:
     lam_x: np.ndarray
     lam_g: np.ndarray
     source: NLPSolution | None = None
-
-
-@dataclass(frozen=True)
-class Attempt:
-    """One NLP solve to try: a problem, and a start (SI trajectories or a warm point)."""
-
-    label: str
-    spec: ProblemSpec
-    start: list[PhaseTrajectory] | WarmPoint
-
-
-@dataclass(frozen=True)
-class StartChain:
-    """A named start with its fallback chain: attempts tried in order until one is confirmed."""
-
-    name: str
-    attempts: list[Attempt]
-
-
-@dataclass(frozen=True)
-class Candidate:
-    """A confirmed plan: from an NLP (``spec`` set: it can seed a warm re-plan) or exact (``spec`` None)."""
-
-    label: str
-    solution: NLPSolution
-    spec: ProblemSpec | None
-    check: ForwardSimResult | None
-
-    @property
-    def fuel_l_per_100km(self) -> float:
-        return self.solution.fuel_l_per_100km
 
 
 @dataclass(frozen=True)
@@ -276,17 +95,13 @@ class Factorisation:
     solution: NLPSolution
 
 
-@dataclass
+@dataclass(frozen=True)
 class _Request:
-    """The bookkeeping of one ``solve``: its clock, and what each attempt gave."""
+    """One ``solve``: the checked request, and the tally of its attempts (its clock: a strict WallClock)."""
 
     target_speed_mps: float
     soc0: float
-    started: float
-    deadline: float
-    candidates: dict = field(default_factory=dict)    # label -> l/100 km (None if IPOPT failed)
-    rejected: dict = field(default_factory=dict)      # label -> why it was not used
-    iterations: int = 0
+    tally: Tally
 
 
 class CruisePlanner:
@@ -318,25 +133,27 @@ class CruisePlanner:
         none.
     """
 
-    def __init__(self, params: HEVParams | None = None, *, mode: str = 'free', horizon_s: float | None = None,
+    def __init__(self, params: HEVParams | None = None, *, mode: Mode | str = Mode.FREE, horizon_s: float | None = None,
                  nodes_per_phase: int = 15, max_iter: int = 3000, max_wall_time_s: float = 30.0,
                  verify: bool = True, spec: ProblemSpec | None = None,
                  seed_speeds_kmh: tuple[float, ...] | None = None):
-        if mode not in DEFAULT_HORIZON_S:
-            raise InvalidRequest(f"mode must be 'free' or 'fixed', got {mode!r}")
-        nodes_per_phase = _integer(nodes_per_phase, 'nodes_per_phase', *NODES_PER_PHASE_RANGE)
-        horizon_s = DEFAULT_HORIZON_S[mode] if horizon_s is None else _number(horizon_s, 'horizon_s')
+        try:
+            mode = Mode(mode)
+        except (TypeError, ValueError):
+            raise InvalidRequest(f"mode must be 'free' or 'fixed', got {mode!r}") from None
+        nodes_per_phase = integer_in(nodes_per_phase, 'nodes_per_phase', *NODES_PER_PHASE_RANGE)
+        horizon_s = PERIODIC_HORIZON_S[mode] if horizon_s is None else finite_number(horizon_s, 'horizon_s')
         lo_h, hi_h = HORIZON_RANGE_S
         if not lo_h <= horizon_s <= hi_h:
             raise InvalidRequest(f'horizon_s must be within [{lo_h:g}, {hi_h:g}] s, got {horizon_s:g}: a shorter '
                                  'cycle has no room for a real pulse, a longer one cannot be resolved by two phases')
-        max_wall_time_s = _number(max_wall_time_s, 'max_wall_time_s')
+        max_wall_time_s = finite_number(max_wall_time_s, 'max_wall_time_s')
         if not max_wall_time_s > 0:
             raise InvalidRequest(f'max_wall_time_s must be positive, got {max_wall_time_s:g}')
-        max_iter = _integer(max_iter, 'max_iter', 1, 10 ** 6)
+        max_iter = integer_in(max_iter, 'max_iter', 1, 10 ** 6)
         self.params = params or load_params()
         self.spec = spec or pulse_glide_spec(mode, horizon_s, int(nodes_per_phase))
-        self.mode = self.spec.mode
+        self.mode = Mode(self.spec.mode)
         self.horizon_s = self.spec.horizon_s
         self.max_wall_time_s = max_wall_time_s
         self.verify = verify
@@ -387,12 +204,11 @@ class CruisePlanner:
         always candidates, and the cheapest candidate wins.
         """
         v, soc0 = self.validate(target_speed_mps, soc0)
-        started = time.perf_counter()
-        request = _Request(v, soc0, started, started + self.max_wall_time_s)
+        request = _Request(v, soc0, Tally(WallClock(self.max_wall_time_s, strict=True)))
         confirmed = self._solve_nlp(request, warm_start) + list(self._exact_candidates(v, soc0))
         for candidate in confirmed:
-            request.candidates[candidate.label] = candidate.fuel_l_per_100km
-        self._check_time(request)
+            request.tally.candidates[candidate.label] = candidate.fuel_l_per_100km
+        request.tally.budget.check()
         best = min(confirmed, key=lambda c: c.fuel_l_per_100km)
         self._check_physics(best, v)
         if best.spec is not None:
@@ -408,46 +224,24 @@ class CruisePlanner:
         mechanism's own cycle (an upper bound on the optimum), so a warm start cannot settle in a worse
         local minimum unnoticed. It is only tried where the mechanism's cheap check says pulsing pays.
         """
-        v, soc0 = request.target_speed_mps, request.soc0
+        v, soc0, tally = request.target_speed_mps, request.soc0, request.tally
         bound = pulse_cycles.mechanism_fuel(self.params, self.mode, self.horizon_s, v)
+
+        def solve(attempt: Attempt, share: Share, tally: Tally) -> NLPSolution | None:
+            return self._solve_attempt(attempt, v, soc0, share.deadline, tally.rejected, attempt.label)
+
+        def check(attempt: Attempt, sol: NLPSolution):
+            return confirm(self.params, sol.phases, v, simulate=self.verify)
         confirmed = []
         if bound is not None and bound < model.constant_speed_fuel(self.params, v)[1] and not self._custom:
             warm = (self._warm_chain(v, soc0) if warm_start else None) or self._seed_chain(v, soc0)
             if warm is not None:
-                candidate = self._run_chain(warm, request)
+                candidate = run_chain(warm, solve, check, tally)
                 if candidate is not None:
                     if candidate.fuel_l_per_100km <= bound * (1 + 1e-9):
                         return [candidate]
                     confirmed.append(candidate)
-        for chain in self._starts(v, soc0):
-            if chain.name == FALLBACK and confirmed:
-                continue
-            candidate = self._run_chain(chain, request)
-            if candidate is not None:
-                confirmed.append(candidate)
-        return confirmed
-
-    def _run_chain(self, chain: StartChain, request: _Request) -> Candidate | None:
-        """Try the attempts of a chain in order; the first one that converges and is confirmed."""
-        v, soc0 = request.target_speed_mps, request.soc0
-        for attempt in chain.attempts:
-            label = chain.name + attempt.label
-            self._check_time(request)
-            sol = self._solve_attempt(attempt, v, soc0, request.deadline, request.rejected, label)
-            if sol is None:                    # Newton's method failed, and the cold starts come next
-                request.candidates[label] = None
-                continue
-            request.iterations += sol.iterations
-            if not sol.success:
-                request.candidates[label] = None
-                request.rejected[label] = f'IPOPT: {sol.status}'
-                continue
-            request.candidates[label] = sol.fuel_l_per_100km
-            check, problem = confirm(self.params, sol.phases, v, simulate=self.verify)
-            if problem is None:
-                return Candidate(label, sol, attempt.spec, check)
-            request.rejected[label] = problem
-        return None
+        return run_chains(self._starts(v, soc0), solve, check, tally, confirmed)
 
     def _solve_attempt(self, attempt: Attempt, v: float, soc0: float, deadline: float,
                        rejected: dict | None = None, label: str = '') -> NLPSolution | None:
@@ -458,7 +252,7 @@ class CruisePlanner:
         a warm point whose Newton's method fails gives None instead of IPOPT's warm solve: the cold starts,
         on the seeds' factorisations, are cheaper (about 1 ms against 5-13 ms where the active set changed)."""
         tr = self._transcription(attempt.spec)
-        if self.mode == 'fixed' and not self._custom and not isinstance(attempt.start, WarmPoint):
+        if self.mode is Mode.FIXED and not self._custom and not isinstance(attempt.start, WarmPoint):
             sol = self._solve_newton_seeded(tr, attempt, v, soc0, deadline, rejected, label)
             if sol is not None:
                 return sol
@@ -466,7 +260,7 @@ class CruisePlanner:
             if sol is not None:
                 return sol
             if rejected is not None:
-                rejected[f'{label}/newton'] = tr.newton.last_failure
+                rejected[f'{label}/newton'] = Rejection(RejectionKind.NEWTON, tr.newton.last_failure)
         if isinstance(attempt.start, WarmPoint):
             w = attempt.start
             # fixed mode with seeds (only fixed mode has factorisations): no factorisation at a warm point
@@ -476,8 +270,8 @@ class CruisePlanner:
             if sol is not None:
                 return sol
             if rejected is not None and w.source is not None:
-                rejected[f'{label}/newton'] = (tr.newton.last_failure if w.source.linearization
-                                               else 'no linearisation')
+                rejected[f'{label}/newton'] = Rejection(RejectionKind.NEWTON, tr.newton.last_failure
+                                                        if w.source.linearization else 'no linearisation')
             if seeded:
                 return None
             return tr.solve(v, soc0, x0=w.x, lam_x0=w.lam_x, lam_g0=w.lam_g, deadline=deadline)
@@ -496,14 +290,15 @@ class CruisePlanner:
         near = [s for s in seeds if s.signature == signature and abs(s.target_speed_mps - v) <= SEED_RADIUS_MPS]
         if not near:
             if rejected is not None:
-                rejected[f'{label}/seed'] = 'no seed whose start is at the same bounds nearby'
+                rejected[f'{label}/seed'] = Rejection(RejectionKind.NEWTON,
+                                                      'no seed whose start is at the same bounds nearby')
             return None
         seed = min(near, key=lambda s: abs(s.target_speed_mps - v)).solution
         sol = tr.solve_newton(seed.linearization, v, soc0, x, lam_g0=seed.lam_g, lam_x0=seed.lam_x,
                               deadline=deadline)
         if sol is None:
             if rejected is not None:
-                rejected[f'{label}/seed'] = tr.newton.last_failure
+                rejected[f'{label}/seed'] = Rejection(RejectionKind.NEWTON, tr.newton.last_failure)
             return None
         sol.linearization = seed.linearization if sol.iterations <= NEWTON_REFRESH_STEPS else None
         return sol
@@ -526,12 +321,6 @@ class CruisePlanner:
             sol.linearization = lin if sol.iterations <= NEWTON_REFRESH_STEPS else None
         return sol
 
-    def _check_time(self, request: _Request) -> None:
-        elapsed = time.perf_counter() - request.started
-        if elapsed > self.max_wall_time_s:
-            raise PlanningError(f'solve exceeded max_wall_time_s = {self.max_wall_time_s:g} s '
-                                f'(after {elapsed:.2f} s)')
-
     def _check_physics(self, best: Candidate, v: float) -> None:
         """Refuse a plan that no real vehicle could drive: cheaper than the physical lower bound."""
         bound = pulse_cycles.fuel_lower_bound_l_per_100km(self.params, v)
@@ -542,7 +331,7 @@ class CruisePlanner:
                 'plan; check the vehicle file and the horizon')
 
     def _plan(self, best: Candidate, request: _Request) -> Plan:
-        v, sol = request.target_speed_mps, best.solution
+        v, sol, tally = request.target_speed_mps, best.solution, request.tally
         cs_power, cs_fuel = model.constant_speed_fuel(self.params, v)
         check = best.check
         if self.verify and check is None:
@@ -550,10 +339,10 @@ class CruisePlanner:
         return Plan(mode=self.mode, target_speed_mps=v, soc0=request.soc0, horizon_s=self.horizon_s,
                     fuel_l_per_100km=sol.fuel_l_per_100km, cs_fuel_l_per_100km=float(cs_fuel),
                     cs_engine_power_w=float(cs_power), knot_times_s=list(sol.knot_times_s),
-                    converged=sol.converged, solve_time_s=time.perf_counter() - request.started,
+                    converged=sol.converged, solve_time_s=time.perf_counter() - tally.budget.started,
                     phases=sol.phases, charging_modes=sol.charging_modes, start=best.label,
-                    iterations=request.iterations, candidates=request.candidates, forward_sim=check,
-                    rejected=request.rejected, _params=self.params)
+                    iterations=tally.iterations, candidates=tally.candidates, forward_sim=check,
+                    rejected=tally.rejected, params=self.params)
 
     # --- problems and starts -------------------------------------------------------------------------
 
@@ -573,7 +362,7 @@ class CruisePlanner:
                                                  WARM_START_SPEED_ABS_MPS)
                 or abs(soc0 - last.soc0) > WARM_START_SOC):
             return None
-        return StartChain('warm', [Attempt('', last.spec, self._shifted(last, soc0))])
+        return StartChain('warm', [Attempt('warm', last.spec, self._shifted(last, soc0))])
 
     def _seed_chain(self, v: float, soc0: float) -> StartChain | None:
         """'seed@<km/h>': the nearest optimum of the seed library, within SEED_RADIUS_MPS."""
@@ -582,8 +371,8 @@ class CruisePlanner:
         seed = min(self._seeds, key=lambda item: abs(item.target_speed_mps - v))
         if abs(seed.target_speed_mps - v) > SEED_RADIUS_MPS:
             return None
-        return StartChain(f'seed@{seed.target_speed_mps * 3.6:.0f}',
-                          [Attempt('', seed.spec, self._shifted(seed, soc0))])
+        name = f'seed@{seed.target_speed_mps * 3.6:.0f}'
+        return StartChain(name, [Attempt(name, seed.spec, self._shifted(seed, soc0))])
 
     def _shifted(self, optimum: Optimum, soc0: float) -> WarmPoint:
         """A previous optimum as a warm point, its SOC trajectory moved to start at ``soc0``."""
@@ -597,7 +386,7 @@ class CruisePlanner:
         multipliers estimated there, :meth:`Transcription.solve_newton_from`), and its factorisation is kept
         where it converges; no IPOPT, so a vehicle whose cycles are no NLP optima costs only the failed
         estimates (a few ms a speed)."""
-        if self.mode == 'fixed':
+        if self.mode is Mode.FIXED:
             library: dict[ProblemSpec, list[Factorisation]] = {}
             for speed_kmh in speeds_kmh:
                 v = speed_kmh / 3.6
@@ -647,39 +436,41 @@ class CruisePlanner:
         """
         for name, guess in guesses.all_guesses(self.params, self.spec, v, soc0):
             if self._custom:
-                yield StartChain(name, [Attempt('', self.spec, guess)])
+                yield StartChain(name, [Attempt(name, self.spec, guess)])
                 continue
             first = guess[0]
-            if self.mode == 'free' and (model.engine_power_cap_w(self.params, first.speed_mps[0])
+            if self.mode is Mode.FREE and (model.engine_power_cap_w(self.params, first.speed_mps[0])
                                         < first.engine_power_w.max()):
                 yield from self._capped_starts(name, guess, v, soc0)
                 continue
-            attempts = [Attempt('', self.spec, guess)]
-            if self.mode == 'free':
-                attempts.append(Attempt('/engine_only', battery_unused(self.spec), guess))
-            attempts.append(Attempt('/general', two_phase_spec(self.mode, self.horizon_s, self._nodes), guess))
+            attempts = [Attempt(name, self.spec, guess)]
+            if self.mode is Mode.FREE:
+                attempts.append(Attempt(f'{name}/engine_only', battery_unused(self.spec), guess))
+            attempts.append(Attempt(f'{name}/general', two_phase_spec(self.mode, self.horizon_s, self._nodes), guess))
             yield StartChain(name, attempts)
 
     def _capped_starts(self, name: str, guess: list[PhaseTrajectory], v: float, soc0: float):
         """Low speed: the CVT-ratio cap binds and the optimum is flat, with nearby local minima; solve the
         split-pulse problem from several pulse powers and keep the best confirmed point."""
-        capped_spec = pulse_glide_spec('free', self.horizon_s, self._nodes, pulse_phases=2)
+        capped_spec = pulse_glide_spec(Mode.FREE, self.horizon_s, self._nodes, pulse_phases=2)
         sweet = float(guess[0].engine_power_w.max())
         capped = None
         for fraction in CAPPED_START_FRACTIONS:
             capped = guesses.speed_pulse_and_glide(self.params, capped_spec, v, soc0, fraction * sweet)
             if capped is not None:
-                yield StartChain(f'{name}/capped@{fraction:g}', [Attempt('', capped_spec, capped)])
+                label = f'{name}/capped@{fraction:g}'
+                yield StartChain(label, [Attempt(label, capped_spec, capped)])
         if capped is not None:
-            yield StartChain(FALLBACK, [Attempt('/capped/engine_only', battery_unused(capped_spec), capped),
-                                        Attempt('/engine_only', battery_unused(self.spec), guess)])
+            yield StartChain(FALLBACK, [Attempt(f'{FALLBACK}/capped/engine_only', battery_unused(capped_spec), capped),
+                                        Attempt(f'{FALLBACK}/engine_only', battery_unused(self.spec), guess)],
+                             fallback=True)
 
     def _exact_candidates(self, v: float, soc0: float):
         """Constant speed, and in fixed mode the best two-level SOC cycle (constant controls in each phase,
         SOC linear): both satisfy the collocated dynamics exactly, so the planner never returns worse than
         CS, nor worse than the mechanism's own cycle."""
         yield Candidate('cs', self._constant_speed_solution(v, soc0), None, None)
-        if self.mode == 'fixed' and not self._custom:
+        if self.mode is Mode.FIXED and not self._custom:
             best = pulse_cycles.best_two_level_soc_cycle(self.params, v)
             guess = guesses.soc_pulse_and_glide(self.params, self.spec, v, soc0, best[0]) if best else None
             b = self.params.battery
@@ -704,27 +495,3 @@ def _exact_solution(phases: list[PhaseTrajectory], fuel_l_per_100km: float,
                        fuel_l_per_100km=float(fuel_l_per_100km), success=True, status='exact', iterations=0,
                        solve_time_s=0.0, x=np.empty(0), lam_x=np.empty(0), lam_g=np.empty(0),
                        charging_modes=charging_modes or [True, False])
-
-
-def _number(value, name: str) -> float:
-    """``value`` as a finite float, or :class:`InvalidRequest` naming ``name``."""
-    try:
-        value = float(value)
-    except (TypeError, ValueError, OverflowError):
-        raise InvalidRequest(f'{name} must be a number, got {value!r}') from None
-    if not math.isfinite(value):
-        raise InvalidRequest(f'{name} must be a finite number, got {value}')
-    return value
-
-
-def _integer(value, name: str, lo: int, hi: int) -> int:
-    """``value`` as an int within [lo, hi] (an integral float is accepted), or :class:`InvalidRequest`."""
-    ok = not isinstance(value, (bool, np.bool_)) and isinstance(value, (int, float, np.number))
-    if ok:
-        try:
-            ok = float(value) == int(value)
-        except (ValueError, OverflowError):
-            ok = False
-    if not ok or not lo <= int(value) <= hi:
-        raise InvalidRequest(f'{name} must be an integer in [{lo}, {hi}], got {value!r}')
-    return int(value)

@@ -26,7 +26,8 @@ from __future__ import annotations
 
 import math
 
-from ..sim.drive import BASELINE_MAX_ACCEL_MPS2, BaselineCruiseController, Measurement, baseline_command
+from ..sim.baseline import BASELINE_MAX_ACCEL_MPS2, BaselineCruiseController, baseline_command
+from ..sim.drive import Measurement
 from ..vehicle.params import HEVParams
 from .actuation import command_acceleration_mps2, limits_w, powers_for_acceleration
 from .lead import LeadState

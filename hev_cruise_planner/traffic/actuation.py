@@ -26,7 +26,7 @@ Pure Python, no ROS.
 
 from __future__ import annotations
 
-from ..sim.drive import BASELINE_K_SOC_W, BASELINE_MAX_ACCEL_MPS2, baseline_command
+from ..sim.baseline import BASELINE_K_SOC_W, BASELINE_MAX_ACCEL_MPS2, baseline_command
 from ..sim.plant import applied_powers, engine_power_limit_w, motor_power_limits_w
 from ..vehicle import model
 from ..vehicle.params import HEVParams

@@ -57,8 +57,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import PlanningError
-from ..sim.drive import DEFAULT_STEP_S, Measurement, soc_fuel_equivalent_l
+from ..sim.drive import DEFAULT_STEP_S, Measurement
 from ..vehicle import model
+from ..vehicle.equivalence import soc_fuel_equivalent_l
 from ..vehicle.params import HEVParams
 from ..vehicle.road import GradeProfile
 from .acc import AccController
