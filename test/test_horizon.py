@@ -273,24 +273,36 @@ def test_grade_makes_the_optimiser_pulse_uphill_and_glide_downhill(params):
     assert on_hill > on_flat + 5.0, (on_hill, on_flat)           # a longer pulse up the rise
 
 
-def test_free_mode_rounds_the_grade_and_converges_in_fewer_iterations(params):
+def test_free_mode_rounds_the_grade_so_its_slope_has_no_jump(params):
     """The default: free mode rounds the grade's corners (fixed mode keeps the linear grade). What it is for:
-    cold plans on the 3 % hills at 60 km/h from four points of a hill need fewer IPOPT iterations than on the
-    linear grade (measured 397 against 531, where the linear grade also finds no plan 500 m past a crest: its
-    kinks make IPOPT cycle)."""
+    the linear grade's slope jumps at every sample, and so do the NLP's gradients when a collocation point
+    crosses one between iterations (IPOPT then cycles); the rounded grade's slope is continuous. Cold plans on
+    the 3 % hills at 60 km/h from four points of a hill, one 500 m past a crest, are all confirmed on it.
+
+    (Which of the two grades takes fewer IPOPT iterations on these four plans depends on the BLAS kernel:
+    430 against 610 with OpenBLAS's SkylakeX kernels, 532 against 421 with Haswell's or Zen's; so that is
+    no test. The drives' figures are in docs/closed_loop.md.)"""
     assert H.HorizonPlanner(params, 'free').grade_rounding_steps == H.DEFAULT_GRADE_ROUNDING_STEPS['free'] > 0
     assert H.HorizonPlanner(params, 'fixed').grade_rounding_steps == H.DEFAULT_GRADE_ROUNDING_STEPS['fixed'] == 0
     target = 60 * KMH
     hills = rolling_hills(3.0, 2000.0, 20000.0)
-    iterations, plans = {}, {}
-    for r in (0.0, H.DEFAULT_GRADE_ROUNDING_STEPS['free']):
-        planner = H.HorizonPlanner(params, 'free', 60.0, max_wall_time_s=30.0, grade_rounding_steps=r)
-        results = [planner.plan(target, 0.5, target, hills.preview(s0, 3000.0, 10.0))
-                   for s0 in (0.0, 250.0, 500.0, 1500.0)]
-        iterations[r] = sum(res.iterations for res in results)
-        plans[r] = sum(res.kind == 'pulse_glide' for res in results)
-    assert plans[0.5] == 4 and plans[0.5] >= plans[0.0], plans
-    assert iterations[0.5] < 0.9 * iterations[0.0], iterations
+    r = H.DEFAULT_GRADE_ROUNDING_STEPS['free']
+    planner = H.HorizonPlanner(params, 'free', 60.0, max_wall_time_s=30.0, grade_rounding_steps=r)
+    results = [planner.plan(target, 0.5, target, hills.preview(s0, 3000.0, 10.0)) for s0 in (0.0, 250.0, 500.0, 1500.0)]
+    assert [res.kind for res in results] == ['pulse_glide'] * 4, [res.rejected for res in results]
+    # the slope (points per metre) either side of every interior sample of the NLP's grade
+    nlp_grade = planner.nlp_grade(results[2].spec, hills.preview(500.0, 3000.0, 10.0))
+    step, h = nlp_grade.step_m, 1e-3 * nlp_grade.step_m
+    corners = np.arange(1, nlp_grade.values.size - 1) * step
+    linear = GradePreview(step, 0.0, nlp_grade.values)
+
+    def jumps(g):
+        left = (g.grade_percent(corners) - g.grade_percent(corners - h)) / h
+        right = (g.grade_percent(corners + h) - g.grade_percent(corners)) / h
+        return np.abs(right - left)
+    curvature = np.abs(np.diff(nlp_grade.values, 2)) / step      # the linear grade's jump in slope at a corner
+    assert np.allclose(jumps(linear), curvature, rtol=1e-6, atol=1e-12)
+    assert np.max(jumps(nlp_grade)) < 0.01 * np.max(curvature)
 
 
 def test_rounded_grade_is_the_road_of_both_the_nlp_and_its_check(params):
