@@ -60,9 +60,12 @@ def test_bad_arguments_exit_nonzero_with_one_line(args, reason):
 
 
 @pytest.mark.parametrize('group, name, value, reason', [
-    ('engine', 'power_max', 1000.0, 'cannot hold any speed'),
+    ('engine', 'power_max', 1000.0, 'engine.power_max = 1000 W is outside its plausible range'),
     ('engine', 'eta_0', 0.0, 'engine efficiency'),
     ('vehicle', 'drag_coefficient', -0.28, 'drag_coefficient'),
+    ('vehicle', 'drag_coefficient', 0.0, 'drag_coefficient must be > 0'),     # was a ZeroDivisionError
+    ('vehicle', 'mass', 1e-9, 'vehicle.mass = 1e-09 kg is outside'),        # was a minute of solving
+    ('battery', 'internal_resistance', 1000.0, 'internal_resistance = 1000 ohm is outside'),
     ('motor', 'speed_max', 10.0, 'speed'),
 ])
 def test_inconsistent_vehicle_file_exits_2_with_one_line(tmp_path, group, name, value, reason):

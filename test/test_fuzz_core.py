@@ -8,12 +8,13 @@ than constant speed and never below the physical lower bound, also after resampl
 
 import copy
 import math
+import re
 import time
 
 import numpy as np
 import pytest
 import yaml
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from hev_cruise_planner.errors import InvalidRequest, PlanningError
@@ -23,6 +24,7 @@ from hev_cruise_planner.ocp.transcription import DEADLINE_STATUS, Transcription
 from hev_cruise_planner.planning.periodic import CruisePlanner
 from hev_cruise_planner.vehicle import pulse_cycles
 from hev_cruise_planner.vehicle.loader import default_config_path, load_params
+from hev_cruise_planner.vehicle.params import RANGES
 
 SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture,
                                                       HealthCheck.too_slow], derandomize=True)
@@ -121,7 +123,7 @@ def test_a_solve_that_runs_out_of_budget_fails_with_the_reason(params):
 # --- vehicle files ------------------------------------------------------------------------------------
 
 DEGENERATE = [
-    (('engine', 'power_max'), 1000.0, 'cannot hold any speed'),     # a tiny engine
+    (('engine', 'power_max'), 1000.0, 'engine.power_max = 1000 W is outside'),  # a tiny engine
     (('motor', 'speed_max'), 10.0, 'speed'),                       # a tiny motor speed limit
     (('engine', 'eta_0'), 0.0, 'engine efficiency'),
     (('engine', 'k1'), 0.0, 'engine efficiency'),
@@ -210,3 +212,73 @@ def test_any_mutated_vehicle_file_loads_and_plans_or_is_refused_with_a_reason(tm
         assert str(exc)
         return
     assert_plan_sound(planner, plan, v, plan.soc0)
+
+
+ENTRIES = [(group, name) for group, entries in RANGES.items() for name in entries]
+FAULTS = st.sampled_from(['duplicate', 'misspelt', 'bare', 'no_unit', 'extra_field', 'unknown_section'])
+
+
+def entry_line(lines: list[str], group: str, name: str) -> int:
+    """Index of ``group.name``'s line in the bundled file's lines."""
+    start = lines.index(f'{group}:')
+    return next(i for i in range(start + 1, len(lines)) if lines[i].startswith(f'  {name}:'))
+
+
+@settings(max_examples=80, **SETTINGS)
+@given(data=st.data())
+def test_any_entry_given_twice_misspelt_bare_or_without_its_unit_is_refused(tmp_path_factory, data):
+    """Issue 29: each of these was taken silently (the last of two keys, a default for a misspelt one, no unit
+    check for a bare number); every one is refused with one line naming what is wrong."""
+    lines = open(default_config_path(), encoding='utf-8').read().splitlines()
+    group, name = data.draw(st.sampled_from(ENTRIES))
+    fault = data.draw(FAULTS)
+    i = entry_line(lines, group, name)
+    line = lines[i]
+    low, high, _ = RANGES[group][name]
+    if fault == 'duplicate':        # the second one within range: the only fault is the repetition
+        other = data.draw(st.floats(min_value=low, max_value=high))
+        lines.insert(data.draw(st.sampled_from([i, i + 1])), f'  {name}: {{value: {other!r}, unit: x}}')
+        reason = f'key {name!r} is given twice'
+    elif fault == 'misspelt':
+        typo = data.draw(st.sampled_from([name + 's', name[:-1], name.upper(), '_' + name, name.replace('_', '')]))
+        assume(typo not in RANGES[group])
+        lines[i] = line.replace(f'  {name}:', f'  {typo}:', 1)
+        reason = f'unknown entry {group}.{typo}'
+    elif fault == 'bare':
+        value = re.search(r'{value: ([^,]+),', line).group(1)
+        lines[i] = f'  {name}: {value}'
+        reason = f'{group}.{name} must be written as {{value: ..., unit:'
+    elif fault == 'no_unit':
+        lines[i] = re.sub(r'unit: ("[^"]*"|[^,]+), ', '', line)
+        reason = f'{group}.{name} has no unit'
+    elif fault == 'extra_field':
+        field = data.draw(st.sampled_from(['units', 'vaule', 'min', 'comment', 'Value']))
+        lines[i] = line.replace('{value:', f'{{{field}: 1, value:', 1)
+        reason = f'{group}.{name} has an unknown field {field!r}'
+    else:
+        section = data.draw(st.sampled_from(['turbo', 'vehicles', 'Motor', 'tyres', 'notes']))
+        lines.append(f'{section}:\n  {name}: {{value: 1, unit: x}}')
+        reason = f'unknown section {section!r}'
+    path = tmp_path_factory.mktemp('vehicle') / 'vehicle.yaml'
+    path.write_text('\n'.join(lines) + '\n', encoding='utf-8')
+    with pytest.raises(ValueError) as info:
+        load_params(str(path))
+    assert reason in str(info.value) and '\n' not in str(info.value), (fault, str(info.value))
+
+
+@settings(max_examples=80, **SETTINGS)
+@given(data=st.data())
+def test_any_value_outside_its_plausible_range_is_refused_at_once(tmp_path_factory, raw_vehicle, data):
+    group, name = data.draw(st.sampled_from(ENTRIES))
+    low, high, _ = RANGES[group][name]
+    value = data.draw(st.one_of(
+        st.floats(max_value=low, exclude_max=True, allow_nan=False, allow_infinity=False),
+        st.floats(min_value=high, exclude_min=True, allow_nan=False, allow_infinity=False)))
+    assume(value < low or value > high)                  # -0.0 is not below 0
+    raw = copy.deepcopy(raw_vehicle)
+    raw[group][name]['value'] = value
+    path = write(tmp_path_factory, raw)
+    start = time.perf_counter()
+    with pytest.raises(ValueError, match=re.escape(f'{group}.{name}')) as info:
+        load_params(path)
+    assert time.perf_counter() - start < 2.0 and '\n' not in str(info.value)

@@ -1,13 +1,16 @@
 """Vehicle files: read a YAML file whose every entry carries a value, a unit and a source, and check it.
 
-The file format is ``group: {name: {value: ..., unit: ..., source: ...}}`` (see ``config/vehicle.yaml``).
-Every entry's ``unit`` is checked against the unit :data:`~.params.UNITS` expects, and the loaded vehicle is
-checked for physical sense before anything is built from it (:func:`check_physics`).
+The file format is ``group: {name: {value: ..., unit: ..., source: ...}}`` (see ``config/vehicle.yaml``);
+nothing else is accepted (a typo must not silently keep a default): no key given twice, no unknown section,
+entry or field, no bare number. Every entry's ``unit`` is checked against the unit :data:`~.params.UNITS`
+expects and its value against its plausible range (:data:`~.params.RANGES`), and the loaded vehicle is
+checked for physical sense (:func:`check_physics`), all before anything is built from it.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import math
 import os
 
@@ -15,7 +18,7 @@ import numpy as np
 import yaml
 
 from . import model, pulse_cycles
-from .params import GROUPS, UNITS, HEVParams
+from .params import ENGINE_PEAK_EFFICIENCY_RANGE, GROUPS, RANGES, UNITS, HEVParams
 
 PACKAGE_DIR = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))   # hev_cruise_planner/
 
@@ -38,93 +41,156 @@ def default_config_path() -> str:
     raise FileNotFoundError('vehicle.yaml not found; pass an explicit config path')
 
 
+# A vehicle file is parsed whole before its values are checked, and PyYAML's pure-Python parser reads at most a
+# few hundred kB a second (a 50 MB file of small mappings took over two minutes): a file larger than this is
+# refused unread. The bundled file is under 7 kB with all its comments; 64 KiB leaves room for nine times as
+# much and parses in a fraction of a second.
+MAX_FILE_BYTES = 64 * 1024
+# Top-level sections that are not parameter groups: notes for the reader, not read (config/vehicle.yaml).
+NOTE_SECTIONS = ('calibration',)
+ENTRY_KEYS = ('value', 'unit', 'source')        # an entry: {value, unit} and an optional source
+
+
+class _DuplicateKey(ValueError):
+    pass
+
+
+class _VehicleFileLoader(yaml.SafeLoader):
+    """PyYAML's safe loader, refusing a key given twice in one mapping (PyYAML keeps the last silently)."""
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            seen = {}
+            for key_node, _ in node.value:
+                if key_node.tag == 'tag:yaml.org,2002:merge':
+                    continue                # '<<: *defaults' may be overridden, as YAML means it
+                key = self.construct_object(key_node, deep=True)
+                line = key_node.start_mark.line + 1
+                try:
+                    first = seen.get(key)
+                except TypeError:           # an unhashable key: PyYAML's own error below says so
+                    continue
+                if first is not None:
+                    raise _DuplicateKey(f'key {_shown(key)} is given twice (lines {first} and {line})')
+                seen[key] = line
+        return super().construct_mapping(node, deep=deep)
+
+
+def _read(path: str):
+    """The file's YAML document; ValueError (one line) for a file too large, unreadable or not YAML."""
+    try:
+        with open(path, 'rb') as stream:
+            data = stream.read(MAX_FILE_BYTES + 1)
+    except OSError as exc:
+        raise ValueError(f'{path}: cannot read the vehicle file: {exc.strerror or exc}') from None
+    if len(data) > MAX_FILE_BYTES:
+        raise ValueError(f'{path}: larger than {MAX_FILE_BYTES // 1024} KiB, not read (a vehicle file is a few kB)')
+    try:
+        return yaml.load(data.decode('utf-8'), Loader=_VehicleFileLoader)
+    except UnicodeDecodeError as exc:
+        raise ValueError(f'{path}: cannot read the vehicle file: {exc}') from None
+    except _DuplicateKey as exc:
+        raise ValueError(f'{path}: {exc}') from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        where = f' (line {mark.line + 1}, column {mark.column + 1})' if mark is not None else ''
+        problem = getattr(exc, 'problem', None) or str(exc).splitlines()[0]
+        raise ValueError(f'{path}: not valid YAML: {problem}{where}') from None
+
+
 def load_params(path: str | None = None) -> HEVParams:
     """Load and check a vehicle file (default: the bundled one).
 
     Raises ``ValueError`` with a one-line reason naming the file and the offending key for anything that
-    is wrong: an unreadable file, YAML syntax, a missing group or entry, a value that is not a finite number,
-    a unit other than :data:`UNITS` gives, a value out of its range, or a vehicle without physical sense.
+    is wrong: a file too large (:data:`MAX_FILE_BYTES`), unreadable or not YAML, a key given twice, an unknown
+    section, group entry or entry field, a missing group or entry, an entry that is not ``{value, unit}``, a
+    value that is not a finite number, a unit other than :data:`UNITS` gives, a value outside its plausible
+    range (:data:`~.params.RANGES`), or a vehicle without physical sense (:func:`check_physics`).
     """
     path = path or default_config_path()
-    try:
-        with open(path, encoding='utf-8') as stream:
-            raw = yaml.safe_load(stream)
-    except yaml.YAMLError as exc:
-        raise ValueError(f'{path}: not valid YAML: {str(exc).splitlines()[0]}') from None
-    except (OSError, UnicodeDecodeError) as exc:
-        reason = exc.strerror if isinstance(exc, OSError) else exc
-        raise ValueError(f'{path}: cannot read the vehicle file: {reason}') from None
+    raw = _read(path)
     if not isinstance(raw, dict):
         raise ValueError(f'{path}: expected a mapping of parameter groups')
+    unknown = [key for key in raw if key not in GROUPS and key not in NOTE_SECTIONS]
+    if unknown:
+        raise ValueError(f'{path}: unknown section {_shown(unknown[0])}{_did_you_mean(unknown[0], GROUPS)} (the '
+                         f'sections are {", ".join(GROUPS)} and the notes {", ".join(NOTE_SECTIONS)})')
     groups = {name: cls(**_group_values(raw, name, cls, path)) for name, cls in GROUPS.items()}
     params = HEVParams(**groups, source_path=os.path.abspath(path))
-    _check_ranges(params, path)
+    _check_relations(params, path)
     check_physics(params, path)
     return params
+
+
+def _shown(x, quote: bool = True, limit: int = 40) -> str:
+    """``x`` as it is named in an error line: repr (or str), cut to ``limit`` characters."""
+    text = repr(x) if quote else str(x)
+    return text if len(text) <= limit else text[:limit - 3] + '...'
+
+
+def _did_you_mean(word, choices) -> str:
+    close = difflib.get_close_matches(str(word), list(choices), n=1)
+    return f' (did you mean {close[0]!r}?)' if close else ''
 
 
 def _group_values(raw: dict, name: str, cls, path: str) -> dict:
     entries = raw.get(name)
     if not isinstance(entries, dict):
         raise ValueError(f'{path}: missing group {name!r} (a mapping of entries)')
+    names = [fld.name for fld in dataclasses.fields(cls)]
+    unknown = [key for key in entries if key not in names]
+    if unknown:
+        raise ValueError(f'{path}: unknown entry {name}.{_shown(unknown[0], quote=False)}'
+                         f'{_did_you_mean(unknown[0], names)}')
     values = {}
-    for fld in dataclasses.fields(cls):
-        key = f'{name}.{fld.name}'
-        entry = entries.get(fld.name)
+    for entry_name in names:
+        key = f'{name}.{entry_name}'
+        expected = UNITS[name][entry_name]
+        entry = entries.get(entry_name)
         if entry is None:
             raise ValueError(f'{path}: missing {key}')
-        if isinstance(entry, dict):
-            value = entry.get('value')
-            unit = entry.get('unit')
-            expected = UNITS[name][fld.name]
-            if unit is not None and str(unit).strip() != expected:
-                raise ValueError(f'{path}: {key} is given in {unit!r}, but must be in {expected!r}')
-        else:
-            value = entry
+        if not isinstance(entry, dict):
+            raise ValueError(f'{path}: {key} must be written as {{value: ..., unit: {expected!r}}}, '
+                             f'not as a bare {_shown(entry)}')
+        extra = [k for k in entry if k not in ENTRY_KEYS]
+        if extra:
+            raise ValueError(f'{path}: {key} has an unknown field {_shown(extra[0])}'
+                             f'{_did_you_mean(extra[0], ENTRY_KEYS)} (an entry is {{value, unit, source}})')
+        for needed in ('value', 'unit'):
+            if needed not in entry:
+                raise ValueError(f'{path}: {key} has no {needed} (an entry is {{value, unit, source}})')
+        value, unit = entry['value'], entry['unit']
+        if not isinstance(unit, str) or unit.strip() != expected:
+            raise ValueError(f'{path}: {key} is given in {_shown(unit)}, but must be in {expected!r}')
         if isinstance(value, bool) or not isinstance(value, (int, float, str)):
-            raise ValueError(f'{path}: {key} is not a number: {value!r}')
+            raise ValueError(f'{path}: {key} is not a number: {_shown(value)}')
         try:
             value = float(value)
-        except ValueError:
-            raise ValueError(f'{path}: {key} is not a number: {value!r}') from None
+        except (ValueError, OverflowError):
+            raise ValueError(f'{path}: {key} is not a number: {_shown(value)}') from None
         if not math.isfinite(value):
             raise ValueError(f'{path}: {key} is not finite')
-        values[fld.name] = value
+        _check_range(key, value, RANGES[name][entry_name], expected, path)
+        values[entry_name] = value
     return values
 
 
-def _check_ranges(p: HEVParams, path: str) -> None:
-    positive = {
-        'vehicle.mass': p.vehicle.mass, 'vehicle.frontal_area': p.vehicle.frontal_area,
-        'vehicle.air_density': p.vehicle.air_density, 'vehicle.gravity': p.vehicle.gravity,
-        'vehicle.wheel_radius': p.vehicle.wheel_radius, 'vehicle.final_drive_ratio': p.vehicle.final_drive_ratio,
-        'vehicle.coupler_ratio': p.vehicle.coupler_ratio, 'vehicle.min_speed': p.vehicle.min_speed,
-        'vehicle.cvt_ratio_min': p.vehicle.cvt_ratio_min,
-        'engine.power_max': p.engine.power_max, 'engine.speed_at_zero_power': p.engine.speed_at_zero_power,
-        'fuel.lower_heating_value': p.fuel.lower_heating_value,
-        'fuel.density': p.fuel.density, 'battery.open_circuit_voltage': p.battery.open_circuit_voltage,
-        'battery.energy_capacity': p.battery.energy_capacity, 'battery.power_max': p.battery.power_max,
-        'motor.speed_max': p.motor.speed_max, 'motor.torque_max': p.motor.torque_max,
-        'motor.power_max': p.motor.power_max, 'motor.loss_fade_torque': p.motor.loss_fade_torque,
-    }
-    for key, value in positive.items():
-        if value <= 0:
-            raise ValueError(f'{path}: {key} must be > 0, got {value}')
-    non_negative = {
-        'vehicle.drag_coefficient': p.vehicle.drag_coefficient,
-        'vehicle.rolling_resistance': p.vehicle.rolling_resistance, 'engine.p0': p.engine.p0,
-        'engine.power_min': p.engine.power_min, 'battery.internal_resistance': p.battery.internal_resistance,
-        'motor.copper_loss_coeff': p.motor.copper_loss_coeff, 'motor.iron_loss_coeff': p.motor.iron_loss_coeff,
-        'motor.windage_loss_coeff': p.motor.windage_loss_coeff, 'motor.constant_loss': p.motor.constant_loss,
-        'motor.loss_scale': p.motor.loss_scale,
-    }
-    for key, value in non_negative.items():
-        if value < 0:
-            raise ValueError(f'{path}: {key} must be >= 0, got {value}')
-    if not 0 < p.vehicle.cvt_efficiency <= 1:
-        raise ValueError(f'{path}: vehicle.cvt_efficiency must be in (0, 1], got {p.vehicle.cvt_efficiency}')
-    if not 0 <= p.battery.soc_min < p.battery.soc_max <= 1:
-        raise ValueError(f'{path}: need 0 <= battery.soc_min < battery.soc_max <= 1 (fractions, not per cent)')
+def _check_range(key: str, value: float, limits: tuple, unit: str, path: str) -> None:
+    """ValueError unless ``value`` lies in its plausible range (:data:`~.params.RANGES`)."""
+    low, high, reason = limits
+    if low > 0.0 and value <= 0.0:
+        raise ValueError(f'{path}: {key} must be > 0, got {value:.6g}')
+    if low == 0.0 and value < 0.0:
+        raise ValueError(f'{path}: {key} must be >= 0, got {value:.6g}')
+    if not low <= value <= high:
+        units = '' if unit == '-' else f' {unit}'
+        raise ValueError(f'{path}: {key} = {value:.6g}{units} is outside its plausible range '
+                         f'[{low:g}, {high:g}]{units}: {reason}')
+
+
+def _check_relations(p: HEVParams, path: str) -> None:
+    if not p.battery.soc_min < p.battery.soc_max:
+        raise ValueError(f'{path}: need battery.soc_min < battery.soc_max')
     if not p.vehicle.cvt_ratio_min < p.vehicle.cvt_ratio_max:
         raise ValueError(f'{path}: need vehicle.cvt_ratio_min < vehicle.cvt_ratio_max')
     if not p.engine.power_min < p.engine.power_max:
@@ -137,7 +203,8 @@ def _check_ranges(p: HEVParams, path: str) -> None:
 def check_physics(p: HEVParams, path: str = '') -> None:
     """ValueError unless the vehicle makes physical sense, so that nothing built from it can fail later.
 
-    The engine efficiency of eq. (2) is a real number in (0, 1] on the whole power range; the motor map is
+    The engine efficiency of eq. (2) is a real number in (0, 1] on the whole power range and peaks within
+    :data:`~.params.ENGINE_PEAK_EFFICIENCY_RANGE`; the motor map is
     an efficiency in (0, 1] wherever the machine can run; the vehicle can hold some speed with the engine
     alone (:func:`~hev_cruise_planner.vehicle.pulse_cycles.cruise_speed_range_mps`).
     """
@@ -149,6 +216,11 @@ def check_physics(p: HEVParams, path: str = '') -> None:
         bad = power[~(np.isfinite(eta_e) & (eta_e > 0) & (eta_e <= 1))][0]
         raise ValueError(f'{where}the engine efficiency (eq. 2: eta_0, k1..k3, p0) is not in (0, 1] at '
                          f'{bad:.0f} W; check the engine coefficients')
+    low, high = ENGINE_PEAK_EFFICIENCY_RANGE
+    if not low <= float(np.max(eta_e)) <= high:
+        raise ValueError(f'{where}the engine efficiency (eq. 2) peaks at {np.max(eta_e) * 100:.1f} %, outside '
+                         f'[{low * 100:g}, {high * 100:g}] % (no car engine converts more than about 45 % of the '
+                         'fuel\'s heat); check the engine coefficients')
     w = np.linspace(p.motor.speed_max / 200.0, p.motor.speed_max, 60)[:, None]
     torque = np.linspace(p.motor.torque_max / 200.0, p.motor.torque_max, 60)[None, :]
     with np.errstate(all='ignore'):

@@ -2,7 +2,8 @@
 
 Values are stored in SI units (W, m, s, kg, V, ohm, C); the battery energy capacity is given in kWh in
 the file and converted to a charge capacity in coulombs (``Q = C / V_oc``, docs/model.md). :data:`UNITS`
-names the unit each file entry must carry. Reading and checking a file: :mod:`.loader`.
+names the unit each file entry must carry and :data:`RANGES` its plausible range (with the reason).
+Reading and checking a file: :mod:`.loader`.
 """
 
 from __future__ import annotations
@@ -140,3 +141,72 @@ UNITS = {
               'iron_loss_coeff': 'W s/rad', 'windage_loss_coeff': 'W s^3/rad^3', 'constant_loss': 'W',
               'loss_fade_torque': 'N m', 'loss_scale': '-'},
 }
+
+# The plausible range of every entry for a passenger-car HEV, in the units of UNITS: (low, high, reason).
+# A value outside is refused when the file is loaded (loader.load_params), before anything is built from it,
+# so that a typo (a mass of 1e-9 kg, a battery of 1e9 kWh, a resistance of 1000 ohm) is named at once instead
+# of running the solver for minutes or into NaN. The ranges are wide: they hold every car this model is meant
+# for (a microcar to a large SUV, a 48-V mild hybrid to an 800-V plug-in) and only refuse; the bundled vehicle
+# lies well inside every one. Relations between entries (soc_min < soc_max, the engine efficiency curve, a
+# speed the engine can hold) are checked after the ranges (loader.check_physics).
+RANGES = {
+    'vehicle': {
+        'mass': (500.0, 5000.0, 'a microcar to a large SUV or van'),
+        'drag_coefficient': (0.1, 1.5, 'the most streamlined car (about 0.2) to a boxy van; 0 has no air drag'),
+        'frontal_area': (1.0, 6.0, 'a microcar (about 1.5) to a large van'),
+        'air_density': (0.6, 1.5, 'air from 5000 m altitude to cold air at sea level (1.2 at 20 C)'),
+        'rolling_resistance': (0.003, 0.05, 'low-resistance tyres on asphalt (0.006) to gravel or snow'),
+        'gravity': (9.7, 9.9, 'on the Earth\'s surface 9.76 to 9.83'),
+        'wheel_radius': (0.2, 0.5, 'the dynamic radius of car tyres, 13 to 22-inch rims'),
+        'final_drive_ratio': (1.5, 10.0, 'car final drives are 2.5 to 5'),
+        'coupler_ratio': (0.5, 10.0, 'the gear between motor and final drive; electric motors run 1 to 10 '
+                                     'times faster than the wheels'),
+        'cvt_efficiency': (0.5, 1.0, 'a transmission passes 80 to 97 % of the power; 1 is lossless'),
+        'cvt_ratio_min': (0.1, 2.0, 'the overdrive end of a CVT (0.4 to 0.5 in cars)'),
+        'cvt_ratio_max': (1.0, 10.0, 'the low end of a CVT (2.5 to 4.2 in cars)'),
+        'min_speed': (0.1, 5.0, 'eq. (4) divides by v; a cruise plan stays well above walking speed'),
+    },
+    'engine': {
+        # eq. (2)'s terms nearly cancel (at 60 kW Table I's give about -10, +6, -47, +51), so the coefficients
+        # are bounded in magnitude only (about 100 times Table I's) and judged together by the efficiency
+        # curve they give (loader.check_physics: in (0, 1] everywhere, a peak of a real engine).
+        'eta_0': (-1000.0, 1000.0, 'a coefficient of eq. (2) (Table I: -10.06); the curve is checked as a whole'),
+        'k1': (-10.0, 10.0, 'a coefficient of eq. (2) (Table I: 0.0253); the curve is checked as a whole'),
+        'k2': (-1000.0, 1000.0, 'a coefficient of eq. (2) (Table I: -2.95); the curve is checked as a whole'),
+        'k3': (-1000.0, 1000.0, 'a coefficient of eq. (2) (Table I: 8.05); the curve is checked as a whole'),
+        'p0': (0.0, 20000.0, 'the power offset of eq. (2) (Table I: 3 kW), friction of the running engine'),
+        'power_min': (0.0, 20000.0, 'the lowest power of an engaged engine (Table I: 0)'),
+        'power_max': (10000.0, 300000.0, 'car engines deliver 10 kW (a microcar) to 300 kW'),
+        'speed_at_zero_power': (50.0, 200.0, 'about 480 to 1900 rpm, an idling engine'),
+        'speed_at_max_power': (150.0, 1000.0, 'about 1400 to 9500 rpm'),
+    },
+    'fuel': {
+        'lower_heating_value': (15e6, 55e6, 'methanol (20 MJ/kg) to methane (50 MJ/kg); gasoline 43 to 44'),
+        'density': (0.4, 1.1, 'liquid fuels: LPG (0.51 kg/l) to diesel (0.84); gasoline 0.72 to 0.78'),
+    },
+    'battery': {
+        'open_circuit_voltage': (40.0, 1000.0, 'a 48-V mild hybrid to an 800-V pack'),
+        'internal_resistance': (0.0, 1.0, 'traction packs have tens to hundreds of milliohm; 0 is the ideal '
+                                          'battery of Section IV-C'),
+        'energy_capacity': (0.1, 100.0, 'a hybrid\'s pack holds 0.5 to 2 kWh, a large plug-in\'s up to 100'),
+        'power_max': (1000.0, 300000.0, 'a mild hybrid\'s few kW to a plug-in\'s 300 kW'),
+        'soc_min': (0.0, 0.9, 'a fraction of the charge, not per cent'),
+        'soc_max': (0.1, 1.0, 'a fraction of the charge, not per cent'),
+    },
+    'motor': {
+        'speed_max': (300.0, 2500.0, 'about 2900 to 24000 rpm, the top speeds of traction motors'),
+        'torque_max': (20.0, 1000.0, 'a starter-generator to a large traction motor'),
+        'power_max': (2000.0, 300000.0, 'a mild hybrid\'s starter-generator to a large traction motor'),
+        # the loss coefficients: at most the power of a large motor lost at its own limits (bundled, a
+        # 30 kW machine: 6 kW copper loss at 200 N m, 2.6 kW iron and 1.9 kW windage loss at 1200 rad/s)
+        'copper_loss_coeff': (0.0, 2.0, 'at 2, 100 N m would lose 20 kW'),
+        'iron_loss_coeff': (0.0, 50.0, 'at 50, 1200 rad/s would lose 60 kW'),
+        'windage_loss_coeff': (0.0, 1e-5, 'at 1e-5, 1200 rad/s would lose 17 kW'),
+        'constant_loss': (0.0, 5000.0, 'inverter and auxiliaries: a few hundred W'),
+        'loss_fade_torque': (0.1, 100.0, 'the torque over which the no-load losses fade in, a few N m'),
+        'loss_scale': (0.0, 10.0, 'the factor on all motor losses; 0 is the ideal machine of Section IV-C'),
+    },
+}
+# The best efficiency of the engine curve (eq. 2) on its power range: no car engine converts more than about
+# 45 % of the fuel's heat (the best production engines reach 41 %) or peaks below 20 %.
+ENGINE_PEAK_EFFICIENCY_RANGE = (0.2, 0.5)
