@@ -4,9 +4,11 @@ docs/closed_loop.md) and ``closed-loop-study`` (many such drives on the study's 
 :mod:`.study.closed_loop`).
 
 ``solve`` prints a readable summary, or with ``--json`` one JSON object (the contract in the README; strict
-JSON by :func:`hev_cruise_planner.jsonio.dumps`). Bad arguments, paths and vehicle files exit with status 2
-and a one-line reason on stderr; a solver failure exits with status 1. Installed also as the console script
-``hev_cruise_plan`` (same arguments).
+JSON by :func:`hev_cruise_planner.jsonio.dumps`). Bad arguments (argparse's own errors too), paths and vehicle
+files exit with status 2 and a one-line reason on stderr, before anything is solved; so does output that
+cannot be written (a full disk or stdout, a closed pipe: status 2 like a bad path, since nothing failed to plan;
+the files already written stay whole). A solver failure exits with status 1. Installed also as the console
+script ``hev_cruise_plan`` (same arguments).
 """
 
 from __future__ import annotations
@@ -14,7 +16,9 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import stat
 import sys
+import tempfile
 import time
 from collections import Counter
 
@@ -22,6 +26,7 @@ from . import jsonio
 from .errors import InvalidRequest, PlanningError
 from .planning.periodic import CruisePlanner
 from .planning.receding import DEFAULT_GRADE_ROUNDING_STEPS
+from .sim.drive import DEFAULT_STEP_S
 from .vehicle.loader import load_params
 
 
@@ -32,9 +37,15 @@ def _float(text: str) -> float:
         raise argparse.ArgumentTypeError(f'not a number: {text!r}') from None
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with its errors in one line (``error: ... (see PROG --help)``) instead of the usage block."""
+
+    def error(self, message):
+        self.exit(2, f'error: {message} (see {self.prog} --help)\n')
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog='python -m hev_cruise_planner',
-                                     description='Fuel-optimal cruising plans for a parallel HEV.')
+    parser = _Parser(prog='python -m hev_cruise_planner', description='Fuel-optimal cruising plans for a parallel HEV.')
     sub = parser.add_subparsers(dest='command', required=True)
     solve = sub.add_parser('solve', help='plan one cruise (knotted LGL, CasADi/IPOPT)')
     solve.add_argument('--mode', choices=('free', 'fixed'), required=True,
@@ -67,6 +78,33 @@ def _fail(message: str, code: int = 2) -> int:
     return code
 
 
+class _OutputError(Exception):
+    """Output that could not be written (stdout or a file), with the one-line reason."""
+
+
+def _print(text: str) -> None:
+    """``text`` and a newline on stdout, flushed; _OutputError if stdout cannot take it (full, closed pipe)."""
+    try:
+        sys.stdout.write(text + '\n')
+        sys.stdout.flush()
+    except OSError as exc:
+        raise _OutputError(f'cannot write to stdout: {exc.strerror or exc}') from None
+
+
+def _write(option: str, path: str, write) -> None:
+    """``write(path)`` (draws a figure or writes a file there); _OutputError naming ``option`` if it fails."""
+    try:
+        write(path)
+    except (OSError, ValueError) as exc:
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+        raise _OutputError(f'{option} {path}: cannot write it: {reason}') from None
+
+
+def _km_h(x: float) -> str:
+    """A speed for an error line, compactly (1e+300, not 300 digits)."""
+    return f'{x:.4g}'
+
+
 def summary(plan) -> str:
     d = plan.to_dict(include_trajectory=False)
     fs = d['forward_sim'] or {}
@@ -88,14 +126,39 @@ def summary(plan) -> str:
 
 
 def check_output_file(path: str, option: str) -> str | None:
-    """None if ``path`` can be written (its folder exists and is writable), else a one-line reason."""
+    """None if ``path`` looks writable, else a one-line reason; checked before anything is computed.
+
+    Its folder must exist and take a new file (a file is created there and removed: ``os.access`` says yes to
+    root in /proc); an existing target must be a regular file that opens for writing, or a pipe. A device is
+    refused: /dev/full takes nothing, /dev/null keeps nothing, a terminal is no place for a PNG. A write that
+    fails later (a disk that fills up) is still caught when it is written.
+    """
     folder = os.path.dirname(os.path.abspath(path))
+    example = 'study.json' if option == '--json' else 'plan.png'
     if not os.path.isdir(folder):
         return f'{option} {path}: folder {folder} does not exist'
+    if os.path.isdir(path):
+        return f'{option} {path} is a folder; give a file name such as {example}'
     if not os.access(folder, os.W_OK):
         return f'{option} {path}: folder {folder} is not writable'
-    if os.path.isdir(path):
-        return f'{option} {path} is a folder; give a file name such as plan.png'
+    try:
+        tempfile.TemporaryFile(dir=folder).close()
+    except OSError as exc:
+        return f'{option} {path}: folder {folder} takes no new file: {exc.strerror or exc}'
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        return None
+    except OSError as exc:
+        return f'{option} {path}: {exc.strerror or exc}'
+    if stat.S_ISFIFO(mode):
+        return None
+    if not stat.S_ISREG(mode):
+        return f'{option} {path} is not a regular file (a device?); give a file name such as {example}'
+    try:
+        os.close(os.open(path, os.O_WRONLY | os.O_APPEND))      # opened, not truncated, nothing written
+    except OSError as exc:
+        return f'{option} {path}: cannot be written: {exc.strerror or exc}'
     return None
 
 
@@ -111,25 +174,27 @@ def run_solve(args) -> int:
         return _fail(f'cannot load vehicle config: {exc}')
     try:
         planner = CruisePlanner(params, mode=args.mode, horizon_s=args.horizon_s, nodes_per_phase=args.nodes)
-        planner.validate(speed / 3.6, args.soc)
     except InvalidRequest as exc:
         return _fail(str(exc).replace('horizon_s', '--horizon-s').replace('nodes_per_phase', '--nodes'))
+    lo, hi = planner.min_target_speed_mps * 3.6, planner.max_target_speed_mps * 3.6
+    if not lo <= speed <= hi:
+        return _fail(f'--speed-kmh {_km_h(speed)} is outside [{_km_h(lo)}, {_km_h(hi)}] km/h, the target speeds the '
+                     'engine can hold alone')
+    try:
+        planner.validate(speed / 3.6, args.soc)
+    except InvalidRequest as exc:
+        return _fail(str(exc))
     try:
         plan = planner.solve(speed / 3.6, args.soc)
     except PlanningError as exc:
         return _fail(f'planning failed: {exc}', code=1)
     if args.plot:
         from .study.plotting import plot_plan
-        try:
-            plot_plan(plan, args.plot)
-        except (OSError, ValueError) as exc:
-            return _fail(f'--plot {args.plot}: cannot write the figure: {exc}')
+        _write('--plot', args.plot, lambda path: plot_plan(plan, path))
     if args.json:
-        print(jsonio.dumps(plan.to_dict()))
+        _print(jsonio.dumps(plan.to_dict()))
     else:
-        print(summary(plan))
-        if args.plot:
-            print(f'  plot            {args.plot}')
+        _print(summary(plan) + (f'\n  plot            {args.plot}' if args.plot else ''))
     return 0
 
 
@@ -144,7 +209,8 @@ def _add_closed_loop_parser(sub) -> None:
                     help='free: the speed may pulse around the target mean speed; fixed: speed held, SOC pulses')
     cl.add_argument('--speed-kmh', type=_float, required=True, help='target (mean) speed, km/h')
     cl.add_argument('--duration-s', type=_float, required=True, help='length of the drive, s')
-    cl.add_argument('--replan-period-s', type=_float, required=True, help='time between re-plans, s')
+    cl.add_argument('--replan-period-s', type=_float, required=True,
+                    help=f'time between re-plans, s (at least the simulation step, {DEFAULT_STEP_S:g} s)')
     cl.add_argument('--initial-speed-kmh', type=_float, default=None, help='speed at the start (default: the target)')
     cl.add_argument('--soc', type=_float, default=0.5, help='initial SOC, fraction (default 0.5), also sustained')
     cl.add_argument('--grade-file', default=None, metavar='FILE.csv',
@@ -165,6 +231,7 @@ def _closed_loop_case(args):
     """(case, None) after checking every argument, or (None, one-line reason); nothing is simulated before."""
     from .sim.plant import MAX_MASS_ERROR_PERCENT
     from .study.closed_loop import ClosedLoopCase
+    from .vehicle.pulse_cycles import cruise_speed_range_mps
     for name, value in (('--speed-kmh', args.speed_kmh), ('--duration-s', args.duration_s),
                         ('--replan-period-s', args.replan_period_s)):
         if not (math.isfinite(value) and value > 0):
@@ -174,6 +241,9 @@ def _closed_loop_case(args):
     if args.replan_period_s > args.duration_s:
         return None, (f'--replan-period-s ({args.replan_period_s:g} s) must not exceed --duration-s '
                       f'({args.duration_s:g} s)')
+    if args.replan_period_s < DEFAULT_STEP_S:
+        return None, (f'--replan-period-s must be at least the simulation step, {DEFAULT_STEP_S:g} s (the plant '
+                      f're-plans at most once a step), got {args.replan_period_s:g}')
     v0 = args.initial_speed_kmh
     if v0 is not None and not (math.isfinite(v0) and v0 > 0):
         return None, f'--initial-speed-kmh must be a positive finite number, got {args.initial_speed_kmh}'
@@ -188,6 +258,13 @@ def _closed_loop_case(args):
         params = load_params()
     except ValueError as exc:
         return None, f'cannot load vehicle config: {exc}'
+    lo, hi = (x * 3.6 for x in cruise_speed_range_mps(params))
+    if not lo <= args.speed_kmh <= hi:
+        return None, (f'--speed-kmh {_km_h(args.speed_kmh)} is outside [{_km_h(lo)}, {_km_h(hi)}] km/h, the target '
+                      'speeds the engine can hold alone')
+    if v0 is not None and not params.vehicle.min_speed < v0 / 3.6 <= params.max_speed:
+        return None, (f'--initial-speed-kmh {_km_h(v0)} is outside ({_km_h(params.vehicle.min_speed * 3.6)}, '
+                      f'{_km_h(params.max_speed * 3.6)}] km/h, the model\'s range')
     from .planning.receding import DEFAULT_HORIZON_S
     case = ClosedLoopCase(args.mode, args.speed_kmh, args.duration_s, args.replan_period_s,
                           initial_speed_kmh=v0, soc=args.soc, grade_file=args.grade_file,
@@ -216,27 +293,24 @@ def run_closed_loop(args) -> int:
         return _fail(str(exc))
     report, result = run.report, run.result
     if args.plot:
-        try:
-            plot_run(run, args.plot)
-        except (OSError, ValueError) as exc:
-            return _fail(f'--plot {args.plot}: cannot write the figure: {exc}')
+        _write('--plot', args.plot, lambda path: plot_run(run, path))
     if args.json:
-        print(jsonio.dumps(report))
+        _print(jsonio.dumps(report))
     else:
         ms = report['replan_time_ms']
         periodic_fuel = report['periodic_optimum_fuel_l_per_100km']
-        print(f"closed loop, {args.mode} mode at {args.speed_kmh:g} km/h for {result.duration_s:g} s on {result.road}"
-              f" (mass error {args.mass_error_percent:+g} %)\n"
-              f"  receding horizon {report['fuel_l_per_100km']:.4f} l/100 km, baseline "
-              f"{report['baseline_fuel_l_per_100km']:.4f}: saving {report['fuel_saving_percent']:.2f} % "
-              f"(SOC difference as fuel); periodic optimum "
-              f"{periodic_fuel if periodic_fuel is None else round(periodic_fuel, 4)}\n"
-              f"  mean speed (2nd half) {report['mean_speed_mps'] * 3.6:.2f} km/h, speed "
-              f"{report['speed_min_mps'] * 3.6:.1f}-{report['speed_max_mps'] * 3.6:.1f} km/h, SOC "
-              f"{report['soc_initial']:.3f} -> {report['soc_final']:.3f}\n"
-              f"  {report['plans']} plans {report['plan_kinds']}, re-plan median {ms['median']:.0f} ms, "
-              f"p99 {ms['p99']:.0f} ms, max {ms['max']:.0f} ms ({report['replans_out_of_time']} out of time); "
-              f"{report['engine_starts']} engine starts")
+        _print(f"closed loop, {args.mode} mode at {args.speed_kmh:g} km/h for {result.duration_s:g} s on {result.road}"
+               f" (mass error {args.mass_error_percent:+g} %)\n"
+               f"  receding horizon {report['fuel_l_per_100km']:.4f} l/100 km, baseline "
+               f"{report['baseline_fuel_l_per_100km']:.4f}: saving {report['fuel_saving_percent']:.2f} % "
+               f"(SOC difference as fuel); periodic optimum "
+               f"{periodic_fuel if periodic_fuel is None else round(periodic_fuel, 4)}\n"
+               f"  mean speed (2nd half) {report['mean_speed_mps'] * 3.6:.2f} km/h, speed "
+               f"{report['speed_min_mps'] * 3.6:.1f}-{report['speed_max_mps'] * 3.6:.1f} km/h, SOC "
+               f"{report['soc_initial']:.3f} -> {report['soc_final']:.3f}\n"
+               f"  {report['plans']} plans {report['plan_kinds']}, re-plan median {ms['median']:.0f} ms, "
+               f"p99 {ms['p99']:.0f} ms, max {ms['max']:.0f} ms ({report['replans_out_of_time']} out of time); "
+               f"{report['engine_starts']} engine starts")
     return 0
 
 
@@ -258,7 +332,8 @@ def _add_closed_loop_study_parser(sub) -> None:
                     help='the plant is this much heavier than the model, per cent (default 0)')
     st.add_argument('--modes', default='free,fixed', help='free, fixed or both (default free,fixed)')
     st.add_argument('--duration-s', default='600', help='length of each drive, s (default 600)')
-    st.add_argument('--replan-period-s', default='1', help='time between re-plans, s (default 1)')
+    st.add_argument('--replan-period-s', default='1',
+                    help=f'time between re-plans, s (default 1, at least the simulation step, {DEFAULT_STEP_S:g} s)')
     st.add_argument('--replan-budget-s', default=str(DEFAULT_MAX_WALL_TIME_S),
                     help=f'wall-time budget of a re-plan, s (default {DEFAULT_MAX_WALL_TIME_S:g})')
     st.add_argument('--horizon-s', default=str(DEFAULT_HORIZON_S),
@@ -317,7 +392,7 @@ def _study_arguments(args) -> dict:
     if not modes or any(m not in ('free', 'fixed') for m in modes) or len(set(modes)) != len(modes):
         raise _BadArgument(f'--modes must be free, fixed or free,fixed; got {args.modes!r}')
     duration = _number('--duration-s', args.duration_s, low=0.0, high=MAX_DURATION_S, low_open=True)
-    period = _number('--replan-period-s', args.replan_period_s, low=0.0, high=duration, low_open=True)
+    period = _number('--replan-period-s', args.replan_period_s, low=DEFAULT_STEP_S, high=duration)
     budget = _number('--replan-budget-s', args.replan_budget_s, low=0.0, high=600.0, low_open=True)
     horizon = _number('--horizon-s', args.horizon_s, low=5.0, high=600.0)
     b = params.battery
@@ -344,6 +419,7 @@ def run_closed_loop_study(args) -> int:
     """CLI entry point (``python -m hev_cruise_planner closed-loop-study``): run, print the table, write."""
     from .study.closed_loop import plot_study, run_study, study_cases, study_table
     from .study.compute import ExecutorError
+    from .study.plotting import write_file
     started = time.perf_counter()
     try:
         a = _study_arguments(args)
@@ -354,43 +430,62 @@ def run_closed_loop_study(args) -> int:
     executor = (f"Dask scheduler {args.scheduler}" if args.scheduler else
                 'this process' if a['workers'] == 1 else
                 f"process pool of {a['workers'] or os.cpu_count()} workers")
-    print(f'{len(cases)} closed-loop drive pairs on {executor}'
-          + (f'; {len(skipped)} (mode, speed) pairs skipped' if skipped else ''), flush=True)
+    _print(f'{len(cases)} closed-loop drive pairs on {executor}'
+           + (f'; {len(skipped)} (mode, speed) pairs skipped' if skipped else ''))
     try:
         rows = run_study(cases, workers=a['workers'], scheduler=args.scheduler, progress=not args.no_progress)
     except ExecutorError as exc:
         return _fail(str(exc))
     wall = time.perf_counter() - started
     for line in study_table(rows):
-        print(line)
+        _print(line)
     for s in skipped:
-        print(f"skipped: {s['mode']} at {s['speed_kmh']:g} km/h: {s['reason']}")
+        _print(f"skipped: {s['mode']} at {s['speed_kmh']:g} km/h: {s['reason']}")
     failed = sum(not r['success'] for r in rows)
     if args.json:
         data = {'settings': {'speeds_kmh': a['speeds'], 'hills_percent': a['hills'],
                              'mass_errors_percent': a['errors'], 'modes': a['modes'], 'executor': executor,
                              'duration_s': a['duration_s'], **a['options'], 'config': a['params'].source_path},
                 'drives': rows, 'skipped': skipped, 'wall_time_s': wall}
-        with open(args.json, 'w', encoding='utf-8') as fh:
-            fh.write(jsonio.dumps(data) + '\n')
-        print(f'wrote {args.json}')
+        _write('--json', args.json, lambda path: write_file(path, (jsonio.dumps(data) + '\n').encode('utf-8')))
+        _print(f'wrote {args.json}')
     if args.plot and rows:
-        plot_study(rows, args.plot, skipped)
-        print(f'drew {args.plot}')
-    print(f'{len(rows)} drive pairs ({failed} failed) in {wall:.1f} s')
+        _write('--plot', args.plot, lambda path: plot_study(rows, path, skipped))
+        _print(f'drew {args.plot}')
+    elif args.plot:
+        _print(f'--plot {args.plot}: nothing drawn, no drive was run')
+    _print(f'{len(rows)} drive pairs ({failed} failed) in {wall:.1f} s')
     return 1 if failed else 0
 
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    if args.command == 'solve':
-        return run_solve(args)
-    if args.command == 'closed-loop':
-        return run_closed_loop(args)
-    if args.command == 'closed-loop-study':
-        return run_closed_loop_study(args)
+    try:
+        if args.command == 'solve':
+            return run_solve(args)
+        if args.command == 'closed-loop':
+            return run_closed_loop(args)
+        if args.command == 'closed-loop-study':
+            return run_closed_loop_study(args)
+    except _OutputError as exc:
+        _silence_stdout()
+        return _fail(str(exc))
     from .study import run_figures
     return run_figures(args)
+
+
+def _silence_stdout() -> None:
+    """Point the process's stdout at /dev/null, so that Python's last flush at exit finds somewhere to put what
+    is left (else it adds 'Exception ignored ... BrokenPipeError' to the one line). Not when a caller has
+    replaced sys.stdout (tests capturing it): that is theirs."""
+    if sys.stdout is not sys.__stdout__:
+        return
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError):
+        pass        # no file descriptor behind sys.stdout (embedded): nothing is flushed at exit
 
 
 if __name__ == '__main__':

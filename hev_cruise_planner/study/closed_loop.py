@@ -329,7 +329,7 @@ def study_table(rows: list[dict]) -> list[str]:
 def plot_study(rows: list[dict], path: str, skipped=()) -> None:
     """Saving against target speed, one panel per mode, one line per (road, mass error); the ``skipped``
     pairs of :func:`study_cases` named in their mode's panel."""
-    from .plotting import _pyplot
+    from .plotting import _pyplot, save_figure
     plt = _pyplot()
     modes = sorted({r['case']['mode'] for r in rows}, key=('free', 'fixed').index)
     fig, axes = plt.subplots(1, len(modes), figsize=(5.2 * len(modes), 4.2), squeeze=False, sharex=True)
@@ -361,5 +361,7 @@ def plot_study(rows: list[dict], path: str, skipped=()) -> None:
     fig.suptitle(f"Closed-loop study: receding horizon against cruise control ({c.get('duration_s', 0):g} s "
                  f"drives, re-plan every {c.get('replan_period_s', 0):g} s; SOC difference as fuel)", fontsize=9)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    try:
+        save_figure(fig, path, dpi=110)       # OSError if it cannot be written
+    finally:
+        plt.close(fig)

@@ -15,6 +15,7 @@ import time
 import numpy as np
 
 from .data import column
+from .plotting import save_figure
 from .settings import FIGURE_FILES
 
 DPI = 100
@@ -34,10 +35,12 @@ def _pyplot():
 
 
 def _save(plt, fig, path) -> None:
-    """Lay out, write (at DPI) and close a figure."""
+    """Lay out, write (at DPI; OSError if it cannot be written) and close a figure."""
     fig.tight_layout()
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
+    try:
+        save_figure(fig, path, dpi=DPI)
+    finally:
+        plt.close(fig)
 
 
 def _arr(values) -> np.ndarray:

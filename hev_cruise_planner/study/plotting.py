@@ -1,6 +1,16 @@
-"""Plots of single plans (Fig. 4 / 6 style) and of the motor efficiency map (Fig. 3). Needs matplotlib."""
+"""Plots of single plans (Fig. 4 / 6 style) and of the motor efficiency map (Fig. 3). Needs matplotlib.
+
+Every figure and output file of the package is written by :func:`save_figure` and :func:`write_file`: whole or
+not at all, and an ``OSError`` with the reason if it cannot be (matplotlib's own ``savefig`` to a path says
+nothing when the device is full).
+"""
 
 from __future__ import annotations
+
+import contextlib
+import io
+import os
+import secrets
 
 import numpy as np
 
@@ -13,6 +23,38 @@ def _pyplot():
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
     return plt
+
+
+def write_file(path: str, data: bytes) -> None:
+    """Write ``data`` to ``path``; OSError if any of it cannot be written.
+
+    A regular file (or a new one) is written under a temporary name beside it and renamed into place, so a
+    failed write leaves the old file as it was; a pipe is written straight.
+    """
+    target = os.path.realpath(path)
+    if os.path.exists(target) and not os.path.isfile(target):
+        with open(target, 'wb') as fh:
+            fh.write(data)
+        return
+    folder, name = os.path.split(target)
+    scratch = os.path.join(folder, f'.{name}.{os.getpid()}-{secrets.token_hex(4)}.tmp')
+    fd = os.open(scratch, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+    try:
+        with os.fdopen(fd, 'wb') as fh:
+            fh.write(data)
+        os.replace(scratch, target)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(scratch)
+        raise
+
+
+def save_figure(fig, path: str, dpi: int) -> None:
+    """Render ``fig`` in the format its file name ends with (PNG if none) and write it (:func:`write_file`);
+    ValueError for a format matplotlib cannot write, OSError if the file cannot be written."""
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format=os.path.splitext(path)[1][1:].lower() or None, dpi=dpi)
+    write_file(path, buffer.getvalue())
 
 
 def plot_plan(plan, path: str, period_s: float | None = None) -> None:
@@ -44,8 +86,10 @@ def plot_plan(plan, path: str, period_s: float | None = None) -> None:
     fig.suptitle(f'{plan.mode} cruising at {plan.target_speed_mps * 3.6:.0f} km/h: {plan.strategy}, '
                  f'{plan.fuel_l_per_100km:.3f} l/100 km (CS {plan.cs_fuel_l_per_100km:.3f})', fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    try:
+        save_figure(fig, path, dpi=120)
+    finally:
+        plt.close(fig)
 
 
 def _centred_limits(ax, values, min_half_range: float) -> None:
@@ -84,8 +128,10 @@ def plot_motor_map(p: HEVParams, path: str) -> None:
     ax.set_title('Motor/generator efficiency $\\eta_m(\\omega_m, T_m)$ (symmetric in torque, eq. 11)')
     ax.legend(loc='upper right', fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    try:
+        save_figure(fig, path, dpi=120)
+    finally:
+        plt.close(fig)
 
 
 def plot_drive(results, path: str, title: str | None = None) -> None:
@@ -124,5 +170,7 @@ def plot_drive(results, path: str, title: str | None = None) -> None:
     axes[3].legend(loc='best', fontsize=7, ncol=2)
     fig.suptitle(title or 'Closed-loop drive (fuel incl. the SOC difference)', fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    try:
+        save_figure(fig, path, dpi=120)
+    finally:
+        plt.close(fig)
