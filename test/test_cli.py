@@ -215,7 +215,8 @@ def test_every_figure_writer_says_when_nothing_could_be_written(params, tmp_path
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
 
-    from hev_cruise_planner.sim.drive import BaselineCruiseController, drive
+    from hev_cruise_planner.sim.baseline import BaselineCruiseController
+    from hev_cruise_planner.sim.drive import drive
     from hev_cruise_planner.study import draw, plotting
     result = drive(params, BaselineCruiseController(params, 20 / 3.6), duration_s=2.0, initial_speed_mps=20 / 3.6)
     with pytest.raises(OSError, match='No space left'):
