@@ -15,7 +15,7 @@ import time
 import numpy as np
 
 from .data import column
-from .plotting import save_figure
+from .plotting import pyplot, save_figure
 from .settings import FIGURE_FILES
 
 DPI = 100
@@ -25,13 +25,6 @@ PAPER = {  # the paper's published (not held-out) numbers, for the figures' anno
 FIG9_POWER_MAX_KW = 30.0            # Fig. 9(a): the best-BSFC curve is drawn up to this power
 FIG9_ANNOTATED_KMH = (20, 40, 60, 80, 100)
 GAIN_MARGIN = 1e-6                  # Fig. 9: a mechanism curve is drawn where it beats E_CS by more than this
-
-
-def _pyplot():
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
-    return plt
 
 
 def _save(plt, fig, path) -> None:
@@ -62,7 +55,7 @@ def _sweet_spot_kw(data: dict) -> float:
 
 def draw_fig2b(data: dict, path: str) -> None:
     d = data['fig2b']
-    plt = _pyplot()
+    plt = pyplot()
     power_kw, eta = _arr(d['curve_power_kw']), _arr(d['curve_efficiency'])
     ps, es = d['sweet_spot_kw'], d['sweet_spot_eta']
     fig, ax = plt.subplots(figsize=(6.4, 4.2))
@@ -82,7 +75,7 @@ def draw_fig2b(data: dict, path: str) -> None:
 
 def draw_fig3(data: dict, path: str) -> None:
     d = data['fig3']
-    plt = _pyplot()
+    plt = pyplot()
     W, T = np.meshgrid(_arr(d['map_speed_radps']), _arr(d['map_torque_nm']))
     eta = _arr(d['map_efficiency'])
     fig, ax = plt.subplots(figsize=(6.8, 4.6))
@@ -102,7 +95,7 @@ def draw_fig3(data: dict, path: str) -> None:
 
 
 def _draw_profiles(cases: list[dict], path: str, title: str, show_speed: bool) -> None:
-    plt = _pyplot()
+    plt = pyplot()
     rows = 3 if show_speed else 2
     fig, axes = plt.subplots(rows, 1, figsize=(7, 2.4 * rows + 0.6), sharex=True)
     dense = [{k: _arr(v) for k, v in rec['profile'].items()} for rec in cases]
@@ -157,7 +150,7 @@ def _be_line(ax, value, color, label, ls='--'):
 def draw_fig5(data: dict, path: str) -> None:
     d = data['fig5']
     rows, be, be_mech = d['rows'], d['break_even_kmh'], d['mechanism_break_even_kmh']
-    plt = _pyplot()
+    plt = pyplot()
     v, s = column(rows, 'v_kmh'), column(rows, 'fuel_saving_percent')
     pp = column(rows, 'pulse_engine_power_kw')
     cs = _arr(data['fig9']['full_optimisation']['free_demand_kw'])   # the CS power at the same speeds
@@ -187,7 +180,7 @@ def draw_fig5(data: dict, path: str) -> None:
 def draw_fig7(data: dict, path: str) -> None:
     d, mech = data['fig7'], data['fig9']['curves']
     rows_opt, be, sweet_kw = d['optimum'], d['break_even_kmh'], _sweet_spot_kw(data)
-    plt = _pyplot()
+    plt = pyplot()
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(6.6, 6.6), sharex=True)
     v = column(rows_opt, 'v_kmh')
     soc = _strategy_is(rows_opt, 'soc_png')
@@ -227,7 +220,7 @@ def draw_fig7(data: dict, path: str) -> None:
 def draw_fig8(data: dict, path: str) -> None:
     d = data['fig8']
     rows_free, rows_fixed = d['speed_png'], d['soc_png_real']
-    plt = _pyplot()
+    plt = pyplot()
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(6.6, 6.4), sharex=True)
     for rows, lab, mk in ((rows_free, 'Speed-PnG', 'o-'), (rows_fixed, 'SOC-PnG (real)', 's-'),
                           (d['soc_png_ideal'], 'SOC-PnG (ideal battery and motor)', '^--')):
@@ -256,7 +249,7 @@ def draw_fig8(data: dict, path: str) -> None:
 def draw_fig9(data: dict, path: str) -> None:
     mech, full = data['fig9']['curves'], data['fig9']['full_optimisation']
     rows_fixed, rows_ideal = data['fig7']['optimum'], data['fig8']['soc_png_ideal']
-    plt = _pyplot()
+    plt = pyplot()
     ps, es = mech['sweet_spot_kw'], mech['sweet_spot_eta']
     mv, pd, eta_cs = _arr(mech['speed_kmh']), _arr(mech['demand_power_kw']), _arr(mech['eta_cs'])
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(11.5, 4.8))
@@ -349,7 +342,7 @@ def _map(ax, fig, speeds, accels, z, title, cmap, levels, cbar_label):
 
 def draw_fig10(data: dict, path: str) -> None:
     d = data['fig10']
-    plt = _pyplot()
+    plt = pyplot()
     speeds, accels = _arr(d['speeds_kmh']), _arr(d['accels_mps2'])
     za, zb = _arr(d['rule_a_saving_percent']), _arr(d['rule_b_saving_percent'])
     both = np.concatenate([za.ravel(), zb.ravel()])
@@ -370,7 +363,7 @@ def draw_fig10(data: dict, path: str) -> None:
 
 def draw_fig11(data: dict, path: str) -> None:
     d = data['fig11']
-    plt = _pyplot()
+    plt = pyplot()
     diff = _arr(d['a_minus_b_percent_points'])
     m = float(np.nanmax(np.abs(diff))) if np.any(np.isfinite(diff)) else 1.0
     m = max(1.0, math.ceil(m))

@@ -116,8 +116,8 @@ def summary_table(summary: list[dict]) -> list[str]:
 
 def plot_summary(rows: list[dict], path: str) -> None:
     """The saving on every road, one column of points per (mode, speed, mass error), the median marked."""
-    from .plotting import _pyplot
-    plt = _pyplot()
+    from .plotting import pyplot, save_figure
+    plt = pyplot()
     groups: dict[tuple, list[float]] = {}
     for r in rows:
         if r['success']:
@@ -137,5 +137,7 @@ def plot_summary(rows: list[dict], path: str) -> None:
     ax.set_title('closed loop on generated roads (each point a road; bar: median)', fontsize=9, loc='left')
     ax.grid(alpha=0.3, axis='y')
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    try:
+        save_figure(fig, path, dpi=120)
+    finally:
+        plt.close(fig)
