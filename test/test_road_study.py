@@ -59,3 +59,21 @@ def test_the_plot_is_written(study, tmp_path):
     path = tmp_path / 'roads.png'
     study_roads.plot_summary(study[3], str(path))
     assert path.stat().st_size > 5000
+
+
+def test_the_command_line_runs_a_road_study_and_names_its_worst_road(tmp_path, capsys):
+    import json
+
+    from hev_cruise_planner.cli import main
+    out, roads = tmp_path / 'study.json', tmp_path / 'roads'
+    code = main(['closed-loop-study', '--roads', '2', '--speeds-kmh', '60', '--modes', 'free', '--duration-s', '20',
+                 '--roads-dir', str(roads), '--workers', '1', '--no-progress', '--json', str(out)])
+    assert code == 0, capsys.readouterr()
+    data = json.loads(out.read_text())
+    assert data['roads'] == ['piecewise_0', 'rolling_0'] and sorted(os.listdir(roads)) == ['piecewise_0.csv',
+                                                                                           'rolling_0.csv']
+    (entry,) = data['summary']
+    assert entry['saving_percent']['worst_road'] in data['roads']
+    assert entry['saving_percent']['worst_road'] in capsys.readouterr().out
+    assert main(['closed-loop-study', '--roads', '2', '--hills-percent', '3', '--speeds-kmh', '60',
+                 '--duration-s', '20']) == 2
