@@ -71,8 +71,9 @@ def report(name: str, d: dict) -> str:
             f"  mean speed (2nd half) {d['mean_speed_mps'] / target * 100 - 100:+.3f} % of the target, speed "
             f"{d['speed_min_mps'] * 3.6:.1f}-{d['speed_max_mps'] * 3.6:.1f} km/h, SOC {d['soc_initial']:.4f} -> "
             f"{d['soc_final']:.4f} ({(d['soc_final'] - d['soc_initial']) * 100:+.3f} points)\n"
-            f"  plans {d['plans']} {d['plan_kinds']}, failures {d['plan_failures']}, out of time "
-            f"{d['replans_out_of_time']}; re-plan median {ms['median']:.1f} ms, p99 {ms['p99']:.0f} ms, "
+            f"  plans {d['plans']} {d['plan_kinds']}, failures {d['plan_failures']}, out of budget "
+            f"{d['replans_out_of_time']} ({d['replan_budget_iterations']} iterations each); re-plan median "
+            f"{ms['median']:.1f} ms, p99 {ms['p99']:.0f} ms, "
             f"max {ms['max']:.0f} ms; drives {d['wall_time_s']:.0f} s")
 
 

@@ -235,7 +235,7 @@ def run_closed_loop(args) -> int:
               f"{report['speed_min_mps'] * 3.6:.1f}-{report['speed_max_mps'] * 3.6:.1f} km/h, SOC "
               f"{report['soc_initial']:.3f} -> {report['soc_final']:.3f}\n"
               f"  {report['plans']} plans {report['plan_kinds']}, re-plan median {ms['median']:.0f} ms, "
-              f"p99 {ms['p99']:.0f} ms, max {ms['max']:.0f} ms ({report['replans_out_of_time']} out of time); "
+              f"p99 {ms['p99']:.0f} ms, max {ms['max']:.0f} ms ({report['replans_out_of_time']} out of budget); "
               f"{report['engine_starts']} engine starts")
     return 0
 
@@ -245,7 +245,7 @@ def run_closed_loop(args) -> int:
 def _add_closed_loop_study_parser(sub) -> None:
     """The ``closed-loop-study`` sub-command; lists are comma-separated, numbers are checked by
     :func:`_study_arguments` (so that a bad one gets one line, not argparse's usage)."""
-    from .planning.receding import CLOSED_LOOP_HORIZON_S, DEFAULT_MAX_WALL_TIME_S
+    from .planning.receding import CLOSED_LOOP_HORIZON_S, DEFAULT_PLAN_ITERATIONS
     from .study.closed_loop import HILLS_WAVELENGTH_M
     st = sub.add_parser('closed-loop-study',
                         help='closed-loop drives across speeds, roads, mass errors and modes, on the study executors')
@@ -259,8 +259,9 @@ def _add_closed_loop_study_parser(sub) -> None:
     st.add_argument('--modes', default='free,fixed', help='free, fixed or both (default free,fixed)')
     st.add_argument('--duration-s', default='600', help='length of each drive, s (default 600)')
     st.add_argument('--replan-period-s', default='1', help='time between re-plans, s (default 1)')
-    st.add_argument('--replan-budget-s', default=str(DEFAULT_MAX_WALL_TIME_S),
-                    help=f'wall-time budget of a re-plan, s (default {DEFAULT_MAX_WALL_TIME_S:g})')
+    st.add_argument('--replan-iterations', default=str(DEFAULT_PLAN_ITERATIONS),
+                    help='budget of a re-plan: IPOPT iterations and Newton steps over its attempts (default '
+                         f'{DEFAULT_PLAN_ITERATIONS}, what 0.8 s allows; a drive then depends on its arguments only)')
     st.add_argument('--horizon-s', default=str(CLOSED_LOOP_HORIZON_S),
                     help=f'nominal plan horizon, s (default {CLOSED_LOOP_HORIZON_S:g})')
     st.add_argument('--soc', default='0.5', help='initial SOC, fraction (default 0.5), also sustained')
@@ -300,6 +301,7 @@ def _numbers(option: str, text: str, **limits) -> tuple:
 
 def _study_arguments(args) -> dict:
     """Every argument checked (nothing is driven before this passes); _BadArgument with a one-line reason."""
+    from .planning.receding import CLOSED_LOOP_HORIZON_RANGE_S
     from .sim.plant import MAX_MASS_ERROR_PERCENT
     from .study.closed_loop import MAX_DURATION_S, MAX_HILLS_PERCENT
     from .vehicle.pulse_cycles import cruise_speed_range_mps
@@ -318,8 +320,11 @@ def _study_arguments(args) -> dict:
         raise _BadArgument(f'--modes must be free, fixed or free,fixed; got {args.modes!r}')
     duration = _number('--duration-s', args.duration_s, low=0.0, high=MAX_DURATION_S, low_open=True)
     period = _number('--replan-period-s', args.replan_period_s, low=0.0, high=duration, low_open=True)
-    budget = _number('--replan-budget-s', args.replan_budget_s, low=0.0, high=600.0, low_open=True)
-    horizon = _number('--horizon-s', args.horizon_s, low=5.0, high=600.0)
+    budget = _number('--replan-iterations', args.replan_iterations, low=1.0, high=1e6)
+    if budget != int(budget):
+        raise _BadArgument(f'--replan-iterations must be a whole number, got {args.replan_iterations}')
+    horizon = _number('--horizon-s', args.horizon_s, low=CLOSED_LOOP_HORIZON_RANGE_S[0],
+                      high=CLOSED_LOOP_HORIZON_RANGE_S[1])
     b = params.battery
     soc = _number('--soc', args.soc, low=b.soc_min, high=b.soc_max)
     workers = None
@@ -336,8 +341,8 @@ def _study_arguments(args) -> dict:
         if path and (problem := check_output_file(path, option)):
             raise _BadArgument(problem)
     return dict(params=params, speeds=speeds, hills=hills, errors=errors, modes=modes, workers=workers,
-                duration_s=duration, options=dict(replan_period_s=period, replan_budget_s=budget, horizon_s=horizon,
-                                                  soc=soc, hills_wavelength_m=wavelength))
+                duration_s=duration, options=dict(replan_period_s=period, replan_iterations=int(budget),
+                                                  horizon_s=horizon, soc=soc, hills_wavelength_m=wavelength))
 
 
 def run_closed_loop_study(args) -> int:

@@ -1,6 +1,7 @@
 """Closed-loop drives under the receding-horizon planner, and the ``closed-loop`` command's contract."""
 
 import json
+import os
 import subprocess
 import sys
 
@@ -13,6 +14,7 @@ from hev_cruise_planner.sim.baseline import BaselineCruiseController
 from hev_cruise_planner.sim.drive import drive
 
 KMH = 1 / 3.6
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
 @pytest.fixture(scope='module')
@@ -126,3 +128,32 @@ def test_fixed_mode_holds_the_speed_with_a_heavier_plant(params):
     assert r.plan_failures == 0
     assert r.speed_min_mps > target - 0.5 * KMH, r.speed_min_mps * 3.6
     assert abs(r.mean_speed_mps - target) < 0.005 * target
+
+
+def test_a_simulated_drive_is_budgeted_in_iterations_not_in_the_machines_time(params, monkeypatch):
+    """The closed-loop drives of the study and the command line budget each re-plan in solver iterations: the
+    same drive on the 3 % hills on a clock that jumps a second at every reading (a machine slower than any
+    budget, as a loaded one is to some) gives the same plans and fuel to the last bit. With the node's
+    wall-time budget instead, that clock leaves no time for any NLP start: every re-plan holds the target."""
+    import itertools
+    import time
+
+    from hev_cruise_planner.study.closed_loop import ClosedLoopCase, drive_case
+    hills = os.path.join(ROOT, 'docs', 'roads', 'rolling_hills_3pct.csv')
+    case = ClosedLoopCase('free', 60.0, 40.0, replan_period_s=1.0, grade_file=hills, params=params)
+    normal = drive_case(case)
+    assert normal.report['plan_kinds'].get('pulse_glide', 0) >= 30
+    ticks = itertools.count()
+    with monkeypatch.context() as m:
+        m.setattr(time, 'perf_counter', lambda: float(next(ticks)))
+        slow = drive_case(case)
+    assert slow.report['fuel_l_per_100km'] == normal.report['fuel_l_per_100km']
+    assert [(p.kind, p.start, p.iterations, p.corrected_fuel_l) for p in slow.controller.plans] == [
+        (p.kind, p.start, p.iterations, p.corrected_fuel_l) for p in normal.controller.plans]
+    assert slow.report['replan_time_ms']['median'] >= 1000.0          # the clock did jump: it is only reported
+    # the node's budget on the same clock: no time for any NLP start
+    planner = HorizonPlanner(params, 'free', 60.0, max_wall_time_s=0.8)
+    with monkeypatch.context() as m:
+        m.setattr(time, 'perf_counter', lambda: float(next(ticks)))
+        held = planner.plan(60 * KMH, 0.5, 60 * KMH)
+    assert held.kind == 'hold' and held.fallback and held.out_of_time, held.rejected

@@ -3,8 +3,8 @@ real dask.distributed.LocalCluster of two worker processes, and the ``closed-loo
 
 The study is small: 30 km/h and 60 km/h x plant mass +0 % and +5 % x free and fixed mode on a flat road,
 30 s drives re-planned every 3 s (fixed mode at 60 km/h is skipped: SOC-PnG does not pay there), six drive
-pairs. The re-plan budget is 30 s instead of the default 0.8 s, so that no re-plan runs out of time on a
-loaded machine: then a drive depends on nothing but its case, and the two executors must give the same rows.
+pairs. Each re-plan is budgeted in solver iterations (the default), not in wall time: a drive depends on
+nothing but its case, also on a loaded machine, and the two executors must give the same rows.
 The whole file: 45 to 73 s in three runs in a row on the two shared cores (load average 2.2 to 3.3),
 of which 10 s waiting for an unreachable scheduler.
 """
@@ -16,15 +16,16 @@ import sys
 import pytest
 
 from hev_cruise_planner.cli import main
+from hev_cruise_planner.planning.receding import DEFAULT_PLAN_ITERATIONS
 from hev_cruise_planner.study import compute
 from hev_cruise_planner.study.closed_loop import ClosedLoopCase, run_case, run_study, study_cases
 
 SPEEDS_KMH = (30, 60)
 MASS_ERRORS_PERCENT = (0, 5)
-OPTIONS = dict(replan_period_s=3.0, replan_budget_s=30.0)
+OPTIONS = dict(replan_period_s=3.0)
 DURATION_S = 30.0
 CLI_GRID = ['--speeds-kmh', '30,60', '--mass-errors-percent', '0,5', '--modes', 'free,fixed',
-            '--duration-s', '30', '--replan-period-s', '3', '--replan-budget-s', '30', '--no-progress']
+            '--duration-s', '30', '--replan-period-s', '3', '--no-progress']
 TIMING_KEYS = {'wall_time_s', 'worker_wall_time_s', 'build_time_s', 'replan_time_ms'}   # wall clock
 
 
@@ -61,7 +62,8 @@ def test_process_pool_study_drives_are_real_and_deterministic(grid, pool_rows):
         assert row['case']['mode'] == case.mode and row['case']['speed_kmh'] == case.speed_kmh
         assert row['mode'] == case.mode and row['mass_error_percent'] == case.mass_error_percent
         assert row['plans'] == 10 and row['plan_failures'] == 0
-        assert row['replans_out_of_time'] == 0, row['case']       # the premise of the equality test below
+        assert row['replans_out_of_time'] == 0, row['case']       # no flat re-plan spends its budget
+        assert row['replan_budget_iterations'] == DEFAULT_PLAN_ITERATIONS
         assert row['road'] == 'constant 0 %'
     by_case = {(r['case']['mode'], r['case']['speed_kmh'], r['case']['mass_error_percent']): r for r in pool_rows}
     # a real saving where the paper's mechanism has the most to give (free mode, 30 km/h). A 30 s drive
@@ -120,7 +122,8 @@ def test_dask_cluster_gives_the_process_pools_drives(grid, pool_rows, tmp_path, 
     (['--duration-s', '0'], '--duration-s must be within (0'),
     (['--duration-s', '9000'], '--duration-s'),
     (['--replan-period-s', '100'], '--replan-period-s must be within (0, 30]'),
-    (['--replan-budget-s', '0'], '--replan-budget-s'),
+    (['--replan-iterations', '0'], '--replan-iterations must be within [1, 1e+06]'),
+    (['--replan-iterations', '2.5'], '--replan-iterations must be a whole number'),
     (['--horizon-s', '2'], '--horizon-s'),
     (['--soc', '0.95'], '--soc'),
     (['--workers', '0'], '--workers must be at least 1'),

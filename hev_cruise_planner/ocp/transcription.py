@@ -88,16 +88,21 @@ def cap_structure(spec: ProblemSpec) -> ProblemSpec:
 
 
 class _Deadline(ca.Callback):
-    """IPOPT iteration callback that stops the solve once ``perf_counter()`` passes ``deadline``.
+    """IPOPT iteration callback that stops the solve once ``perf_counter()`` passes ``deadline``, or once
+    ``max_iter`` iterations are done (None: no such limit).
 
-    IPOPT's own ``max_wall_time`` is fixed when the solver is built; this lets each call get only the time
-    that is left of a request's budget. Called every DEADLINE_CHECK_EVERY iterations (and at the first).
+    IPOPT's own ``max_wall_time`` and ``max_iter`` are fixed when the solver is built; this lets each call get
+    only what is left of a request's budget. Called every DEADLINE_CHECK_EVERY iterations (and at the first):
+    call k comes at iteration DEADLINE_CHECK_EVERY (k - 1), so an iteration limit stops the solve at the first
+    such iteration at or past it (the same one on any machine).
     """
 
     def __init__(self, n_x: int, n_g: int, n_p: int):
         ca.Callback.__init__(self)
         self._sizes = {'x': n_x, 'lam_x': n_x, 'g': n_g, 'lam_g': n_g, 'lam_p': n_p, 'f': 1}
         self.deadline = float('inf')
+        self.max_iter: int | None = None
+        self.calls = 0
         self.construct('hev_lgl_deadline', {})
 
     def get_n_in(self):
@@ -116,7 +121,9 @@ class _Deadline(ca.Callback):
         return ca.Sparsity.dense(self._sizes[ca.nlpsol_out(i)], 1)
 
     def eval(self, arg):
-        return [1 if time.perf_counter() > self.deadline else 0]
+        self.calls += 1
+        done = self.max_iter is not None and DEADLINE_CHECK_EVERY * (self.calls - 1) >= self.max_iter
+        return [1 if done or time.perf_counter() > self.deadline else 0]
 
 
 class _NLP:
@@ -593,10 +600,11 @@ class Transcription:
 
     def solve(self, target_speed_mps: float, soc0: float, guess: list[PhaseTrajectory] | None = None,
               x0: np.ndarray | None = None, lam_x0=None, lam_g0=None,
-              deadline: float = float('inf'), parameters=None) -> NLPSolution:
+              deadline: float = float('inf'), parameters=None, max_iter: int | None = None) -> NLPSolution:
         """Solve from a guess (SI trajectories), or from a scaled point x0; with both multipliers given,
         the warm-start solver is used. Target speed in m/s, SOC as a fraction. ``deadline``: a
-        ``time.perf_counter()`` value after which IPOPT stops (status ``DEADLINE_STATUS``).
+        ``time.perf_counter()`` value after which IPOPT stops (status ``DEADLINE_STATUS``); ``max_iter``: this
+        call's iteration limit below the solver's own (:class:`_Deadline`; the same status).
         ``parameters``: closed-loop family only, the values of CLOSED_LOOP_PARAMETERS then the grade
         preview (per cent)."""
         if x0 is None:
@@ -608,7 +616,7 @@ class Transcription:
         if lam_g0 is not None:
             args['lam_g0'] = lam_g0
         solver = self.warm_solver if (lam_x0 is not None and lam_g0 is not None) else self.solver
-        self._deadline.deadline = deadline
+        self._deadline.deadline, self._deadline.max_iter, self._deadline.calls = deadline, max_iter, 0
         start = time.perf_counter()
         res = solver(**args)
         elapsed = time.perf_counter() - start

@@ -7,7 +7,9 @@
   one after the other and collects their candidates; a ``fallback`` chain only runs if no chain before it
   gave one.
 * A :class:`Budget` gives each attempt its :class:`Share` (a deadline, an iteration limit) or refuses it
-  when it is spent. :class:`WallClock` budgets in wall time (what the node needs: a plan in real time).
+  when it is spent. :class:`WallClock` budgets in wall time (what the node needs: a plan in real time);
+  :class:`Iterations` in solver iterations (what a simulated drive needs: a plan that depends on nothing but
+  its inputs, not on the machine's speed or load).
 * Every attempt's outcome goes to the :class:`Tally`: the candidates' fuel (None where the attempt gave no
   point), why each refused point was not used (a :class:`~.outcomes.Rejection`), the solvers' iterations.
 
@@ -121,6 +123,28 @@ class WallClock(Budget):
         elapsed = time.perf_counter() - self.started
         if self.strict and elapsed > self.seconds:
             raise PlanningError(f'solve exceeded max_wall_time_s = {self.seconds:g} s (after {elapsed:.2f} s)')
+
+
+class Iterations(Budget):
+    """``iterations`` solver iterations (IPOPT's, and the Newton steps of the points a Newton method found) over
+    all attempts of a plan; no deadline. ``split``: an attempt but the last gets half of what is left (as
+    :class:`WallClock` splits its time)."""
+
+    spent_message = 'no iterations left'
+
+    def __init__(self, iterations: int, *, split: bool = True):
+        self.iterations = int(iterations)
+        self.used = 0
+        self.split = split
+
+    def share(self, last: bool) -> Share | None:
+        left = self.iterations - self.used
+        if left <= 0:
+            return None
+        return Share(max_iter=left if last or not self.split else max(1, left // 2))
+
+    def spend(self, iterations: int) -> None:
+        self.used += max(int(iterations), 0)
 
 
 @dataclass

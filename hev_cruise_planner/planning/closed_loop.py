@@ -80,7 +80,7 @@ class ClosedLoop:
                 and self.following[1] is PlanKind.PULSE_GLIDE and t < self.following[0]:
             controller.restore(checkpoint)
             why = '; '.join(f'{k}: {v}' for k, v in result.rejected.items()) if finite else 'non-finite samples'
-            raise PlanKept(f'no pulse-and-glide plan confirmed within {planner.max_wall_time_s:g} s ({why}); '
+            raise PlanKept(f'no pulse-and-glide plan confirmed within {planner.budget_text} ({why}); '
                            'the plan being followed stays')
         if not finite:
             controller.restore(checkpoint)

@@ -45,7 +45,8 @@ from ..vehicle.equivalence import corrected_fuel_l
 from ..vehicle.loader import load_params
 from ..vehicle.params import HEVParams
 from ..vehicle.road import GradePreview
-from .chain import Attempt, Candidate, Share, StartChain, Tally, WallClock, run_chain
+from .chain import Attempt, Budget, Candidate, Iterations, Share, StartChain, Tally, WallClock, run_chain
+from .checks import integer_in
 from .hold import hold_candidate
 from .outcomes import HoldReason, HorizonPlan, PlanKind, Rejection, RejectionKind, Start
 from .plan import Plan
@@ -68,7 +69,18 @@ HORIZON_FRACTION_RANGE = {Mode.FREE: (0.5, 2.0), Mode.FIXED: (1.0, 1.0)}
 LONGEST_PLAN_FRACTION = max(hi for _, hi in HORIZON_FRACTION_RANGE.values())
 DEFAULT_NODES = 8                    # LGL points per phase
 DEFAULT_PREVIEW_STEP_M = 40.0        # grade samples of the NLP's preview
-DEFAULT_MAX_WALL_TIME_S = 0.8        # per plan (all attempts), s
+DEFAULT_MAX_WALL_TIME_S = 0.8        # per plan (all attempts), s: the budget of a host that plans in real time
+# The budget of a simulated plan (HorizonPlanner(max_plan_iterations=...): the closed-loop study, the command line's
+# closed-loop and closed-loop-study, bench_closed_loop): IPOPT iterations and Newton steps over all attempts of a
+# plan, so that a simulated drive depends on nothing but its arguments (in wall time, the hill drives' fuel
+# depended on the machine's load). Calibrated once to what DEFAULT_MAX_WALL_TIME_S allows a re-plan on a quiet
+# machine: a 600 s free-mode drive on the 3 % hills at 60 km/h, re-planned every second without a binding
+# budget, spent 2.30 ms of CPU time per iteration in its re-plans of 50 iterations or more (median of 31; the
+# forward simulations, the hold candidate and the setpoints included), of which IPOPT's calls 2.03 ms, on the
+# shared 2-core machine (load 12-25); on it quiet the plain IPOPT solves of the same NLP took 1.7-1.8 ms an
+# iteration (docs/performance.md), so about 2.0 ms in all: 0.8 s is 400 iterations. Fixed mode's hill NLPs
+# cost about 20 % more an iteration: there 400 iterations are about 1 s of a quiet machine.
+DEFAULT_PLAN_ITERATIONS = 400
 # HorizonPlanner(grade_rounding_steps=r): the NLP's grade joins its samples with the corners rounded over
 # r steps (road.preview_grade, a softplus per corner; 0: piecewise linear). The kinks of the linear form make
 # IPOPT cycle where collocation points cross them. r = 0.5 step: the curvature of the rounded corner peaks at
@@ -91,6 +103,7 @@ PLAN_SOC_TOL = 1e-3
 # not a polynomial, and the LGL solution then misses the simulated speed at the end of a long plan by up to a
 # few 1e-3 of the target; the first seconds, the part that is driven, are much closer
 PLAN_GRADE_SPEED_REL_TOL = 5e-3
+IPOPT_NO_WALL_TIME_S = 1e20          # IPOPT's own default max_wall_time: no limit
 NLP_TOL = 1e-7                       # IPOPT tolerance (each plan is re-made a second later; confirm checks it)
 # Tolerance of a plan's forward simulation (simulate.confirm; the periodic plans' is 1e-11). Measured over 991
 # closed-loop plans (757 flat, 234 on the 3 % hills; both modes) against rtol 1e-13: at 1e-9 it errs by at most
@@ -146,7 +159,15 @@ class HorizonPlanner:
         (:func:`~hev_cruise_planner.vehicle.road.preview_grade`); 0: linear between them. Default: the mode's
         DEFAULT_GRADE_ROUNDING_STEPS (free 0.5, fixed 0).
     max_wall_time_s : float
-        Budget of one :meth:`plan`, s.
+        Budget of one :meth:`plan`, s (all its attempts, each but the last with half of what is left): for a
+        host that plans in real time. The plan then depends on the machine's speed and load.
+    max_plan_iterations : int, optional
+        If given, the budget of one :meth:`plan` instead: IPOPT iterations and Newton steps over all its
+        attempts (each but the last with half of what is left), no deadline; a plan then depends on nothing
+        but its inputs (for simulated drives: DEFAULT_PLAN_ITERATIONS). The wall time is still reported
+        (``HorizonPlan.solve_time_s``).
+    max_iter : int
+        IPOPT's iteration limit of one attempt.
     """
 
     def __init__(self, params: HEVParams | None = None, mode: Mode | str = Mode.FREE,
@@ -156,7 +177,8 @@ class HorizonPlanner:
                  max_accel_mps2: float = BASELINE_MAX_ACCEL_MPS2, speed_band_mps=None, speed_band_percent=None,
                  preview_step_m: float = DEFAULT_PREVIEW_STEP_M, grade: bool = True,
                  grade_rounding_steps: float | None = None,
-                 max_wall_time_s: float = DEFAULT_MAX_WALL_TIME_S, max_iter: int = 300):
+                 max_wall_time_s: float = DEFAULT_MAX_WALL_TIME_S, max_plan_iterations: int | None = None,
+                 max_iter: int = 300):
         try:
             mode = Mode(mode)
         except (TypeError, ValueError):
@@ -173,6 +195,8 @@ class HorizonPlanner:
             raise InvalidRequest(f'horizon_s must be within [{lo_h:g}, {hi_h:g}] s, got {horizon_s:g}')
         if not max_accel_mps2 > 0:
             raise InvalidRequest('max_accel_mps2 must be positive')
+        if max_plan_iterations is not None:
+            max_plan_iterations = integer_in(max_plan_iterations, 'max_plan_iterations', 1, 10 ** 6)
         self.params = params or load_params()
         self.mode = mode
         self.horizon_s = float(horizon_s)
@@ -184,10 +208,25 @@ class HorizonPlanner:
         self.preview_step_m = float(preview_step_m)
         self.grade = bool(grade)
         self.max_wall_time_s = float(max_wall_time_s)
+        self.max_plan_iterations = max_plan_iterations
         self.max_iter = int(max_iter)
         self._transcriptions: dict[ProblemSpec, Transcription] = {}
         self._last: Candidate | None = None   # the last confirmed NLP plan: the next one's warm start
         self.min_target_speed_mps, self.max_target_speed_mps = pulse_cycles.cruise_speed_range_mps(self.params)
+
+    def budget(self, started: float | None = None) -> Budget:
+        """A new budget for one plan (:mod:`.chain`): ``max_plan_iterations`` iterations if it is set, else
+        ``max_wall_time_s`` from ``started`` (``time.perf_counter()``; default now)."""
+        if self.max_plan_iterations is not None:
+            return Iterations(self.max_plan_iterations)
+        return WallClock(self.max_wall_time_s, started, split=True)
+
+    @property
+    def budget_text(self) -> str:
+        """The budget of one plan, for people: '0.8 s' or '370 iterations'."""
+        if self.max_plan_iterations is not None:
+            return f'{self.max_plan_iterations} iterations'
+        return f'{self.max_wall_time_s:g} s'
 
     def checkpoint(self):
         """What :meth:`plan` changes in the planner: the last confirmed NLP plan, the next plan's warm start
@@ -265,8 +304,10 @@ class HorizonPlanner:
 
     def transcription(self, spec: ProblemSpec) -> Transcription:
         if spec not in self._transcriptions:
+            # IPOPT's own wall-time limit: the plan's budget where that is wall time, else IPOPT's default (none)
+            wall = self.max_wall_time_s if self.max_plan_iterations is None else IPOPT_NO_WALL_TIME_S
             self._transcriptions[spec] = Transcription(self.params, spec, max_iter=self.max_iter,
-                                                       max_wall_time_s=self.max_wall_time_s, tol=NLP_TOL)
+                                                       max_wall_time_s=wall, tol=NLP_TOL)
         return self._transcriptions[spec]
 
     def prepare(self, target_speed_mps: float) -> None:
@@ -274,7 +315,8 @@ class HorizonPlanner:
         without the speed transient), each with its warm-start solvers (IPOPT's and Newton's method on the
         barrier problem), so that no re-plan pays for a build (about half a second for an NLP, 0.2 s for each
         warm-start solver). The fixed-mode structures with regenerating phases depend on the road ahead: each is built
-        by the first re-plan that needs it (that re-plan then runs out of its budget and holds the target)."""
+        by the first re-plan that needs it (with a wall-time budget, that re-plan then runs out of it and holds
+        the target)."""
         for engine_on in (False, True):
             for transient in ((False, True) if self.mode is Mode.FIXED else (False,)):
                 tr = self.transcription(self.spec(target_speed_mps, engine_on, transient))
@@ -312,11 +354,11 @@ class HorizonPlanner:
         ``first_min_s``: how much longer the current engine state must last. ``elapsed_s``: time since the
         previous plan of this planner (warm start from it); None: cold. Raises
         :class:`~hev_cruise_planner.errors.InvalidRequest` for bad input; otherwise always returns a plan (the
-        hold candidate if no NLP point is confirmed in time).
+        hold candidate if no NLP point is confirmed within the plan's budget, :meth:`budget`).
         """
         started = time.perf_counter()
         req = self.request(v0_mps, soc0, target_speed_mps, gap_m, soc_reference, engine_on, first_min_s)
-        tally = Tally(WallClock(self.max_wall_time_s, started, split=True))
+        tally = Tally(self.budget(started))
         candidate = self._solve_nlp(req, grade_preview, elapsed_s, tally) if req.cycle.pays else None
         self._last = candidate
         result = self._choose(req, candidate, grade_preview, tally)
@@ -418,7 +460,7 @@ class HorizonPlanner:
                 # IPOPT's warm start only on the same structure (Start.SHIFTED starts without multipliers)
                 multipliers = attempt.multipliers if attempt.label is Start.WARM else {}
                 sol = tr.solve(req.target, req.soc_in, guess, deadline=share.deadline, parameters=parameters,
-                               **multipliers)
+                               max_iter=share.max_iter, **multipliers)
             return sol
 
         def check(attempt: Attempt, sol):

@@ -12,7 +12,9 @@ controller:
   ``engine_power_w`` and ``motor_power_w``. The harness follows it until the next re-plan, sample and
   hold (sample k applies from t_plan + t_k until t_plan + t_(k+1); beyond its last sample the last one is
   held). The plan is applied at the instant of the measurement: the time the controller takes is measured
-  (wall clock, reported as ``replan_time_ms``) but not simulated. A
+  (wall clock, reported as ``replan_time_ms``) but not simulated; a controller whose plans are budgeted in
+  something else than wall time (the receding-horizon planner's iterations, ``HorizonPlanner(
+  max_plan_iterations=...)``) gives a drive that depends on nothing but its arguments. A
   :class:`~hev_cruise_planner.errors.PlanningError` keeps the previous plan in force (counted in
   ``plan_failures``); the first plan must succeed. The receding-horizon planner's controller
   (:class:`~hev_cruise_planner.planning.controller.HorizonController`) is one;

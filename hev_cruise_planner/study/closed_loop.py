@@ -22,9 +22,10 @@ Command line::
         [--mass-errors-percent 0,5] [--modes free,fixed] [--duration-s 600] [--replan-period-s 1]
         [--workers N | --scheduler ADDR] [--json FILE] [--plot FILE.png]
 
-Determinism: a drive none of whose re-plans ran out of its wall-time budget (``replans_out_of_time`` = 0,
-:attr:`~..horizon.HorizonPlan.out_of_time`) depends on nothing but its case, so it gives the same numbers on
-any executor; one with re-plans out of time depends on the machine's load (more so under a parallel study).
+Determinism: each re-plan is budgeted in solver iterations (``replan_iterations``, HorizonPlanner's
+``max_plan_iterations``; DEFAULT_PLAN_ITERATIONS is what the node's 0.8 s allow), not in wall time, so a drive
+depends on nothing but its case and gives the same numbers on any machine, loaded or not, and on any executor.
+The re-plans' wall times are measured and reported only (``replan_time_ms``).
 Pure Python, no ROS.
 """
 
@@ -44,7 +45,7 @@ from ..errors import InvalidRequest, PlanningError
 from ..planning.controller import HorizonController
 from ..planning.periodic import CruisePlanner
 from ..planning.plan import ENGINE_ON_THRESHOLD_W
-from ..planning.receding import CLOSED_LOOP_HORIZON_S, DEFAULT_MAX_WALL_TIME_S, HorizonPlanner
+from ..planning.receding import CLOSED_LOOP_HORIZON_S, DEFAULT_PLAN_ITERATIONS, HorizonPlanner
 from ..sim.baseline import BaselineCruiseController
 from ..sim.drive import DriveResult, drive
 from ..sim.plant import PlantError
@@ -68,10 +69,10 @@ class ClosedLoopCase:
     """One drive pair (speeds km/h, times s, grades and errors in per cent, SOC a fraction).
 
     The road is the CSV ``grade_file`` if given, else rolling hills of ``hills_percent`` amplitude (0: flat)
-    and ``hills_wavelength_m``. ``replan_budget_s``: the wall-time budget of each re-plan
-    (``HorizonPlanner(max_wall_time_s=...)``); ``grade_rounding_steps``: ``HorizonPlanner``'s. ``plot_path``:
-    :func:`run_case` draws the drives there (a path on the worker's file system). ``params``: the model's
-    vehicle (default: the bundled file).
+    and ``hills_wavelength_m``. ``replan_iterations``: the budget of each re-plan in solver iterations
+    (``HorizonPlanner(max_plan_iterations=...)``); ``grade_rounding_steps``: ``HorizonPlanner``'s.
+    ``plot_path``: :func:`run_case` draws the drives there (a path on the worker's file system). ``params``:
+    the model's vehicle (default: the bundled file).
     """
 
     mode: str
@@ -85,7 +86,7 @@ class ClosedLoopCase:
     grade_file: str | None = None
     mass_error_percent: float = 0.0
     horizon_s: float = CLOSED_LOOP_HORIZON_S
-    replan_budget_s: float = DEFAULT_MAX_WALL_TIME_S
+    replan_iterations: int = DEFAULT_PLAN_ITERATIONS
     grade_rounding_steps: float | None = None      # None: the mode's default (HorizonPlanner)
     plot_path: str | None = None
     params: HEVParams | None = field(default=None, repr=False, compare=False)
@@ -169,7 +170,7 @@ def closed_loop_report(case: ClosedLoopCase, result: DriveResult, baseline: Driv
         'mean_speed_mps': result.mean_speed_mps, 'speed_min_mps': result.speed_min_mps,
         'speed_max_mps': result.speed_max_mps, 'soc_initial': result.soc_initial, 'soc_final': result.soc_final,
         'plans': result.plans, 'plan_failures': result.plan_failures, 'replan_time_ms': result.replan_time_ms,
-        'replan_budget_s': planner.max_wall_time_s, 'grade_rounding_steps': planner.grade_rounding_steps,
+        'replan_budget_iterations': planner.max_plan_iterations, 'grade_rounding_steps': planner.grade_rounding_steps,
         'replans_out_of_time': sum(p.out_of_time for p in controller.plans),
         'plan_kinds': dict(Counter(str(p.kind) for p in controller.plans)),
         'engine_starts': starts, 'baseline_engine_starts': base_starts, 'start_penalty_l': penalty,
@@ -205,7 +206,7 @@ def drive_case(case: ClosedLoopCase) -> ClosedLoopRun:
     """
     p = case.params or load_params()
     target, v0 = case.target_speed_mps, case.initial_speed_mps
-    planner = HorizonPlanner(p, case.mode, case.horizon_s, max_wall_time_s=case.replan_budget_s,
+    planner = HorizonPlanner(p, case.mode, case.horizon_s, max_plan_iterations=case.replan_iterations,
                              grade_rounding_steps=case.grade_rounding_steps)
     planner.validate(v0, case.soc, target)
     road = case.road()
@@ -306,7 +307,7 @@ def _road_name(row: dict) -> str:
 def study_table(rows: list[dict]) -> list[str]:
     """The study as a Markdown table, one line per drive (failed drives with their reason)."""
     lines = ['| mode | km/h | road | mass error | planner l/100 km | baseline | saving | mean speed vs target '
-             '| SOC start -> end | plans (hold) | out of time | re-plan median / p99 / max ms | drives s |',
+             '| SOC start -> end | plans (hold) | out of budget | re-plan median / p99 / max ms | drives s |',
              '| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | --- | ---: | ---: | --- | ---: |']
     for r in rows:
         c = r['case']
