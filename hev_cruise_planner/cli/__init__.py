@@ -235,7 +235,7 @@ def run_closed_loop(args) -> int:
                f"{report['speed_min_mps'] * 3.6:.1f}-{report['speed_max_mps'] * 3.6:.1f} km/h, SOC "
                f"{report['soc_initial']:.3f} -> {report['soc_final']:.3f}\n"
                f"  {report['plans']} plans {report['plan_kinds']}, re-plan median {ms['median']:.0f} ms, "
-               f"p99 {ms['p99']:.0f} ms, max {ms['max']:.0f} ms ({report['replans_out_of_time']} out of time); "
+               f"p99 {ms['p99']:.0f} ms, max {ms['max']:.0f} ms ({report['replans_out_of_time']} out of budget); "
                f"{report['engine_starts']} engine starts")
     return 0
 

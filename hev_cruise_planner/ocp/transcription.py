@@ -245,14 +245,15 @@ class Transcription:
 
     def start(self, target_speed_mps: float, soc0: float, guess: list[PhaseTrajectory] | None = None,
               x0: np.ndarray | None = None, lam_x0=None, lam_g0=None, deadline: float = float('inf'),
-              parameters=None, linearization: Linearization | None = None) -> Start:
+              parameters=None, linearization: Linearization | None = None, max_iter: int | None = None) -> Start:
         """A backend's start: the scaled point from a guess (SI trajectories) or ``x0`` itself, at the
         parameters of (target speed m/s, SOC_0 as a fraction and, closed-loop family only, ``parameters``:
         the values of CLOSED_LOOP_PARAMETERS then the grade preview, per cent)."""
         if x0 is None:
             x0 = self.pack(guess, target_speed_mps)
         p = np.asarray(self.parameter_vector(target_speed_mps, soc0, parameters), float)
-        return Start(x0=x0, p=p, lam_x0=lam_x0, lam_g0=lam_g0, linearization=linearization, deadline=deadline)
+        return Start(x0=x0, p=p, lam_x0=lam_x0, lam_g0=lam_g0, linearization=linearization, deadline=deadline,
+                     max_iter=max_iter)
 
     def solution(self, result: SolverResult, start: Start, target_speed_mps: float) -> NLPSolution:
         """A backend's result as an NLPSolution (SI trajectories, the start's parameter values)."""
@@ -266,13 +267,15 @@ class Transcription:
 
     def solve(self, target_speed_mps: float, soc0: float, guess: list[PhaseTrajectory] | None = None,
               x0: np.ndarray | None = None, lam_x0=None, lam_g0=None,
-              deadline: float = float('inf'), parameters=None) -> NLPSolution:
+              deadline: float = float('inf'), parameters=None, max_iter: int | None = None) -> NLPSolution:
         """IPOPT from a guess (SI trajectories), or from a scaled point x0; with both multipliers given,
         the warm-start solver. Target speed in m/s, SOC as a fraction. ``deadline``: a
-        ``time.perf_counter()`` value after which IPOPT stops (status ``DEADLINE_STATUS``).
+        ``time.perf_counter()`` value after which IPOPT stops (status ``DEADLINE_STATUS``); ``max_iter``: this
+        call's iteration limit below the solver's own (the same status).
         ``parameters``: closed-loop family only, the values of CLOSED_LOOP_PARAMETERS then the grade
         preview (per cent)."""
-        start = self.start(target_speed_mps, soc0, guess, x0, lam_x0, lam_g0, deadline, parameters)
+        start = self.start(target_speed_mps, soc0, guess, x0, lam_x0, lam_g0, deadline, parameters,
+                           max_iter=max_iter)
         warm = lam_x0 is not None and lam_g0 is not None
         return self.solution(self.backend('ipopt_warm' if warm else 'ipopt').solve(start), start, target_speed_mps)
 

@@ -60,6 +60,7 @@ class Start:
     lam_g0: np.ndarray | None = None
     linearization: Linearization | None = None
     deadline: float = float('inf')
+    max_iter: int | None = None            # IPOPT: this call's iteration limit below the solver's own
 
 
 @dataclass
@@ -99,7 +100,7 @@ class IpoptBackend:
         lam_x0, lam_g0 = start.lam_x0, start.lam_g0
         solver = self.ipopt.warm_solver if self.warm else self.ipopt.solver
         res = self.ipopt.run(solver, start.x0, start.p, self.nlp.lbx, self.nlp.ubx, self.nlp.lbg, self.nlp.ubg,
-                             lam_x0, lam_g0, start.deadline)
+                             lam_x0, lam_g0, start.deadline, start.max_iter)
         return SolverResult(success=res.success, status=res.status, iterations=res.iterations,
                             solve_time_s=res.solve_time_s, x=res.x, lam_x=res.lam_x, lam_g=res.lam_g, f=res.f,
                             failure='' if res.success else f'IPOPT: {res.status}')

@@ -30,16 +30,21 @@ from .options import (
 DEADLINE_STATUS = 'User_Requested_Stop'   # IPOPT's status when the deadline callback stopped it
 
 class Deadline(ca.Callback):
-    """IPOPT iteration callback that stops the solve once ``perf_counter()`` passes ``deadline``.
+    """IPOPT iteration callback that stops the solve once ``perf_counter()`` passes ``deadline``, or once
+    ``max_iter`` iterations are done (None: no such limit).
 
-    IPOPT's own ``max_wall_time`` is fixed when the solver is built; this lets each call get only the time
-    that is left of a request's budget. Called every DEADLINE_CHECK_EVERY iterations (and at the first).
+    IPOPT's own ``max_wall_time`` and ``max_iter`` are fixed when the solver is built; this lets each call get
+    only what is left of a request's budget. Called every DEADLINE_CHECK_EVERY iterations (and at the first):
+    call k comes at iteration DEADLINE_CHECK_EVERY (k - 1), so an iteration limit stops the solve at the first
+    such iteration at or past it (the same one on any machine).
     """
 
     def __init__(self, n_x: int, n_g: int, n_p: int):
         ca.Callback.__init__(self)
         self._sizes = {'x': n_x, 'lam_x': n_x, 'g': n_g, 'lam_g': n_g, 'lam_p': n_p, 'f': 1}
         self.deadline = float('inf')
+        self.max_iter: int | None = None
+        self.calls = 0
         self.construct('hev_lgl_deadline', {})
 
     def get_n_in(self):
@@ -58,7 +63,9 @@ class Deadline(ca.Callback):
         return ca.Sparsity.dense(self._sizes[ca.nlpsol_out(i)], 1)
 
     def eval(self, arg):
-        return [1 if time.perf_counter() > self.deadline else 0]
+        self.calls += 1
+        done = self.max_iter is not None and DEADLINE_CHECK_EVERY * (self.calls - 1) >= self.max_iter
+        return [1 if done or time.perf_counter() > self.deadline else 0]
 
 
 @dataclass
@@ -112,16 +119,16 @@ class Ipopt:
         return self._warm_solver
 
     def run(self, solver, x0, p, lbx, ubx, lbg, ubg, lam_x0=None, lam_g0=None,
-            deadline: float = float('inf')) -> IpoptResult:
+            deadline: float = float('inf'), max_iter: int | None = None) -> IpoptResult:
         """One call of ``solver`` (:attr:`solver` or :attr:`warm_solver`) from x0 at parameters p, with the
         multipliers that are given. ``deadline``: a ``time.perf_counter()`` value after which IPOPT stops
-        (status ``DEADLINE_STATUS``)."""
+        (status ``DEADLINE_STATUS``); ``max_iter``: this call's iteration limit (:class:`Deadline`)."""
         args = dict(x0=x0, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg, p=p)
         if lam_x0 is not None:
             args['lam_x0'] = lam_x0
         if lam_g0 is not None:
             args['lam_g0'] = lam_g0
-        self.deadline.deadline = deadline
+        self.deadline.deadline, self.deadline.max_iter, self.deadline.calls = deadline, max_iter, 0
         start = time.perf_counter()
         res = solver(**args)
         elapsed = time.perf_counter() - start

@@ -122,3 +122,6 @@ PLAN_SOC_TOL = 1e-3
 # not a polynomial, and the LGL solution then misses the simulated speed at the end of a long plan by up to a
 # few 1e-3 of the target; the first seconds, the part that is driven, are much closer
 PLAN_GRADE_SPEED_REL_TOL = 5e-3
+
+# IPOPT's own default max_wall_time, i.e. no limit: a planner budgeted in iterations gives IPOPT no wall-time limit
+IPOPT_NO_WALL_TIME_S = 1e20
