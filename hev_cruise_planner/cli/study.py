@@ -135,8 +135,8 @@ def _study_arguments(args) -> dict:
         except OSError as exc:
             raise _BadArgument(f'--roads-dir {args.roads_dir}: {exc.strerror}') from None
     return dict(params=params, speeds=speeds, hills=hills, errors=errors, modes=modes, workers=workers, roads=roads,
-                duration_s=duration, options=dict(replan_period_s=period, replan_iterations=int(budget), horizon_s=horizon,
-                                                  soc=soc, hills_wavelength_m=wavelength))
+                duration_s=duration, options=dict(replan_period_s=period, replan_iterations=int(budget),
+                                                  horizon_s=horizon, soc=soc, hills_wavelength_m=wavelength))
 
 
 def run_closed_loop_study(args) -> int:
