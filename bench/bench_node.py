@@ -43,7 +43,7 @@ from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from hev_cruise_planner import jsonio
-from hev_cruise_planner.ros.node import (
+from hev_cruise_planner.ros.wire import (
     INPUT_QOS,
     NODE_NAME,
     PLAN_INFO_TOPIC,
@@ -245,7 +245,7 @@ def main(argv=None) -> int:
     opts = ap.parse_args(argv)
 
     if opts.serve_null is not None:
-        from hev_cruise_planner.ros.node import run
+        from hev_cruise_planner.ros.runner import run
         return run(lambda: NullPlanner(opts.serve_null, opts.period), 'null_planner')
     OrdinaryClient.qos = QoSProfile(depth=opts.client_depth, history=SERVICE_QOS.history,
                                     reliability=SERVICE_QOS.reliability, durability=SERVICE_QOS.durability)

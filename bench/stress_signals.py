@@ -25,7 +25,7 @@ import rclpy
 from std_msgs.msg import Float64
 from std_srvs.srv import Trigger
 
-from hev_cruise_planner.ros.node import INPUT_QOS, NODE_NAME, SERVICE_QOS
+from hev_cruise_planner.ros.wire import INPUT_QOS, NODE_NAME, SERVICE_QOS
 
 
 def one(i: int, sig: signal.Signals, max_delay_s: float, domain: int) -> dict:

@@ -26,7 +26,7 @@ from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
-from hev_cruise_planner.ros.node import INPUT_QOS, NODE_NAME, PLAN_QOS, SEQUENCES, parse_layout
+from hev_cruise_planner.ros.wire import INPUT_QOS, NODE_NAME, PLAN_QOS, SEQUENCES, parse_layout
 
 _counter = itertools.count()
 # FastDDS on Linux: domain ids 0..101 keep the participant ports below the ephemeral range.

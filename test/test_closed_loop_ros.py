@@ -37,8 +37,8 @@ from std_msgs.msg import Float64, Float64MultiArray, String
 
 from hev_cruise_planner.planning.periodic import ENGINE_ON_THRESHOLD_W
 from hev_cruise_planner.planning.receding import kinetic_fuel_equivalent_l
-from hev_cruise_planner.ros.node import INPUT_QOS, NODE_NAME, PLAN_QOS, parse_layout
 from hev_cruise_planner.ros.vehicle_sim import STATE_FIELDS, STATE_QOS
+from hev_cruise_planner.ros.wire import INPUT_QOS, NODE_NAME, PLAN_QOS, parse_layout
 from hev_cruise_planner.sim.drive import BaselineCruiseController, drive, soc_fuel_equivalent_l
 from hev_cruise_planner.vehicle.loader import load_params
 

@@ -15,17 +15,10 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from ros_helpers import Driver, node_starter, wait_until
 from std_msgs.msg import Float64MultiArray
 
-from hev_cruise_planner.ros.node import (
-    BUSY_ERROR,
-    MAX_SAMPLES,
-    REPLY_KEYS,
-    SEQUENCES,
-    CruisePlannerNode,
-    build_planner,
-    layout_label,
-    parse_layout,
-    to_multiarray,
-)
+from hev_cruise_planner.ros.jobs import BUSY_ERROR, REPLY_KEYS
+from hev_cruise_planner.ros.node import CruisePlannerNode
+from hev_cruise_planner.ros.parameters import MAX_SAMPLES, build_planner
+from hev_cruise_planner.ros.wire import SEQUENCES, layout_label, parse_layout, to_multiarray
 from hev_cruise_planner.vehicle import model
 from hev_cruise_planner.vehicle.loader import default_config_path, load_params
 
@@ -74,7 +67,7 @@ def same(a, b):
 def publish_and_wait(node, driver, speed_mps, soc):
     """Publish both inputs and wait until the in-process node holds them."""
     def holds():
-        v, s = node.latest_inputs
+        v, s = node.inputs.latest()
         return (v is not None and s is not None and (v == speed_mps or math.isnan(v) and math.isnan(speed_mps))
                 and (s == soc or math.isnan(s) and math.isnan(soc)))
     assert wait_until(lambda: (driver.publish_inputs(speed_mps, soc), holds())[1], 10.0, period_s=0.05), \
@@ -290,7 +283,7 @@ def test_bad_input_is_refused_and_the_last_plan_stays(start_planner, speed_kmh, 
 def test_no_input_received_yet(start_planner, missing):
     node, driver = start_planner()
     if missing == 'soc':
-        assert wait_until(lambda: (driver.publish_inputs(speed_mps=20 * KMH), node.latest_inputs[0])[1], 10.0,
+        assert wait_until(lambda: (driver.publish_inputs(speed_mps=20 * KMH), node.inputs.latest()[0])[1], 10.0,
                           period_s=0.05)
     mark = driver.mark()
     success, reply = driver.solve()
@@ -385,7 +378,7 @@ def test_during_a_solve_a_second_request_is_busy_and_inputs_parameters_diagnosti
 def test_an_input_flood_during_a_solve_is_taken_at_most_ten_times_a_second(start_planner):
     """The mechanism that keeps a flood from starving the solver: during a solve each input topic is taken
     at most every INPUT_PERIOD_DURING_SOLVE_S; the latest value still wins afterwards."""
-    from hev_cruise_planner.ros.node import INPUT_PERIOD_DURING_SOLVE_S
+    from hev_cruise_planner.ros.worker import INPUT_PERIOD_DURING_SOLVE_S
     gated = []
 
     def factory(cfg):
@@ -396,11 +389,11 @@ def test_an_input_flood_during_a_solve_is_taken_at_most_ten_times_a_second(start
     publish_and_wait(node, driver, 30 * KMH, 0.5)
     first = driver.call_async()
     assert planner.entered.wait(10.0)
-    taken0, t0 = node.inputs_taken, time.monotonic()
+    taken0, t0 = node.inputs.taken, time.monotonic()
     for k in range(4000):                                # about 1 s of messages from this thread
         driver.publish_inputs(float('nan') if k % 2 else 1e308, 50.0)
     elapsed = time.monotonic() - t0
-    taken = node.inputs_taken - taken0
+    taken = node.inputs.taken - taken0
     assert taken <= 2 * (elapsed / INPUT_PERIOD_DURING_SOLVE_S + 2), (taken, elapsed)
     planner.gate.set()
     assert wait_until(first.done, 60.0) and first.result().success

@@ -12,7 +12,9 @@ from ros_helpers import Driver, node_starter, wait_until
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
 from hev_cruise_planner.planning.receding import HorizonPlanner
-from hev_cruise_planner.ros.node import INPUT_QOS, CruisePlannerNode, build_horizon_planner, replan_budget_s
+from hev_cruise_planner.ros.node import CruisePlannerNode
+from hev_cruise_planner.ros.parameters import build_horizon_planner, replan_budget_s
+from hev_cruise_planner.ros.wire import INPUT_QOS
 from hev_cruise_planner.vehicle.loader import load_params
 from hev_cruise_planner.vehicle.road import layout_label
 
@@ -143,7 +145,7 @@ def test_replan_period_switches_between_the_periodic_and_the_closed_loop_plan(st
     node, driver = start()
     feeder = Feeder(driver, 60 * KMH, 0.5, 58 * KMH)
     try:
-        assert wait_until(lambda: node.latest_measurement[0] == 58 * KMH, 10.0)
+        assert wait_until(lambda: node.inputs.measured()[0] == 58 * KMH, 10.0)
         success, reply = driver.solve()
         assert success and reply['family'] == 'periodic'
         (result,) = driver.set_parameters(replan_period_s=1.0)
@@ -168,7 +170,7 @@ def test_fixed_mode_closed_loop_plans_from_the_measured_speed(start):
     node, driver = start(mode='fixed', replan_period_s=100.0)
     feeder = Feeder(driver, 30 * KMH, 0.5, 28 * KMH)
     try:
-        assert wait_until(lambda: node.latest_measurement[0] == 28 * KMH, 10.0)
+        assert wait_until(lambda: node.inputs.measured()[0] == 28 * KMH, 10.0)
         success, reply = solve_when_free(driver)
         assert success and reply['family'] == 'closed_loop' and reply['mode'] == 'fixed', reply.get('error')
         plan = driver.wait_for_plan(reply['plan_id'])
@@ -182,15 +184,15 @@ def test_fixed_mode_closed_loop_plans_from_the_measured_speed(start):
 def test_bad_closed_loop_inputs_are_refused_and_change_nothing(start):
     node, driver = start(replan_period_s=100.0, road_grade_percent=-1.0)
     driver.publish_inputs(60 * KMH, 0.5)
-    assert wait_until(lambda: node.latest_inputs == (60 * KMH, 0.5), 10.0)
+    assert wait_until(lambda: node.inputs.latest() == (60 * KMH, 0.5), 10.0)
     success, reply = solve_when_free(driver)
     assert not success and reply['error_kind'] == 'no_input' and 'vehicle_speed' in reply['error']
     feeder = Feeder(driver, 60 * KMH, 0.5, 50 * KMH)
-    assert wait_until(lambda: node.latest_measurement[0] == 50 * KMH, 10.0)
+    assert wait_until(lambda: node.inputs.measured()[0] == 50 * KMH, 10.0)
     feeder.stop()
     wait_until(lambda: False, 0.3)
     try:
-        taken = node.inputs_taken
+        taken = node.inputs.taken
         for bad in (math.nan, math.inf, -3.0, 0.0, 500.0):
             driver.vehicle_speed_pub.publish(Float64(data=bad))
         for values, kwargs in (([1.0, math.nan], {}), ([1.0, 45.0], {}), ([1.0], {}), ([1.0, 2.0], {'size': 3}),
@@ -199,7 +201,7 @@ def test_bad_closed_loop_inputs_are_refused_and_change_nothing(start):
                                ([1.0, 2.0], {'label': 'distance;step_m=-5'})):
             driver.grade(values, **kwargs)
         wait_until(lambda: False, 1.0)
-        assert node.latest_measurement[0] == 50 * KMH and node._grade is None and node.inputs_taken == taken
+        assert node.inputs.measured()[0] == 50 * KMH and node.inputs.grade is None and node.inputs.taken == taken
         assert node.context.ok()
         feeder = Feeder(driver, 60 * KMH, 0.5, 50 * KMH)
         # no preview yet: the constant grade parameter
@@ -207,7 +209,7 @@ def test_bad_closed_loop_inputs_are_refused_and_change_nothing(start):
         assert success and reply['grade_source'] == 'road_grade_percent', (reply.get('error_kind'), reply.get('error'))
         # a preview of a 4 % climb wins over the parameter while it is fresh ...
         driver.grade([4.0] * 300, step_m=10.0)
-        assert wait_until(lambda: node._grade is not None, 10.0)
+        assert wait_until(lambda: node.inputs.grade is not None, 10.0)
         success, climb = solve_when_free(driver)
         assert success and climb['grade_source'] == 'road_grade', (climb.get('error_kind'), climb.get('error'))
         # ... and costs more fuel than the -1 % of the parameter

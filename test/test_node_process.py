@@ -34,7 +34,7 @@ from ros_helpers import (
 from std_msgs.msg import Float64
 from test_node import KMH, assert_nothing_published_before, check_sequences, solve_ok
 
-from hev_cruise_planner.ros.node import SEQUENCES
+from hev_cruise_planner.ros.wire import SEQUENCES
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PARAMS_FILE = os.path.join(REPO, 'config', 'planner.yaml')

@@ -27,16 +27,15 @@ from rosgraph_msgs.msg import Clock
 from scipy.integrate import solve_ivp
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
-from hev_cruise_planner.ros.node import to_multiarray
 from hev_cruise_planner.ros.vehicle_sim import (
     MEASUREMENT_QOS,
-    PLAN_QOS,
     STATE_FIELDS,
     STATE_LABEL,
     STATE_QOS,
     VehicleSimNode,
     parse_setpoints,
 )
+from hev_cruise_planner.ros.wire import PLAN_QOS, to_multiarray
 from hev_cruise_planner.vehicle import model
 from hev_cruise_planner.vehicle.loader import load_params
 from hev_cruise_planner.vehicle.road import GradeProfile, parse_layout_label
@@ -245,7 +244,7 @@ def test_closed_loop_with_the_planner_node_on_the_simulated_clock(sim):
     driver = Driver(node.context, ns)
     try:
         assert driver.wait_ready()
-        assert wait_until(lambda: planner.latest_inputs[1] is not None, 20.0), 'no soc from vehicle_sim'
+        assert wait_until(lambda: planner.inputs.latest()[1] is not None, 20.0), 'no soc from vehicle_sim'
         for _ in range(5):                                           # discovery may drop the first sample
             driver.publish_inputs(speed_mps=V0)
             success, reply = driver.solve()

@@ -24,7 +24,7 @@ from rclpy.node import Node
 from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
-from .node import INPUT_QOS, NODE_NAME, PLAN_QOS, SEQUENCES, SERVICE_QOS, parse_layout
+from .wire import INPUT_QOS, NODE_NAME, PLAN_QOS, SEQUENCES, SERVICE_QOS, SOC_TOPIC, TARGET_SPEED_TOPIC, parse_layout
 
 EXIT_OK, EXIT_FAILED, EXIT_UNAVAILABLE = 0, 1, 2
 
@@ -52,7 +52,7 @@ class PlanClient(Node):
         planner = planner if planner.startswith('/') else '/' + planner
         namespace = planner.rsplit('/', 1)[0]
         self.planner = planner
-        self.input_topic = {name: f'{namespace}/{name}' for name in ('target_speed', 'soc')}
+        self.input_topic = {name: f'{namespace}/{name}' for name in (TARGET_SPEED_TOPIC, SOC_TOPIC)}
         # sequence key (engine_power_w, motor_power_w, speed_mps, soc) -> topic
         self.topic = {key: f'{namespace}/{topic}' for key, (topic, _unit) in SEQUENCES.items()}
         self.info_topic = f'{planner}/plan_info'

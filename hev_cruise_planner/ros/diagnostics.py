@@ -20,7 +20,8 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
-ERROR_KINDS = ('planning_error', 'internal')          # -> ERROR
+from .jobs import ErrorKind, Family
+
 SOLVE_WINDOW = 100                                      # solve times kept for solve_time_ms_p99
 
 
@@ -34,7 +35,7 @@ class Health:
         self.plans_published = 0
         self.requests = 0
         self.requests_refused = 0
-        self.last_kind = ''              # 'plan' or an error_kind; '' before the first request
+        self.last_error_kind: ErrorKind | None = None   # of the latest answer (None: a plan)
         self.last_message = 'no request yet'
         self.last_solve_time_s: float | None = None
         self.last_valid_input = None     # clock() when the latest valid input pair was complete
@@ -53,18 +54,37 @@ class Health:
     def valid_input(self) -> None:
         self.last_valid_input = self._clock()
 
-    def record(self, kind: str, message: str, solve_time_s: float | None = None, request: bool = True) -> None:
-        """One answered request (``request``) or re-plan: ``kind`` is 'plan' or the reply's error_kind."""
+    def record(self, error_kind: ErrorKind | None, message: str, solve_time_s: float | None = None,
+               request: bool = True) -> None:
+        """One answered request (``request``) or re-plan: a plan (``error_kind`` None) or a failure."""
         self.requests += int(request)
-        self.last_kind = kind
+        self.last_error_kind = error_kind
         self.last_message = message
-        if kind == 'plan':
+        if error_kind is None:
             self.plans_published += 1
         elif request:
             self.requests_refused += 1
         if solve_time_s is not None:
             self.last_solve_time_s = solve_time_s
             self._solve_times_s.append(solve_time_s)
+
+    def note_outcome(self, outcome, target_mps: float, request: bool) -> None:
+        """What a request (``request``) or a timer re-plan gave: a published plan or why there is none
+        (``outcome``: a :class:`.jobs.Outcome`)."""
+        kind, info = outcome.error_kind, outcome.info
+        if kind is not None:
+            if not request:
+                self.replans_kept += kind is ErrorKind.PLAN_KEPT
+                self.replan_failures += kind is not ErrorKind.PLAN_KEPT
+            self.record(kind, f'last {"request" if request else "re-plan"} failed ({kind}): {outcome.error}',
+                        outcome.elapsed_s if kind is ErrorKind.PLANNING_ERROR else None, request=request)
+            return
+        if info['family'] == Family.CLOSED_LOOP:
+            self.replans += not request
+            self.last_replan_stamp_s = info['stamp_s']
+            self.closed_loop_target_mps = target_mps
+        self.record(None, f"plan {info['plan_id']} published: {info['strategy']}, "
+                          f"{info['fuel_l_per_100km']:.3f} l/100km", info['solve_time_s'], request=request)
 
     def input_age_s(self) -> float:
         """Seconds since the latest valid input pair (since start-up if there was none)."""
@@ -78,9 +98,9 @@ class Health:
                                             f'{max_input_age_s:g} s): publish {needed}')
         if not self.active:
             return DiagnosticStatus.WARN, 'inactive: activate the lifecycle node to plan'
-        if self.last_kind in ERROR_KINDS:
+        if self.last_error_kind is not None and self.last_error_kind.is_fault:
             return DiagnosticStatus.ERROR, self.last_message
-        if self.last_kind not in ('', 'plan'):
+        if self.last_error_kind is not None:
             return DiagnosticStatus.WARN, self.last_message
         return DiagnosticStatus.OK, self.last_message
 
@@ -91,7 +111,7 @@ class Health:
             'requests': self.requests,
             'requests_refused': self.requests_refused,
             'last_solve_time_ms': '' if self.last_solve_time_s is None else f'{self.last_solve_time_s * 1e3:.3f}',
-            'last_error_kind': '' if self.last_kind == 'plan' else self.last_kind,
+            'last_error_kind': self.last_error_kind or '',
             'solve_time_ms_p99': f'{np.percentile(times, 99):.3f}' if times.size else '',
             'solve_time_window': times.size,
             'mode': self.mode,

@@ -1,7 +1,7 @@
 """Console-script entry points of the nodes: take SIGINT and SIGTERM before the heavy imports.
 
 Importing rclpy, CasADi and the planner takes about a second; a signal in that time would otherwise end in
-a ``KeyboardInterrupt`` traceback. Until :func:`hev_cruise_planner.ros.node.run` installs its own handlers, a
+a ``KeyboardInterrupt`` traceback. Until :func:`hev_cruise_planner.ros.runner.run` installs its own handlers, a
 signal exits at once with status 0 and one line. (The interpreter's own start-up, before this module runs,
 about 0.2 s including the ROS wheels' re-exec, still has Python's default handling.)
 """

@@ -14,9 +14,13 @@ Console script ``planner_lifecycle``; the plain node stays the default of ``plan
 
 from __future__ import annotations
 
+from rclpy.exceptions import ParameterException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 
-from .node import NODE_NAME, ConfigError, PlannerInterfaceMixin, run
+from .node import PlannerInterfaceMixin
+from .parameters import ConfigError
+from .runner import run
+from .wire import NODE_NAME, SOLVE_SERVICE
 
 
 class CruisePlannerLifecycleNode(PlannerInterfaceMixin, LifecycleNode):
@@ -34,12 +38,13 @@ class CruisePlannerLifecycleNode(PlannerInterfaceMixin, LifecycleNode):
         except ConfigError as exc:
             self.get_logger().error(f'configure failed: {exc}')
             return TransitionCallbackReturn.FAILURE
-        self.get_logger().info(f"configured: mode={self._cfg['mode']} horizon={self._planner.horizon_s:g} s")
+        cfg = self.config.cfg
+        self.get_logger().info(f"configured: mode={cfg['mode']} horizon={self.config.planner.horizon_s:g} s")
         return TransitionCallbackReturn.SUCCESS
 
     def on_activate(self, state: LifecycleState) -> TransitionCallbackReturn:
         self._active = True
-        self.get_logger().info(f'active: call {self.resolve_service_name("~/solve")}')
+        self.get_logger().info(f'active: call {self.resolve_service_name(SOLVE_SERVICE)}')
         self._maybe_prepare()
         return super().on_activate(state)
 
@@ -64,7 +69,7 @@ class CruisePlannerLifecycleNode(PlannerInterfaceMixin, LifecycleNode):
 
 def main(args=None) -> int:
     """Console script ``planner_lifecycle``."""
-    return run(CruisePlannerLifecycleNode, 'planner_lifecycle', args)
+    return run(CruisePlannerLifecycleNode, 'planner_lifecycle', args, start_errors=(ConfigError, ParameterException))
 
 
 if __name__ == '__main__':

@@ -56,17 +56,17 @@ from ..sim.drive import BaselineCruiseController, Measurement
 from ..sim.plant import PlantError, VehiclePlant
 from ..vehicle.loader import default_config_path, load_params
 from ..vehicle.road import GradeProfile
-from . import node as planner_node
+from .runner import run
+from .wire import INPUT_QOS, PLAN_QOS, ROAD_GRADE_TOPIC, SEQUENCES, SOC_TOPIC, VEHICLE_SPEED_TOPIC, grade_to_multiarray
 
 NODE_NAME = 'vehicle_sim'
-# The plan topics as the planner publishes them (a late subscriber gets the latest plan), and the
-# measurements as the planner's inputs take them: the planner node's own profiles.
-PLAN_QOS = planner_node.PLAN_QOS
-MEASUREMENT_QOS = planner_node.INPUT_QOS
+# The plan topics as the planner publishes them (PLAN_QOS: a late subscriber gets the latest plan), and the
+# measurements as the planner's inputs take them: the planner's own profiles.
+MEASUREMENT_QOS = INPUT_QOS
 # ~/state: the same with a history of 100, so that a recorder (with a deep enough reader) gets every sample.
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
-ENGINE_TOPIC, MOTOR_TOPIC = 'engine_power_setpoints', 'motor_power_setpoints'
+ENGINE_TOPIC, MOTOR_TOPIC = SEQUENCES['engine_power_w'][0], SEQUENCES['motor_power_w'][0]
 STATE_TOPIC = '~/state'
 STATE_FIELDS = ('t_s', 'distance_m', 'speed_mps', 'soc', 'fuel_l', 'engine_power_w', 'motor_power_w',
                 'brake_power_w', 'grade_percent', 'plan_id')
@@ -192,11 +192,11 @@ class VehicleSimNode(Node):
 
         self.create_subscription(Float64MultiArray, ENGINE_TOPIC, lambda m: self._on_setpoints('engine', m), PLAN_QOS)
         self.create_subscription(Float64MultiArray, MOTOR_TOPIC, lambda m: self._on_setpoints('motor', m), PLAN_QOS)
-        self.speed_pub = self.create_publisher(Float64, 'vehicle_speed', MEASUREMENT_QOS)
-        self.soc_pub = self.create_publisher(Float64, 'soc', MEASUREMENT_QOS)
+        self.speed_pub = self.create_publisher(Float64, VEHICLE_SPEED_TOPIC, MEASUREMENT_QOS)
+        self.soc_pub = self.create_publisher(Float64, SOC_TOPIC, MEASUREMENT_QOS)
         self.state_pub = self.create_publisher(Float64MultiArray, STATE_TOPIC, STATE_QOS)
         self.preview = (cfg['grade_preview_m'], cfg['grade_preview_step_m'])
-        self.grade_pub = (self.create_publisher(Float64MultiArray, 'road_grade', MEASUREMENT_QOS)
+        self.grade_pub = (self.create_publisher(Float64MultiArray, ROAD_GRADE_TOPIC, MEASUREMENT_QOS)
                           if cfg['grade_preview_m'] > 0 else None)
         if self.own_clock:
             self.clock_pub = self.create_publisher(ClockMsg, '/clock', 10)
@@ -315,20 +315,15 @@ class VehicleSimNode(Node):
         state.data = values
         self.state_pub.publish(state)
         if self.grade_pub is not None:
-            preview = self.plant.road.preview(st.distance_m, *self.preview)
-            grade = Float64MultiArray()
-            grade.layout.dim = [MultiArrayDimension(label=preview.label(), size=preview.values.size,
-                                                    stride=preview.values.size)]
-            grade.data = preview.values.tolist()
-            self.grade_pub.publish(grade)
+            self.grade_pub.publish(grade_to_multiarray(self.plant.road.preview(st.distance_m, *self.preview)))
         self.speed_pub.publish(Float64(data=float(st.speed_mps)))
         self.soc_pub.publish(Float64(data=float(st.soc)))
 
 
 def main(args=None) -> int:
     """Console script ``vehicle_sim``: the node until SIGINT or SIGTERM, with the planner's process handling
-    (:func:`.node.run`: the process's own signal handlers, the context shut down after the executor stops)."""
-    return planner_node.run(VehicleSimNode, NODE_NAME, args, start_errors=(ValueError, ParameterException))
+    (:func:`.runner.run`: the process's own signal handlers, the context shut down after the executor stops)."""
+    return run(VehicleSimNode, NODE_NAME, args, start_errors=(ValueError, ParameterException))
 
 
 if __name__ == '__main__':
