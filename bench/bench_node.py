@@ -15,10 +15,12 @@ It measures
 - solve: ``solve_time_s`` of the reply (the core's own time).
 
 The same client measures a do-nothing node with the same interface (same topics, QoS, service and message
-sizes; it answers at once with a constant plan) in the same run: the ratio of the medians is the node's
-cost over the bare middleware. Both nodes run as separate processes (own ROS_DOMAIN_ID, LOCALHOST
-discovery). ``--clients K`` starts K client processes against one planner at once and counts the answers
-that never came (time-out ``--timeout``). Not a test: it asserts nothing about speed.
+sizes; it answers at once with a constant plan) in the same run, one request to each in turn so that the
+machine's load falls on both alike: the ratio and the difference of the medians are the node's cost over
+the bare middleware (on a loaded machine only these within-run figures mean anything). Both nodes run as
+separate processes (own ROS_DOMAIN_ID, LOCALHOST discovery). ``--clients K`` starts K client processes
+against one planner at once and counts the answers that never came (time-out ``--timeout``). Not a test:
+it asserts nothing about speed.
 """
 
 from __future__ import annotations
@@ -43,6 +45,8 @@ from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from hev_cruise_planner import jsonio
+from hev_cruise_planner.kinds import Mode
+from hev_cruise_planner.planning.periodic import DEFAULT_HORIZON_S
 from hev_cruise_planner.ros.wire import (
     INPUT_QOS,
     NODE_NAME,
@@ -150,33 +154,43 @@ def stats_ms(values) -> dict:
 def drive(namespace: str, requests: int, speeds_kmh, soc: float, publishes: int, timeout_s: float,
           name: str = 'bench_client', context=None) -> dict:
     """Run the ordinary client against the node in ``namespace`` (rclpy already initialised)."""
-    client = OrdinaryClient(namespace, name, context)
+    return drive_alternating([namespace], requests, speeds_kmh, soc, publishes, timeout_s, name, context)[namespace]
+
+
+def drive_alternating(namespaces, requests: int, speeds_kmh, soc: float, publishes: int, timeout_s: float,
+                      name: str = 'bench_client', context=None) -> dict:
+    """The ordinary client against each node of ``namespaces``, one request to each in turn (so that the
+    machine's load falls on all of them alike); namespace -> results."""
+    clients = {ns: OrdinaryClient(ns, f'{name}_{k}', context) for k, ns in enumerate(namespaces)}
+    results = {ns: {'response': [], 'round_trip': [], 'solve': [], 'lost': 0, 'stale_target': 0} for ns in namespaces}
     try:
-        if not client.wait_ready(60.0):
-            raise SystemExit(f'no node at {namespace}')
-        for _ in range(3):                        # warm-up: inputs in place, both targets solved once
-            for v in speeds_kmh:
-                client.request(v / 3.6, soc, publishes, timeout_s)
-        response, round_trip, solve, lost, stale_target = [], [], [], 0, 0
+        for ns, client in clients.items():
+            if not client.wait_ready(60.0):
+                raise SystemExit(f'no node at {ns}')
+            for _ in range(3):                        # warm-up: inputs in place, both targets solved once
+                for v in speeds_kmh:
+                    client.request(v / 3.6, soc, publishes, timeout_s)
         for i in range(requests):
             v = speeds_kmh[i % len(speeds_kmh)] / 3.6
-            result = client.request(v, soc, publishes, timeout_s)
-            if result is None:
-                lost += 1
-                continue
-            resp_s, rt_s, reply = result
-            response.append(resp_s)
-            if rt_s is not None:
-                round_trip.append(rt_s)
-            if reply.get('solve_time_s') is not None:
-                solve.append(reply['solve_time_s'])
-            got = reply.get('target_speed_mps')
-            if got is None or not math.isclose(got, v, rel_tol=1e-9):
-                stale_target += 1
-        return {'response': response, 'round_trip': round_trip, 'solve': solve, 'lost': lost,
-                'stale_target': stale_target}
+            for ns, client in clients.items():
+                out = results[ns]
+                result = client.request(v, soc, publishes, timeout_s)
+                if result is None:
+                    out['lost'] += 1
+                    continue
+                resp_s, rt_s, reply = result
+                out['response'].append(resp_s)
+                if rt_s is not None:
+                    out['round_trip'].append(rt_s)
+                if reply.get('solve_time_s') is not None:
+                    out['solve'].append(reply['solve_time_s'])
+                got = reply.get('target_speed_mps')
+                if got is None or not math.isclose(got, v, rel_tol=1e-9):
+                    out['stale_target'] += 1
+        return results
     finally:
-        client.destroy_node()
+        for client in clients.values():
+            client.destroy_node()
 
 
 def start_process(argv, domain: int, ready_text: str, timeout_s: float = 60.0):
@@ -224,7 +238,7 @@ def main(argv=None) -> int:
     ap.add_argument('--requests', type=int, default=500)
     ap.add_argument('--speeds-kmh', type=float, nargs='+', default=[58.0, 62.0])
     ap.add_argument('--soc', type=float, default=0.5)
-    ap.add_argument('--mode', choices=('free', 'fixed'), default='free')
+    ap.add_argument('--mode', choices=[str(m) for m in Mode], default=str(Mode.FREE))
     ap.add_argument('--period', type=float, default=0.1, help='setpoint_period_s (default 0.1)')
     ap.add_argument('--publishes', type=int, default=3, help='input publications before each call (default 3)')
     ap.add_argument('--clients', type=int, default=1, help='client processes at once (default 1)')
@@ -260,7 +274,7 @@ def main(argv=None) -> int:
         return 0
 
     os.environ.update(ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST', ROS_DOMAIN_ID=str(opts.domain_id))
-    horizon = 20.0 if opts.mode == 'free' else 100.0
+    horizon = DEFAULT_HORIZON_S[Mode(opts.mode)]
     samples = math.floor(horizon / opts.period + 1e-9) + 1
     bindir = os.path.dirname(sys.executable)
     print(f'planner node benchmark: mode {opts.mode}, targets {opts.speeds_kmh} km/h alternating, SOC {opts.soc:g}, '
@@ -285,32 +299,35 @@ def main(argv=None) -> int:
                       for k in results[0]}
             print_table(f'planner, {opts.clients} clients at once, client response depth {opts.client_depth}', merged)
             return 0
-        rclpy.init()
+        if opts.no_null:
+            rclpy.init()
+            try:
+                result = drive(ns, opts.requests, opts.speeds_kmh, opts.soc, opts.publishes, opts.timeout)
+            finally:
+                rclpy.try_shutdown()
+            print_table('planner', result)
+            return 0
+        null_ns = f'/null{os.getpid()}'
+        null = start_process([sys.executable, __file__, '--serve-null', str(samples), '--period', repr(opts.period),
+                              '--ros-args', '-r', f'__ns:={null_ns}'], opts.domain_id, 'ready')
         try:
-            result = drive(ns, opts.requests, opts.speeds_kmh, opts.soc, opts.publishes, opts.timeout)
+            rclpy.init()
+            try:
+                both = drive_alternating([ns, null_ns], opts.requests, opts.speeds_kmh, opts.soc, opts.publishes,
+                                         opts.timeout)
+            finally:
+                rclpy.try_shutdown()
         finally:
-            rclpy.try_shutdown()
+            stop_process(null)
     finally:
         stop_process(planner)
+    result, null_result = both[ns], both[null_ns]
     print_table('planner', result)
-    if opts.no_null:
-        return 0
-    null_ns = f'/null{os.getpid()}'
-    null = start_process([sys.executable, __file__, '--serve-null', str(samples), '--period', repr(opts.period),
-                          '--ros-args', '-r', f'__ns:={null_ns}'], opts.domain_id, 'ready')
-    try:
-        rclpy.init()
-        try:
-            null_result = drive(null_ns, opts.requests, opts.speeds_kmh, opts.soc, opts.publishes, opts.timeout)
-        finally:
-            rclpy.try_shutdown()
-    finally:
-        stop_process(null)
-    print_table('do-nothing node (same interface)', null_result)
+    print_table('do-nothing node (same interface), requests alternating with the planner\'s', null_result)
     for key, label in (('response', 'response'), ('round_trip', 'round trip')):
         if result[key] and null_result[key]:
-            print(f'  median {label} planner / do-nothing: '
-                  f'{np.median(result[key]) / np.median(null_result[key]):.2f}')
+            print(f'  median {label}: planner / do-nothing {np.median(result[key]) / np.median(null_result[key]):.2f}, '
+                  f'planner - do-nothing {(np.median(result[key]) - np.median(null_result[key])) * 1e3:.1f} ms')
     return 0
 
 

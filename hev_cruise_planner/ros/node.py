@@ -26,7 +26,7 @@ from .diagnostics import Health, to_array, to_status
 from .inputs import Inputs
 from .jobs import ErrorKind, Outcome, PlanTrigger
 from .runner import run
-from .worker import InputGroup, SolveWorker
+from .worker import InputPacer, SolveWorker
 
 DIAGNOSTICS_PERIOD_S = 1.0
 WARN_THROTTLE_S = 5.0        # bad-input warnings are logged at most this often
@@ -64,13 +64,12 @@ class PlannerInterfaceMixin:
         self.config.open()
         self.health = Health(self.config.cfg['mode'])
         self.health.replan_period_s = self.config.replan_period_s
-        # One executor thread runs everything; the group is reentrant so that the ~/solve callback awaiting
-        # the worker does not lock out the inputs, the wake-up, the timer or a second (busy) request.
+        # One executor thread runs everything; the group is reentrant so that a callback awaiting the worker
+        # does not lock out the inputs, the timers or a second (busy) request.
         self._group = group = ReentrantCallbackGroup()
-        self._wake = self.create_guard_condition(lambda: None, callback_group=group)
-        self._worker = SolveWorker(self._wake.trigger)
-        inputs = InputGroup(lambda: self.solving)
-        self._subs = [self.create_subscription(msg_type, topic, callback, wire.INPUT_QOS, callback_group=inputs)
+        self._worker = SolveWorker(self._wake_executor)
+        self._pacer = InputPacer(self._worker)
+        self._subs = [self.create_subscription(msg_type, topic, callback, wire.INPUT_QOS, callback_group=group)
                       for msg_type, topic, callback in (
                           (Float64, wire.TARGET_SPEED_TOPIC, self._on_target_speed),
                           (Float64, wire.SOC_TOPIC, self._on_soc),
@@ -113,9 +112,14 @@ class PlannerInterfaceMixin:
             if timer is not None:
                 self.destroy_timer(timer)
         self._replan_timer = None
-        self.destroy_guard_condition(self._wake)
         self.config.close()
         self._loop, self._prepared = ClosedLoop(), None
+
+    def _wake_executor(self) -> None:
+        """The worker's call when a job is done: the executor resumes the callback that awaits it at once."""
+        executor = self.executor
+        if executor is not None:
+            executor.wake()
 
     @property
     def replanning(self) -> bool:
@@ -154,20 +158,24 @@ class PlannerInterfaceMixin:
         if problem is None:
             self._note_input()
             self._maybe_prepare()
+        self._pacer.pace(wire.TARGET_SPEED_TOPIC)
 
     def _on_soc(self, msg: Float64) -> None:
         self.inputs.set_soc(msg.data)
         self._warn_throttled(wire.SOC_TOPIC, self.inputs.soc_problem(self.config.planner))
         self._note_input()
+        self._pacer.pace(wire.SOC_TOPIC)
 
     def _on_vehicle_speed(self, msg: Float64) -> None:
         refused = self.inputs.set_vehicle_speed(msg.data, self.get_clock().now().nanoseconds, self.config.planner)
         self._warn_throttled(wire.VEHICLE_SPEED_TOPIC, refused)
         if refused is None:
             self._note_input()
+        self._pacer.pace(wire.VEHICLE_SPEED_TOPIC)
 
     def _on_road_grade(self, msg: Float64MultiArray) -> None:
         self._warn_throttled(wire.ROAD_GRADE_TOPIC, self.inputs.set_grade(msg))
+        self._pacer.pace(wire.ROAD_GRADE_TOPIC)
 
     # --- parameters ----------------------------------------------------------------------------------
 
