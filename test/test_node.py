@@ -12,12 +12,13 @@ import time
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.parameter import Parameter
 from ros_helpers import Driver, node_starter, wait_until
 from std_msgs.msg import Float64MultiArray
 
 from hev_cruise_planner.ros.jobs import BUSY_ERROR, REPLY_KEYS
 from hev_cruise_planner.ros.node import CruisePlannerNode
-from hev_cruise_planner.ros.parameters import MAX_SAMPLES, build_planner
+from hev_cruise_planner.ros.parameters import MAX_SAMPLES, ConfigError, build_planner
 from hev_cruise_planner.ros.wire import SEQUENCES, layout_label, parse_layout, to_multiarray
 from hev_cruise_planner.vehicle import model
 from hev_cruise_planner.vehicle.loader import default_config_path, load_params
@@ -250,6 +251,51 @@ def test_a_planner_build_that_raises_anything_is_a_rejected_change(start_planner
     (result,) = driver.set_parameters(nodes_per_phase=13)
     assert not result.successful and 'ZeroDivisionError: float division by zero' in result.reason
     reply, _ = solve_ok(driver, 30 * KMH, 0.5)
+    assert reply['strategy'] == 'speed_png'
+
+
+@pytest.mark.parametrize('outcome', ['accepted', 'refused'])
+def test_a_slow_planner_build_never_stops_the_node_answering(start_planner, tmp_path, outcome):
+    """A vehicle_config change builds the new planner off the executor thread (issue 29: a degenerate file
+    froze the node for 30 s): meanwhile ~/solve plans with the old planner, parameters and diagnostics are
+    served, and the change is answered when the build is ready or refused."""
+    slow = str(tmp_path / 'slow.yaml')
+    with open(default_config_path(), encoding='utf-8') as f, open(slow, 'w', encoding='utf-8') as out:
+        out.write(f.read())
+    entered, gate = threading.Event(), threading.Event()
+
+    def factory(cfg):
+        if cfg['vehicle_config'] == slow:
+            entered.set()
+            assert gate.wait(60.0), 'gate never opened'
+            if outcome == 'refused':
+                raise ConfigError('vehicle_config refused by the test')
+        return build_planner(cfg)
+    node, driver = start_planner(planner_factory=factory)
+    diagnostics = []
+    driver.create_subscription(DiagnosticArray, '/diagnostics', diagnostics.append, 10)
+    solve_ok(driver, 30 * KMH, 0.5)
+    change = driver.params.set_parameters([Parameter('vehicle_config', value=slow)])
+    try:
+        assert entered.wait(30.0), 'the build never started'
+        publish_and_wait(node, driver, 31 * KMH, 0.5)                   # inputs are taken
+        success, reply = driver.solve(timeout_s=10.0)                   # the old planner still plans
+        assert success and same(31 * KMH, reply['target_speed_mps']), reply
+        assert driver.get_parameters('vehicle_config', timeout_s=10.0) == {'vehicle_config': ''}
+        seen = len(diagnostics)
+        assert wait_until(lambda: len(diagnostics) > seen + 1, 5.0)     # health keeps coming
+        assert not change.done()
+    finally:
+        gate.set()
+    assert wait_until(change.done, 30.0), 'the change was never answered'
+    (result,) = change.result().results
+    if outcome == 'accepted':
+        assert result.successful, result.reason
+        assert driver.get_parameters('vehicle_config') == {'vehicle_config': slow}
+    else:
+        assert not result.successful and 'refused by the test' in result.reason
+        assert driver.get_parameters('vehicle_config') == {'vehicle_config': ''}
+    reply, _ = solve_ok(driver, 32 * KMH, 0.5)
     assert reply['strategy'] == 'speed_png'
 
 

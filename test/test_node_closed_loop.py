@@ -8,6 +8,7 @@ import threading
 import time
 
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from ros_helpers import Driver, node_starter, wait_until
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
@@ -225,6 +226,39 @@ def test_bad_closed_loop_inputs_are_refused_and_change_nothing(start):
         wait_until(lambda: False, 1.0)
         success, reply = solve_when_free(driver)
         assert not success and reply['error_kind'] == 'stale_input' and 'vehicle_speed' in reply['error'], reply
+    finally:
+        feeder.stop()
+
+
+def test_a_closed_loop_that_loses_its_measured_speed_stops_says_error_and_recovers(start):
+    """Issue 29: vehicle_speed stops (the plant or its sensor died) while target_speed and soc keep coming.
+    Within three re-plan periods (node clock) of the last measured speed no plan is published any more, the
+    last plan is re-announced on ~/plan_info as stale, /diagnostics says ERROR; when the measured speed
+    returns the closed loop re-plans by itself. max_input_age_s (10 s here) plays no part."""
+    period = 0.5
+    node, driver = start(replan_period_s=period, max_input_age_s=10.0)
+    statuses = []
+    name = f'hev_cruise_planner: {node.get_fully_qualified_name()}'
+    driver.create_subscription(DiagnosticArray, '/diagnostics',
+                               lambda m: statuses.extend(st for st in m.status if st.name == name), 10)
+    feeder = Feeder(driver, 60 * KMH, 0.5, 55 * KMH)
+    try:
+        assert wait_until(lambda: node.health.replans >= 3, 90.0), 'no re-plans'
+        feeder.values[2] = None                           # the measured speed stops coming
+        wait_until(lambda: False, 3 * period + 1.5)       # three periods, and a re-plan that was running
+        replans, infos = node.health.replans, len(driver.infos)
+        wait_until(lambda: False, 3.0)
+        assert node.health.replans == replans, 'plans published from a measured speed that stopped coming'
+        assert wait_until(lambda: statuses and statuses[-1].level == DiagnosticStatus.ERROR, 5.0), (
+            statuses[-1] if statuses else None)
+        assert 'vehicle_speed' in statuses[-1].message
+        stale = [i for i in driver.infos[infos - 1:] if i.get('stale')]
+        assert stale and stale[-1]['plan_id'] == driver.infos[-1]['plan_id'] == node._plan_id, driver.infos[-2:]
+        assert 'vehicle_speed' in stale[-1]['stale_reason']
+        feeder.values[2] = 55 * KMH                       # the measurement returns
+        assert wait_until(lambda: node.health.replans > replans, 60.0), 'the closed loop did not recover'
+        assert wait_until(lambda: statuses[-1].level == DiagnosticStatus.OK, 10.0), statuses[-1]
+        assert not driver.infos[-1].get('stale')
     finally:
         feeder.stop()
 

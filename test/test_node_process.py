@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 import rclpy
 from rcl_interfaces.msg import Parameter as ParameterMsg
-from rcl_interfaces.msg import ParameterValue
+from rcl_interfaces.msg import ParameterType, ParameterValue
 from rcl_interfaces.srv import SetParameters
 from ros_helpers import (
     Driver,
@@ -166,15 +166,21 @@ def test_planner_lifecycle_console_script_starts_unconfigured_and_exits_cleanly(
     assert 'SIGTERM: exiting' in err or 'SIGTERM during start-up: exiting' in err
 
 
-def test_a_malformed_set_parameters_request_does_not_kill_the_node(planner_process):
-    """A ParameterValue of type 99 makes rclpy's own parameter service raise; the node logs it and keeps
-    serving (the malformed request itself may get no answer)."""
+def test_a_malformed_set_parameters_request_is_answered_with_a_failure(planner_process):
+    """A ParameterValue of type 99 (rclpy's own parameter service raises on it and never answers): the node
+    answers it with a failure and the reason, changes nothing and keeps serving."""
     proc, driver, ns, domain = planner_process()
     client = driver.create_client(SetParameters, f'{driver.planner}/set_parameters')
     assert wait_until(client.service_is_ready, 10.0)
     future = client.call_async(SetParameters.Request(
-        parameters=[ParameterMsg(name='mode', value=ParameterValue(type=99))]))
-    wait_until(future.done, 2.0)
+        parameters=[ParameterMsg(name='mode', value=ParameterValue(type=99)),
+                    ParameterMsg(name='max_iter', value=ParameterValue(type=ParameterType.PARAMETER_INTEGER,
+                                                                       integer_value=2000))]))
+    assert wait_until(future.done, 10.0), 'the malformed request got no answer'
+    bad, good = future.result().results
+    assert not bad.successful and '99' in bad.reason and 'type' in bad.reason, bad.reason
+    assert good.successful, good.reason
+    assert driver.get_parameters('max_iter') == {'max_iter': 2000}
     reply, _ = solve_ok(driver, 30 * KMH, 0.5)
     assert reply['strategy'] == 'speed_png' and driver.get_parameters('mode') == {'mode': 'free'}
     assert proc.proc.poll() is None

@@ -3,8 +3,14 @@
 :class:`Configuration` holds the values (``cfg``, name -> value), the periodic :class:`CruisePlanner` and the
 closed-loop :class:`HorizonPlanner`. A parameter change is checked before it is accepted (rclpy has checked
 types and ranges from the descriptors): the checks that need no planner, then a build of each planner the
-change affects; the candidates replace the planners in use when the change is applied. No ROS here but
-the result type of rclpy's on-set callback.
+change affects; the candidates replace the planners in use when the change is applied.
+
+A build can take long (seconds; a degenerate vehicle file up to the build time-out), so the parameter
+services (:mod:`.parameter_services`) set ``defer_builds``: a change that needs a build is then refused
+with ``deferred`` set to what must be built; they run :meth:`Configuration.build` in a thread of their own,
+put its result in ``prepared`` and set the same values again, which now takes the prepared planners. A
+change made in-process (``node.set_parameters``) builds at once, on the calling thread. No ROS here but the
+result type of rclpy's on-set callback.
 """
 
 from __future__ import annotations
@@ -41,6 +47,10 @@ class Configuration:
         self.horizon = None           # HorizonPlanner
         self.lock = threading.Lock()
         self._candidates = (None, None)
+        self.defer_builds = False      # set by the parameter services around a set call
+        self.deferred = None           # (key, values) of the build that the last refused change needs
+        self.prepared = None           # (key, (planner, horizon)) built for it
+        self.building = False          # a deferred build is running
 
     # --- values ----------------------------------------------------------------------------------------
 
@@ -59,6 +69,12 @@ class Configuration:
     @property
     def max_input_age_s(self) -> float:
         return float(self.cfg['max_input_age_s'])
+
+    @property
+    def measurement_max_age_s(self) -> float | None:
+        """The closed loop's limit on its measured speed's age, s of node time (None: not re-planning)."""
+        period = self.replan_period_s
+        return parameters.MEASUREMENT_MAX_AGE_PERIODS * period if period > 0 else None
 
     # --- planners --------------------------------------------------------------------------------------
 
@@ -79,18 +95,38 @@ class Configuration:
         cfg.update({p.name: p.value for p in params if p.name in cfg})
         return cfg
 
+    @staticmethod
+    def _key(cfg: dict, changed: set) -> tuple:
+        """Which planners a change needs and the values they are built from."""
+        need = (bool(changed & parameters.PERIODIC_PARAMETERS), bool(changed & parameters.CLOSED_LOOP_PARAMETERS))
+        names = sorted(parameters.PERIODIC_PARAMETERS | parameters.CLOSED_LOOP_PARAMETERS)
+        return need, tuple((name, cfg[name]) for name in names)
+
+    def build(self, deferred) -> tuple:
+        """(key, (planner or None, horizon or None)) for a :attr:`deferred` build; :class:`ConfigError` with
+        the reason. Any thread."""
+        key, cfg = deferred
+        (periodic, closed_loop), _values = key
+        return key, (guarded_build(self.planner_factory, cfg) if periodic else None,
+                     guarded_build(self.horizon_factory, cfg) if closed_loop else None)
+
     def validate(self, params) -> SetParametersResult:
         """rclpy's on-set callback: check ``params`` by building the planners they change (only the cheap
-        checks while not configured). Never raises: any failure is a rejected change with its reason."""
-        self._candidates = (None, None)
+        checks while not configured), or take those prepared for them, or defer the build (see the module
+        docstring). Never raises: any failure is a rejected change with its reason."""
+        self._candidates, self.deferred = (None, None), None
         try:
             cfg = self.candidate(params)
-            changed = {p.name for p in params}
             parameters.check_config(cfg)
-            if self.configured:
-                self._candidates = (
-                    guarded_build(self.planner_factory, cfg) if changed & parameters.PERIODIC_PARAMETERS else None,
-                    guarded_build(self.horizon_factory, cfg) if changed & parameters.CLOSED_LOOP_PARAMETERS else None)
+            key = self._key(cfg, {p.name for p in params})
+            if self.configured and any(key[0]):
+                if self.prepared is not None and self.prepared[0] == key:
+                    self._candidates = self.prepared[1]
+                elif self.defer_builds:
+                    self.deferred = (key, cfg)
+                    return SetParametersResult(successful=False, reason='deferred: the planner is being built')
+                else:
+                    self._candidates = self.build((key, cfg))[1]
         except Exception as exc:  # noqa: BLE001 - ConfigError, or a value the checks did not foresee
             self._candidates = (None, None)
             reason = str(exc) if isinstance(exc, ConfigError) else f'{type(exc).__name__}: {exc}'

@@ -4,9 +4,10 @@
 turns it into the ROS message that monitoring tools (rqt_robot_monitor, diagnostic aggregators) read.
 The level rule (documented in docs/node.md):
 
-- ERROR after a solver failure (``planning_error``, ``internal``), or when no valid input pair
-  (``target_speed`` and ``soc`` both inside their limits) has arrived for ``max_input_age_s`` seconds
-  (0 turns that check off);
+- ERROR after a solver failure (``planning_error``, ``internal``), when no valid input set
+  (``target_speed`` and ``soc`` both inside their limits, in the closed loop with a fresh measured speed)
+  has arrived for ``max_input_age_s`` seconds (0 turns that check off), or in the closed loop while the
+  measured speed is older than its limit (:data:`.inputs.MEASUREMENT_MAX_AGE_PERIODS` re-plan periods);
 - WARN after a refused or invalid request (``busy``, ``no_input``, ``stale_input``, ``invalid_request``,
   ``inactive``, ``plan_kept``), or while the lifecycle node is not active;
 - OK after a good plan, and before the first request.
@@ -20,6 +21,7 @@ import time
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 
+from .inputs import stale_measurement
 from .jobs import ErrorKind, Family
 
 SOLVE_WINDOW = 100                                      # solve times kept for solve_time_ms_p99
@@ -50,6 +52,8 @@ class Health:
         self.last_replan_stamp_s: float | None = None   # node clock (s) of the latest closed-loop plan's start
         self.closed_loop_target_mps: float | None = None
         self.grade_source = ''           # 'road_grade' or 'road_grade_percent' at the latest closed-loop plan
+        self.measurement_age_s: float | None = None      # of the latest measured speed (node clock), closed loop
+        self.measurement_max_age_s: float | None = None  # its limit
 
     def valid_input(self) -> None:
         self.last_valid_input = self._clock()
@@ -96,6 +100,9 @@ class Health:
             needed = 'target_speed, soc and vehicle_speed' if self.replan_period_s > 0 else 'target_speed and soc'
             return DiagnosticStatus.ERROR, (f'{what} for {self.input_age_s():.1f} s (max_input_age_s '
                                             f'{max_input_age_s:g} s): publish {needed}')
+        if (self.replan_period_s > 0 and self.measurement_age_s is not None
+                and self.measurement_age_s > self.measurement_max_age_s):
+            return DiagnosticStatus.ERROR, stale_measurement(self.measurement_age_s, self.measurement_max_age_s)
         if not self.active:
             return DiagnosticStatus.WARN, 'inactive: activate the lifecycle node to plan'
         if self.last_error_kind is not None and self.last_error_kind.is_fault:
@@ -126,6 +133,7 @@ class Health:
             'closed_loop_target_mps': ('' if self.closed_loop_target_mps is None
                                        else f'{self.closed_loop_target_mps:.3f}'),
             'grade_source': self.grade_source,
+            'measurement_age_s': '' if self.measurement_age_s is None else f'{self.measurement_age_s:.2f}',
         }
 
 

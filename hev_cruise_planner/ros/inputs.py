@@ -17,11 +17,19 @@ import time
 from ..sim.drive import Measurement
 from ..vehicle.road import GradeProfile
 from .jobs import ErrorKind, Outcome, one_line
+from .parameters import MEASUREMENT_MAX_AGE_PERIODS
 from .wire import SOC_TOPIC, TARGET_SPEED_TOPIC, VEHICLE_SPEED_TOPIC, parse_grade
 
 # what each input is, for the replies that name it
 _WORDS = {TARGET_SPEED_TOPIC: 'target speed', SOC_TOPIC: 'SOC', VEHICLE_SPEED_TOPIC: 'measured vehicle speed'}
 _UNITS = {TARGET_SPEED_TOPIC: 'm/s', SOC_TOPIC: 'fraction 0..1', VEHICLE_SPEED_TOPIC: 'm/s, the measured speed'}
+
+
+def stale_measurement(age_s: float, max_age_s: float) -> str:
+    """Why the closed loop publishes nothing: its measured speed is too old."""
+    return (f'the latest vehicle_speed is {age_s:.2f} s old on the node clock, more than '
+            f'{MEASUREMENT_MAX_AGE_PERIODS} re-plan periods ({max_age_s:g} s): the closed loop has lost its '
+            'measurement and publishes no plan until a fresh one arrives')
 
 
 class GradeSource(enum.StrEnum):
@@ -100,19 +108,35 @@ class Inputs:
             self.soc = value
             self._arrived(SOC_TOPIC)
 
-    def set_vehicle_speed(self, value: float, now_ns: int, planner) -> str | None:
+    def set_vehicle_speed(self, value: float, now_ns: int, planner, max_age_s: float | None = None):
         """A measured speed at ``now_ns`` (node clock): taken, advancing the odometer, or refused (nothing
-        changes) with the reason for a warning."""
+        changes). -> (the reason of a refusal for a warning, or None; the gap in s it ends if the previous
+        measured speed was older than ``max_age_s``, else None). The odometer bridges a gap with the mean of
+        the speeds on either side; after a gap (or when the clock went backwards) the closed loop starts
+        afresh (``generation``)."""
         p = planner.params
         if not (math.isfinite(value) and p.vehicle.min_speed < value <= p.max_speed):
             return (f'vehicle_speed {value} m/s refused: outside ({p.vehicle.min_speed:g}, {p.max_speed:.3f}] m/s, '
-                    "the vehicle's range; the last measured speed stays")
+                    "the vehicle's range; the last measured speed stays"), None
         with self.lock:
+            age = self.measurement_age_s(now_ns)
+            gap = age if max_age_s is not None and age is not None and age > max_age_s else None
             if not self.odometer.add(value, now_ns):
-                self.generation += 1
                 self.grade = None
+                self.generation += 1
+            elif gap is not None:
+                self.generation += 1
             self._arrived(VEHICLE_SPEED_TOPIC)
-        return None
+        return None, gap
+
+    def measurement_age_s(self, now_ns: int) -> float | None:
+        """How old the latest measured speed is on the node clock, s (None: none yet)."""
+        stamp = self.odometer.stamp_ns
+        return None if stamp is None else (now_ns - stamp) * 1e-9
+
+    def measurement_fresh(self, now_ns: int, max_age_s: float) -> bool:
+        age = self.measurement_age_s(now_ns)
+        return age is not None and age <= max_age_s
 
     def set_grade(self, msg) -> str | None:
         """A ``road_grade`` array, placed on the odometer where the vehicle is now; refused (nothing changes)
@@ -152,25 +176,32 @@ class Inputs:
         """Target speed and SOC both in range."""
         return self.target_problem(planner) is None and self.soc_problem(planner) is None
 
-    def take(self, closed_loop: bool, max_age_s: float, resolve) -> tuple[float | None, float | None, Outcome | None]:
+    def take(self, closed_loop: bool, max_age_s: float, resolve, now_ns: int = 0,
+             measurement_max_age_s: float | None = None) -> tuple[float | None, float | None, Outcome | None]:
         """(target, soc, a refusal or None): every input needed has arrived and none is older than
-        ``max_age_s`` (0: any age). ``resolve(topic)`` is the topic's full name for the reply."""
+        ``max_age_s`` (steady clock; 0: any age), and in the closed loop the measured speed is at most
+        ``measurement_max_age_s`` old at ``now_ns`` on the node clock. ``resolve(topic)`` is the topic's full
+        name for the reply."""
         now = time.monotonic()
         needed = (TARGET_SPEED_TOPIC, SOC_TOPIC) + ((VEHICLE_SPEED_TOPIC,) if closed_loop else ())
         with self.lock:
             target, soc = self.target_speed_mps, self.soc
             ages = {name: (now - self.arrived[name] if name in self.arrived else None) for name in needed}
+            measured = self.measurement_age_s(now_ns)
         for name, age in ages.items():
             if age is None:
                 return target, soc, Outcome(ErrorKind.NO_INPUT, f'no {_WORDS[name]} received yet: publish '
                                                                 f'std_msgs/Float64 ({_UNITS[name]}) on '
-                                                                f'{resolve(name)} first')
+                                                                f'{resolve(name)} first', input=name)
+        if closed_loop and measurement_max_age_s is not None and measured > measurement_max_age_s:
+            return target, soc, Outcome(ErrorKind.STALE_INPUT, stale_measurement(measured, measurement_max_age_s),
+                                        input=VEHICLE_SPEED_TOPIC)
         if max_age_s > 0:
             which = max(ages, key=ages.get)
             if ages[which] > max_age_s:
                 return target, soc, Outcome(ErrorKind.STALE_INPUT,
                                             f'the latest {which} is {ages[which]:.2f} s old, more than '
-                                            f'max_input_age_s = {max_age_s:g} s: publish fresh inputs')
+                                            f'max_input_age_s = {max_age_s:g} s: publish fresh inputs', input=which)
         return target, soc, None
 
     def closed_loop_state(self, soc: float, max_age_s: float, constant_percent: float):

@@ -56,6 +56,8 @@ class PlanTrigger(enum.StrEnum):
     SERVICE = 'service'
 
 
+CLOCK_ZERO_WARNING = ('the node clock reads 0 (use_sim_time is true and no /clock received?): '
+                      'plans are stamped stamp_ns=0')
 BUSY_ERROR = 'busy: a solve is already running; call ~/solve again when it has answered'
 INACTIVE_ERROR = 'inactive: the lifecycle node is not active; activate it to plan'
 # Keys every ~/solve reply carries (null when there is no plan).
@@ -70,6 +72,7 @@ class Outcome:
     error_kind: ErrorKind | None = None
     error: str = ''
     elapsed_s: float = 0.0
+    input: str = ''                 # the input topic a refusal is about (no_input, stale_input)
     messages: dict | None = None    # sequence key -> Float64MultiArray
     info: dict | None = None        # the reply (== ~/plan_info content)
     info_json: str = ''

@@ -27,6 +27,7 @@ class CruisePlannerLifecycleNode(PlannerInterfaceMixin, LifecycleNode):
     """Lifecycle variant; starts unconfigured. ``planner_factory`` and ``**kwargs`` as for the plain node."""
 
     def __init__(self, node_name: str = NODE_NAME, planner_factory=None, horizon_factory=None, **kwargs):
+        kwargs['start_parameter_services'] = False              # the node's own (.parameter_services)
         super().__init__(node_name, **kwargs)
         self._init_interface(planner_factory, horizon_factory)
         self._active = False

@@ -1,8 +1,9 @@
 """The ROS 2 planner node (docs/node.md): it declares, subscribes, publishes and calls the core. Names, QoS
-and layouts: :mod:`.wire`; parameters: :mod:`.parameters`, :mod:`.configuration`; inputs: :mod:`.inputs`; the
-work off the executor thread: :mod:`.jobs`, :mod:`.worker`; health: :mod:`.diagnostics`; the process:
-:mod:`.runner`. Bad input, a busy planner or a solver failure answer ``success=false`` with a reason and
-publish nothing: the last good plan stays latched.
+and layouts: :mod:`.wire`; parameters: :mod:`.parameters`, :mod:`.configuration`, their services
+:mod:`.parameter_services`; inputs: :mod:`.inputs`; the closed loop: :mod:`.replanning`; the work off the
+executor thread: :mod:`.jobs`, :mod:`.worker`; health: :mod:`.diagnostics`; the process: :mod:`.runner`.
+Bad input, a busy planner or a solver failure answer ``success=false`` with a reason and publish nothing:
+the last good plan stays latched.
 """
 
 from __future__ import annotations
@@ -25,16 +26,16 @@ from .configuration import Configuration
 from .diagnostics import Health, to_array, to_status
 from .inputs import Inputs
 from .jobs import ErrorKind, Outcome, PlanTrigger
+from .parameter_services import ParameterServices
+from .replanning import ReplanningMixin
 from .runner import run
 from .worker import InputPacer, SolveWorker
 
 DIAGNOSTICS_PERIOD_S = 1.0
 WARN_THROTTLE_S = 5.0        # bad-input warnings are logged at most this often
-CLOCK_ZERO_WARNING = ('the node clock reads 0 (use_sim_time is true and no /clock received?): '
-                      'plans are stamped stamp_ns=0')
 
 
-class PlannerInterfaceMixin:
+class PlannerInterfaceMixin(ReplanningMixin):
     """Everything the plain and the lifecycle node share: parameters, inputs, ~/solve, publishing, health.
 
     The host class is an rclpy Node; it calls :meth:`_init_interface` in its constructor, then
@@ -47,10 +48,13 @@ class PlannerInterfaceMixin:
         self.config = Configuration({name: self.get_parameter(name).value for name in parameters.PARAMETERS},
                                     planner_factory, horizon_factory)
         self.inputs = Inputs()
+        self._parameter_services = ParameterServices(self, self._wake_executor)
         self._loop = ClosedLoop()          # the closed loop's controller (used in the worker thread only)
         self._prepared = None              # (planner id, target, generation, period) of the last preparation
         self._replan_timer = self._worker = None
         self._plan_id = 0
+        self._last_info = None             # the reply of the latest plan published, and whether marked stale
+        self._last_stale = False
         self._active = True
         self._warned_at: dict[str, float] = {}
         self.health = Health(self.config.cfg['mode'])
@@ -87,15 +91,6 @@ class PlannerInterfaceMixin:
         self._topics = {key: self.resolve_topic_name(topic) for key, (topic, _unit) in wire.SEQUENCES.items()}
         self._diag_name = f'{wire.NODE_NAME}: {self.get_fully_qualified_name()}'
         self._set_replan_timer()
-
-    def _set_replan_timer(self) -> None:
-        """(Re)create the re-plan timer for replan_period_s (node clock: /clock with use_sim_time); none if 0."""
-        if self._replan_timer is not None:
-            self.destroy_timer(self._replan_timer)
-            self._replan_timer = None
-        if self.replanning:
-            self._replan_timer = self.create_timer(self.config.replan_period_s, self._on_replan_tick,
-                                                   callback_group=self._group)
 
     def _close(self) -> None:
         if self._worker is not None:
@@ -144,16 +139,19 @@ class PlannerInterfaceMixin:
             self._warned_at[key] = now
             self.get_logger().warning(text)
 
+    def _now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
     def _note_input(self) -> None:
         """The health clock: a valid input set is complete (target speed and SOC, in the closed loop also a
-        measured speed)."""
-        measured = not self.replanning or self.inputs.odometer.speed_mps is not None
-        if measured and self.inputs.valid(self.config.planner):
+        fresh measured speed: a valid target does not make a stale measurement healthy)."""
+        limit = self.config.measurement_max_age_s
+        if (limit is None or self.inputs.measurement_fresh(self._now_ns(), limit)) and self.inputs.valid(self.planner):
             self.health.valid_input()
 
     def _on_target_speed(self, msg: Float64) -> None:
         self.inputs.set_target(msg.data)
-        problem = self.inputs.target_problem(self.config.planner)
+        problem = self.inputs.target_problem(self.planner)
         self._warn_throttled(wire.TARGET_SPEED_TOPIC, problem)
         if problem is None:
             self._note_input()
@@ -162,13 +160,17 @@ class PlannerInterfaceMixin:
 
     def _on_soc(self, msg: Float64) -> None:
         self.inputs.set_soc(msg.data)
-        self._warn_throttled(wire.SOC_TOPIC, self.inputs.soc_problem(self.config.planner))
+        self._warn_throttled(wire.SOC_TOPIC, self.inputs.soc_problem(self.planner))
         self._note_input()
         self._pacer.pace(wire.SOC_TOPIC)
 
     def _on_vehicle_speed(self, msg: Float64) -> None:
-        refused = self.inputs.set_vehicle_speed(msg.data, self.get_clock().now().nanoseconds, self.config.planner)
+        refused, gap_s = self.inputs.set_vehicle_speed(msg.data, self._now_ns(), self.planner,
+                                                       self.config.measurement_max_age_s)
         self._warn_throttled(wire.VEHICLE_SPEED_TOPIC, refused)
+        if gap_s is not None:
+            self.get_logger().info(f'vehicle_speed back after {gap_s:.2f} s: the closed loop starts afresh')
+            self._maybe_prepare()
         if refused is None:
             self._note_input()
         self._pacer.pace(wire.VEHICLE_SPEED_TOPIC)
@@ -181,7 +183,7 @@ class PlannerInterfaceMixin:
 
     def _validate_parameters(self, params):
         result = self.config.validate(params)
-        if not result.successful:
+        if not result.successful and self.config.deferred is None:          # (deferred: not refused yet)
             names = ', '.join(p.name for p in params)
             self.get_logger().warning(f'rejected parameter change ({names}): {result.reason}')
         return result
@@ -196,46 +198,6 @@ class PlannerInterfaceMixin:
         changes = ', '.join(f'{p.name}={p.value!r}' for p in params)
         self.get_logger().info(f'parameters set: {changes}; they take effect for the next solve')
         self._maybe_prepare()
-
-    # --- closed loop: preparation and the re-plan timer -------------------------------------------
-
-    def _maybe_prepare(self) -> None:
-        """In the closed loop, build the controller for a new valid target speed in the worker (its NLPs
-        take about a second each) so that the first re-plan does not pay for it. Skipped while a solve
-        runs (the next plan then builds it)."""
-        if not (self.replanning and self._active and self.config.configured) or self.solving:
-            return
-        if self.inputs.target_problem(self.config.planner) is not None or self.executor is None:
-            return
-        with self.inputs.lock:
-            target, generation = float(self.inputs.target_speed_mps), self.inputs.generation
-        horizon, period = self.config.horizon, self.config.setpoint_period_s
-        if (id(horizon), target, generation, period) != self._prepared:
-            self._prepared = (id(horizon), target, generation, period)
-            self.executor.create_task(self._prepare, horizon, target, generation, period)
-
-    async def _prepare(self, horizon, target, generation, period) -> None:
-        if self.solving:
-            self._prepared = None
-            return
-        started = time.perf_counter()
-        outcome = await self._worker.run(lambda: self._loop.prepare(horizon, target, generation, period))
-        if isinstance(outcome, Outcome):          # the worker's report of an exception
-            self._prepared = None
-            self.get_logger().error(f'closed loop: preparing for {target:.3f} m/s failed: {outcome.error}')
-            return
-        self.health.closed_loop_target_mps = target
-        self.get_logger().info(f'closed loop ready for {target:.3f} m/s ({time.perf_counter() - started:.2f} s)')
-
-    async def _on_replan_tick(self) -> None:
-        """Timer: a closed-loop plan from the latest measurement, published without a request. A tick while
-        a solve (or a preparation) runs is skipped and counted, not queued."""
-        if not self._active:
-            return
-        if self.solving:
-            self.health.replan_ticks_skipped += 1
-            return
-        self._conclude(*await self._solve_closed_loop(PlanTrigger.TIMER), request=False)
 
     # --- solve ---------------------------------------------------------------------------------------
 
@@ -254,49 +216,34 @@ class PlannerInterfaceMixin:
         return response
 
     def _take_inputs(self):
-        return self.inputs.take(self.replanning, self.config.max_input_age_s, self.resolve_topic_name)
+        return self.inputs.take(self.replanning, self.config.max_input_age_s, self.resolve_topic_name, self._now_ns(),
+                                self.config.measurement_max_age_s)
 
     async def _solve(self):
         """Take the inputs, refuse what needs no solver, else await the worker. -> (Outcome, target, soc)."""
-        stamp_ns = self.get_clock().now().nanoseconds
+        stamp_ns = self._now_ns()
         target, soc, refusal = self._take_inputs()
         if refusal is not None:
             return refusal, target, soc
-        planner, period, plan_id = self.config.planner, self.config.setpoint_period_s, self._plan_id + 1
-        self._warn_throttled('clock', CLOCK_ZERO_WARNING if stamp_ns == 0 else None)
+        planner, period, plan_id = self.planner, self.config.setpoint_period_s, self._plan_id + 1
+        self._warn_throttled('clock', jobs.CLOCK_ZERO_WARNING if stamp_ns == 0 else None)
         outcome = await self._worker.run(
             lambda: jobs.plan_job(planner, target, soc, period, plan_id, stamp_ns, self._topics))
-        return outcome.mark_clock_zero(stamp_ns), target, soc
-
-    async def _solve_closed_loop(self, trigger: PlanTrigger):
-        """The closed-loop plan from the latest measurement (its arrival time is the plan's stamp)."""
-        target, soc, refusal = self._take_inputs()
-        if refusal is not None:
-            return refusal, target, soc
-        max_age, constant = self.config.max_input_age_s, float(self.config.cfg['road_grade_percent'])
-        measurement, stamp_ns, road, source, stale = self.inputs.closed_loop_state(soc, max_age, constant)
-        req = jobs.ClosedLoopRequest(self.config.horizon, self.config.planner, float(target), measurement, road, source,
-                                self.inputs.generation, self.config.setpoint_period_s, self._plan_id + 1,
-                                stamp_ns, self._topics, trigger)
-        if stale:
-            self._warn_throttled('grade_stale', f'the latest road_grade is older than max_input_age_s = {max_age:g} s: '
-                                                f'planning on road_grade_percent = {constant:g} %')
-        self.health.grade_source = source
-        self._warn_throttled('clock', CLOCK_ZERO_WARNING if stamp_ns == 0 else None)
-        outcome = await self._worker.run(lambda: jobs.closed_loop_job(self._loop, req))
         return outcome.mark_clock_zero(stamp_ns), target, soc
 
     def _conclude(self, outcome: Outcome, target, soc, request: bool) -> tuple[bool, str]:
         """Publish a plan or report why there is none; log, health, diagnostics. -> (success, reply JSON)."""
         kind = outcome.error_kind
         if kind is None:
-            self._plan_id = outcome.info['plan_id']
+            self._plan_id, self._last_info, self._last_stale = outcome.info['plan_id'], outcome.info, False
             for key, pub in self._publishers_by_key.items():
                 pub.publish(outcome.messages[key])
             self._info_pub.publish(String(data=outcome.info_json))
             text = jobs.plan_log_line(outcome.info, target, soc)
         else:
             text = f'no plan published ({kind}): {outcome.error}'
+            if outcome.input == wire.VEHICLE_SPEED_TOPIC:
+                self._announce_stale(outcome.error)
         # one log call site per severity: rclpy refuses a call site at two severities
         if kind is None and request:
             self.get_logger().info(text)
@@ -316,6 +263,8 @@ class PlannerInterfaceMixin:
 
     def publish_diagnostics(self) -> None:
         self.health.active = self._active
+        self.health.measurement_max_age_s = self.config.measurement_max_age_s
+        self.health.measurement_age_s = self.inputs.measurement_age_s(self._now_ns())
         status = to_status(self.health, self._diag_name, self.config.max_input_age_s)
         self._diag_pub.publish(to_array(status, self.get_clock().now().to_msg()))
 
@@ -329,12 +278,13 @@ class CruisePlannerNode(PlannerInterfaceMixin, Node):
     """
 
     def __init__(self, node_name: str = wire.NODE_NAME, planner_factory=None, horizon_factory=None, **kwargs):
+        kwargs['start_parameter_services'] = False              # the node's own (.parameter_services)
         super().__init__(node_name, **kwargs)
         self._init_interface(planner_factory, horizon_factory)
         self._open()
         cfg = self.config.cfg
         self.get_logger().info(
-            f"ready: mode={cfg['mode']} horizon={self.config.planner.horizon_s:g} s "
+            f"ready: mode={cfg['mode']} horizon={self.planner.horizon_s:g} s "
             f"nodes_per_phase={cfg['nodes_per_phase']} setpoint_period={cfg['setpoint_period_s']:g} s; "
             f"call {self.resolve_service_name(wire.SOLVE_SERVICE)} after publishing "
             f"{self.resolve_topic_name(wire.TARGET_SPEED_TOPIC)} and {self.resolve_topic_name(wire.SOC_TOPIC)}")

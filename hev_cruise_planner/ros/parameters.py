@@ -33,6 +33,9 @@ REPLAN_HORIZON_RANGE_S = (5.0, 600.0)      # HorizonPlanner's own range
 FREE_MODE_LONGEST_PLAN = 2.0               # a free-mode closed-loop plan runs up to this x replan_horizon_s
 REPLAN_BUDGET_FRACTION = 0.8               # a re-plan's wall-time budget: this share of the period, <= max_wall_time_s
 BUILD_TIMEOUT_S = 30.0       # a planner that takes longer to build is rejected (normal: 0.2-1 s)
+# The closed loop's measured speed may be this many re-plan periods old at most (node clock): older, the loop
+# has lost its plant and publishes nothing until a fresh one arrives.
+MEASUREMENT_MAX_AGE_PERIODS = 3
 
 
 class ConfigError(ValueError):

@@ -88,6 +88,25 @@ class SolveWorker:
         self._thread.join(timeout=timeout_s)
 
 
+def call_in_thread(fn, wake) -> Future:
+    """Run ``fn()`` in a thread of its own; an rclpy Future that gets its result (or the exception it
+    raised), after which ``wake()`` is called (the executor's wake, as for :class:`SolveWorker`)."""
+    future = Future()
+
+    def target():
+        try:
+            result = fn()
+        except Exception as exc:  # noqa: BLE001 - handed to the awaiting callback
+            result = exc
+        future.set_result(result)
+        try:
+            wake()
+        except Exception:  # noqa: BLE001 - the node is being destroyed
+            pass
+    threading.Thread(target=target, name='hev_cruise_planner_build', daemon=True).start()
+    return future
+
+
 class InputPacer:
     """While the worker is busy, each input topic is taken at most every INPUT_PERIOD_DURING_SOLVE_S: an
     input callback that comes sooner (a flood) keeps the value it took and then holds the executor thread,
