@@ -5,7 +5,7 @@ The two console scripts run as processes, as on a vehicle: ``planner`` with ``re
 only publishes the target speed (as a driver's set speed, every 0.2 s of wall time) and records what goes
 over the wire: every plan, vehicle_sim's ``~/state`` (every sample), and ``/diagnostics``. Nobody calls
 ``~/solve``. The outcome is checked against the core: the baseline cruise control (drive.drive with
-drive.BaselineCruiseController, no ROS) from the state the vehicle was in when the first plan started.
+sim.baseline.BaselineCruiseController, no ROS) from the state the vehicle was in when the first plan started.
 
 REAL_TIME_FACTOR: 2 on this 2-core machine (shared with other work). With the planner, vehicle_sim and this
 process running, a re-plan took 0.07-0.09 s median and up to 0.6-0.9 s of wall time, against a budget of
@@ -36,8 +36,8 @@ from ros_helpers import (
 from std_msgs.msg import Float64, Float64MultiArray, String
 
 from hev_cruise_planner.planning.plan import ENGINE_ON_THRESHOLD_W
-from hev_cruise_planner.ros.node import INPUT_QOS, NODE_NAME, PLAN_QOS, parse_layout
 from hev_cruise_planner.ros.vehicle_sim import STATE_FIELDS, STATE_QOS
+from hev_cruise_planner.ros.wire import INPUT_QOS, NODE_NAME, PLAN_QOS, parse_layout
 from hev_cruise_planner.sim.baseline import BaselineCruiseController
 from hev_cruise_planner.sim.drive import drive
 from hev_cruise_planner.vehicle.equivalence import kinetic_fuel_equivalent_l, soc_fuel_equivalent_l

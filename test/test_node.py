@@ -12,20 +12,14 @@ import time
 import numpy as np
 import pytest
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.parameter import Parameter
 from ros_helpers import Driver, node_starter, wait_until
 from std_msgs.msg import Float64MultiArray
 
-from hev_cruise_planner.ros.node import (
-    BUSY_ERROR,
-    MAX_SAMPLES,
-    REPLY_KEYS,
-    SEQUENCES,
-    CruisePlannerNode,
-    build_planner,
-    layout_label,
-    parse_layout,
-    to_multiarray,
-)
+from hev_cruise_planner.ros.jobs import BUSY_ERROR, REPLY_KEYS
+from hev_cruise_planner.ros.node import CruisePlannerNode
+from hev_cruise_planner.ros.parameters import MAX_SAMPLES, ConfigError, build_planner
+from hev_cruise_planner.ros.wire import SEQUENCES, layout_label, parse_layout, to_multiarray
 from hev_cruise_planner.vehicle import model
 from hev_cruise_planner.vehicle.loader import default_config_path, load_params
 
@@ -74,7 +68,7 @@ def same(a, b):
 def publish_and_wait(node, driver, speed_mps, soc):
     """Publish both inputs and wait until the in-process node holds them."""
     def holds():
-        v, s = node.latest_inputs
+        v, s = node.inputs.latest()
         return (v is not None and s is not None and (v == speed_mps or math.isnan(v) and math.isnan(speed_mps))
                 and (s == soc or math.isnan(s) and math.isnan(soc)))
     assert wait_until(lambda: (driver.publish_inputs(speed_mps, soc), holds())[1], 10.0, period_s=0.05), \
@@ -260,6 +254,51 @@ def test_a_planner_build_that_raises_anything_is_a_rejected_change(start_planner
     assert reply['strategy'] == 'speed_png'
 
 
+@pytest.mark.parametrize('outcome', ['accepted', 'refused'])
+def test_a_slow_planner_build_never_stops_the_node_answering(start_planner, tmp_path, outcome):
+    """A vehicle_config change builds the new planner off the executor thread (issue 29: a degenerate file
+    froze the node for 30 s): meanwhile ~/solve plans with the old planner, parameters and diagnostics are
+    served, and the change is answered when the build is ready or refused."""
+    slow = str(tmp_path / 'slow.yaml')
+    with open(default_config_path(), encoding='utf-8') as f, open(slow, 'w', encoding='utf-8') as out:
+        out.write(f.read())
+    entered, gate = threading.Event(), threading.Event()
+
+    def factory(cfg):
+        if cfg['vehicle_config'] == slow:
+            entered.set()
+            assert gate.wait(60.0), 'gate never opened'
+            if outcome == 'refused':
+                raise ConfigError('vehicle_config refused by the test')
+        return build_planner(cfg)
+    node, driver = start_planner(planner_factory=factory)
+    diagnostics = []
+    driver.create_subscription(DiagnosticArray, '/diagnostics', diagnostics.append, 10)
+    solve_ok(driver, 30 * KMH, 0.5)
+    change = driver.params.set_parameters([Parameter('vehicle_config', value=slow)])
+    try:
+        assert entered.wait(30.0), 'the build never started'
+        publish_and_wait(node, driver, 31 * KMH, 0.5)                   # inputs are taken
+        success, reply = driver.solve(timeout_s=10.0)                   # the old planner still plans
+        assert success and same(31 * KMH, reply['target_speed_mps']), reply
+        assert driver.get_parameters('vehicle_config', timeout_s=10.0) == {'vehicle_config': ''}
+        seen = len(diagnostics)
+        assert wait_until(lambda: len(diagnostics) > seen + 1, 5.0)     # health keeps coming
+        assert not change.done()
+    finally:
+        gate.set()
+    assert wait_until(change.done, 30.0), 'the change was never answered'
+    (result,) = change.result().results
+    if outcome == 'accepted':
+        assert result.successful, result.reason
+        assert driver.get_parameters('vehicle_config') == {'vehicle_config': slow}
+    else:
+        assert not result.successful and 'refused by the test' in result.reason
+        assert driver.get_parameters('vehicle_config') == {'vehicle_config': ''}
+    reply, _ = solve_ok(driver, 32 * KMH, 0.5)
+    assert reply['strategy'] == 'speed_png'
+
+
 # --- bad input changes nothing -------------------------------------------------------------------------
 
 @pytest.mark.parametrize('speed_kmh, soc, fragment', [
@@ -290,7 +329,7 @@ def test_bad_input_is_refused_and_the_last_plan_stays(start_planner, speed_kmh, 
 def test_no_input_received_yet(start_planner, missing):
     node, driver = start_planner()
     if missing == 'soc':
-        assert wait_until(lambda: (driver.publish_inputs(speed_mps=20 * KMH), node.latest_inputs[0])[1], 10.0,
+        assert wait_until(lambda: (driver.publish_inputs(speed_mps=20 * KMH), node.inputs.latest()[0])[1], 10.0,
                           period_s=0.05)
     mark = driver.mark()
     success, reply = driver.solve()
@@ -385,7 +424,7 @@ def test_during_a_solve_a_second_request_is_busy_and_inputs_parameters_diagnosti
 def test_an_input_flood_during_a_solve_is_taken_at_most_ten_times_a_second(start_planner):
     """The mechanism that keeps a flood from starving the solver: during a solve each input topic is taken
     at most every INPUT_PERIOD_DURING_SOLVE_S; the latest value still wins afterwards."""
-    from hev_cruise_planner.ros.node import INPUT_PERIOD_DURING_SOLVE_S
+    from hev_cruise_planner.ros.worker import INPUT_PERIOD_DURING_SOLVE_S
     gated = []
 
     def factory(cfg):
@@ -396,11 +435,11 @@ def test_an_input_flood_during_a_solve_is_taken_at_most_ten_times_a_second(start
     publish_and_wait(node, driver, 30 * KMH, 0.5)
     first = driver.call_async()
     assert planner.entered.wait(10.0)
-    taken0, t0 = node.inputs_taken, time.monotonic()
+    taken0, t0 = node.inputs.taken, time.monotonic()
     for k in range(4000):                                # about 1 s of messages from this thread
         driver.publish_inputs(float('nan') if k % 2 else 1e308, 50.0)
     elapsed = time.monotonic() - t0
-    taken = node.inputs_taken - taken0
+    taken = node.inputs.taken - taken0
     assert taken <= 2 * (elapsed / INPUT_PERIOD_DURING_SOLVE_S + 2), (taken, elapsed)
     planner.gate.set()
     assert wait_until(first.done, 60.0) and first.result().success

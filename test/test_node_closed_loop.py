@@ -8,11 +8,14 @@ import threading
 import time
 
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from ros_helpers import Driver, node_starter, wait_until
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 
 from hev_cruise_planner.planning.receding import HorizonPlanner
-from hev_cruise_planner.ros.node import INPUT_QOS, CruisePlannerNode, build_horizon_planner, replan_budget_s
+from hev_cruise_planner.ros.node import CruisePlannerNode
+from hev_cruise_planner.ros.parameters import build_horizon_planner, replan_budget_s
+from hev_cruise_planner.ros.wire import INPUT_QOS
 from hev_cruise_planner.vehicle.loader import load_params
 from hev_cruise_planner.vehicle.road import layout_label
 
@@ -143,7 +146,7 @@ def test_replan_period_switches_between_the_periodic_and_the_closed_loop_plan(st
     node, driver = start()
     feeder = Feeder(driver, 60 * KMH, 0.5, 58 * KMH)
     try:
-        assert wait_until(lambda: node.latest_measurement[0] == 58 * KMH, 10.0)
+        assert wait_until(lambda: node.inputs.measured()[0] == 58 * KMH, 10.0)
         success, reply = driver.solve()
         assert success and reply['family'] == 'periodic'
         (result,) = driver.set_parameters(replan_period_s=1.0)
@@ -168,7 +171,7 @@ def test_fixed_mode_closed_loop_plans_from_the_measured_speed(start):
     node, driver = start(mode='fixed', replan_period_s=100.0)
     feeder = Feeder(driver, 30 * KMH, 0.5, 28 * KMH)
     try:
-        assert wait_until(lambda: node.latest_measurement[0] == 28 * KMH, 10.0)
+        assert wait_until(lambda: node.inputs.measured()[0] == 28 * KMH, 10.0)
         success, reply = solve_when_free(driver)
         assert success and reply['family'] == 'closed_loop' and reply['mode'] == 'fixed', reply.get('error')
         plan = driver.wait_for_plan(reply['plan_id'])
@@ -182,15 +185,15 @@ def test_fixed_mode_closed_loop_plans_from_the_measured_speed(start):
 def test_bad_closed_loop_inputs_are_refused_and_change_nothing(start):
     node, driver = start(replan_period_s=100.0, road_grade_percent=-1.0)
     driver.publish_inputs(60 * KMH, 0.5)
-    assert wait_until(lambda: node.latest_inputs == (60 * KMH, 0.5), 10.0)
+    assert wait_until(lambda: node.inputs.latest() == (60 * KMH, 0.5), 10.0)
     success, reply = solve_when_free(driver)
     assert not success and reply['error_kind'] == 'no_input' and 'vehicle_speed' in reply['error']
     feeder = Feeder(driver, 60 * KMH, 0.5, 50 * KMH)
-    assert wait_until(lambda: node.latest_measurement[0] == 50 * KMH, 10.0)
+    assert wait_until(lambda: node.inputs.measured()[0] == 50 * KMH, 10.0)
     feeder.stop()
     wait_until(lambda: False, 0.3)
     try:
-        taken = node.inputs_taken
+        taken = node.inputs.taken
         for bad in (math.nan, math.inf, -3.0, 0.0, 500.0):
             driver.vehicle_speed_pub.publish(Float64(data=bad))
         for values, kwargs in (([1.0, math.nan], {}), ([1.0, 45.0], {}), ([1.0], {}), ([1.0, 2.0], {'size': 3}),
@@ -199,7 +202,7 @@ def test_bad_closed_loop_inputs_are_refused_and_change_nothing(start):
                                ([1.0, 2.0], {'label': 'distance;step_m=-5'})):
             driver.grade(values, **kwargs)
         wait_until(lambda: False, 1.0)
-        assert node.latest_measurement[0] == 50 * KMH and node._grade is None and node.inputs_taken == taken
+        assert node.inputs.measured()[0] == 50 * KMH and node.inputs.grade is None and node.inputs.taken == taken
         assert node.context.ok()
         feeder = Feeder(driver, 60 * KMH, 0.5, 50 * KMH)
         # no preview yet: the constant grade parameter
@@ -207,7 +210,7 @@ def test_bad_closed_loop_inputs_are_refused_and_change_nothing(start):
         assert success and reply['grade_source'] == 'road_grade_percent', (reply.get('error_kind'), reply.get('error'))
         # a preview of a 4 % climb wins over the parameter while it is fresh ...
         driver.grade([4.0] * 300, step_m=10.0)
-        assert wait_until(lambda: node._grade is not None, 10.0)
+        assert wait_until(lambda: node.inputs.grade is not None, 10.0)
         success, climb = solve_when_free(driver)
         assert success and climb['grade_source'] == 'road_grade', (climb.get('error_kind'), climb.get('error'))
         # ... and costs more fuel than the -1 % of the parameter
@@ -223,6 +226,39 @@ def test_bad_closed_loop_inputs_are_refused_and_change_nothing(start):
         wait_until(lambda: False, 1.0)
         success, reply = solve_when_free(driver)
         assert not success and reply['error_kind'] == 'stale_input' and 'vehicle_speed' in reply['error'], reply
+    finally:
+        feeder.stop()
+
+
+def test_a_closed_loop_that_loses_its_measured_speed_stops_says_error_and_recovers(start):
+    """Issue 29: vehicle_speed stops (the plant or its sensor died) while target_speed and soc keep coming.
+    Within three re-plan periods (node clock) of the last measured speed no plan is published any more, the
+    last plan is re-announced on ~/plan_info as stale, /diagnostics says ERROR; when the measured speed
+    returns the closed loop re-plans by itself. max_input_age_s (10 s here) plays no part."""
+    period = 0.5
+    node, driver = start(replan_period_s=period, max_input_age_s=10.0)
+    statuses = []
+    name = f'hev_cruise_planner: {node.get_fully_qualified_name()}'
+    driver.create_subscription(DiagnosticArray, '/diagnostics',
+                               lambda m: statuses.extend(st for st in m.status if st.name == name), 10)
+    feeder = Feeder(driver, 60 * KMH, 0.5, 55 * KMH)
+    try:
+        assert wait_until(lambda: node.health.replans >= 3, 90.0), 'no re-plans'
+        feeder.values[2] = None                           # the measured speed stops coming
+        wait_until(lambda: False, 3 * period + 1.5)       # three periods, and a re-plan that was running
+        replans, infos = node.health.replans, len(driver.infos)
+        wait_until(lambda: False, 3.0)
+        assert node.health.replans == replans, 'plans published from a measured speed that stopped coming'
+        assert wait_until(lambda: statuses and statuses[-1].level == DiagnosticStatus.ERROR, 5.0), (
+            statuses[-1] if statuses else None)
+        assert 'vehicle_speed' in statuses[-1].message
+        stale = [i for i in driver.infos[infos - 1:] if i.get('stale')]
+        assert stale and stale[-1]['plan_id'] == driver.infos[-1]['plan_id'] == node._plan_id, driver.infos[-2:]
+        assert 'vehicle_speed' in stale[-1]['stale_reason']
+        feeder.values[2] = 55 * KMH                       # the measurement returns
+        assert wait_until(lambda: node.health.replans > replans, 60.0), 'the closed loop did not recover'
+        assert wait_until(lambda: statuses[-1].level == DiagnosticStatus.OK, 10.0), statuses[-1]
+        assert not driver.infos[-1].get('stale')
     finally:
         feeder.stop()
 
