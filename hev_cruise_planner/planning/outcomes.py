@@ -95,7 +95,18 @@ def solver_rejection(status: str) -> Rejection:
 @dataclass
 class HorizonPlan:
     """One closed-loop plan (SI units; times from the measurement). ``kind``: PlanKind.PULSE_GLIDE (an NLP plan,
-    forward-simulated) or PlanKind.HOLD (the hold candidate, for ``hold_reason``)."""
+    forward-simulated) or PlanKind.HOLD (the hold candidate, for ``hold_reason``).
+
+    ``corrected_fuel_l`` (and ``hold_corrected_fuel_l``, holding the target from the same state) is the measure
+    by which the planner compares the two (:func:`~hev_cruise_planner.vehicle.equivalence.corrected_fuel_l`):
+    fuel burnt, start penalties, and the fuel equivalents of the SOC and the speed a plan leaves against the
+    target state (the target speed, the plan's terminal SOC reference). Both plans start from the measured
+    state, whose own energy is counted in neither: a vehicle measured above the target speed or with more
+    charge than the reference brings energy that a plan stores or spends, and the figure is negative where
+    that credit exceeds the fuel burnt (from 142.8 km/h to a 60 km/h target: the excess kinetic energy
+    regenerated into the battery, about -1.6 l/100 km). It is a comparison, not a consumption; the fuel a
+    plan burns is ``plan.fuel_l_per_100km`` (an NLP plan) or ``hold.fuel_l`` (the hold candidate).
+    """
 
     kind: PlanKind
     target_speed_mps: float

@@ -33,18 +33,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import InvalidRequest
+from ..errors import InvalidRequest, PlanningError
 from ..kinds import Mode
 from ..ocp.closed_loop_starts import hill_schedule, mechanism_start, scheduled_start, shifted_start_sources
 from ..ocp.forward_sim import confirm, planned_fuel_l
 from ..ocp.problem import CLOSED_LOOP_PARAMETERS, PhaseTrajectory, ProblemSpec, horizon_spec
 from ..ocp.transcription import Transcription
 from ..sim.baseline import BASELINE_MAX_ACCEL_MPS2
+from ..sim.plant import PlantError
 from ..vehicle import model, pulse_cycles
 from ..vehicle.equivalence import corrected_fuel_l
 from ..vehicle.loader import load_params
 from ..vehicle.params import HEVParams
 from ..vehicle.road import GradePreview
+from . import checks
 from .chain import Attempt, Budget, Candidate, Iterations, Share, StartChain, Tally, WallClock, run_chain
 from .checks import integer_in
 from .hold import hold_candidate
@@ -346,22 +348,37 @@ class HorizonPlanner:
     def plan(self, v0_mps: float, soc0: float, target_speed_mps: float, grade_preview: GradePreview | None = None,
              gap_m: float = 0.0, *, soc_reference: float | None = None, engine_on: bool | None = None,
              first_min_s: float = 0.0, elapsed_s: float | None = None) -> HorizonPlan:
-        """Plan from the measured speed (m/s) and SOC for a target (mean) speed (m/s) on the grade ahead.
+        """Plan from the measured speed (m/s) and SOC (a fraction) for a target (mean) speed (m/s).
 
-        ``gap_m``: how far the vehicle is behind a virtual vehicle at the target (closed by the end of the
-        plan). ``soc_reference``: the SOC the drive sustains (default: soc0); each plan ends at it, or
-        SOC_END_STEP from soc0 towards it. ``engine_on``: the engine runs now (default False);
-        ``first_min_s``: how much longer the current engine state must last. ``elapsed_s``: time since the
-        previous plan of this planner (warm start from it); None: cold. Raises
-        :class:`~hev_cruise_planner.errors.InvalidRequest` for bad input; otherwise always returns a plan (the
-        hold candidate if no NLP point is confirmed within the plan's budget, :meth:`budget`).
+        ``grade_preview``: the road ahead (a :class:`~hev_cruise_planner.vehicle.road.GradePreview` of finite
+        grades within +-MAX_GRADE_PERCENT; None: flat). ``gap_m``: how far the vehicle is behind a virtual
+        vehicle at the target, m (negative: ahead; closed by the end of the plan, clipped to GAP_LIMIT_S at
+        the target). ``soc_reference``: the SOC the drive sustains, within the SOC limits (default: soc0);
+        each plan ends at it, or SOC_END_STEP from soc0 towards it. ``engine_on``: whether the engine runs
+        now (True or False; None: False); ``first_min_s``: how much longer the current engine state must
+        last, >= 0 s. ``elapsed_s``: time since the previous plan of this planner, >= 0 s (warm start from
+        it); None: cold. Any measured speed in the model's range is a request (a target below it too: the
+        driver lowered it).
+
+        Raises :class:`~hev_cruise_planner.errors.InvalidRequest` for bad input (a non-number, NaN, a value
+        out of its range; nothing changes) and :class:`~hev_cruise_planner.errors.PlanningError` where no
+        plan can be made (holding the target from this state leaves the model's range). Otherwise returns a
+        plan, every figure finite: the NLP's, or the hold candidate where no NLP point is confirmed within the
+        plan's budget (:meth:`budget`) or the NLP's is no cheaper (by ``corrected_fuel_l``, which may be
+        negative: see :class:`~.outcomes.HorizonPlan`).
         """
         started = time.perf_counter()
         req = self.request(v0_mps, soc0, target_speed_mps, gap_m, soc_reference, engine_on, first_min_s)
+        grade_preview = checks.grade_preview(grade_preview)
+        if elapsed_s is not None:
+            elapsed_s = checks.non_negative(elapsed_s, 'elapsed_s', 's')
         tally = Tally(self.budget(started))
         candidate = self._solve_nlp(req, grade_preview, elapsed_s, tally) if req.cycle.pays else None
+        try:
+            result = self._choose(req, candidate, grade_preview, tally)
+        except PlantError as exc:       # holding the target leaves the model's range (a climb too steep for it)
+            raise PlanningError(f'holding the target from this state: {exc}') from None
         self._last = candidate
-        result = self._choose(req, candidate, grade_preview, tally)
         result.solve_time_s = time.perf_counter() - started
         return result
 
@@ -369,11 +386,18 @@ class HorizonPlanner:
 
     def request(self, v0, soc0, target, gap_m=0.0, soc_reference=None, engine_on=None,
                 first_min_s=0.0) -> PlanRequest:
-        """The checked request: measured state inside the model's limits, the gap clipped, the terminal SOC."""
+        """The checked request (see :meth:`plan`; :class:`~hev_cruise_planner.errors.InvalidRequest` for bad
+        input): measured state inside the model's limits, the gap clipped, the terminal SOC."""
         v0, soc0, target = self._validate(v0, soc0, target)
+        gap_m = checks.finite_number(gap_m, 'gap_m')
+        first_min_s = checks.non_negative(first_min_s, 'first_min_s', 's')
+        engine_on = checks.boolean(engine_on, 'engine_on', False)
         b = self.params.battery
+        soc_ref = soc0 if soc_reference is None else checks.finite_number(soc_reference, 'soc_reference')
+        if not b.soc_min <= soc_ref <= b.soc_max:
+            raise InvalidRequest(f'soc_reference {soc_ref:g} is outside the SOC limits [{b.soc_min:g}, '
+                                 f'{b.soc_max:g}] (a fraction)')
         soc_in = min(max(soc0, b.soc_min + 1e-6), b.soc_max - 1e-6)
-        soc_ref = soc0 if soc_reference is None else float(soc_reference)
         soc_end = float(np.clip(soc_in + np.clip(soc_ref - soc_in, -SOC_END_STEP, SOC_END_STEP),
                                 b.soc_min + 0.01, b.soc_max - 0.01))
         return PlanRequest(v0=v0, soc0=soc0, soc_in=soc_in, target=target,
@@ -515,7 +539,7 @@ class HorizonPlanner:
     def _validate(self, v0, soc0, target):
         try:
             v0, soc0, target = float(v0), float(soc0), float(target)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise InvalidRequest('speeds and SOC must be numbers') from None
         if not all(math.isfinite(x) for x in (v0, soc0, target)):
             raise InvalidRequest('speeds and SOC must be finite numbers')
