@@ -328,8 +328,8 @@ def study_table(rows: list[dict]) -> list[str]:
 def plot_study(rows: list[dict], path: str, skipped=()) -> None:
     """Saving against target speed, one panel per mode, one line per (road, mass error); the ``skipped``
     pairs of :func:`study_cases` named in their mode's panel."""
-    from .plotting import _pyplot
-    plt = _pyplot()
+    from .plotting import pyplot
+    plt = pyplot()
     modes = sorted({r['case']['mode'] for r in rows}, key=('free', 'fixed').index)
     fig, axes = plt.subplots(1, len(modes), figsize=(5.2 * len(modes), 4.2), squeeze=False, sharex=True)
     for ax, mode in zip(axes[0], modes):

@@ -8,7 +8,8 @@ from ..vehicle import model
 from ..vehicle.params import HEVParams
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (files only, no display)."""
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -17,7 +18,7 @@ def _pyplot():
 
 def plot_plan(plan, path: str, period_s: float | None = None) -> None:
     """Speed, SOC, engine and motor power of one plan against time, like the paper's Fig. 4 / Fig. 6."""
-    plt = _pyplot()
+    plt = pyplot()
     dense = plan.resample(period_s or plan.horizon_s / 400.0)
     nodes = plan.trajectory()
     fig, axes = plt.subplots(3, 1, figsize=(7, 7.5), sharex=True)
@@ -68,7 +69,7 @@ def motor_map_grid(p: HEVParams, n_speed: int = 121, n_torque: int = 101):
 
 def plot_motor_map(p: HEVParams, path: str) -> None:
     """eta_m over motor speed and torque (motoring half; generating is the mirror image, eq. 11)."""
-    plt = _pyplot()
+    plt = pyplot()
     W, T, eta = motor_map_grid(p)
     fig, ax = plt.subplots(figsize=(7, 4.8))
     levels = [0.5, 0.6, 0.7, 0.75, 0.8, 0.84, 0.86, 0.88, 0.9, 0.91, 0.92, 0.93]
@@ -94,7 +95,7 @@ def plot_drive(results, path: str, title: str | None = None) -> None:
     ``results``: one or more :class:`hev_cruise_planner.sim.drive.DriveResult` on the same road; each is drawn
     in its own colour and labelled with its controller's name.
     """
-    plt = _pyplot()
+    plt = pyplot()
     results = list(results)
     fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
     for i, r in enumerate(results):
