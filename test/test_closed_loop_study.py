@@ -16,7 +16,7 @@ import sys
 import pytest
 
 from hev_cruise_planner.cli import main
-from hev_cruise_planner.planning.receding import DEFAULT_PLAN_ITERATIONS
+from hev_cruise_planner.planning.horizon_defaults import DEFAULT_PLAN_ITERATIONS
 from hev_cruise_planner.study import compute
 from hev_cruise_planner.study.closed_loop import ClosedLoopCase, run_case, run_study, study_cases
 

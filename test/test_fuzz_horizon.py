@@ -14,8 +14,9 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from hev_cruise_planner.errors import InvalidRequest, PlanningError
+from hev_cruise_planner.planning.horizon_defaults import DEFAULT_PLAN_ITERATIONS
 from hev_cruise_planner.planning.outcomes import PlanKind
-from hev_cruise_planner.planning.receding import DEFAULT_PLAN_ITERATIONS, HorizonPlanner
+from hev_cruise_planner.planning.receding import HorizonPlanner
 from hev_cruise_planner.vehicle import model
 from hev_cruise_planner.vehicle.equivalence import corrected_fuel_l
 from hev_cruise_planner.vehicle.road import MAX_GRADE_PERCENT, GradePreview

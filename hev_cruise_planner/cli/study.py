@@ -18,7 +18,8 @@ from .output import check_output_file, fail, say, write_output
 def add_closed_loop_study_parser(sub) -> None:
     """The ``closed-loop-study`` sub-command; lists are comma-separated, numbers are checked by
     :func:`_study_arguments` (so that a bad one gets one line, not argparse's usage)."""
-    from ..planning.receding import CLOSED_LOOP_HORIZON_S, DEFAULT_PLAN_ITERATIONS
+    from ..planning.horizon_defaults import DEFAULT_PLAN_ITERATIONS
+    from ..planning.receding import CLOSED_LOOP_HORIZON_S
     from ..study.closed_loop import HILLS_WAVELENGTH_M
     st = sub.add_parser('closed-loop-study',
                         help='closed-loop drives across speeds, roads, mass errors and modes, on the study executors')

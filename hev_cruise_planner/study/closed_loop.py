@@ -43,9 +43,10 @@ import numpy as np
 from .. import jsonio
 from ..errors import InvalidRequest, PlanningError
 from ..planning.controller import HorizonController
+from ..planning.horizon_defaults import DEFAULT_PLAN_ITERATIONS
 from ..planning.periodic import CruisePlanner
 from ..planning.plan import ENGINE_ON_THRESHOLD_W
-from ..planning.receding import CLOSED_LOOP_HORIZON_S, DEFAULT_PLAN_ITERATIONS, HorizonPlanner
+from ..planning.receding import CLOSED_LOOP_HORIZON_S, HorizonPlanner
 from ..sim.baseline import BaselineCruiseController
 from ..sim.drive import DriveResult, drive
 from ..sim.plant import PlantError
