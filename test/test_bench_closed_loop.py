@@ -3,9 +3,12 @@
 import os
 import sys
 
+import casadi as ca
+import numpy as np
 import pytest
 
-from hev_cruise_planner.ocp.forward_sim import planned_fuel_l
+from hev_cruise_planner.ocp.transcription import Transcription
+from hev_cruise_planner.solvers.options import CLOSED_LOOP_ACCEPTABLE_CONSTR_VIOL_TOL, NLP_TOL
 from hev_cruise_planner.study.closed_loop import ClosedLoopCase, drive_case
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), 'bench'))
@@ -33,16 +36,30 @@ def test_plain_yardstick_solves_the_recorded_nlps_after_the_drive_and_leaves_the
     text = yardstick.report()
     assert len(solves) == 4 and all(sol.success for sol in solves)
     assert '4 solves (4 converged)' in text and 're-plan / plain (where it converged): median' in text
-    # each plain solve is of the re-plan's own NLP (its structure, its measured speed) and finds the planner's
-    # optimum (both to IPOPT's tolerance, 1e-7, from other starts: their fuels agree to 1e-8..5e-7 here)
-    plans = with_yardstick.controller.plans
+    # each plain solve is of the re-plan's own NLP (its structure, its measured speed): the re-plan's point is
+    # feasible in it to the closed loop's constraint tolerance, 1e-7 (a wrong pairing would break its initial
+    # speed by the re-plans' speed differences, below: > 1e-4 m/s, > 1e-5 scaled). The plain solve, from the
+    # planner's cold start only, may end in another local optimum (with some of OpenBLAS's kernels one of these
+    # four does, 0.4 % dearer in fuel): never in a better one than the re-plan's. Two points that both meet
+    # IPOPT's tol = NLP_TOL (scaled KKT error) on one local optimum have objectives within a few tol (measured
+    # here: 2e-8 to 4e-8): 10 tol.
+    plans, transcriptions = with_yardstick.controller.plans, {}
     for (_, problem), sol, plan in zip(yardstick.recorded, solves, plans[2::3]):
         assert plan.kind == 'pulse_glide' and problem['spec'] == plan.spec
         v0 = plan.plan.phases[0].speed_mps[0]
         assert problem['req'].v0 == pytest.approx(v0, abs=1e-9) and sol.phases[0].speed_mps[0] == pytest.approx(
             v0, abs=1e-9)
-        fuel, planned = planned_fuel_l(plan.params, sol.phases), planned_fuel_l(plan.params, plan.plan.phases)
-        assert fuel == pytest.approx(planned, rel=1e-5)
+        if plan.spec not in transcriptions:
+            transcriptions[plan.spec] = Transcription(plan.params, plan.spec, tol=NLP_TOL)
+        tr = transcriptions[plan.spec]
+        nlp, req = tr.nlp, problem['req']
+        p = tr.parameter_vector(req.target, req.soc_in, problem['parameters'])
+        f = ca.Function('f', [nlp.problem['x'], nlp.problem['p']], [nlp.problem['f']])
+        g = ca.Function('g', [nlp.problem['x'], nlp.problem['p']], [nlp.problem['g']])
+        x_plan = tr.pack(plan.plan.phases, req.target)
+        g_plan = np.asarray(g(x_plan, p)).ravel()
+        assert max(np.max(nlp.lbg - g_plan), np.max(g_plan - nlp.ubg)) <= CLOSED_LOOP_ACCEPTABLE_CONSTR_VIOL_TOL
+        assert float(f(x_plan, p)) <= float(f(sol.x, p)) + 10 * NLP_TOL
     # the re-plans' measured speeds differ by more than that tolerance: the pairing above could fail
     speeds = [hp.plan.phases[0].speed_mps[0] for hp in plans]
     assert min(abs(a - b) for a, b in zip(speeds, speeds[1:])) > 1e-4

@@ -24,6 +24,8 @@ from hev_cruise_planner.ocp.transcription import Transcription
 from hev_cruise_planner.planning import receding as H
 from hev_cruise_planner.planning import reference
 from hev_cruise_planner.planning.controller import HorizonController, engine_state
+from hev_cruise_planner.planning.horizon_defaults import CURRENT_PHASE_MIN_S, DEFAULT_PLAN_ITERATIONS
+from hev_cruise_planner.planning.plan import ENGINE_ON_THRESHOLD_W
 from hev_cruise_planner.vehicle import model
 from hev_cruise_planner.vehicle.equivalence import corrected_fuel_l, kinetic_fuel_equivalent_l
 from hev_cruise_planner.vehicle.road import GradePreview, rolling_hills
@@ -34,6 +36,13 @@ KMH = 1 / 3.6
 @pytest.fixture(scope='module')
 def free_planner(params):
     planner = H.HorizonPlanner(params, 'free', 60.0, max_wall_time_s=30.0)   # no outcome depends on the load
+    planner.prepare(60 * KMH)
+    return planner
+
+
+@pytest.fixture(scope='module')
+def budgeted_planner(params):
+    planner = H.HorizonPlanner(params, 'free', 60.0, max_plan_iterations=DEFAULT_PLAN_ITERATIONS)
     planner.prepare(60 * KMH)
     return planner
 
@@ -454,3 +463,30 @@ def test_out_of_time_is_decided_by_the_rejections_kind_not_its_text(free_planner
     assert solver_rejection('Infeasible_Problem_Detected').kind is RejectionKind.SOLVER
     copy = pickle.loads(pickle.dumps(r.rejected['warm']))
     assert copy.kind is RejectionKind.STOPPED and copy == 'IPOPT: User_Requested_Stop'
+
+
+@pytest.mark.parametrize('grade_percent', [2.0, 3.0])
+@pytest.mark.parametrize('engine_on', [False, True])
+def test_a_constant_grade_ahead_gets_a_plan_where_the_optimum_switches_the_engine_now(budgeted_planner,
+                                                                                       grade_percent, engine_on):
+    """A constant 2 % or 3 % grade over the whole preview (10,000 samples of 1 m, as a node's road_grade may
+    send): from a glide whose minimum is over, the optimum starts the engine at once. A current phase of no
+    length is degenerate and stalled IPOPT at its iteration limit, so every re-plan held the target for want of
+    a plan; the current phase now lasts at least CURRENT_PHASE_MIN_S. A budget in iterations: the same result on
+    any machine."""
+    target, planner = 60 * KMH, budgeted_planner
+    planner.restore(None)                                              # cold
+    preview = GradePreview(1.0, 0.0, np.full(10_000, grade_percent))
+    r = planner.plan(target, 0.5, target, preview, engine_on=engine_on, first_min_s=0.0)
+    assert r.kind == 'pulse_glide' and not r.fallback, r.rejected
+    assert not r.rejected, r.rejected                                  # the first start is confirmed
+    first = r.plan.phases[0]
+    assert first.t_s[-1] - first.t_s[0] >= CURRENT_PHASE_MIN_S - 1e-6
+    assert r.corrected_fuel_l <= r.hold_corrected_fuel_l * r.distance_m / r.hold_distance_m + 1e-12
+    # and the re-plan 1 s later, in the state the plan put the vehicle in, warm from it
+    sp = r.plan.resample(0.1)
+    k = 10
+    on = bool(sp['engine_power_w'][k] > ENGINE_ON_THRESHOLD_W)
+    again = planner.plan(float(sp['speed_mps'][k]), float(sp['soc'][k]), target, preview, engine_on=on,
+                         first_min_s=1.0 if on else 0.0, elapsed_s=1.0)
+    assert again.kind == 'pulse_glide' and not again.fallback, again.rejected

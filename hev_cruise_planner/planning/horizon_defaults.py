@@ -45,4 +45,11 @@ PULSE_MIN_POWER_FRACTION = 0.5      # a pulse runs the engine at >= this x min(s
 SOC_BAND_MARGIN = 0.25              # fixed mode: the plan's SOC band is the orbit's swing +- this share of it
 SOC_END_STEP = 0.1                   # a plan ends at the SOC reference, at most this far from the measured SOC
 SPEED_AT_TARGET_MPS = 0.05           # fixed mode: closer than this to the target needs no speed transient
+# The phase the vehicle is in lasts at least this long in every plan (the NLP's first_min_s is at least this): where
+# the optimum switches the engine now, a current phase of no length is degenerate (each of its collocation equations
+# the same) and stalls IPOPT. On a constant 2 % grade at 60 km/h in free mode with the engine off, a cold plan
+# ended at IPOPT's 300 iterations without a point (every re-plan held the target); with 0.1 s it converges in 73
+# and pulses (5.73 l/100 km against 5.86 holding). 0.1 s is the setpoints' period of the drive harness and the
+# node's default: no setpoint can switch sooner.
+CURRENT_PHASE_MIN_S = 0.1
 GAP_LIMIT_S = 10.0                   # the gap to the virtual vehicle is clipped to this many seconds at target

@@ -54,6 +54,7 @@ from .hold import hold_candidate
 from .horizon_defaults import (
     CLOSED_LOOP_HORIZON_RANGE_S,
     CLOSED_LOOP_HORIZON_S,
+    CURRENT_PHASE_MIN_S,
     DEFAULT_GRADE_ROUNDING_STEPS,
     DEFAULT_MAX_WALL_TIME_S,
     DEFAULT_NODES,
@@ -365,7 +366,8 @@ class HorizonPlanner:
         """The values of CLOSED_LOOP_PARAMETERS and the grade samples (``grade``: :meth:`nlp_grade`)."""
         b, cycle = self.params.battery, req.cycle
         lo, hi = self.band(req.target)
-        values = {'v0_mps': req.v0, 'soc_end': req.soc_end, 'gap_m': req.gap_m, 'first_min_s': req.first_min_s,
+        values = {'v0_mps': req.v0, 'soc_end': req.soc_end, 'gap_m': req.gap_m,
+                  'first_min_s': max(req.first_min_s, CURRENT_PHASE_MIN_S),
                   'ref_rate_l_per_s': cycle.rate_l_per_s, 'v_min_mps': lo, 'v_max_mps': hi,
                   'v_end_mps': cycle.v_low_mps, 'v_end_max_mps': cycle.v_high_mps,
                   'transient_direction': float(np.sign(req.target - req.v0)) if spec.phases[0].free_speed else 0.0,
