@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Benchmark of the planner node over real DDS, from an ordinary rclpy client, next to a do-nothing node.
 
-    python bench/bench_node.py                    # 500 requests to the planner and to the do-nothing node
+    python bench/bench_node.py                    # 1000 requests to the planner and to the do-nothing node
+    python bench/bench_node.py --rclpy-defaults --timed   # the client on rclpy's default QoS; the node timed
     python bench/bench_node.py --requests 100 --mode fixed
     python bench/bench_node.py --clients 5 --requests 400   # 5 client processes at once: lost answers
 
@@ -90,23 +91,88 @@ class NullPlanner(Node):
         return response
 
 
+TIMING_PREFIX = 'timing: '
+STAGES = (('hand-off (callback -> worker starts the job)', 'handoff'),
+          ('job (solve, resampling, messages built)', 'job'),
+          ('solve inside the job (solve_time_s)', 'solve'),
+          ('wake (job done -> callback resumed)', 'wake'),
+          ('publish the 7 plan messages', 'publish_plan'),
+          ('publish diagnostics', 'publish_diag'),
+          ('rest of the conclusion (log, health)', 'rest'),
+          ('in the callback, in all', 'total'))
+
+
+def serve_timed() -> int:
+    """The planner node itself (the console script's class and runner), with its ~/solve callback timed
+    from outside: the job, the worker's hand-off and wake-up, each publication (one stderr line
+    ``timing: {json}`` per request). Nothing the node does is changed; the wrappers only read the clock."""
+    from rclpy.exceptions import ParameterException
+    from rclpy.publisher import Publisher
+
+    from hev_cruise_planner.ros import jobs, parameters
+    from hev_cruise_planner.ros import node as node_module
+    from hev_cruise_planner.ros.runner import run
+    clock = time.perf_counter
+    now: dict = {}
+    plain_publish, plain_job = Publisher.publish, jobs.plan_job
+
+    def publish(self, msg):
+        t = clock()
+        plain_publish(self, msg)
+        key = 'publish_plan' if isinstance(msg, (Float64MultiArray, String)) else 'publish_diag'
+        now[key] = now.get(key, 0.0) + clock() - t
+
+    def plan_job(*args, **kwargs):
+        now['job_start'] = clock()
+        outcome = plain_job(*args, **kwargs)
+        now['job_end'] = clock()
+        return outcome
+    Publisher.publish, jobs.plan_job = publish, plan_job
+
+    class Timed(node_module.CruisePlannerNode):
+        async def _on_solve(self, request, response):
+            now.clear()
+            now['enter'] = clock()
+            response = await super()._on_solve(request, response)
+            end = clock()
+            if 'job_end' in now and 'resume' in now:
+                info = json.loads(response.message)
+                out = {'handoff': now['job_start'] - now['enter'], 'job': now['job_end'] - now['job_start'],
+                       'solve': info.get('solve_time_s') or 0.0, 'wake': now['resume'] - now['job_end'],
+                       'publish_plan': now.get('publish_plan', 0.0), 'publish_diag': now.get('publish_diag', 0.0),
+                       'total': end - now['enter']}
+                out['rest'] = end - now['resume'] - out['publish_plan'] - out['publish_diag']
+                sys.stderr.write(TIMING_PREFIX + json.dumps(out) + '\n')
+                sys.stderr.flush()
+            return response
+
+        def _conclude(self, *args, **kwargs):
+            now['resume'] = clock()
+            return super()._conclude(*args, **kwargs)
+    return run(Timed, 'planner', start_errors=(parameters.ConfigError, ParameterException))
+
+
 class OrdinaryClient(Node):
     """Publishes the inputs, calls ~/solve with rclpy.spin_until_future_complete, records the setpoints."""
 
     def __init__(self, namespace: str, name: str = 'bench_client', context=None):
         super().__init__(name, context=context)
         planner = f'{namespace}/{NODE_NAME}'
-        self.speed_pub = self.create_publisher(Float64, f'{namespace}/target_speed', INPUT_QOS)
-        self.soc_pub = self.create_publisher(Float64, f'{namespace}/soc', INPUT_QOS)
-        self.client = self.create_client(Trigger, f'{planner}/solve', qos_profile=self.qos)
+        # rclpy's defaults: depth 10, reliable, volatile (they match the node's QoS) and the services profile
+        input_qos, plan_qos = (10, 10) if self.rclpy_defaults else (INPUT_QOS, PLAN_QOS)
+        self.speed_pub = self.create_publisher(Float64, f'{namespace}/target_speed', input_qos)
+        self.soc_pub = self.create_publisher(Float64, f'{namespace}/soc', input_qos)
+        self.client = (self.create_client(Trigger, f'{planner}/solve') if self.rclpy_defaults
+                       else self.create_client(Trigger, f'{planner}/solve', qos_profile=self.qos))
         self.arrivals: dict[str, tuple[int, float]] = {}
         for key, (topic, _unit) in SEQUENCES.items():
             self.create_subscription(Float64MultiArray, f'{namespace}/{topic}',
-                                     lambda msg, key=key: self._on_sequence(key, msg), PLAN_QOS)
+                                     lambda msg, key=key: self._on_sequence(key, msg), plan_qos)
         self.executor_ = SingleThreadedExecutor(context=context)
         self.executor_.add_node(self)
 
     qos = SERVICE_QOS
+    rclpy_defaults = False
 
     def _on_sequence(self, key, msg):
         self.arrivals[key] = (parse_layout(msg)['plan_id'], time.perf_counter())
@@ -193,7 +259,7 @@ def drive_alternating(namespaces, requests: int, speeds_kmh, soc: float, publish
             client.destroy_node()
 
 
-def start_process(argv, domain: int, ready_text: str, timeout_s: float = 60.0):
+def start_process(argv, domain: int, ready_text: str, timeout_s: float = 60.0, timings: list | None = None):
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
                PYTHONUNBUFFERED='1')
     proc = subprocess.Popen(argv, env=env, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True,
@@ -203,7 +269,11 @@ def start_process(argv, domain: int, ready_text: str, timeout_s: float = 60.0):
         line = proc.stderr.readline()
         if ready_text in line:
             # Keep reading (one log line per plan): a full pipe would block the node's logging.
-            threading.Thread(target=lambda: [None for _ in proc.stderr], daemon=True).start()
+            def drain():
+                for text in proc.stderr:
+                    if timings is not None and text.startswith(TIMING_PREFIX):
+                        timings.append(json.loads(text[len(TIMING_PREFIX):]))
+            threading.Thread(target=drain, daemon=True).start()
             return proc
         if not line and proc.poll() is not None:
             raise SystemExit(f'{argv[0]} exited with {proc.returncode}')
@@ -233,9 +303,17 @@ def print_table(title: str, result: dict) -> None:
           f"answered for an older target {result['stale_target']}")
 
 
+def print_stages(timings) -> None:
+    print(f'inside the planner node, its ~/solve callback ({len(timings)} requests, the last ones):')
+    print(f"  {'ms (the means add up, the medians need not)':<46}{'mean':>9}{'median':>9}{'p99':>9}{'max':>9}")
+    for label, key in STAGES:
+        v = np.asarray([t[key] for t in timings]) * 1e3
+        print(f'  {label:<46}{v.mean():9.2f}{np.median(v):9.2f}{np.percentile(v, 99):9.2f}{v.max():9.2f}')
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    ap.add_argument('--requests', type=int, default=500)
+    ap.add_argument('--requests', type=int, default=1000)
     ap.add_argument('--speeds-kmh', type=float, nargs='+', default=[58.0, 62.0])
     ap.add_argument('--soc', type=float, default=0.5)
     ap.add_argument('--mode', choices=[str(m) for m in Mode], default=str(Mode.FREE))
@@ -243,6 +321,10 @@ def main(argv=None) -> int:
     ap.add_argument('--publishes', type=int, default=3, help='input publications before each call (default 3)')
     ap.add_argument('--clients', type=int, default=1, help='client processes at once (default 1)')
     ap.add_argument('--no-null', action='store_true', help='skip the do-nothing node')
+    ap.add_argument('--rclpy-defaults', action='store_true',
+                    help="the client on rclpy's default QoS (depth 10) for its publishers, subscriptions and client")
+    ap.add_argument('--timed', action='store_true',
+                    help='run the planner node with its ~/solve callback timed from outside (where the time goes)')
     ap.add_argument('--client-depth', type=int, default=SERVICE_QOS.depth,
                     help=f'response history depth of the clients (default {SERVICE_QOS.depth}; rclpy default 10)')
     ap.add_argument('--planner-cmd', type=shlex.split, metavar='COMMAND',
@@ -253,16 +335,20 @@ def main(argv=None) -> int:
     # internal: the do-nothing node, and one client process of --clients
     ap.add_argument('--serve-null', type=int, metavar='SAMPLES', help=argparse.SUPPRESS)
     ap.add_argument('--client-of', metavar='NAMESPACE', help=argparse.SUPPRESS)
+    ap.add_argument('--serve-timed', action='store_true', help=argparse.SUPPRESS)
     argv = sys.argv[1:] if argv is None else list(argv)
     if '--ros-args' in argv:
         argv = argv[:argv.index('--ros-args')]
     opts = ap.parse_args(argv)
 
+    if opts.serve_timed:
+        return serve_timed()
     if opts.serve_null is not None:
         from hev_cruise_planner.ros.runner import run
         return run(lambda: NullPlanner(opts.serve_null, opts.period), 'null_planner')
     OrdinaryClient.qos = QoSProfile(depth=opts.client_depth, history=SERVICE_QOS.history,
                                     reliability=SERVICE_QOS.reliability, durability=SERVICE_QOS.durability)
+    OrdinaryClient.rclpy_defaults = opts.rclpy_defaults
     if opts.client_of is not None:
         rclpy.init()
         try:
@@ -279,13 +365,17 @@ def main(argv=None) -> int:
     bindir = os.path.dirname(sys.executable)
     print(f'planner node benchmark: mode {opts.mode}, targets {opts.speeds_kmh} km/h alternating, SOC {opts.soc:g}, '
           f'{samples} samples x {len(SEQUENCES)} topics, {opts.requests} requests per client, {opts.clients} '
-          f'client(s), inputs published {opts.publishes}x before each call, {os.cpu_count()} CPUs')
+          f'client(s), inputs published {opts.publishes}x before each call, {os.cpu_count()} CPUs, client QoS '
+          f'{"rclpy defaults" if opts.rclpy_defaults else "the node" + chr(39) + "s"}, load average '
+          f'{" ".join(f"{x:.2f}" for x in os.getloadavg())}')
     ns = f'/bench{os.getpid()}'
     t0 = time.perf_counter()
-    planner_cmd = opts.planner_cmd or [os.path.join(bindir, 'planner')]
+    planner_cmd = opts.planner_cmd or ([sys.executable, os.path.abspath(__file__), '--serve-timed'] if opts.timed
+                                       else [os.path.join(bindir, 'planner')])
+    timings: list = []
     planner = start_process([*planner_cmd, '--ros-args', '-r', f'__ns:={ns}', '-p',
                              f'mode:={opts.mode}', '-p', f'setpoint_period_s:={opts.period!r}'],
-                            opts.domain_id, 'ready:')
+                            opts.domain_id, 'ready:', timings=timings)
     print(f'planner start-up to its ready line: {(time.perf_counter() - t0) * 1e3:.0f} ms')
     try:
         if opts.clients > 1:
@@ -328,6 +418,9 @@ def main(argv=None) -> int:
         if result[key] and null_result[key]:
             print(f'  median {label}: planner / do-nothing {np.median(result[key]) / np.median(null_result[key]):.2f}, '
                   f'planner - do-nothing {(np.median(result[key]) - np.median(null_result[key])) * 1e3:.1f} ms')
+    if timings:
+        print_stages(timings[-len(result['response']):])
+    print(f'load average at the end {" ".join(f"{x:.2f}" for x in os.getloadavg())}')
     return 0
 
 
