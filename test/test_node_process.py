@@ -99,10 +99,12 @@ def test_console_script_plans_latches_refuses_and_exits_cleanly_on_sigint(planne
     refused = subprocess.run([script('plan_client'), '--speed-kmh', '500', '--node', f'{ns}/hev_cruise_planner',
                               '--timeout', '30'], env=ros_env(domain), capture_output=True, text=True, timeout=90)
     assert refused.returncode == 1 and 'outside' in json.loads(refused.stdout)['error']
-    # A controller that starts late gets the client's plan (latched, transient local).
+    # A controller that starts late gets the client's plan (latched, transient local). Its wait includes DDS
+    # discovery of eight publishers, which took over 10 s once with the machine's load at 25: 30 s, as the
+    # shipped client's own --timeout above.
     late = Driver(driver.context, ns, node_name='late_controller')
     try:
-        assert late.wait_for_plan(client_reply['plan_id'])['soc']['values'][0] == pytest.approx(0.6)
+        assert late.wait_for_plan(client_reply['plan_id'], timeout_s=30.0)['soc']['values'][0] == pytest.approx(0.6)
     finally:
         late.close()
     rc, out, err = proc.stop(signal.SIGINT)
