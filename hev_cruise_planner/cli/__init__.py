@@ -1,6 +1,7 @@
 """Command line: ``python -m hev_cruise_planner solve ...``, ``figures`` (see :mod:`.study`),
 ``closed-loop`` (a drive under the receding-horizon planner against the baseline cruise control, see
-docs/closed_loop.md) and ``closed-loop-study`` (many such drives on the study's executors,
+docs/closed_loop.md; with ``--lead-cycle`` behind a lead, against the ACC, docs/traffic.md), ``traffic`` (the same
+in SUMO, :mod:`.traffic`) and ``closed-loop-study`` (many such drives on the study's executors,
 :mod:`.study.closed_loop`).
 
 ``solve`` prints a readable summary, or with ``--json`` one JSON object (the contract in the README; strict
@@ -25,6 +26,7 @@ from ..sim.drive import DEFAULT_STEP_S
 from ..vehicle.loader import load_params
 from .output import OutputError, check_output_file, fail, km_h, say, silence_stdout, write_output
 from .study import add_closed_loop_study_parser, run_closed_loop_study
+from .traffic import add_lead_arguments, add_traffic_parser, run_following, run_traffic_command
 
 
 def _float(text: str) -> float:
@@ -58,6 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
                        help='draw speed, SOC and engine power (like Fig. 4 / 6)')
     _add_closed_loop_parser(sub)
     add_closed_loop_study_parser(sub)
+    add_traffic_parser(sub)
     figs = sub.add_parser('figures', help="regenerate the paper's figures (Sections IV to VI)")
     figs.add_argument('--out', required=True, help='output folder for PNG files and the data table')
     figs.add_argument('--quick', action='store_true', help='coarse grids, fast (used by the tests)')
@@ -151,6 +154,7 @@ def _add_closed_loop_parser(sub) -> None:
                          f"{DEFAULT_GRADE_ROUNDING_STEPS['fixed']:g}" ', see docs/closed_loop.md)')
     cl.add_argument('--json', action='store_true', help='print one JSON object instead of a summary')
     cl.add_argument('--plot', default=None, metavar='FILE.png', help='speed, SOC, grade and powers over distance')
+    add_lead_arguments(cl)
 
 
 def _closed_loop_case(args):
@@ -206,9 +210,14 @@ def _closed_loop_case(args):
 def run_closed_loop(args) -> int:
     from ..sim.plant import PlantError
     from ..study.closed_loop import drive_case, plot_run
+    if args.lead_cycle is None and (args.speed_limit_file is not None or args.lead_initial_gap_m is not None):
+        return fail('--speed-limit-file and --lead-initial-gap-m need --lead-cycle (the free-road drive has no '
+                    'speed limit yet)')
     case, problem = _closed_loop_case(args)
     if problem:
         return fail(problem)
+    if args.lead_cycle is not None:
+        return run_following(args)
     try:
         run = drive_case(case)
     except InvalidRequest as exc:
@@ -248,6 +257,8 @@ def main(argv=None) -> int:
             return run_closed_loop(args)
         if args.command == 'closed-loop-study':
             return run_closed_loop_study(args)
+        if args.command == 'traffic':
+            return run_traffic_command(args)
     except OutputError as exc:
         silence_stdout()
         return fail(str(exc))

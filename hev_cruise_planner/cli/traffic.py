@@ -1,0 +1,180 @@
+"""Car following on the command line: ``closed-loop --lead-cycle ...`` (the pulse-and-glide follower against the
+ACC behind a lead, :mod:`hev_cruise_planner.traffic.pg_follower`) and ``traffic`` (the same two egos in the same
+SUMO traffic, :mod:`hev_cruise_planner.traffic.sumo`). Every argument and file is checked before anything is
+simulated; a bad one exits 2 with one line."""
+
+from __future__ import annotations
+
+import math
+
+from .. import jsonio
+from ..traffic.cycles import lead_trace
+from ..traffic.pg_follower import PulseGlideFollower, SpeedLimitedAcc
+from ..traffic.safety import GapBand
+from ..traffic.speed_limit import read_speed_limit_csv
+from ..vehicle.loader import load_params
+from .output import fail, km_h, say
+
+TRAFFIC_MAX_DURATION_S = 7200.0
+MAX_FOLLOWERS = 200
+
+
+def _number(text: str) -> float:
+    import argparse
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'not a number: {text!r}') from None
+
+
+def add_lead_arguments(parser) -> None:
+    """``--lead-cycle``, ``--lead-initial-gap-m`` and ``--speed-limit-file`` (closed-loop and traffic)."""
+    parser.add_argument('--lead-cycle', default=None, metavar='{hwfet,udds,us06,FILE.csv}',
+                        help='a lead vehicle driving this EPA cycle (fastsim) or a time_s,speed_mps CSV file; the '
+                             'planner then follows it (pulse and glide where the gap band allows it) and the '
+                             'baseline is the ACC')
+    parser.add_argument('--lead-initial-gap-m', type=_number, default=None,
+                        help='the gap to the lead at the start, m (default: d0 + 2.1 s x the start speed)')
+    parser.add_argument('--speed-limit-file', default=None, metavar='FILE.csv',
+                        help='speed limits along the road: CSV with header distance_m,speed_limit_kmh (each from '
+                             'its distance on); the target is the limit or --speed-kmh, whichever is lower')
+
+
+def add_traffic_parser(sub) -> None:
+    tr = sub.add_parser('traffic', help='the pulse-and-glide ego and the ACC ego in the same SUMO traffic')
+    add_lead_arguments(tr)
+    tr.add_argument('--followers', type=int, default=5, help='SUMO cars behind the ego (default 5)')
+    tr.add_argument('--lanes', type=int, choices=(1, 2), default=1, help='1 lane, or a 2-lane highway')
+    tr.add_argument('--duration-s', type=_number, default=None, help='length of the drive, s (default: the cycle)')
+    tr.add_argument('--speed-kmh', type=_number, default=130.0, help='set speed, km/h (default 130)')
+    tr.add_argument('--json', action='store_true', help='print one JSON object instead of a summary')
+
+
+def _lead_inputs(args, duration_s, speed_kmh):
+    """(params, trace, speed limit, None) after checking them, or (None, None, None, one-line reason)."""
+    if not (math.isfinite(speed_kmh) and speed_kmh > 0):
+        return None, None, None, f'--speed-kmh must be a positive finite number, got {speed_kmh}'
+    if duration_s is not None and not (math.isfinite(duration_s) and 0 < duration_s <= TRAFFIC_MAX_DURATION_S):
+        return None, None, None, f'--duration-s must be within (0, {TRAFFIC_MAX_DURATION_S:g}] s, got {duration_s}'
+    try:
+        params = load_params()
+    except ValueError as exc:
+        return None, None, None, f'cannot load vehicle config: {exc}'
+    if not params.vehicle.min_speed < speed_kmh / 3.6 <= params.max_speed:
+        return None, None, None, (f'--speed-kmh {km_h(speed_kmh)} is outside the model\'s range '
+                                  f'({km_h(params.vehicle.min_speed * 3.6)}, {km_h(params.max_speed * 3.6)}] km/h')
+    try:
+        trace = lead_trace(args.lead_cycle)
+    except ValueError as exc:
+        return None, None, None, f'--lead-cycle: {exc}'
+    gap = args.lead_initial_gap_m
+    d0 = GapBand().standstill_gap_m
+    if gap is not None and not (math.isfinite(gap) and d0 <= gap <= 1000.0):
+        return None, None, None, f'--lead-initial-gap-m must be within [{d0:g}, 1000] m, got {gap}'
+    limit = None
+    if args.speed_limit_file is not None:
+        try:
+            limit = read_speed_limit_csv(args.speed_limit_file)
+        except ValueError as exc:
+            return None, None, None, f'--speed-limit-file: {exc}'
+    return params, trace, limit, None
+
+
+def _report(result: dict, follower: PulseGlideFollower) -> dict:
+    st = follower.stats()
+    result.update({'baseline': 'acc', 'replan_time_ms': st['replan_time_ms'], 'probe_time_ms': st['probe_time_ms'],
+                   'replans': st['replans'], 'probes': st['probes'],
+                   'pulse_glide_fraction': st['pulse_glide_fraction'], 'follow_reasons': st['follow_reasons'],
+                   'replan_period_s': follower.replan_period_s})
+    return result
+
+
+def _summary(d: dict, what: str) -> str:
+    tg, ms = d['time_gap_s'], d['replan_time_ms']
+
+    def f(x, spec='.1f'):
+        return 'n/a' if x is None else format(x, spec)
+    return (f"{what} behind {d['lead']} for {d['duration_s']:g} s\n"
+            f"  pulse-and-glide follower {d['corrected_fuel_l_per_100km']:.4f} l/100 km (SOC difference as fuel), "
+            f"ACC {d['baseline_corrected_fuel_l_per_100km']:.4f}: saving {d['fuel_saving_percent']:.2f} %\n"
+            f"  collisions {d['collisions']}, min gap {d['min_gap_m']:.2f} m, time gap p5/p50/p95 "
+            f"{f(tg['p5'], '.2f')}/{f(tg['p50'], '.2f')}/{f(tg['p95'], '.2f')} s, safety overrides "
+            f"{d['safety_override_fraction'] * 100:.2f} % of steps, pulse and glide "
+            f"{d['pulse_glide_fraction'] * 100:.1f} %"
+            f"\n  10 Hz re-plans {d['replans']}: p50 {f(ms['p50'])} ms, p99 {f(ms['p99'])} ms, max {f(ms['max'])} ms")
+
+
+def run_following(args) -> int:
+    """``closed-loop --lead-cycle``: the follower and the ACC behind the lead on the project's plant."""
+    from ..traffic.following import follow
+    from ..traffic.lead import LeadVehicle
+    if args.mode != 'free':
+        return fail('--lead-cycle needs --mode free (pulse and glide in speed; fixed mode does not follow)')
+    if args.plot:
+        return fail('--plot is not drawn with --lead-cycle yet')
+    params, trace, limit, problem = _lead_inputs(args, args.duration_s, args.speed_kmh)
+    if problem:
+        return fail(problem)
+    case_road = None
+    if args.grade_file:
+        from ..vehicle.road import GradeProfile
+        try:
+            case_road = GradeProfile.from_csv(args.grade_file)
+        except ValueError as exc:
+            return fail(f'--grade-file: {exc}')
+    v0 = None if args.initial_speed_kmh is None else args.initial_speed_kmh / 3.6
+    if v0 is not None and not (math.isfinite(v0) and 0 <= v0 <= params.max_speed):
+        return fail(f'--initial-speed-kmh must be within [0, {km_h(params.max_speed * 3.6)}] km/h')
+    target = args.speed_kmh / 3.6
+    follower = PulseGlideFollower(params, target, speed_limit=limit, replan_period_s=args.replan_period_s)
+    common = dict(duration_s=args.duration_s, initial_gap_m=args.lead_initial_gap_m, initial_speed_mps=v0,
+                  soc0=args.soc, road=case_road, mass_error_percent=args.mass_error_percent)
+    try:
+        result = follow(params, follower, LeadVehicle(trace), **common)
+        acc = follow(params, SpeedLimitedAcc(params, target, speed_limit=limit), LeadVehicle(trace), **common)
+    except ValueError as exc:
+        return fail(str(exc))
+    d = result.to_dict()
+    d.update({'baseline_fuel_l_per_100km': acc.fuel_l_per_100km,
+              'baseline_corrected_fuel_l_per_100km': acc.corrected_fuel_l_per_100km,
+              'fuel_saving_percent': (1.0 - result.corrected_fuel_l_per_100km / acc.corrected_fuel_l_per_100km) * 100.0,
+              'baseline_collisions': acc.collisions, 'baseline_min_gap_m': acc.min_gap_m,
+              'baseline_time_gap_s': acc.time_gap_s, 'speed_limit_file': args.speed_limit_file,
+              'target_speed_kmh': args.speed_kmh})
+    d = _report(d, follower)
+    say(jsonio.dumps(d) if args.json else _summary(d, 'closed loop, pulse-and-glide follower'))
+    return 0
+
+
+def run_traffic_command(args) -> int:
+    """``traffic``: both egos in the same SUMO traffic (:func:`~hev_cruise_planner.traffic.sumo.compare`)."""
+    if args.lead_cycle is None:
+        return fail('traffic needs --lead-cycle {hwfet,udds,us06,FILE.csv}')
+    if not 0 <= args.followers <= MAX_FOLLOWERS:
+        return fail(f'--followers must be within [0, {MAX_FOLLOWERS}], got {args.followers}')
+    params, trace, limit, problem = _lead_inputs(args, args.duration_s, args.speed_kmh)
+    if problem:
+        return fail(problem)
+    from ..traffic.sumo import TrafficScenario, compare, run_traffic
+    scenario = TrafficScenario(lanes=args.lanes, followers=args.followers)
+    target = args.speed_kmh / 3.6
+    follower = PulseGlideFollower(params, target, speed_limit=limit)
+    common = dict(scenario=scenario, duration_s=args.duration_s, initial_gap_m=args.lead_initial_gap_m)
+    try:
+        result = run_traffic(params, follower, trace, **common)
+        acc = run_traffic(params, SpeedLimitedAcc(params, target, speed_limit=limit), trace, **common)
+    except (ValueError, RuntimeError) as exc:
+        return fail(str(exc))
+    d = compare(result, acc)
+    d.update({'baseline_corrected_fuel_l_per_100km': acc.ego['corrected_fuel_l_per_100km'],
+              'baseline_collisions': acc.collisions, 'baseline_emergency_braking': acc.emergency_braking,
+              'baseline_followers_fuel_l_per_100km': acc.followers_fuel_l_per_100km,
+              'baseline_followers_travel_time_s': acc.followers_travel_time_s})
+    d = _report(d, follower)
+    if args.json:
+        say(jsonio.dumps(d))
+    else:
+        say(_summary(d, f"SUMO {d['sumo_version']}, {args.lanes} lane(s), {args.followers} followers")
+            + f"\n  followers: fuel {d['followers_fuel_change_percent']:+.2f} %, travel time "
+              f"{d['followers_travel_time_change_percent']:+.2f} % against the ACC ego")
+    return 0

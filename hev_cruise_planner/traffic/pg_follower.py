@@ -1,0 +1,329 @@
+"""Pulse-and-glide in car following: the receding-horizon planner where the gap band allows it, the ACC law where not.
+
+:class:`PulseGlideFollower` is a following controller (:mod:`.following`: ``(measurement, lead, grade, dt) ->
+(engine W, motor W)``), a supervisor with two modes:
+
+- **pulse and glide** (``png``): every ``replan_period_s`` (0.1 s: 10 Hz) it asks the receding-horizon planner
+  (:class:`~hev_cruise_planner.planning.receding.HorizonPlanner`, free mode) for a plan from the measured state and
+  follows it sample by sample until the next re-plan;
+- **follow** (``follow``): the ACC law (:class:`~.acc.AccController`: the cruise baseline's speed controller and
+  the constant-time-gap law, whichever accelerates less), at the planner's time gap (``plan_time_gap_s``, the
+  band's middle: 2.1 s), so that a pulse-and-glide plan can start with room on both sides of the gap. While
+  following it probes for a plan every ``probe_period_s`` (1 s) with a larger iteration budget (the ACC commands
+  meanwhile: a probe is never late).
+
+**The plan.** Target (mean) speed: the lead's speed, the set speed and the speed limit ahead, whichever is lowest,
+rounded to TARGET_STEP_KMH (1 km/h: the reference orbit of each target is computed once, :mod:`.reference`'s
+cache, and a lead speed that wavers by a few tenths does not move the target every re-plan). The lead is
+predicted at constant speed (:func:`~.lead.predict_constant_speed`, the reasons in :mod:`.lead`), and the plan's
+gap to the virtual vehicle (``gap_m`` of :meth:`~.receding.HorizonPlanner.plan`) is set so that the plan ends
+``d0 + plan_time_gap_s v_lead`` behind that prediction: the plan pulses and glides around the lead's speed and
+the gap floats in the band. Where the set speed or the limit is below the lead's speed (the lead pulls away) the
+gap is to a virtual vehicle at the target, as on the free road. The plans take the road as flat (``grade=False``:
+the traffic scenarios are flat; the plant still gets any grade).
+
+**The check, with hysteresis.** A plan is followed only if it is a pulse-and-glide plan (not the planner's hold
+plan: holding is the ACC's job) and its predicted gap ``gap + v_lead tau - s_plan(tau)`` stays inside the band
+``[d0 + h_min v(tau), d0 + h_max v(tau)]`` over the whole plan with a margin of ``enter_margin_s`` x v(tau) to
+enter pulse-and-glide and ``stay_margin_s`` x v(tau) to stay in it (the upper edge only where the lead is the
+target: a lead faster than the limit may leave). Where the speed limit is set, the plan's speeds are bounded by
+the lowest limit ahead (the planner's speed band, ``HorizonPlanner.speed_band_mps``). A plan that fails, is
+refused, is a hold plan, or fails the check: the ACC law at once, from this step on.
+
+**Safety is not here.** Every command, whichever mode made it, passes the safety filter of the harness
+(:class:`~.safety.SafetyFilter`, the last word; friction brake allowed), which rests on no plan.
+
+**Deterministic.** Re-plans are budgeted in solver iterations (``replan_iterations``, ``probe_iterations``), never
+wall time; the wall time of every plan is recorded (``replan_times_s``) and reported, not used. A host that plans
+in real time may give ``max_replan_wall_s``: a plan that took longer is late and the ACC law takes over.
+
+Pure Python, no ROS.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from ..errors import InvalidRequest, PlanningError
+from ..kinds import Mode
+from ..planning.outcomes import PlanKind
+from ..planning.plan import ENGINE_ON_THRESHOLD_W
+from ..planning.receding import HorizonPlanner
+from ..sim.drive import Measurement
+from ..sim.plant import PlantError
+from ..vehicle import model
+from ..vehicle.params import HEVParams
+from .acc import AccController
+from .lead import LeadState
+from .safety import GapBand
+from .speed_limit import SpeedLimit
+
+DEFAULT_REPLAN_PERIOD_S = 0.1          # 10 Hz (the issue): the lead changes what is possible within a second
+DEFAULT_PROBE_PERIOD_S = 1.0           # while following: how often a plan is tried
+DEFAULT_REPLAN_ITERATIONS = 25         # per 10 Hz re-plan: ~50 ms at ~2 ms an iteration (the p99 the issue asks)
+DEFAULT_PROBE_ITERATIONS = 150         # per probe: a cold plan takes 30-40 iterations, warm ones fewer than 10
+DEFAULT_ENTER_MARGIN_S = 0.15          # time-gap margin inside the band to start pulse-and-glide
+DEFAULT_STAY_MARGIN_S = 0.0            # ... and to keep it (hysteresis)
+DEFAULT_MIN_PLAN_SPEED_MPS = 30.0 / 3.6  # below it the band is too narrow for a pulse (at 30 km/h: 15 m wide)
+DEFAULT_CHECK_HORIZON_S = None          # the gap is checked over this much of the plan (None: all of it)
+DEFAULT_MIN_CYCLE_SAVING_PERCENT = 5.0  # plan only where the orbit at the target saves this much on constant speed
+TARGET_STEP_KMH = 1.0
+LIMIT_PREVIEW_S = 5.0                  # the ACC's set speed: the lowest limit within this many seconds ahead
+SPEED_LIMIT_TOLERANCE_MPS = 0.05       # a plan's speed may exceed the limit by the NLP's tolerance
+PNG, FOLLOW = 'png', 'follow'
+
+
+class SpeedLimitedAcc(AccController):
+    """The ACC whose set speed is the lower of its target and the speed limit within LIMIT_PREVIEW_S ahead (the
+    baseline where a speed limit is given)."""
+
+    def __init__(self, params: HEVParams, target_speed_mps: float, band: GapBand | None = None, *,
+                 speed_limit: SpeedLimit | None = None, **kwargs):
+        super().__init__(params, target_speed_mps, band, **kwargs)
+        self.set_speed_mps = float(target_speed_mps)
+        self.speed_limit = speed_limit
+
+    def __call__(self, measurement: Measurement, lead: LeadState | None, grade_percent: float,
+                 dt_s: float) -> tuple[float, float]:
+        cap = self.set_speed_mps
+        if self.speed_limit is not None:
+            cap = min(cap, self.speed_limit.ahead(measurement.distance_m,
+                                                  max(measurement.speed_mps, 0.0) * LIMIT_PREVIEW_S))
+        self.cruise.target_speed_mps = cap
+        return super().__call__(measurement, lead, grade_percent, dt_s)
+
+
+def predicted_gap_m(lead: LeadState, t_s: np.ndarray, speed_mps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(gap m, ego distance m) along a plan sampled at ``t_s`` with ``speed_mps``, behind the lead predicted at
+    constant speed (the distance is the trapezoid of the samples)."""
+    s = np.concatenate(([0.0], np.cumsum(0.5 * (speed_mps[1:] + speed_mps[:-1]) * np.diff(t_s))))
+    return lead.gap_m + lead.speed_mps * t_s - s, s
+
+
+class PulseGlideFollower:
+    """The supervisor of the module docstring; ``target_speed_mps`` is the set speed (may be changed while
+    driving: :meth:`set_target_speed`)."""
+
+    name = 'pulse_glide_follower'
+
+    def __init__(self, params: HEVParams, target_speed_mps: float, *, band: GapBand | None = None,
+                 speed_limit: SpeedLimit | None = None, planner: HorizonPlanner | None = None,
+                 replan_period_s: float = DEFAULT_REPLAN_PERIOD_S, probe_period_s: float = DEFAULT_PROBE_PERIOD_S,
+                 replan_iterations: int = DEFAULT_REPLAN_ITERATIONS, probe_iterations: int = DEFAULT_PROBE_ITERATIONS,
+                 plan_time_gap_s: float | None = None, enter_margin_s: float = DEFAULT_ENTER_MARGIN_S,
+                 stay_margin_s: float = DEFAULT_STAY_MARGIN_S, min_plan_speed_mps: float = DEFAULT_MIN_PLAN_SPEED_MPS,
+                 check_horizon_s: float | None = DEFAULT_CHECK_HORIZON_S,
+                 min_cycle_saving_percent: float = DEFAULT_MIN_CYCLE_SAVING_PERCENT, soc_reference: float | None = None,
+                 max_replan_wall_s: float | None = None):
+        self.params = params
+        self.band = band or GapBand()
+        for name, x in (('replan_period_s', replan_period_s), ('probe_period_s', probe_period_s)):
+            if not (isinstance(x, (int, float)) and math.isfinite(x) and x > 0):
+                raise ValueError(f'{name} must be a positive number of seconds, got {x!r}')
+        for name, x in (('replan_iterations', replan_iterations), ('probe_iterations', probe_iterations)):
+            if not (isinstance(x, int) and x >= 1):
+                raise ValueError(f'{name} must be an integer >= 1, got {x!r}')
+        h = 0.5 * (self.band.min_time_gap_s + self.band.max_time_gap_s) if plan_time_gap_s is None \
+            else float(plan_time_gap_s)
+        if not self.band.min_time_gap_s < h < self.band.max_time_gap_s:
+            raise ValueError(f'plan_time_gap_s {h!r} must be inside the band ({self.band.min_time_gap_s:g}, '
+                             f'{self.band.max_time_gap_s:g}) s')
+        self.plan_time_gap_s = h
+        self.replan_period_s, self.probe_period_s = float(replan_period_s), float(probe_period_s)
+        self.replan_iterations, self.probe_iterations = replan_iterations, probe_iterations
+        self.enter_margin_s, self.stay_margin_s = float(enter_margin_s), float(stay_margin_s)
+        self.min_plan_speed_mps = float(min_plan_speed_mps)
+        self.min_cycle_saving_percent = float(min_cycle_saving_percent)
+        self._cycle_saving: dict[float, float] = {}
+        self.check_horizon_s = math.inf if check_horizon_s is None else float(check_horizon_s)
+        self.max_replan_wall_s = max_replan_wall_s
+        self.speed_limit = speed_limit
+        self.planner = planner or HorizonPlanner(params, Mode.FREE, max_plan_iterations=probe_iterations, grade=False)
+        if self.planner.max_plan_iterations is None:
+            raise ValueError('the planner must be budgeted in iterations (max_plan_iterations) for a simulated drive')
+        self.acc = SpeedLimitedAcc(params, target_speed_mps, self.band, speed_limit=speed_limit, time_gap_s=h,
+                                   soc_reference=soc_reference)
+        self.set_speed_mps = float(target_speed_mps)
+        self.soc_reference = soc_reference
+        self.mode = FOLLOW
+        self._setpoints: dict | None = None
+        self._plan_t: float | None = None       # when the plan being followed was made
+        self._last_plan_t: float | None = None  # when the planner last made an NLP plan (its warm start)
+        self._next_plan_t = -math.inf
+        self._engine_on, self._since = False, -math.inf
+        self._virtual: tuple[float, float, float] | None = None     # (t, s, target) of the virtual vehicle
+        self.replan_times_s: list[float] = []      # the 10 Hz re-plans made while pulsing and gliding, wall s
+        self.probe_times_s: list[float] = []       # the probes made while following, wall s
+        self.plans = 0
+        self.mode_steps = {PNG: 0, FOLLOW: 0}
+        self.follow_reasons: dict[str, int] = {}
+        self.planned_gap_m: np.ndarray | None = None     # the predicted gap of the plan being followed
+
+    # --- the set speed -------------------------------------------------------------------------------------
+
+    @property
+    def target_speed_mps(self) -> float:
+        return self.set_speed_mps
+
+    def set_target_speed(self, speed_mps: float) -> None:
+        """A new set speed while driving (the next re-plan takes it)."""
+        v = float(speed_mps)
+        if not (math.isfinite(v) and self.params.vehicle.min_speed < v <= self.params.max_speed):
+            raise ValueError(f'target speed {speed_mps!r} m/s is outside the model\'s range')
+        self.set_speed_mps = v
+        self.acc.set_speed_mps = v
+        self._next_plan_t = -math.inf
+
+    def cap_mps(self, measurement: Measurement) -> float:
+        """The set speed or the lowest limit within LIMIT_PREVIEW_S ahead, whichever is lower, m/s."""
+        cap = self.set_speed_mps
+        if self.speed_limit is not None:
+            cap = min(cap, self.speed_limit.ahead(measurement.distance_m,
+                                                  max(measurement.speed_mps, 0.0) * LIMIT_PREVIEW_S))
+        return cap
+
+    # --- one step ------------------------------------------------------------------------------------------
+
+    def __call__(self, measurement: Measurement, lead: LeadState | None, grade_percent: float,
+                 dt_s: float) -> tuple[float, float]:
+        t = measurement.t_s
+        if t >= self._next_plan_t - 1e-9:
+            why = self._replan(measurement, lead)
+            if why is not None:
+                self._follow(why)
+            self._next_plan_t = t + (self.replan_period_s if self.mode == PNG else self.probe_period_s)
+        command = None
+        if self.mode == PNG:
+            if t - self._plan_t > self.replan_period_s + 1e-9:      # no re-plan in time: the ACC law takes over
+                self._follow('late')
+            else:
+                sp = self._setpoints
+                k = min(int(math.floor((t - self._plan_t) / self.replan_period_s + 1e-9)), sp['t_s'].size - 1)
+                command = (float(sp['engine_power_w'][k]), float(sp['motor_power_w'][k]))
+        if command is None:
+            command = self.acc(measurement, lead, grade_percent, dt_s)
+        self.mode_steps[self.mode] += 1
+        on = command[0] > ENGINE_ON_THRESHOLD_W
+        if on != self._engine_on:
+            self._engine_on, self._since = on, t
+        return command
+
+    def _follow(self, reason: str) -> None:
+        self.mode, self._setpoints, self._plan_t, self.planned_gap_m = FOLLOW, None, None, None
+        self.follow_reasons[reason] = self.follow_reasons.get(reason, 0) + 1
+
+    def _target(self, measurement: Measurement, lead: LeadState | None) -> tuple[float, float, bool]:
+        """(the plan's target, the cap, whether the lead is the target)."""
+        cap = self.cap_mps(measurement)
+        lead_bound = lead is not None and lead.speed_mps <= cap
+        raw = lead.speed_mps if lead_bound else cap
+        target = round(raw * 3.6 / TARGET_STEP_KMH) * TARGET_STEP_KMH / 3.6
+        target = min(max(target, self.planner.min_target_speed_mps), cap, self.planner.max_target_speed_mps)
+        return target, cap, lead_bound
+
+    def cycle_saving_percent(self, target_speed_mps: float) -> float:
+        """What the planner's periodic orbit at this target saves on holding it (per cent of the constant-speed
+        fuel; <= 0 where it does not pay)."""
+        if target_speed_mps not in self._cycle_saving:
+            cycle = self.planner.cycle(target_speed_mps)
+            cs = float(model.constant_speed_fuel(self.params, target_speed_mps)[1])
+            fuel = cycle.rate_l_per_s / target_speed_mps * 1e5
+            self._cycle_saving[target_speed_mps] = (1.0 - fuel / cs) * 100.0 if cycle.pays else 0.0
+        return self._cycle_saving[target_speed_mps]
+
+    def _virtual_gap(self, measurement: Measurement, target: float) -> float:
+        t, s = measurement.t_s, measurement.distance_m
+        if self._virtual is None or self._virtual[2] != target or self.mode != PNG:
+            self._virtual = (t, s, target)
+        t0, s0, _ = self._virtual
+        return s0 + target * (t - t0) - s
+
+    def _replan(self, measurement: Measurement, lead: LeadState | None) -> str | None:
+        """Make and check a plan; None if it is followed from now on, else why not."""
+        v, t = measurement.speed_mps, measurement.t_s
+        target, cap, lead_bound = self._target(measurement, lead)
+        if min(v, target) < self.min_plan_speed_mps:
+            return 'slow'
+        planner = self.planner
+        if self.cycle_saving_percent(target) < self.min_cycle_saving_percent:
+            return 'no_saving'
+        if lead_bound:
+            period = planner.cycle(target).period_s
+            nominal = max(1, int(round(planner.horizon_s / period))) * period     # the plan's nominal horizon
+            gap = lead.gap_m - self.band.standstill_gap_m - self.plan_time_gap_s * lead.speed_mps \
+                + (lead.speed_mps - target) * nominal
+        else:
+            gap = self._virtual_gap(measurement, target)
+        if self.soc_reference is None:
+            self.soc_reference = measurement.soc
+        minimum = planner.min_on_s if self._engine_on else planner.min_off_s
+        first_min = max(0.0, minimum - (t - self._since))
+        elapsed = None if self._last_plan_t is None else t - self._last_plan_t
+        planner.max_plan_iterations = self.replan_iterations if self.mode == PNG else self.probe_iterations
+        planner.speed_band_mps = None if self.speed_limit is None else (0.0, cap)
+        started, times = time.perf_counter(), self.replan_times_s if self.mode == PNG else self.probe_times_s
+        try:
+            result = planner.plan(v, measurement.soc, target, None, gap, soc_reference=self.soc_reference,
+                                  engine_on=self._engine_on, first_min_s=first_min, elapsed_s=elapsed)
+        except (InvalidRequest, PlanningError, PlantError):
+            return 'failed'
+        finally:
+            times.append(time.perf_counter() - started)
+            self.plans += 1
+        if result.plan is not None:
+            self._last_plan_t = t
+        if self.max_replan_wall_s is not None and result.solve_time_s > self.max_replan_wall_s:
+            return 'late'
+        if result.kind is not PlanKind.PULSE_GLIDE:
+            return 'hold'
+        sp = result.resample(self.replan_period_s)
+        tau, vp = np.asarray(sp['t_s'], float), np.asarray(sp['speed_mps'], float)
+        if not all(np.all(np.isfinite(sp[k])) for k in ('t_s', 'speed_mps', 'engine_power_w', 'motor_power_w')):
+            return 'failed'
+        if self.speed_limit is not None:
+            s = np.concatenate(([0.0], np.cumsum(0.5 * (vp[1:] + vp[:-1]) * np.diff(tau))))
+            limits = np.array([self.speed_limit.at(measurement.distance_m + x) for x in s])
+            if np.any(vp > limits + SPEED_LIMIT_TOLERANCE_MPS):
+                return 'speed_limit'
+        if lead is not None:
+            why = self.check_band(lead, tau, vp, lead_bound)
+            if why is not None:
+                return why
+            self.planned_gap_m = predicted_gap_m(lead, tau, vp)[0]
+        self._setpoints, self._plan_t, self.mode = sp, t, PNG
+        return None
+
+    def check_band(self, lead: LeadState, t_s: np.ndarray, speed_mps: np.ndarray, upper: bool) -> str | None:
+        """None if the plan's predicted gap stays in the band (with the margin of the mode), else ``band_low`` or
+        ``band_high``; the upper edge only if ``upper``."""
+        n = int(np.searchsorted(t_s, self.check_horizon_s, side='right'))
+        t_s, speed_mps = t_s[:n], speed_mps[:n]
+        gap, _ = predicted_gap_m(lead, t_s, speed_mps)
+        margin = (self.stay_margin_s if self.mode == PNG else self.enter_margin_s) * speed_mps
+        if np.any(gap < self.band.min_gap_m(speed_mps) + margin):
+            return 'band_low'
+        if upper and np.any(gap > self.band.max_gap_m(speed_mps) - margin):
+            return 'band_high'
+        return None
+
+    # --- the report ----------------------------------------------------------------------------------------
+
+    def stats(self) -> dict:
+        """Plans made, the share of steps in pulse-and-glide, why it followed, the wall time (ms) of the 10 Hz
+        re-plans (``replan_time_ms``) and of the probes (``probe_time_ms``)."""
+        steps = sum(self.mode_steps.values())
+        return {'plans': self.plans, 'replans': len(self.replan_times_s), 'probes': len(self.probe_times_s),
+                'pulse_glide_fraction': self.mode_steps[PNG] / steps if steps else 0.0,
+                'follow_reasons': dict(self.follow_reasons), 'replan_time_ms': time_stats_ms(self.replan_times_s),
+                'probe_time_ms': time_stats_ms(self.probe_times_s)}
+
+
+def time_stats_ms(times_s) -> dict:
+    """p50, p99 and max of wall times given in s, ms (None without any)."""
+    ms = np.asarray(times_s, dtype=float) * 1e3
+    if ms.size == 0:
+        return {'p50': None, 'p99': None, 'max': None}
+    return {'p50': float(np.median(ms)), 'p99': float(np.percentile(ms, 99)), 'max': float(ms.max())}

@@ -1,0 +1,148 @@
+"""Pulse-and-glide in car following (traffic.pg_follower): safety, the band, fuel against the ACC, determinism.
+
+The figures asserted are the method's (docs/traffic.md, "Pulse-and-glide behind a lead"), with tolerances from it;
+the issue's fuel targets (HWFET >= 8 %, UDDS >= 5 %) are not met and are not asserted: the doc says by how much
+and why.
+"""
+
+import numpy as np
+import pytest
+
+from hev_cruise_planner.traffic.acc import AccController
+from hev_cruise_planner.traffic.cycles import SpeedTrace, standard_cycle
+from hev_cruise_planner.traffic.following import follow
+from hev_cruise_planner.traffic.lead import LeadState, LeadVehicle
+from hev_cruise_planner.traffic.pg_follower import FOLLOW, PNG, PulseGlideFollower, SpeedLimitedAcc
+from hev_cruise_planner.traffic.speed_limit import SpeedLimit, read_speed_limit_csv
+from hev_cruise_planner.vehicle.equivalence import kinetic_fuel_equivalent_l
+
+KMH = 1 / 3.6
+D0 = 5.0
+
+
+def _saving_percent(result, baseline):
+    return (1.0 - result.corrected_fuel_l_per_100km / baseline.corrected_fuel_l_per_100km) * 100.0
+
+
+def _steady(kmh, duration_s, brake_at_s=None, decel=6.0):
+    if brake_at_s is None:
+        return SpeedTrace(f'steady {kmh:g} km/h', np.array([0.0, duration_s]), np.array([kmh * KMH] * 2))
+    return SpeedTrace.braking(kmh * KMH, decel, brake_at_s, duration_s)
+
+
+@pytest.mark.parametrize('kmh, brake_at_s', [(100.0, 20.0), (80.0, 60.0)])
+def test_lead_brakes_at_6_to_a_stop(params, kmh, brake_at_s):
+    """From 100 km/h (the issue's case: the orbit does not pay there, the ACC law follows) and from 80 km/h, where
+    the car pulses and glides until the lead brakes: no collision, the gap never below d0."""
+    lead = LeadVehicle(_steady(kmh, brake_at_s + kmh * KMH / 6.0 + 15.0, brake_at_s))
+    f = PulseGlideFollower(params, 130 * KMH)
+    r = follow(params, f, lead, duration_s=lead.trace.duration_s)
+    assert r.collisions == 0 and r.min_gap_m >= D0
+    assert r.traces['speed_mps'][-1] < 0.2                 # it stopped behind the lead
+    if kmh == 80.0:
+        assert f.mode_steps[PNG] > 0.5 * brake_at_s / 0.1   # it was pulsing and gliding before the lead braked
+    assert f.mode == FOLLOW
+
+
+@pytest.fixture(scope='module')
+def steady80(params):
+    lead = LeadVehicle(_steady(80.0, 300.0))
+    f = PulseGlideFollower(params, 130 * KMH)
+    return f, follow(params, f, lead, duration_s=200.0), follow(params, AccController(params, 130 * KMH), lead,
+                                                                  duration_s=200.0)
+
+
+def test_steady_lead_pulses_and_glides_in_the_band(params, steady80):
+    f, r, acc = steady80
+    st = f.stats()
+    assert st['pulse_glide_fraction'] > 0.9 and st['replans'] > 1500        # 10 Hz re-plans
+    assert r.collisions == 0 and r.safety_override_fraction == 0.0
+    assert r.time_gap_band_fraction == 1.0
+    tg = r.time_gap_s
+    assert 1.2 <= tg['p5'] <= tg['p95'] <= 3.0
+    # the orbit at 80 km/h saves 1.82 % on constant speed (planning.reference); the drive ends mid-cycle, so the
+    # kinetic energy is put back to 80 km/h in both before comparing: within 1 point of the orbit's saving
+    def put_back(res):
+        return res.fuel_l + res.soc_fuel_equivalent_l + kinetic_fuel_equivalent_l(
+            params, float(res.traces['speed_mps'][-1]), 80 * KMH)
+    saving = (1.0 - put_back(r) / r.distance_m / (put_back(acc) / acc.distance_m)) * 100.0
+    assert 0.8 <= saving <= 2.8
+
+
+def test_a_plan_that_leaves_the_band_is_refused(params, steady80):
+    f = PulseGlideFollower(params, 130 * KMH)
+    t = np.arange(0.0, 30.0, 0.1)
+    v = np.full_like(t, 22.0)
+    lead = LeadState(gap_m=D0 + 2.0 * 22.0, speed_mps=22.0)
+    assert f.check_band(lead, t, v, True) is None
+    assert f.check_band(lead, t, v + 1.0, True) == 'band_low'      # closes 29 m in 30 s: below 1.2 s
+    assert f.check_band(lead, t, v - 1.0, True) == 'band_high'
+    assert f.check_band(lead, t, v - 1.0, False) is None             # a lead above the limit may leave
+
+
+@pytest.fixture(scope='module')
+def cycles(params):
+    out = {}
+    for name, duration in (('hwfet', None), ('udds', 505.0)):      # UDDS: its first 505 s (the FTP's bag 1)
+        trace = standard_cycle(name)
+        duration = trace.duration_s if duration is None else duration
+        f = PulseGlideFollower(params, 130 * KMH)
+        out[name] = (f, follow(params, f, LeadVehicle(trace), duration_s=duration),
+                     follow(params, AccController(params, 130 * KMH), LeadVehicle(trace), duration_s=duration))
+    return out
+
+
+@pytest.mark.parametrize('name', ['hwfet', 'udds'])
+def test_behind_standard_cycles(cycles, name):
+    f, r, acc = cycles[name]
+    assert r.collisions == 0 and r.min_gap_m >= D0
+    assert r.safety_override_fraction <= 0.02
+    assert r.time_gap_band_fraction >= (0.95 if name == 'hwfet' else 0.8)
+    # never worse than the ACC: the follow law at the band's middle (2.1 s) follows the lead's swings more softly
+    # than the ACC at 1.2 s; both end at rest, so no kinetic energy is left over
+    assert _saving_percent(r, acc) >= 0.0
+    assert f.stats()['plans'] > 0
+
+
+def test_speed_limit_caps_the_set_speed(params, tmp_path):
+    path = tmp_path / 'limits.csv'
+    path.write_text('distance_m,speed_limit_kmh\n0,100\n500,50\n')
+    limit = read_speed_limit_csv(str(path))
+    assert limit.at(499.0) == pytest.approx(100 * KMH) and limit.ahead(400.0, 200.0) == pytest.approx(50 * KMH)
+    lead = LeadVehicle(_steady(90.0, 120.0))
+    for controller in (PulseGlideFollower(params, 130 * KMH, speed_limit=limit),
+                       SpeedLimitedAcc(params, 130 * KMH, speed_limit=limit)):
+        r = follow(params, controller, lead, duration_s=120.0, initial_speed_mps=90 * KMH)
+        s, v = r.traces['distance_m'], r.traces['speed_mps']
+        late = s > 500.0 + 200.0                       # past the sign and time to slow down
+        assert np.any(late) and np.all(v[late] <= 50 * KMH + 0.3)
+        assert r.collisions == 0
+
+
+@pytest.mark.parametrize('text, where', [
+    ('distance,limit\n0,50\n', 'line 1'), ('distance_m,speed_limit_kmh\n0,50\n0,60\n', 'line 3'),
+    ('distance_m,speed_limit_kmh\n10,50\n', 'line 2'), ('distance_m,speed_limit_kmh\n0,-5\n', 'line 2'),
+    ('distance_m,speed_limit_kmh\n0,abc\n', 'line 2'), ('distance_m,speed_limit_kmh\n', 'no speed limit')])
+def test_bad_speed_limit_files(tmp_path, text, where):
+    path = tmp_path / 'bad.csv'
+    path.write_text(text)
+    with pytest.raises(ValueError, match=where):
+        read_speed_limit_csv(str(path))
+
+
+def test_new_target_speed_while_driving(params):
+    f = PulseGlideFollower(params, 100 * KMH)
+    f.set_target_speed(60 * KMH)
+    assert f.target_speed_mps == pytest.approx(60 * KMH) and f.acc.set_speed_mps == pytest.approx(60 * KMH)
+    with pytest.raises(ValueError):
+        f.set_target_speed(float('nan'))
+    with pytest.raises(ValueError):
+        PulseGlideFollower(params, 100 * KMH, plan_time_gap_s=3.5)
+    assert SpeedLimit.constant(20.0).ahead(0.0, 1e4) == 20.0
+
+
+def test_pg_following_is_deterministic(params):
+    lead = LeadVehicle(standard_cycle('hwfet'))
+    a, b = (follow(params, PulseGlideFollower(params, 130 * KMH), lead, duration_s=60.0) for _ in range(2))
+    np.testing.assert_array_equal(a.traces['speed_mps'], b.traces['speed_mps'])
+    assert a.fuel_l == b.fuel_l
