@@ -33,9 +33,10 @@ def _steady(kmh, duration_s, brake_at_s=None, decel=6.0):
 @pytest.mark.parametrize('kmh, brake_at_s', [(100.0, 20.0), (80.0, 60.0)])
 def test_lead_brakes_at_6_to_a_stop(params, kmh, brake_at_s):
     """From 100 km/h (the issue's case: the orbit does not pay there, the ACC law follows) and from 80 km/h, where
-    the car pulses and glides until the lead brakes: no collision, the gap never below d0."""
+    the car pulses and glides until the lead brakes (any orbit allowed: min_cycle_saving_percent 0): no
+    collision, the gap never below d0."""
     lead = LeadVehicle(_steady(kmh, brake_at_s + kmh * KMH / 6.0 + 15.0, brake_at_s))
-    f = PulseGlideFollower(params, 130 * KMH)
+    f = PulseGlideFollower(params, 130 * KMH, min_cycle_saving_percent=0.0)
     r = follow(params, f, lead, duration_s=lead.trace.duration_s)
     assert r.collisions == 0 and r.min_gap_m >= D0
     assert r.traces['speed_mps'][-1] < 0.2                 # it stopped behind the lead
@@ -47,7 +48,7 @@ def test_lead_brakes_at_6_to_a_stop(params, kmh, brake_at_s):
 @pytest.fixture(scope='module')
 def steady80(params):
     lead = LeadVehicle(_steady(80.0, 300.0))
-    f = PulseGlideFollower(params, 130 * KMH)
+    f = PulseGlideFollower(params, 130 * KMH, min_cycle_saving_percent=0.0)   # the default plans from 5 % only
     return f, follow(params, f, lead, duration_s=200.0), follow(params, AccController(params, 130 * KMH), lead,
                                                                   duration_s=200.0)
 
