@@ -1,0 +1,97 @@
+"""The command line behind a lead: ``closed-loop --lead-cycle`` and ``traffic`` (real SUMO), as subprocesses."""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+LEAD_KEYS = ('fuel_saving_percent', 'baseline', 'collisions', 'min_gap_m', 'time_gap_s', 'safety_override_fraction',
+             'replan_time_ms')
+
+
+def run(*args):
+    env = dict(os.environ, PYTHONPATH=ROOT, MPLBACKEND='Agg')
+    return subprocess.run([sys.executable, '-m', 'hev_cruise_planner', *args], capture_output=True, text=True,
+                          env=env, timeout=300)
+
+
+def _check_lead_report(d):
+    for key in LEAD_KEYS:
+        assert key in d, key
+    assert d['baseline'] == 'acc' and isinstance(d['collisions'], int) and d['collisions'] == 0
+    assert d['min_gap_m'] >= 5.0
+    assert set(d['time_gap_s']) == {'p5', 'p50', 'p95'} and set(d['replan_time_ms']) == {'p50', 'p99', 'max'}
+    assert 0.0 <= d['safety_override_fraction'] <= 1.0
+    assert isinstance(d['fuel_saving_percent'], float)
+
+
+def test_closed_loop_behind_hwfet():
+    out = run('closed-loop', '--mode', 'free', '--speed-kmh', '130', '--duration-s', '60', '--replan-period-s', '0.1',
+              '--lead-cycle', 'hwfet', '--json')
+    assert out.returncode == 0, out.stderr
+    d = json.loads(out.stdout)
+    _check_lead_report(d)
+    assert d['lead'].startswith('hwfet') and d['duration_s'] == 60.0
+    assert d['fuel_saving_percent'] == pytest.approx(
+        (1 - d['corrected_fuel_l_per_100km'] / d['baseline_corrected_fuel_l_per_100km']) * 100)
+
+
+def test_closed_loop_behind_a_csv_lead_with_a_speed_limit(tmp_path):
+    lead = tmp_path / 'lead.csv'
+    lead.write_text('time_s,speed_mps\n0,22.2222\n200,22.2222\n')
+    limits = tmp_path / 'limits.csv'
+    limits.write_text('distance_m,speed_limit_kmh\n0,100\n600,60\n')
+    out = run('closed-loop', '--mode', 'free', '--speed-kmh', '90', '--duration-s', '60', '--replan-period-s', '0.1',
+              '--lead-cycle', str(lead), '--lead-initial-gap-m', '50', '--speed-limit-file', str(limits), '--json')
+    assert out.returncode == 0, out.stderr
+    d = json.loads(out.stdout)
+    _check_lead_report(d)
+    assert d['speed_limit_file'] == str(limits)
+
+
+def test_traffic_in_sumo():
+    out = run('traffic', '--lead-cycle', 'hwfet', '--followers', '3', '--duration-s', '60', '--json')
+    assert out.returncode == 0, out.stderr
+    d = json.loads(out.stdout)
+    _check_lead_report(d)
+    assert d['sumo_version'].startswith('SUMO ') and d['followers'] == 3 and d['lanes'] == 1
+    for key in ('followers_fuel_change_percent', 'followers_travel_time_change_percent'):
+        assert key in d
+    assert isinstance(d['followers_fuel_change_percent'], float)
+    assert d['emergency_braking'] == {'lead': 0, 'ego': 0, 'followers': 0}
+
+
+CL = ['closed-loop', '--mode', 'free', '--speed-kmh', '100', '--duration-s', '30', '--replan-period-s', '0.1']
+
+
+@pytest.mark.parametrize('args, reason', [
+    (CL + ['--lead-cycle', 'nosuch'], '--lead-cycle'),
+    (CL + ['--lead-cycle', '/nonexistent/lead.csv'], 'cannot read'),
+    (['closed-loop', '--mode', 'fixed', '--speed-kmh', '30', '--duration-s', '30', '--replan-period-s', '0.1',
+      '--lead-cycle', 'hwfet'], '--mode free'),
+    (CL + ['--lead-cycle', 'hwfet', '--lead-initial-gap-m', '1'], '--lead-initial-gap-m'),
+    (CL + ['--lead-cycle', 'hwfet', '--lead-initial-gap-m', 'nan'], '--lead-initial-gap-m'),
+    (CL + ['--lead-cycle', 'hwfet', '--speed-limit-file', '/nonexistent.csv'], '--speed-limit-file'),
+    (CL + ['--speed-limit-file', '/nonexistent.csv'], 'need --lead-cycle'),
+    (CL + ['--lead-cycle', 'us06'], 'us06'),
+    (['traffic', '--followers', '3'], 'needs --lead-cycle'),
+    (['traffic', '--lead-cycle', 'hwfet', '--followers', '-1'], '--followers'),
+    (['traffic', '--lead-cycle', 'hwfet', '--lanes', '3'], 'lanes'),
+    (['traffic', '--lead-cycle', 'hwfet', '--duration-s', '0'], '--duration-s'),
+    (['traffic', '--lead-cycle', 'hwfet', '--speed-kmh', 'x'], 'not a number'),
+])
+def test_bad_lead_arguments_exit_2_with_one_line(args, reason):
+    out = run(*args)
+    assert out.returncode == 2, out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and reason in lines[0] and out.stdout == ''
+
+
+def test_a_bad_lead_file_names_its_line(tmp_path):
+    lead = tmp_path / 'lead.csv'
+    lead.write_text('time_s,speed_mps\n0,20\n0,21\n')
+    out = run(*CL, '--lead-cycle', str(lead))
+    assert out.returncode == 2 and 'line 3' in out.stderr and len(out.stderr.strip().splitlines()) == 1
