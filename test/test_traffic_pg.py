@@ -147,3 +147,13 @@ def test_pg_following_is_deterministic(params):
     a, b = (follow(params, PulseGlideFollower(params, 130 * KMH), lead, duration_s=60.0) for _ in range(2))
     np.testing.assert_array_equal(a.traces['speed_mps'], b.traces['speed_mps'])
     assert a.fuel_l == b.fuel_l
+
+
+def test_the_follow_law_lets_the_gap_float(params):
+    f = PulseGlideFollower(params, 130 * KMH)
+    v = 20.0
+    assert f.follow_time_gap_s(v, LeadState(D0 + 2.3 * v, v)) == pytest.approx(2.3)     # inside: where it is
+    assert f.follow_time_gap_s(v, LeadState(D0 + 1.3 * v, v)) == pytest.approx(1.6)     # below: the range's end
+    assert f.follow_time_gap_s(v, LeadState(D0 + 2.9 * v, v)) == pytest.approx(2.55)    # 3.0 - 0.2 - d0 / v
+    assert f.follow_time_gap_s(5.0, LeadState(30.0, 5.0)) == pytest.approx(1.8)         # a crawl: 3.0 - 0.2 - 1
+    assert f.follow_time_gap_s(v, None) == pytest.approx(2.1)

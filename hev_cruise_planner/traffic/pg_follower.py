@@ -70,6 +70,9 @@ DEFAULT_STAY_MARGIN_S = 0.0            # ... and to keep it (hysteresis)
 DEFAULT_MIN_PLAN_SPEED_MPS = 30.0 / 3.6  # below it the band is too narrow for a pulse (at 30 km/h: 15 m wide)
 DEFAULT_CHECK_HORIZON_S = None          # the gap is checked over this much of the plan (None: all of it)
 DEFAULT_MIN_CYCLE_SAVING_PERCENT = 5.0  # plan only where the orbit at the target saves this much on constant speed
+DEFAULT_FOLLOW_TIME_GAP_RANGE_S = (1.6, 2.6)   # the follow law lets the gap float in here (follow_time_gap_s)
+FOLLOW_TIME_GAP_MARGIN_S = 0.2
+DEFAULT_CENTRE_GAIN = 0.5              # how fast the plans' end gap moves to centre their gap swing in the band
 TARGET_STEP_KMH = 1.0
 LIMIT_PREVIEW_S = 5.0                  # the ACC's set speed: the lowest limit within this many seconds ahead
 SPEED_LIMIT_TOLERANCE_MPS = 0.05       # a plan's speed may exceed the limit by the NLP's tolerance
@@ -116,8 +119,10 @@ class PulseGlideFollower:
                  plan_time_gap_s: float | None = None, enter_margin_s: float = DEFAULT_ENTER_MARGIN_S,
                  stay_margin_s: float = DEFAULT_STAY_MARGIN_S, min_plan_speed_mps: float = DEFAULT_MIN_PLAN_SPEED_MPS,
                  check_horizon_s: float | None = DEFAULT_CHECK_HORIZON_S,
-                 min_cycle_saving_percent: float = DEFAULT_MIN_CYCLE_SAVING_PERCENT, soc_reference: float | None = None,
-                 max_replan_wall_s: float | None = None):
+                 min_cycle_saving_percent: float = DEFAULT_MIN_CYCLE_SAVING_PERCENT,
+                 centre_gain: float = DEFAULT_CENTRE_GAIN,
+                 follow_time_gap_range_s: tuple[float, float] | None = DEFAULT_FOLLOW_TIME_GAP_RANGE_S,
+                 soc_reference: float | None = None, max_replan_wall_s: float | None = None):
         self.params = params
         self.band = band or GapBand()
         for name, x in (('replan_period_s', replan_period_s), ('probe_period_s', probe_period_s)):
@@ -137,6 +142,12 @@ class PulseGlideFollower:
         self.enter_margin_s, self.stay_margin_s = float(enter_margin_s), float(stay_margin_s)
         self.min_plan_speed_mps = float(min_plan_speed_mps)
         self.min_cycle_saving_percent = float(min_cycle_saving_percent)
+        self.centre_gain = float(centre_gain)
+        rng = (h, h) if follow_time_gap_range_s is None else tuple(float(x) for x in follow_time_gap_range_s)
+        if not self.band.min_time_gap_s <= rng[0] <= h <= rng[1] <= self.band.max_time_gap_s:
+            raise ValueError(f'follow_time_gap_range_s {follow_time_gap_range_s!r} must hold plan_time_gap_s and '
+                             'lie in the band')
+        self.follow_time_gap_range_s = rng
         self._cycle_saving: dict[float, float] = {}
         self.check_horizon_s = math.inf if check_horizon_s is None else float(check_horizon_s)
         self.max_replan_wall_s = max_replan_wall_s
@@ -155,6 +166,7 @@ class PulseGlideFollower:
         self._next_plan_t = -math.inf
         self._engine_on, self._since = False, -math.inf
         self._virtual: tuple[float, float, float] | None = None     # (t, s, target) of the virtual vehicle
+        self._gap_bias_m = 0.0                  # the plans' end gap beyond d0 + plan_time_gap_s v_lead (_centre)
         self.replan_times_s: list[float] = []      # the 10 Hz re-plans made while pulsing and gliding, wall s
         self.probe_times_s: list[float] = []       # the probes made while following, wall s
         self.plans = 0
@@ -204,12 +216,27 @@ class PulseGlideFollower:
                 k = min(int(math.floor((t - self._plan_t) / self.replan_period_s + 1e-9)), sp['t_s'].size - 1)
                 command = (float(sp['engine_power_w'][k]), float(sp['motor_power_w'][k]))
         if command is None:
+            self.acc.time_gap_s = self.follow_time_gap_s(measurement.speed_mps, lead)
             command = self.acc(measurement, lead, grade_percent, dt_s)
         self.mode_steps[self.mode] += 1
         on = command[0] > ENGINE_ON_THRESHOLD_W
         if on != self._engine_on:
             self._engine_on, self._since = on, t
         return command
+
+    def follow_time_gap_s(self, speed_mps: float, lead: LeadState | None) -> float:
+        """The follow law's time gap now: the current one ``(gap - d0) / v`` within ``follow_time_gap_range_s``
+        (inside it the law only matches the lead's speed and lets the gap float; outside it, it closes on the
+        range's nearer end), the planner's ``plan_time_gap_s`` without a lead or at a crawl."""
+        lo, hi = self.follow_time_gap_range_s
+        if lead is None:
+            return self.plan_time_gap_s
+        d0 = self.band.standstill_gap_m
+        # the time gap gap / v = h + d0 / v stays below h_max by FOLLOW_TIME_GAP_MARGIN_S where it can
+        hi = max(lo, min(hi, self.band.max_time_gap_s - FOLLOW_TIME_GAP_MARGIN_S - d0 / max(speed_mps, 1.0)))
+        if speed_mps < self.min_plan_speed_mps:
+            return float(min(self.plan_time_gap_s, hi))
+        return float(min(max((lead.gap_m - d0) / speed_mps, lo), hi))
 
     def _follow(self, reason: str) -> None:
         self.mode, self._setpoints, self._plan_t, self.planned_gap_m = FOLLOW, None, None, None
@@ -254,7 +281,7 @@ class PulseGlideFollower:
             period = planner.cycle(target).period_s
             nominal = max(1, int(round(planner.horizon_s / period))) * period     # the plan's nominal horizon
             gap = lead.gap_m - self.band.standstill_gap_m - self.plan_time_gap_s * lead.speed_mps \
-                + (lead.speed_mps - target) * nominal
+                - self._gap_bias_m + (lead.speed_mps - target) * nominal
         else:
             gap = self._virtual_gap(measurement, target)
         if self.soc_reference is None:
@@ -289,12 +316,25 @@ class PulseGlideFollower:
             if np.any(vp > limits + SPEED_LIMIT_TOLERANCE_MPS):
                 return 'speed_limit'
         if lead is not None:
+            if lead_bound:
+                self._centre(lead, tau, vp)
             why = self.check_band(lead, tau, vp, lead_bound)
             if why is not None:
                 return why
             self.planned_gap_m = predicted_gap_m(lead, tau, vp)[0]
         self._setpoints, self._plan_t, self.mode = sp, t, PNG
         return None
+
+    def _centre(self, lead: LeadState, t_s: np.ndarray, speed_mps: np.ndarray) -> None:
+        """Move the end gap of the next plans by ``centre_gain`` x half the difference of this plan's rooms to the
+        band's edges (an integrator: the plan's gap swing is then centred in the band), within +-half the band."""
+        n = int(np.searchsorted(t_s, self.check_horizon_s, side='right'))
+        gap, _ = predicted_gap_m(lead, t_s[:n], speed_mps[:n])
+        room_low = float(np.min(gap - self.band.min_gap_m(speed_mps[:n])))
+        room_high = float(np.min(self.band.max_gap_m(speed_mps[:n]) - gap))
+        half = 0.5 * (self.band.max_time_gap_s - self.band.min_time_gap_s) * lead.speed_mps
+        self._gap_bias_m = float(np.clip(self._gap_bias_m + self.centre_gain * 0.5 * (room_high - room_low),
+                                         -half, half))
 
     def check_band(self, lead: LeadState, t_s: np.ndarray, speed_mps: np.ndarray, upper: bool) -> str | None:
         """None if the plan's predicted gap stays in the band (with the margin of the mode), else ``band_low`` or
