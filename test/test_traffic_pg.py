@@ -157,3 +157,21 @@ def test_the_follow_law_lets_the_gap_float(params):
     assert f.follow_time_gap_s(v, LeadState(D0 + 2.9 * v, v)) == pytest.approx(2.55)    # 3.0 - 0.2 - d0 / v
     assert f.follow_time_gap_s(5.0, LeadState(30.0, 5.0)) == pytest.approx(1.8)         # a crawl: 3.0 - 0.2 - 1
     assert f.follow_time_gap_s(v, None) == pytest.approx(2.1)
+
+
+def test_in_sumo_behind_hwfet_with_five_followers(params):
+    """The follower and the ACC in the same SUMO traffic (300 s of HWFET, one lane, 5 IDM followers): nobody
+    collides or brakes in an emergency, and the ego's saving is the plain harness's to within the issue's 2 points
+    (the lead in SUMO is where the trace puts it, so the two drives differ by SUMO's rounding only)."""
+    from hev_cruise_planner.traffic.sumo import TrafficScenario, compare, run_traffic
+    trace, scenario = standard_cycle('hwfet'), TrafficScenario(lanes=1, followers=5)
+    runs = [run_traffic(params, c, trace, scenario=scenario, duration_s=300.0)
+            for c in (PulseGlideFollower(params, 130 * KMH), AccController(params, 130 * KMH))]
+    d = compare(*runs)
+    assert d['collisions'] == 0 and runs[1].collisions == 0
+    assert d['emergency_braking'] == {'lead': 0, 'ego': 0, 'followers': 0}
+    assert d['min_gap_m'] >= D0 and d['time_gap_band_fraction'] >= 0.95
+    plain = [follow(params, c, LeadVehicle(trace), duration_s=300.0)
+             for c in (PulseGlideFollower(params, 130 * KMH), AccController(params, 130 * KMH))]
+    assert d['fuel_saving_percent'] == pytest.approx(_saving_percent(*plain), abs=2.0)
+    assert isinstance(d['followers_fuel_change_percent'], float)
