@@ -175,3 +175,11 @@ def test_in_sumo_behind_hwfet_with_five_followers(params):
              for c in (PulseGlideFollower(params, 130 * KMH), AccController(params, 130 * KMH))]
     assert d['fuel_saving_percent'] == pytest.approx(_saving_percent(*plain), abs=2.0)
     assert isinstance(d['followers_fuel_change_percent'], float)
+
+
+def test_a_late_plan_hands_over_to_the_acc_law(params):
+    """A real-time host's deadline (max_replan_wall_s): a plan slower than it is not followed."""
+    lead = LeadVehicle(_steady(80.0, 60.0))
+    f = PulseGlideFollower(params, 130 * KMH, min_cycle_saving_percent=0.0, max_replan_wall_s=0.0)
+    r = follow(params, f, lead, duration_s=5.0)
+    assert f.mode_steps[PNG] == 0 and f.follow_reasons == {'late': 5} and r.collisions == 0
