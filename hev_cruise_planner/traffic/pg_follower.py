@@ -7,10 +7,15 @@
   (:class:`~hev_cruise_planner.planning.receding.HorizonPlanner`, free mode) for a plan from the measured state and
   follows it sample by sample until the next re-plan;
 - **follow** (``follow``): the ACC law (:class:`~.acc.AccController`: the cruise baseline's speed controller and
-  the constant-time-gap law, whichever accelerates less), at the planner's time gap (``plan_time_gap_s``, the
-  band's middle: 2.1 s), so that a pulse-and-glide plan can start with room on both sides of the gap. While
-  following it probes for a plan every ``probe_period_s`` (1 s) with a larger iteration budget (the ACC commands
-  meanwhile: a probe is never late).
+  the constant-time-gap law, whichever accelerates less) at the current time gap within
+  ``follow_time_gap_range_s`` (1.6-2.6 s, :meth:`PulseGlideFollower.follow_time_gap_s`): inside it the law only
+  matches the lead's speed and lets the gap float, so that a plan dropped mid-pulse is not followed by a pull
+  back to a set gap (with a fixed 2.1 s such pulls took up to 32 kW and regenerative braking, and cost more than
+  the pulse and glide saved). While following it probes for a plan every ``probe_period_s`` (1 s) with a larger
+  iteration budget (the ACC law commands meanwhile: a probe is never late). It plans only where the periodic
+  orbit at the target saves at least ``min_cycle_saving_percent`` (5 %) on constant speed: above about 70 km/h
+  the orbit saves too little to pay for the plans' gap closures to a lead whose speed keeps changing
+  (docs/traffic.md).
 
 **The plan.** Target (mean) speed: the lead's speed, the set speed and the speed limit ahead, whichever is lowest,
 rounded to TARGET_STEP_KMH (1 km/h: the reference orbit of each target is computed once, :mod:`.reference`'s
@@ -18,9 +23,10 @@ cache, and a lead speed that wavers by a few tenths does not move the target eve
 predicted at constant speed (:func:`~.lead.predict_constant_speed`, the reasons in :mod:`.lead`), and the plan's
 gap to the virtual vehicle (``gap_m`` of :meth:`~.receding.HorizonPlanner.plan`) is set so that the plan ends
 ``d0 + plan_time_gap_s v_lead`` behind that prediction: the plan pulses and glides around the lead's speed and
-the gap floats in the band. Where the set speed or the limit is below the lead's speed (the lead pulls away) the
-gap is to a virtual vehicle at the target, as on the free road. The plans take the road as flat (``grade=False``:
-the traffic scenarios are flat; the plant still gets any grade).
+the gap floats in the band; the end gap is moved by an integrator (``centre_gain``) that centres the plans'
+predicted gap swing between the band's edges. Where the set speed or the limit is below the lead's speed (the
+lead pulls away) the gap is to a virtual vehicle at the target, as on the free road. The plans take the road
+as flat (``grade=False``: the traffic scenarios are flat; the plant still gets any grade).
 
 **The check, with hysteresis.** A plan is followed only if it is a pulse-and-glide plan (not the planner's hold
 plan: holding is the ACC's job) and its predicted gap ``gap + v_lead tau - s_plan(tau)`` stays inside the band
@@ -290,7 +296,8 @@ class PulseGlideFollower:
         first_min = max(0.0, minimum - (t - self._since))
         elapsed = None if self._last_plan_t is None else t - self._last_plan_t
         planner.max_plan_iterations = self.replan_iterations if self.mode == PNG else self.probe_iterations
-        planner.speed_band_mps = None if self.speed_limit is None else (0.0, cap)
+        if self.speed_limit is not None:
+            planner.speed_band_mps = (0.0, cap)
         started, times = time.perf_counter(), self.replan_times_s if self.mode == PNG else self.probe_times_s
         try:
             result = planner.plan(v, measurement.soc, target, None, gap, soc_reference=self.soc_reference,
