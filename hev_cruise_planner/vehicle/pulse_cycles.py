@@ -181,7 +181,9 @@ class OnOffCycle:
         va = self.v_accel_min
 
         def lows(z):      # v_low from the first unknown: v_accel_min + exp(z0) keeps it above the pole
-            return va + np.exp(z[0]) if va > 0 else z[0]
+            # (z0 capped at 50: beyond it v_low > 5e21 m/s fails the residual's check as an overflow to inf did,
+            # without numpy's overflow warning)
+            return va + np.exp(min(z[0], 50.0)) if va > 0 else z[0]
 
         last = []           # [v_low, v_high, pulse integrals] of the last residual
 
