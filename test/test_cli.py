@@ -111,6 +111,8 @@ STUDY = ['closed-loop-study', '--speeds-kmh', '60', '--modes', 'fixed', '--durat
     (SOLVE, '--plot', '/proc/x.png', 'takes no new file'),       # refused only after the solve
     (CLOSED_LOOP, '--plot', '/dev/full', 'not a regular file'),
     (CLOSED_LOOP, '--plot', '/proc/x.png', 'takes no new file'),
+    (CLOSED_LOOP, '--trace-csv', '/dev/full', 'not a regular file'),
+    (CLOSED_LOOP, '--trace-csv', '/proc/x.csv', 'takes no new file'),
     (STUDY, '--json', '/dev/full', 'not a regular file'),        # OSError: [Errno 28] after the study
     (STUDY, '--json', '/proc/x.json', 'takes no new file'),      # FileNotFoundError after the study
     (STUDY, '--plot', '/dev/full', 'not a regular file'),

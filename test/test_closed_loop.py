@@ -12,6 +12,7 @@ from hev_cruise_planner.planning.controller import HorizonController
 from hev_cruise_planner.planning.receding import HorizonPlanner
 from hev_cruise_planner.sim.baseline import BaselineCruiseController
 from hev_cruise_planner.sim.drive import drive
+from hev_cruise_planner.vehicle.loader import load_params
 
 KMH = 1 / 3.6
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -64,8 +65,9 @@ def run_cli(*args, timeout=240):
 
 def test_cli_json_contract(tmp_path):
     plot = tmp_path / 'drive.png'
+    trace = tmp_path / 'drive.csv'
     out = run_cli('--mode', 'free', '--speed-kmh', '60', '--duration-s', '30', '--replan-period-s', '3',
-                  '--initial-speed-kmh', '55', '--json', '--plot', str(plot))
+                  '--initial-speed-kmh', '55', '--json', '--plot', str(plot), '--trace-csv', str(trace))
     assert out.returncode == 0, out.stderr
     d = json.loads(out.stdout)
     for key in ('fuel_l_per_100km', 'baseline_fuel_l_per_100km', 'fuel_saving_percent',
@@ -78,6 +80,27 @@ def test_cli_json_contract(tmp_path):
     assert d['fuel_saving_percent'] == pytest.approx(saving, rel=1e-9)
     assert d['periodic_optimum_fuel_l_per_100km'] == pytest.approx(2.9986, abs=1e-3)     # the paper's 60 km/h
     assert plot.stat().st_size > 10000
+    # the trace: both drives, every 0.1 s step, agreeing with the report
+    import csv
+    with open(trace, newline='') as fh:
+        rows = list(csv.DictReader(fh))
+    assert list(rows[0]) == ['controller', 'time_s', 'distance_m', 'speed_mps', 'soc', 'grade_percent',
+                             'engine_power_w', 'motor_power_w', 'brake_power_w', 'fuel_g']
+    for name, distance, soc_final in (('receding_horizon', d['distance_m'], d['soc_final']),
+                                      ('baseline', d['baseline']['distance_m'], d['baseline']['soc_final'])):
+        drive_rows = [r for r in rows if r['controller'] == name]
+        assert len(drive_rows) == 301 and float(drive_rows[-1]['time_s']) == pytest.approx(30.0)
+        assert float(drive_rows[0]['speed_mps']) == pytest.approx(55 * KMH)
+        assert float(drive_rows[-1]['distance_m']) == pytest.approx(distance, rel=1e-12)
+        assert float(drive_rows[-1]['soc']) == pytest.approx(soc_final, rel=1e-12)
+        assert drive_rows[-1]['engine_power_w'] == ''                     # the end state holds no powers
+        fuel_g = np.array([float(r['fuel_g']) for r in drive_rows])
+        assert np.all(np.diff(fuel_g) >= 0) and fuel_g[-1] > 0
+    # burnt fuel of the planner's drive: grams at the fuel's density, per distance, is the report's l/100 km
+    density = load_params().fuel.density
+    last = [r for r in rows if r['controller'] == 'receding_horizon'][-1]
+    assert float(last['fuel_g']) / (density * 1e3) / d['distance_m'] * 1e5 == pytest.approx(
+        d['burnt_fuel_l_per_100km'], rel=1e-9)
 
 
 @pytest.mark.parametrize('args, words', [
@@ -91,6 +114,7 @@ def test_cli_json_contract(tmp_path):
     (['--speed-kmh', '400'], 'target speed'),
     (['--grade-file', '/nonexistent/road.csv'], '--grade-file'),
     (['--plot', '/nonexistent/x.png'], '--plot'),
+    (['--trace-csv', '/nonexistent/drive.csv'], '--trace-csv /nonexistent/drive.csv: folder /nonexistent does not'),
     (['--grade-rounding-steps', '-1'], '--grade-rounding-steps must be within [0, 10]'),
     (['--grade-rounding-steps', 'nan'], '--grade-rounding-steps'),
 ])
@@ -157,3 +181,21 @@ def test_a_simulated_drive_is_budgeted_in_iterations_not_in_the_machines_time(pa
         m.setattr(time, 'perf_counter', lambda: float(next(ticks)))
         held = planner.plan(60 * KMH, 0.5, 60 * KMH)
     assert held.kind == 'hold' and held.fallback and held.out_of_time, held.rejected
+
+
+def test_the_saving_at_equal_distance_and_time_does_not_depend_on_the_drives_length(params):
+    """A 60 s and a 300 s flat drive at 60 km/h, free mode: the saving counted with the SOC only was 25.4 % and
+    12.3 % (the first plan glides off the start's kinetic energy, and the short drive ends 5 m behind the
+    virtual vehicle, the long one 23 m ahead). Brought to the virtual vehicle's end state (its distance at equal
+    time, the target speed, the start's SOC) the two agree: what is left is the second order of the corrections
+    and where in its cycle each drive ends."""
+    from hev_cruise_planner.study.closed_loop import ClosedLoopCase, drive_case
+    short, long = (drive_case(ClosedLoopCase('free', 60.0, d, params=params)).report for d in (60.0, 300.0))
+    assert short['fuel_saving_percent'] - long['fuel_saving_percent'] > 10.0         # the old figure
+    a, b = (r['saving_at_equal_distance_and_time_percent'] for r in (short, long))
+    assert abs(a - b) < 0.3, (a, b)
+    assert 10.0 < b < 15.0
+    for r in (short, long):           # its parts: the planner's and the baseline's fuel at the same end state
+        base = r['baseline_fuel_at_equal_distance_and_time_l_per_100km']
+        assert r['saving_at_equal_distance_and_time_percent'] == pytest.approx(
+            (base - r['fuel_at_equal_distance_and_time_l_per_100km']) / base * 100, rel=1e-12)

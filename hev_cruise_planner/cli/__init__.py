@@ -151,6 +151,8 @@ def _add_closed_loop_parser(sub) -> None:
                          f"{DEFAULT_GRADE_ROUNDING_STEPS['fixed']:g}" ', see docs/closed_loop.md)')
     cl.add_argument('--json', action='store_true', help='print one JSON object instead of a summary')
     cl.add_argument('--plot', default=None, metavar='FILE.png', help='speed, SOC, grade and powers over distance')
+    cl.add_argument('--trace-csv', default=None, metavar='FILE.csv',
+                    help='write both drives, step by step, as CSV (columns in docs/closed_loop.md)')
 
 
 def _closed_loop_case(args):
@@ -178,8 +180,9 @@ def _closed_loop_case(args):
     if args.grade_rounding_steps is not None and not (math.isfinite(args.grade_rounding_steps)
                                                       and 0.0 <= args.grade_rounding_steps <= 10.0):
         return None, f'--grade-rounding-steps must be within [0, 10], got {args.grade_rounding_steps}'
-    if args.plot and (problem := check_output_file(args.plot, '--plot')):
-        return None, problem
+    for option, path in (('--plot', args.plot), ('--trace-csv', args.trace_csv)):
+        if path and (problem := check_output_file(path, option)):
+            return None, problem
     try:
         params = load_params()
     except ValueError as exc:
@@ -220,6 +223,11 @@ def run_closed_loop(args) -> int:
     report, result = run.report, run.result
     if args.plot:
         write_output('--plot', args.plot, lambda path: plot_run(run, path))
+    if args.trace_csv:
+        from ..sim.drive import trace_csv
+        from ..study.plotting import write_file
+        text = trace_csv((result, run.baseline), case.params.fuel.density)
+        write_output('--trace-csv', args.trace_csv, lambda path: write_file(path, text.encode('utf-8')))
     if args.json:
         say(jsonio.dumps(report))
     else:

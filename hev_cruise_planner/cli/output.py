@@ -50,7 +50,7 @@ def check_output_file(path: str, option: str) -> str | None:
     fails later (a disk that fills up) is still caught when it is written.
     """
     folder = os.path.dirname(os.path.abspath(path))
-    example = 'study.json' if option == '--json' else 'plan.png'
+    example = {'--json': 'study.json', '--trace-csv': 'drive.csv'}.get(option, 'plan.png')
     if not os.path.isdir(folder):
         return f'{option} {path}: folder {folder} does not exist'
     if os.path.isdir(path):

@@ -152,6 +152,31 @@ class DriveResult:
         return d
 
 
+# the columns of :func:`trace_csv`, with their units in their names (docs/closed_loop.md)
+TRACE_COLUMNS = ('controller', 'time_s', 'distance_m', 'speed_mps', 'soc', 'grade_percent', 'engine_power_w',
+                 'motor_power_w', 'brake_power_w', 'fuel_g')
+
+
+def trace_csv(results, fuel_density_kg_per_l: float) -> str:
+    """The drives' traces as CSV text (header TRACE_COLUMNS, ``\\n`` line ends), one row per step boundary of each
+    drive in turn: the state at ``time_s`` (distance from the start, speed, SOC, ``fuel_g`` the fuel burnt since
+    the start in grams, at ``fuel_density_kg_per_l``) and the grade and powers held from it to the next row (W;
+    the motor's at the wheels, negative when it charges; the friction brake's <= 0); the last row of a drive,
+    its end state, has no powers or grade (empty fields). ``results``: :class:`DriveResult` objects, their
+    ``controller`` names the rows."""
+    lines = [','.join(TRACE_COLUMNS)]
+    for r in results:
+        tr = r.traces
+        held = [tr[k] for k in ('grade_percent', 'engine_power_w', 'motor_power_w', 'brake_power_w')]
+        fuel_g = np.asarray(tr['fuel_l']) * fuel_density_kg_per_l * 1e3
+        for k in range(len(tr['t_s'])):
+            state = (tr['t_s'][k], tr['distance_m'][k], tr['speed_mps'][k], tr['soc'][k])
+            powers = [repr(float(x[k]) + 0.0) for x in held] if k < len(held[0]) else [''] * 4
+            lines.append(','.join([r.controller, *(repr(float(x)) for x in state), *powers,
+                                   repr(float(fuel_g[k]))]))
+    return '\n'.join(lines) + '\n'
+
+
 # --- the harness ---------------------------------------------------------------------------------------
 
 def _check_plan(setpoints, name: str) -> tuple[float, np.ndarray, np.ndarray]:

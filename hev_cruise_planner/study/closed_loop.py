@@ -50,7 +50,7 @@ from ..planning.receding import CLOSED_LOOP_HORIZON_S, HorizonPlanner
 from ..sim.baseline import BaselineCruiseController
 from ..sim.drive import DriveResult, drive
 from ..sim.plant import PlantError
-from ..vehicle.equivalence import kinetic_fuel_equivalent_l
+from ..vehicle.equivalence import distance_fuel_equivalent_l, kinetic_fuel_equivalent_l
 from ..vehicle.loader import load_params
 from ..vehicle.params import HEVParams
 from ..vehicle.road import GradeProfile, rolling_hills
@@ -155,6 +155,17 @@ def closed_loop_report(case: ClosedLoopCase, result: DriveResult, baseline: Driv
         ke = kinetic_fuel_equivalent_l(planner.params, v_end, v_start)
         return (r.fuel_l + r.soc_fuel_equivalent_l + ke) / r.distance_m * 1e5
     energy, base_energy = with_energy(result), with_energy(baseline)
+
+    def at_equal_end(r):
+        """Fuel per distance with the drive brought to the virtual vehicle's end state: distance v_e T (the
+        distance's equivalent at equal time), speed v_e and the start's SOC (equivalence.distance_fuel_equivalent_l,
+        kinetic_fuel_equivalent_l, soc_fuel_equivalent_l), per v_e T."""
+        target, v_end = case.target_speed_mps, float(r.traces['speed_mps'][-1])
+        ideal = target * r.duration_s
+        fuel = (r.fuel_l + r.soc_fuel_equivalent_l + kinetic_fuel_equivalent_l(planner.params, v_end, target)
+                + distance_fuel_equivalent_l(planner.params, ideal - r.distance_m, target))
+        return fuel / ideal * 1e5
+    equal, base_equal = at_equal_end(result), at_equal_end(baseline)
     return {
         'mode': case.mode, 'target_speed_mps': case.target_speed_mps, 'duration_s': result.duration_s,
         'replan_period_s': case.replan_period_s, 'horizon_s': planner.horizon_s, 'road': result.road,
@@ -178,11 +189,16 @@ def closed_loop_report(case: ClosedLoopCase, result: DriveResult, baseline: Driv
         'fuel_saving_with_start_penalty_percent': saving_starts,
         'energy_corrected_fuel_l_per_100km': energy, 'baseline_energy_corrected_fuel_l_per_100km': base_energy,
         'energy_corrected_saving_percent': (base_energy - energy) / base_energy * 100.0,
+        'fuel_at_equal_distance_and_time_l_per_100km': equal,
+        'baseline_fuel_at_equal_distance_and_time_l_per_100km': base_equal,
+        'saving_at_equal_distance_and_time_percent': (base_equal - equal) / base_equal * 100.0,
+        'drive_mean_speed_mps': result.distance_m / result.duration_s,
         'final_speed_mps': float(result.traces['speed_mps'][-1]),
         'distance_m': result.distance_m, 'brake_energy_j': result.brake_energy_j,
         'baseline': {'mean_speed_mps': baseline.mean_speed_mps, 'speed_min_mps': baseline.speed_min_mps,
                      'speed_max_mps': baseline.speed_max_mps, 'soc_final': baseline.soc_final,
-                     'distance_m': baseline.distance_m, 'brake_energy_j': baseline.brake_energy_j},
+                     'distance_m': baseline.distance_m, 'brake_energy_j': baseline.brake_energy_j,
+                     'drive_mean_speed_mps': baseline.distance_m / baseline.duration_s},
         'build_time_s': controller.build_time_s,
         'wall_time_s': result.wall_time_s + baseline.wall_time_s,
     }

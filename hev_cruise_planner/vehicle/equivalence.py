@@ -12,6 +12,13 @@ counted as the fuel that would make it good, so that they can be compared in lit
   ``DriveResult.corrected_fuel_l_per_100km`` (:mod:`~hev_cruise_planner.sim.drive`) adds it to the fuel burnt.
 * **The speed** (:func:`kinetic_fuel_equivalent_l`): 1/2 M (v_e^2 - v_end^2) at the sweet-spot efficiency
   through the CVT, the fuel that brings the vehicle back to the target (a credit if it ends faster).
+* **The distance at equal time** (:func:`distance_fuel_equivalent_l`): a drive that ends ``deficit_m`` behind a
+  vehicle that drove at the target all along would have needed a mean speed higher by deficit / T over its
+  time T; on a flat road at constant speed that costs d(fuel rate)/dv x deficit / T x T = F'(v_e) x deficit
+  (first order, the marginal fuel of speed at the target, not the mean fuel per metre: at equal time a few
+  metres more are driven faster, not for longer). With the SOC and the speed this brings a drive to the
+  virtual vehicle's end state (distance v_e T, speed v_e, the start's SOC), so that two drives of the same
+  time are compared at equal distance and equal time.
 * :func:`corrected_fuel_l`: fuel burnt, engine-start penalties and both equivalents; the one measure by which
   the closed-loop planner compares a plan with holding the target.
 
@@ -46,6 +53,18 @@ def kinetic_fuel_equivalent_l(p: HEVParams, v_end_mps: float, target_speed_mps: 
     sweet-spot efficiency through the CVT (negative, a credit, if it ends faster)."""
     eta = model.best_efficiency_point(p)[1] * p.vehicle.cvt_efficiency
     return 0.5 * p.vehicle.mass * (target_speed_mps ** 2 - v_end_mps ** 2) / eta / p.fuel.energy_per_litre
+
+
+def distance_fuel_equivalent_l(p: HEVParams, deficit_m: float, target_speed_mps: float) -> float:
+    """Fuel (l) of covering ``deficit_m`` more metres in the same time at about the target speed (negative if
+    the drive is ahead): F'(v_e) x deficit, F the constant-speed fuel rate on a flat road (l/s), by a central
+    difference over +-0.1 % of the target (see above)."""
+    v = float(target_speed_mps)
+    h = 1e-3 * v
+
+    def rate(x):
+        return float(model.constant_speed_fuel(p, x)[1]) * x / 1e5
+    return (rate(v + h) - rate(v - h)) / (2.0 * h) * float(deficit_m)
 
 
 def corrected_fuel_l(p: HEVParams, fuel_l: float, starts: int, start_penalty_l: float, soc_from: float,
