@@ -199,3 +199,60 @@ def test_the_saving_at_equal_distance_and_time_does_not_depend_on_the_drives_len
         base = r['baseline_fuel_at_equal_distance_and_time_l_per_100km']
         assert r['saving_at_equal_distance_and_time_percent'] == pytest.approx(
             (base - r['fuel_at_equal_distance_and_time_l_per_100km']) / base * 100, rel=1e-12)
+
+
+def test_fixed_mode_is_charge_sustaining_wherever_the_drive_ends(params):
+    """Fixed mode, 30 km/h, flat: the SOC within +-1 point of its start at every instant of the drive (so at its
+    end, wherever that falls in a cycle). Over the paper's 100 s period the cycle swung 4.2 points above the
+    start and a 600 s drive ended 4.1 points up; the cycle is now centred on the start and its swing at most
+    FIXED_MAX_SOC_SWING (1.6 points), and the plans keep their SOC within SOC_SUSTAIN_BAND (1 point) of it."""
+    from hev_cruise_planner.planning.reference import FIXED_MAX_SOC_SWING
+    target = 30 * KMH
+    planner = HorizonPlanner(params, 'fixed', 60.0, max_plan_iterations=400)
+    assert planner.cycle(target).soc_swing == pytest.approx(FIXED_MAX_SOC_SWING, rel=1e-9)
+    ctrl = HorizonController(planner, target)
+    r = drive(params, ctrl, duration_s=150.0, initial_speed_mps=target, replan_period_s=2.0,
+              preview_m=planner.preview_length_m(target) + 80.0)
+    b = drive(params, BaselineCruiseController(params, target), duration_s=150.0, initial_speed_mps=target)
+    assert all(p.kind == 'pulse_glide' for p in ctrl.plans)
+    soc = r.traces['soc']
+    assert np.max(np.abs(soc - 0.5)) < 0.01, (soc.min(), soc.max())
+    assert soc.max() - soc.min() > 0.8 * FIXED_MAX_SOC_SWING               # it does pulse
+    assert r.speed_max_mps - r.speed_min_mps < 1e-6 * target                # the speed held
+    assert r.corrected_fuel_l_per_100km < 0.9 * b.corrected_fuel_l_per_100km
+
+
+def test_a_replan_out_of_its_budget_keeps_following_the_previous_plan(params):
+    """A re-plan that finds no pulse-and-glide point in its budget (here one iteration) gives the plan being
+    followed, shifted to now, not the hold plan (the cruise control's powers for a second, and a jump back);
+    it is counted (``kept``, and the report's ``replans_following_previous_plan``) and the next re-plan starts
+    warm from the plan followed."""
+    from hev_cruise_planner.sim.drive import Measurement
+    from hev_cruise_planner.vehicle.road import rolling_hills
+    target = 60 * KMH
+    planner = HorizonPlanner(params, 'free', 60.0, max_plan_iterations=400)
+    ctrl = HorizonController(planner, target)
+    road = rolling_hills(3.0, 2000.0, 20000.0)      # on a grade: IPOPT only (no Newton step on the flat)
+
+    def ahead(s):
+        return road.preview(s, planner.preview_length_m(target) + 80.0)
+    first = ctrl.plan(Measurement(0.0, 0.0, target, 0.5), ahead(0.0))
+    assert ctrl.plans[-1].kind == 'pulse_glide'
+    v1 = float(np.interp(1.0, first['t_s'], first['speed_mps']))
+    s1 = float(np.trapezoid(first['speed_mps'][:11], dx=0.1))
+    planner.max_plan_iterations = 1                  # no start can converge in this
+    kept = ctrl.plan(Measurement(1.0, s1, v1, 0.5), ahead(s1))
+    late = ctrl.plans[-1]
+    assert late.fallback and late.out_of_time and ctrl.kept == 1
+    for key in ('engine_power_w', 'motor_power_w', 'speed_mps', 'soc'):
+        np.testing.assert_array_equal(kept[key], first[key][10:])
+    np.testing.assert_allclose(kept['t_s'], np.arange(kept['t_s'].size) * 0.1)
+    planner.max_plan_iterations = 400
+    ctrl.plan(Measurement(2.0, s1 + v1, v1, 0.5), ahead(s1 + v1))
+    assert ctrl.plans[-1].kind == 'pulse_glide' and ctrl.plans[-1].start in ('warm', 'shifted')
+    # without keep_previous (the ROS host, which decides itself): the hold plan
+    other = HorizonController(planner, target, keep_previous=False)
+    other.plan(Measurement(0.0, 0.0, target, 0.5), ahead(0.0))
+    planner.max_plan_iterations = 1
+    other.plan(Measurement(1.0, s1, v1, 0.5), ahead(s1))
+    assert other.plans[-1].fallback and other.kept == 0

@@ -128,7 +128,9 @@ def test_reference_cycle_start_penalty_and_minimum_durations(params):
     high = reference.reference_cycle(params, 'free', 120 * KMH)       # above Speed-PnG's break-even: CS
     assert not high.pays
     fixed = reference.reference_cycle(params, 'fixed', 30 * KMH)
-    assert fixed.pays and fixed.period_s == pytest.approx(100.0) and fixed.v_low_mps == fixed.v_high_mps
+    assert fixed.pays and fixed.v_low_mps == fixed.v_high_mps
+    # fixed mode's period: the one whose SOC swing is FIXED_MAX_SOC_SWING (charge-sustaining), shorter than 100 s
+    assert 20.0 < fixed.period_s < 100.0 and fixed.soc_swing == pytest.approx(reference.FIXED_MAX_SOC_SWING)
 
 
 # --- the planner ---------------------------------------------------------------------------------------------
@@ -330,7 +332,10 @@ def test_fixed_mode_holds_the_speed_and_pulses_the_soc(fixed_planner, params):
     speeds = np.concatenate([ph.speed_mps for ph in r.plan.phases])
     assert np.allclose(speeds, target, rtol=1e-9)
     soc = np.concatenate([ph.soc for ph in r.plan.phases])
-    assert soc.max() - soc.min() > 0.005 and r.plan.phases[-1].soc[-1] == pytest.approx(0.5, abs=1e-8)
+    # the cycle centred on the SOC sustained: the plan ends, after its glide, half the swing below it
+    centre = 0.5 - 0.5 * fixed_planner.cycle(target).soc_swing
+    assert soc.max() - soc.min() > 0.005 and r.plan.phases[-1].soc[-1] == pytest.approx(centre, abs=1e-8)
+    assert np.all(np.abs(soc - 0.5) <= H.SOC_SUSTAIN_BAND + 1e-9)
     slow = fixed_planner.plan(27 * KMH, 0.5, target)                 # the transient drives it to the target
     assert slow.kind == 'pulse_glide', slow.rejected
     assert slow.spec.phases[0].free_speed
@@ -421,7 +426,8 @@ def test_fixed_mode_regenerates_down_a_descent(params, engine_on):
         assert ph.speed_mps[0] == pytest.approx(target, abs=1e-9) and ph.speed_mps[-1] == pytest.approx(target,
                                                                                                         abs=1e-9)
     last = r.plan.phases[-1]
-    assert last.soc[-1] == pytest.approx(0.5, abs=1e-8)
+    assert last.soc[-1] == pytest.approx(0.5 - 0.5 * planner.cycle(target).soc_swing, abs=1e-8)
+    assert np.all(np.abs(np.concatenate([ph.soc for ph in r.plan.phases]) - 0.5) <= H.SOC_SUSTAIN_BAND + 1e-9)
     assert last.distance_m[-1] == pytest.approx(target * r.horizon_s, rel=1e-6)    # at the target on average
     # the same request in the structure without regenerating phases: no NLP plan
     planner.regeneration = lambda *args: (False, None)

@@ -49,7 +49,8 @@ class ClosedLoop:
         if self.key == key:
             return False
         self.controller, self.key, self.following = None, None, None
-        controller = HorizonController(planner, target, period_s)
+        # this host decides itself what to do with a fallback (PlanKept), from the plan's own kind
+        controller = HorizonController(planner, target, period_s, keep_previous=False)
         self.controller, self.key, self.build_time_s = controller, key, controller.build_time_s
         return True
 

@@ -18,7 +18,7 @@ from ..errors import InvalidRequest, PlanningError
 from ..sim.drive import Measurement, RecedingHorizonController
 from ..sim.plant import PlantError
 from ..vehicle.road import GradePreview
-from .outcomes import HorizonPlan
+from .outcomes import HorizonPlan, PlanKind
 from .plan import ENGINE_ON_THRESHOLD_W
 from .receding import HorizonPlanner
 
@@ -36,6 +36,11 @@ def engine_state(engine_power_w, t0_s: float, period_s: float, t_s: float, switc
     return bool(on[k]), t_s - since
 
 
+# a re-plan that found no pulse-and-glide point in its budget keeps following the previous one if at least this
+# much of it is left, s (HorizonController(keep_previous=True)); else it holds the target
+MIN_KEPT_S = 2.0
+
+
 class HorizonController(RecedingHorizonController):
     """:class:`HorizonPlanner` in the drive harness: re-plans from each measurement, warm from the last plan.
 
@@ -46,8 +51,11 @@ class HorizonController(RecedingHorizonController):
 
     name = 'receding_horizon'
 
-    def __init__(self, planner: HorizonPlanner, target_speed_mps: float, setpoint_period_s: float = 0.1):
+    def __init__(self, planner: HorizonPlanner, target_speed_mps: float, setpoint_period_s: float = 0.1, *,
+                 keep_previous: bool = True):
         self.planner = planner
+        self.keep_previous = bool(keep_previous)
+        self.kept = 0                     # re-plans that kept following the previous plan (see plan)
         self.target_speed_mps = float(target_speed_mps)
         self.setpoint_period_s = float(setpoint_period_s)
         started = time.perf_counter()
@@ -59,6 +67,8 @@ class HorizonController(RecedingHorizonController):
         self._last_t = None
         self._setpoints = None
         self._switch_t = 0.0              # when the commanded engine state last changed
+        self._following_pulse_glide = False
+        self._previous_last = None        # the planner's warm start when the setpoints being followed were made
 
     def _engine_state(self, t: float) -> tuple[bool, float]:
         """(engine on now, how long it has been in that state) from the setpoints being followed
@@ -97,6 +107,28 @@ class HorizonController(RecedingHorizonController):
         except (InvalidRequest, PlantError) as exc:
             raise PlanningError(str(exc)) from None
         self.plans.append(result)
+        if self.keep_previous and result.fallback and self._following_pulse_glide:
+            kept = self._previous_shifted(t)
+            if kept is not None:
+                # no pulse-and-glide point confirmed in the budget: the plan being followed, shifted to now, is a
+                # confirmed plan from a state a second ago, better than holding (the cruise control's powers
+                # for a second and a jump back); the next re-plan starts warm from it (planner.restore)
+                self.planner.restore(self._previous_last)
+                self.kept += 1
+                return kept
         self._setpoints = result.resample(self.setpoint_period_s)
         self._last_t = t
+        self._following_pulse_glide = result.kind is PlanKind.PULSE_GLIDE
+        self._previous_last = self.planner.checkpoint()
         return self._setpoints
+
+    def _previous_shifted(self, t: float) -> dict | None:
+        """The setpoints being followed from ``t`` on (their samples before it dropped), or None if less than
+        MIN_KEPT_S of them is left."""
+        k = int(math.floor((t - self._last_t) / self.setpoint_period_s + 1e-9))
+        left = self._setpoints['t_s'].size - k
+        if left * self.setpoint_period_s < MIN_KEPT_S:
+            return None
+        out = {key: np.asarray(value)[k:] for key, value in self._setpoints.items() if key != 't_s'}
+        out['t_s'] = np.arange(left) * self.setpoint_period_s
+        return out

@@ -43,6 +43,9 @@ DEFAULT_PLAN_ITERATIONS = 400
 DEFAULT_GRADE_ROUNDING_STEPS = {Mode.FREE: 0.5, Mode.FIXED: 0.0}
 PULSE_MIN_POWER_FRACTION = 0.5      # a pulse runs the engine at >= this x min(sweet spot, CVT cap at 0.7 v_low)
 SOC_BAND_MARGIN = 0.25              # fixed mode: the plan's SOC band is the orbit's swing +- this share of it
+# fixed mode: a plan's SOC band is also held within this of the SOC the drive sustains (charge-sustaining: a
+# drive ends within +-1 point of its start wherever it ends; reference.FIXED_MAX_SOC_SWING)
+SOC_SUSTAIN_BAND = 0.01
 SOC_END_STEP = 0.1                   # a plan ends at the SOC reference, at most this far from the measured SOC
 SPEED_AT_TARGET_MPS = 0.05           # fixed mode: closer than this to the target needs no speed transient
 GAP_LIMIT_S = 10.0                   # the gap to the virtual vehicle is clipped to this many seconds at target

@@ -64,6 +64,7 @@ from .horizon_defaults import (
     PULSE_MIN_POWER_FRACTION,
     SOC_BAND_MARGIN,
     SOC_END_STEP,
+    SOC_SUSTAIN_BAND,
     SPEED_AT_TARGET_MPS,
 )
 from .outcomes import HoldReason, HorizonPlan, PlanKind, Rejection, RejectionKind, Start
@@ -73,6 +74,8 @@ from .reference import (
     DEFAULT_MIN_ON_S,
     DEFAULT_START_PENALTY_L,
     ReferenceCycle,
+    plan_cycles,
+    plan_horizon_s,
     reference_cycle,
 )
 
@@ -80,7 +83,6 @@ from .reference import (
 @dataclass(frozen=True)
 class PlanRequest:
     """One checked request of :meth:`HorizonPlanner.plan` (SI units; soc_in: the SOC inside its limits)."""
-
     v0: float
     soc0: float
     soc_in: float
@@ -90,6 +92,7 @@ class PlanRequest:
     engine_on: bool
     first_min_s: float
     cycle: ReferenceCycle
+    soc_reference: float                # the SOC the drive sustains
 
 
 class HorizonPlanner:
@@ -212,13 +215,13 @@ class HorizonPlanner:
         return float(lo), float(hi)
 
     def spec(self, target_speed_mps: float, engine_on: bool, transient: bool = False,
-             regenerate: bool | tuple[bool, ...] = False) -> ProblemSpec:
+             regenerate: bool | tuple[bool, ...] = False, one_cycle: bool = False) -> ProblemSpec:
         """The closed-loop structure for this target and engine state; fixed mode: ``transient`` (a speed
         transient first) and ``regenerate`` (regenerating phases on a road ahead with descents: see
-        :meth:`regeneration`)."""
+        :meth:`regeneration`; such a structure, and ``one_cycle``, has one cycle)."""
         cycle = self.cycle(target_speed_mps)
-        cycles = max(1, int(round(self.horizon_s / cycle.period_s)))
-        nominal = cycles * cycle.period_s
+        cycles = plan_cycles(self.mode, self.horizon_s, cycle.period_s, one_cycle or bool(regenerate))
+        nominal = plan_horizon_s(self.mode, cycles, cycle.period_s, one_cycle or bool(regenerate))
         n_grade = 0
         if self.grade:
             reach = min(self.band(target_speed_mps)[1], 1.5 * target_speed_mps) * LONGEST_PLAN_FRACTION * nominal
@@ -247,7 +250,7 @@ class HorizonPlanner:
         if not (self.mode is Mode.FIXED and self.grade and grade_preview is not None
                 and np.any(np.asarray(grade_preview.values) != 0.0)):
             return False, None
-        base = self.spec(req.target, req.engine_on, transient)
+        base = self.spec(req.target, req.engine_on, transient, one_cycle=True)
         if len(base.phases) - int(transient) > 3:       # more than one pulse: not a structure it knows
             return False, None
         grade = self.nlp_grade(base, grade_preview)
@@ -354,12 +357,15 @@ class HorizonPlanner:
             raise InvalidRequest(f'soc_reference {soc_ref:g} is outside the SOC limits [{b.soc_min:g}, '
                                  f'{b.soc_max:g}] (a fraction)')
         soc_in = min(max(soc0, b.soc_min + 1e-6), b.soc_max - 1e-6)
-        soc_end = float(np.clip(soc_in + np.clip(soc_ref - soc_in, -SOC_END_STEP, SOC_END_STEP),
+        cycle = self.cycle(target)
+        # the cycle's SOC centred on the reference: a plan ends (after a glide) half its swing below it (free: none)
+        centre = soc_ref - 0.5 * cycle.soc_swing
+        soc_end = float(np.clip(soc_in + np.clip(centre - soc_in, -SOC_END_STEP, SOC_END_STEP),
                                 b.soc_min + 0.01, b.soc_max - 0.01))
         return PlanRequest(v0=v0, soc0=soc0, soc_in=soc_in, target=target,
                            gap_m=float(np.clip(gap_m, -GAP_LIMIT_S * target, GAP_LIMIT_S * target)),
                            soc_end=soc_end, engine_on=bool(engine_on), first_min_s=max(0.0, float(first_min_s)),
-                           cycle=self.cycle(target))
+                           cycle=cycle, soc_reference=soc_ref)
 
     def nlp_parameters(self, req: PlanRequest, spec: ProblemSpec, grade: GradePreview) -> np.ndarray:
         """The values of CLOSED_LOOP_PARAMETERS and the grade samples (``grade``: :meth:`nlp_grade`)."""
@@ -375,11 +381,14 @@ class HorizonPlanner:
         return np.concatenate(([values[k] for k in CLOSED_LOOP_PARAMETERS], grade.values))
 
     def _soc_band(self, req: PlanRequest) -> tuple[float, float]:
-        """Fixed mode: the plan's SOC band, the orbit's swing from SOC_end with a margin, and room for now."""
+        """Fixed mode: the plan's SOC band, the orbit's swing from SOC_end with a margin within SOC_SUSTAIN_BAND of
+        the SOC the drive sustains, and room for now."""
         b, cycle = self.params.battery, req.cycle
         margin = SOC_BAND_MARGIN * cycle.soc_swing
-        return (max(b.soc_min, min(req.soc_end - margin, req.soc_in)),
-                min(b.soc_max, max(req.soc_end + cycle.soc_swing + margin, req.soc_in)))
+        low = max(req.soc_end - margin, min(req.soc_reference - SOC_SUSTAIN_BAND, req.soc_end))
+        high = min(req.soc_end + cycle.soc_swing + margin, max(req.soc_reference + SOC_SUSTAIN_BAND,
+                                                                req.soc_end + cycle.soc_swing))
+        return max(b.soc_min, min(low, req.soc_in)), min(b.soc_max, max(high, req.soc_in))
 
     def starts(self, req: PlanRequest, spec: ProblemSpec, elapsed_s, cold=None) -> list[Attempt]:
         """The NLP's attempts in the order tried: the last plan shifted, with its optimum's multipliers when the

@@ -33,6 +33,14 @@ DEFAULT_START_PENALTY_L = 0.5e-3
 DEFAULT_MIN_ON_S = 2.0
 DEFAULT_MIN_OFF_S = 2.0
 PERIOD_RANGE_S = (6.0, 120.0)        # periods searched for the reference cycle (free mode)
+# Fixed mode: the SOC a drive ends with must be within +-1 point of its start (charge-sustaining) whenever the
+# drive ends, and a drive may end anywhere in a cycle. The plans centre the cycle's SOC on the reference
+# (receding.HorizonPlanner.request), keep their SOC within horizon_defaults.SOC_SUSTAIN_BAND (1 point) of it, and
+# the cycle's swing is at most this, which leaves 0.2 points either side for the band's margin. Over the paper's
+# 100 s the swing was 3.0, 4.2 and 5.2 points at 20, 30 and 40 km/h (a drive at 30 km/h ended 4.1 points up);
+# the shorter period costs one start penalty more per cycle (the orbit at 40 km/h: 31 s, its rate with the
+# penalty 0.9 % below constant speed; with a 1.3-point swing it would no longer pay).
+FIXED_MAX_SOC_SWING = 0.016
 
 
 @dataclass(frozen=True)
@@ -57,6 +65,26 @@ class ReferenceCycle:
     soc_swing: float = 0.0               # fixed mode: SOC gained in the pulse (and spent in the glide)
 
 
+def plan_cycles(mode: str, horizon_s: float, period_s: float, one_cycle: bool = False) -> int:
+    """The number of cycles of a closed-loop plan: round(horizon / period), at least 1; in fixed mode, whose
+    period is short (FIXED_MAX_SOC_SWING), the paper's 100 s at least in whole cycles, and one with
+    ``one_cycle`` (the structures with regenerating phases know one pulse)."""
+    if mode == Mode.FIXED:
+        if one_cycle:
+            return 1
+        horizon_s = max(horizon_s, float(PERIODIC_HORIZON_S[Mode.FIXED]))
+    return max(1, int(round(horizon_s / period_s)))
+
+
+def plan_horizon_s(mode: str, cycles: int, period_s: float, one_cycle: bool = False) -> float:
+    """A closed-loop plan's nominal length: its cycles x the period; a fixed-mode plan of ``one_cycle`` (on a
+    road with descents, :meth:`~.receding.HorizonPlanner.regeneration`) the paper's 100 s at least, so that it
+    sees a descent whole (its SOC band keeps it charge-sustaining: the descent pays for part of the charge)."""
+    if mode == Mode.FIXED and one_cycle:
+        return max(period_s, float(PERIODIC_HORIZON_S[Mode.FIXED]))
+    return cycles * period_s
+
+
 @lru_cache(maxsize=64)
 def reference_cycle(p: HEVParams, mode: str, target_speed_mps: float, start_penalty_l: float = DEFAULT_START_PENALTY_L,
                     min_on_s: float = DEFAULT_MIN_ON_S, min_off_s: float = DEFAULT_MIN_OFF_S) -> ReferenceCycle:
@@ -66,7 +94,8 @@ def reference_cycle(p: HEVParams, mode: str, target_speed_mps: float, start_pena
     (:class:`~hev_cruise_planner.vehicle.pulse_cycles.OnOffCycle`), its period chosen in PERIOD_RANGE_S: a
     longer cycle swings the speed more (more drag), a shorter one starts the engine more often; pulse >=
     min_on_s, glide >= min_off_s. Fixed mode: the best two-level SOC cycle, whose fuel per distance does not
-    depend on the period, over the paper's 100 s (longer only if the minimum durations ask for it).
+    depend on the period, over the paper's 100 s or the shorter period whose SOC swing is FIXED_MAX_SOC_SWING
+    (longer only if the minimum durations ask for it).
     """
     v = float(target_speed_mps)
     cs_power, cs_fuel = model.constant_speed_fuel(p, v)
@@ -77,10 +106,12 @@ def reference_cycle(p: HEVParams, mode: str, target_speed_mps: float, start_pena
         if best is None:
             return none
         power, fuel, fraction = best
-        period = max(float(PERIODIC_HORIZON_S[Mode.FIXED]), min_on_s / fraction, min_off_s / max(1.0 - fraction, 1e-9))
-        rate = fuel * v / 1e5 + start_penalty_l / period
         pm_charge = float(model.cruise_wheel_power(p, v)) - p.vehicle.cvt_efficiency * power
-        swing = float(model.soc_rate(p, model.battery_power_w(p, v, pm_charge, True))) * fraction * period
+        swing_per_s = float(model.soc_rate(p, model.battery_power_w(p, v, pm_charge, True))) * fraction
+        period = max(min(float(PERIODIC_HORIZON_S[Mode.FIXED]), FIXED_MAX_SOC_SWING / swing_per_s),
+                     min_on_s / fraction, min_off_s / max(1.0 - fraction, 1e-9))
+        rate = fuel * v / 1e5 + start_penalty_l / period
+        swing = swing_per_s * period
         return ReferenceCycle(mode, v, period, fraction * period, v, v, float(power), float(fuel), float(rate),
                               cs_rate, rate < cs_rate, swing)
     sweet = model.best_efficiency_point(p)[0]

@@ -184,6 +184,7 @@ def closed_loop_report(case: ClosedLoopCase, result: DriveResult, baseline: Driv
         'plans': result.plans, 'plan_failures': result.plan_failures, 'replan_time_ms': result.replan_time_ms,
         'replan_budget_iterations': planner.max_plan_iterations, 'grade_rounding_steps': planner.grade_rounding_steps,
         'replans_out_of_time': sum(p.out_of_time for p in controller.plans),
+        'replans_following_previous_plan': controller.kept,
         'plan_kinds': dict(Counter(str(p.kind) for p in controller.plans)),
         'engine_starts': starts, 'baseline_engine_starts': base_starts, 'start_penalty_l': penalty,
         'fuel_saving_with_start_penalty_percent': saving_starts,
