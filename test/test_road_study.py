@@ -43,8 +43,13 @@ def test_the_summary_names_the_worst_road_and_the_distribution(study):
     assert entry['saving_percent']['worst'] == savings[worst]
     assert entry['saving_percent']['worst'] <= entry['saving_percent']['p10'] <= entry['saving_percent']['median']
     assert entry['roads'] == len(ROADS) and entry['failed'] == []
+    equal = {study_roads.road_label(r): r['saving_at_equal_distance_and_time_percent'] for r in rows}
+    assert entry['saving_at_equal_distance_and_time_percent']['worst'] == min(equal.values())
+    errors = [abs(r['drive_mean_speed_mps'] / r['target_speed_mps'] - 1) * 100 for r in rows]
+    assert abs(entry['drive_mean_speed_error_percent']['largest']) == pytest.approx(max(errors), rel=1e-12)
+    assert entry['replans_following_previous_plan'] == sum(r['replans_following_previous_plan'] for r in rows)
     table = study_roads.summary_table([entry])
-    assert worst in table[2] and len(table) == 3
+    assert worst in table[2] and len(table) == 3 and table[2].count('|') == table[0].count('|')
 
 
 def test_a_failed_drive_is_counted_and_named():

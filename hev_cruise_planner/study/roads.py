@@ -7,9 +7,10 @@ study's folder as a grade file (``<family>_<seed>.csv``), so every drive can be 
 executors (:func:`~.closed_loop.run_study`: a process pool, or a Dask cluster).
 
 :func:`summarise` groups the drives by (mode, speed, mass error) and gives, per group, the distribution over
-the roads of the fuel saving against the baseline (worst, p10, median, with the worst road named), of the mean
-speed's error against the target (the largest in size), of the SOC's change over the drive (the largest in size),
-of the re-plans out of their budget (all of them), and the slowest re-plan's p99 and maximum.
+the roads of the fuel saving against the baseline (worst, p10, median, with the worst road named; also the saving
+at equal distance and time, ``saving_at_equal_distance_and_time_percent``), of the mean speed's error against the
+target (the largest in size; of the second half, and of the whole drive), of the SOC's change over the drive (the
+largest in size), of the re-plans out of their budget (all of them), and the slowest re-plan's p99 and maximum.
 Pure Python, no ROS.
 """
 
@@ -76,7 +77,10 @@ def summarise(rows: list[dict]) -> list[dict]:
                  'failed': [f"{road_label(r)}: {r['status']}" for r in members if not r['success']]}
         if ok:
             saving = np.array([r['fuel_saving_percent'] for r in ok])
+            equal = np.array([r['saving_at_equal_distance_and_time_percent'] for r in ok])
             speed_error = np.array([(r['mean_speed_mps'] / r['target_speed_mps'] - 1.0) * 100.0 for r in ok])
+            drive_error = np.array([(r['drive_mean_speed_mps'] / r['target_speed_mps'] - 1.0) * 100.0 for r in ok])
+            k_equal, k_drive = int(np.argmin(equal)), int(np.argmax(np.abs(drive_error)))
             soc_change = np.array([(r['soc_final'] - r['soc_initial']) * 100.0 for r in ok])
             worst = int(np.argmin(saving))
             k_speed, k_soc = int(np.argmax(np.abs(speed_error))), int(np.argmax(np.abs(soc_change)))
@@ -84,8 +88,15 @@ def summarise(rows: list[dict]) -> list[dict]:
             entry.update({
                 'saving_percent': {'worst': float(saving[worst]), 'worst_road': road_label(ok[worst]),
                                    'p10': float(np.percentile(saving, 10)), 'median': float(np.median(saving))},
+                'saving_at_equal_distance_and_time_percent': {
+                    'worst': float(equal[k_equal]), 'worst_road': road_label(ok[k_equal]),
+                    'p10': float(np.percentile(equal, 10)), 'median': float(np.median(equal))},
                 'mean_speed_error_percent': {'largest': float(speed_error[k_speed]), 'road': road_label(ok[k_speed]),
                                              'median': float(np.median(speed_error))},
+                'drive_mean_speed_error_percent': {'largest': float(drive_error[k_drive]),
+                                                   'road': road_label(ok[k_drive]),
+                                                   'median': float(np.median(drive_error))},
+                'replans_following_previous_plan': int(sum(r['replans_following_previous_plan'] for r in ok)),
                 'soc_change_points': {'largest': float(soc_change[k_soc]), 'road': road_label(ok[k_soc]),
                                       'median': float(np.median(soc_change))},
                 'replans_out_of_budget': int(sum(r['replans_out_of_time'] for r in ok)),
@@ -98,19 +109,24 @@ def summarise(rows: list[dict]) -> list[dict]:
 
 def summary_table(summary: list[dict]) -> list[str]:
     """The summary as a Markdown table, a line per group."""
-    lines = ['| mode | km/h | mass error | roads | saving worst (road) / p10 / median | mean speed error, largest '
-             '(road) | SOC change, largest (road) | out of budget | re-plan p99 largest / max ms |',
-             '| --- | ---: | ---: | ---: | --- | --- | --- | ---: | --- |']
+    lines = ['| mode | km/h | mass error | roads | saving worst (road) / p10 / median | saving at equal distance and '
+             'time, worst (road) / p10 / median | mean speed error over the drive, largest (road) / median | '
+             'SOC change, largest (road) | out of budget (kept the previous plan) | re-plan p99 largest / max ms |',
+             '| --- | ---: | ---: | ---: | --- | --- | --- | --- | ---: | --- |']
     for e in summary:
         head = f"| {e['mode']} | {e['speed_kmh']:g} | {e['mass_error_percent']:+g} % | {e['roads']} |"
         if 'saving_percent' not in e:
             lines.append(f"{head} all failed: {'; '.join(e['failed'])} | | | | |")
             continue
-        s, v, q = e['saving_percent'], e['mean_speed_error_percent'], e['soc_change_points']
+        s, v, q = e['saving_percent'], e['drive_mean_speed_error_percent'], e['soc_change_points']
+        x = e['saving_at_equal_distance_and_time_percent']
         failed = f" ({len(e['failed'])} failed)" if e['failed'] else ''
         lines.append(f"{head} {s['worst']:.2f} % ({s['worst_road']}) / {s['p10']:.2f} / {s['median']:.2f} %{failed} | "
-                     f"{v['largest']:+.2f} % ({v['road']}) | {q['largest']:+.2f} ({q['road']}) | "
-                     f"{e['replans_out_of_budget']} | {e['replan_p99_ms']['largest']:.0f} / {e['replan_max_ms']:.0f} |")
+                     f"{x['worst']:.2f} % ({x['worst_road']}) / {x['p10']:.2f} / {x['median']:.2f} % | "
+                     f"{v['largest']:+.3f} % ({v['road']}) / {v['median']:+.3f} % | "
+                     f"{q['largest']:+.2f} ({q['road']}) | "
+                     f"{e['replans_out_of_budget']} ({e['replans_following_previous_plan']}) | "
+                     f"{e['replan_p99_ms']['largest']:.0f} / {e['replan_max_ms']:.0f} |")
     return lines
 
 
