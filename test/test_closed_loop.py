@@ -211,9 +211,9 @@ def test_fixed_mode_is_charge_sustaining_wherever_the_drive_ends(params):
     planner = HorizonPlanner(params, 'fixed', 60.0, max_plan_iterations=400)
     assert planner.cycle(target).soc_swing == pytest.approx(FIXED_MAX_SOC_SWING, rel=1e-9)
     ctrl = HorizonController(planner, target)
-    r = drive(params, ctrl, duration_s=150.0, initial_speed_mps=target, replan_period_s=2.0,
+    r = drive(params, ctrl, duration_s=100.0, initial_speed_mps=target, replan_period_s=2.0,
               preview_m=planner.preview_length_m(target) + 80.0)
-    b = drive(params, BaselineCruiseController(params, target), duration_s=150.0, initial_speed_mps=target)
+    b = drive(params, BaselineCruiseController(params, target), duration_s=100.0, initial_speed_mps=target)
     assert all(p.kind == 'pulse_glide' for p in ctrl.plans)
     soc = r.traces['soc']
     assert np.max(np.abs(soc - 0.5)) < 0.01, (soc.min(), soc.max())

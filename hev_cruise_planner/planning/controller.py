@@ -107,13 +107,13 @@ class HorizonController(RecedingHorizonController):
         except (InvalidRequest, PlantError) as exc:
             raise PlanningError(str(exc)) from None
         self.plans.append(result)
-        if self.keep_previous and result.fallback and result.out_of_time and self._following_pulse_glide:
+        if self.keep_previous and result.fallback and self._following_pulse_glide:
             kept = self._previous_shifted(t)
             if kept is not None:
-                # the budget ran out before a pulse-and-glide point was confirmed (a re-plan whose starts were all
-                # refused by IPOPT or the check holds, as before): the plan being followed, shifted to now, is a
-                # confirmed plan from a state a second ago, better than holding (the cruise control's powers
-                # for a second and a jump back); the next re-plan starts warm from it (planner.restore)
+                # no pulse-and-glide point confirmed (the budget ran out, or IPOPT or the check refused every start):
+                # the plan being followed, shifted to now, is a confirmed plan from a state a second ago, better
+                # than holding (the cruise control's powers for a second and a jump back); the next re-plan
+                # starts warm from it (planner.restore)
                 self.planner.restore(self._previous_last)
                 self.kept += 1
                 return kept
