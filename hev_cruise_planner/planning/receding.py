@@ -381,8 +381,7 @@ class HorizonPlanner:
         return np.concatenate(([values[k] for k in CLOSED_LOOP_PARAMETERS], grade.values))
 
     def _soc_band(self, req: PlanRequest) -> tuple[float, float]:
-        """Fixed mode: the plan's SOC band, the orbit's swing from SOC_end with a margin within SOC_SUSTAIN_BAND of
-        the SOC the drive sustains, and room for now."""
+        """Fixed mode: the SOC band, the swing from SOC_end with a margin (within SOC_SUSTAIN_BAND), room for now."""
         b, cycle = self.params.battery, req.cycle
         margin = SOC_BAND_MARGIN * cycle.soc_swing
         low = max(req.soc_end - margin, min(req.soc_reference - SOC_SUSTAIN_BAND, req.soc_end))
