@@ -154,6 +154,8 @@ def _add_closed_loop_parser(sub) -> None:
                          f"{DEFAULT_GRADE_ROUNDING_STEPS['fixed']:g}" ', see docs/closed_loop.md)')
     cl.add_argument('--json', action='store_true', help='print one JSON object instead of a summary')
     cl.add_argument('--plot', default=None, metavar='FILE.png', help='speed, SOC, grade and powers over distance')
+    cl.add_argument('--trace-csv', default=None, metavar='FILE.csv',
+                    help='write both drives, step by step, as CSV (columns in docs/closed_loop.md)')
     add_lead_arguments(cl)
 
 
@@ -182,8 +184,9 @@ def _closed_loop_case(args):
     if args.grade_rounding_steps is not None and not (math.isfinite(args.grade_rounding_steps)
                                                       and 0.0 <= args.grade_rounding_steps <= 10.0):
         return None, f'--grade-rounding-steps must be within [0, 10], got {args.grade_rounding_steps}'
-    if args.plot and (problem := check_output_file(args.plot, '--plot')):
-        return None, problem
+    for option, path in (('--plot', args.plot), ('--trace-csv', args.trace_csv)):
+        if path and (problem := check_output_file(path, option)):
+            return None, problem
     try:
         params = load_params()
     except ValueError as exc:
@@ -213,6 +216,8 @@ def run_closed_loop(args) -> int:
     if args.lead_cycle is None and (args.speed_limit_file is not None or args.lead_initial_gap_m is not None):
         return fail('--speed-limit-file and --lead-initial-gap-m need --lead-cycle (the free-road drive has no '
                     'speed limit yet)')
+    if args.lead_cycle is not None and args.trace_csv is not None:
+        return fail('--trace-csv is for the free-road drive (not yet with --lead-cycle)')
     case, problem = _closed_loop_case(args)
     if problem:
         return fail(problem)
@@ -229,6 +234,11 @@ def run_closed_loop(args) -> int:
     report, result = run.report, run.result
     if args.plot:
         write_output('--plot', args.plot, lambda path: plot_run(run, path))
+    if args.trace_csv:
+        from ..sim.drive import trace_csv
+        from ..study.plotting import write_file
+        text = trace_csv((result, run.baseline), case.params.fuel.density)
+        write_output('--trace-csv', args.trace_csv, lambda path: write_file(path, text.encode('utf-8')))
     if args.json:
         say(jsonio.dumps(report))
     else:
