@@ -76,6 +76,7 @@ CL = ['closed-loop', '--mode', 'free', '--speed-kmh', '100', '--duration-s', '30
     (CL + ['--lead-cycle', 'hwfet', '--lead-initial-gap-m', 'nan'], '--lead-initial-gap-m'),
     (CL + ['--lead-cycle', 'hwfet', '--speed-limit-file', '/nonexistent.csv'], '--speed-limit-file'),
     (CL + ['--speed-limit-file', '/nonexistent.csv'], 'need --lead-cycle'),
+    (CL + ['--lead-cycle', 'hwfet', '--trace-csv', 'trace.csv'], '--trace-csv'),
     (CL + ['--lead-cycle', 'us06'], 'us06'),
     (['traffic', '--followers', '3'], 'needs --lead-cycle'),
     (['traffic', '--lead-cycle', 'hwfet', '--followers', '-1'], '--followers'),

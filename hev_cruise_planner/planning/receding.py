@@ -21,8 +21,7 @@ The pieces, each in its own module:
   :func:`~hev_cruise_planner.vehicle.equivalence.corrected_fuel_l`, which counts the SOC and speed left at the
   end as fuel).
 
-Defaults (documented in docs/closed_loop.md with their reasons): the start penalty and minimum durations of
-:mod:`.reference`, and those of :mod:`.horizon_defaults`. Pure Python (NumPy, SciPy, CasADi), no ROS.
+Defaults: :mod:`.reference`'s and :mod:`.horizon_defaults`' (docs/closed_loop.md). Pure Python, no ROS.
 """
 
 from __future__ import annotations
@@ -372,9 +371,8 @@ class HorizonPlanner:
         """The values of CLOSED_LOOP_PARAMETERS and the grade samples (``grade``: :meth:`nlp_grade`)."""
         b, cycle = self.params.battery, req.cycle
         lo, hi = self.band(req.target)
-        values = {'v0_mps': req.v0, 'soc_end': req.soc_end, 'gap_m': req.gap_m,
-                  'first_min_s': max(req.first_min_s, CURRENT_PHASE_MIN_S),
-                  'ref_rate_l_per_s': cycle.rate_l_per_s, 'v_min_mps': lo, 'v_max_mps': hi,
+        values = {'v0_mps': req.v0, 'soc_end': req.soc_end, 'gap_m': req.gap_m, 'v_min_mps': lo, 'v_max_mps': hi,
+                  'first_min_s': max(req.first_min_s, CURRENT_PHASE_MIN_S), 'ref_rate_l_per_s': cycle.rate_l_per_s,
                   'v_end_mps': cycle.v_low_mps, 'v_end_max_mps': cycle.v_high_mps,
                   'transient_direction': float(np.sign(req.target - req.v0)) if spec.phases[0].free_speed else 0.0,
                   'soc_low': b.soc_min, 'soc_high': b.soc_max}
