@@ -54,6 +54,12 @@ class Health:
         self.grade_source = ''           # 'road_grade' or 'road_grade_percent' at the latest closed-loop plan
         self.measurement_age_s: float | None = None      # of the latest measured speed (node clock), closed loop
         self.measurement_max_age_s: float | None = None  # its limit
+        # traffic (.following): the lead at the latest closed-loop plan, the follower's mode
+        self.lead_status = ''            # fresh, stale, absent or unused (.lead.LeadStatus)
+        self.lead_text = ''              # one line: the lead, or why there is none
+        self.lead_age_s: float | None = None
+        self.follower_mode = ''          # png or follow while the follower plans, '' on the free road
+        self.speed_limit_source = ''     # 'speed_limit' while a fresh preview bounds the speed
 
     def valid_input(self) -> None:
         self.last_valid_input = self._clock()
@@ -83,10 +89,14 @@ class Health:
             self.record(kind, f'last {"request" if request else "re-plan"} failed ({kind}): {outcome.error}',
                         outcome.elapsed_s if kind is ErrorKind.PLANNING_ERROR else None, request=request)
             return
-        if info['family'] == Family.CLOSED_LOOP:
+        if info['family'] in (Family.CLOSED_LOOP, Family.FOLLOWING):
             self.replans += not request
             self.last_replan_stamp_s = info['stamp_s']
             self.closed_loop_target_mps = target_mps
+        if info['family'] == Family.FOLLOWING:
+            self.record(None, f"plan {info['plan_id']} published: following ({info['follower_mode']})",
+                        info['solve_time_s'], request=request)
+            return
         self.record(None, f"plan {info['plan_id']} published: {info['strategy']}, "
                           f"{info['fuel_l_per_100km']:.3f} l/100km", info['solve_time_s'], request=request)
 
@@ -134,6 +144,11 @@ class Health:
                                        else f'{self.closed_loop_target_mps:.3f}'),
             'grade_source': self.grade_source,
             'measurement_age_s': '' if self.measurement_age_s is None else f'{self.measurement_age_s:.2f}',
+            'lead': self.lead_status,
+            'lead_status': self.lead_text,
+            'lead_age_s': '' if self.lead_age_s is None else f'{self.lead_age_s:.2f}',
+            'follower_mode': self.follower_mode,
+            'speed_limit_source': self.speed_limit_source,
         }
 
 

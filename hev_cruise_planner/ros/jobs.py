@@ -47,6 +47,7 @@ class Family(enum.StrEnum):
 
     PERIODIC = 'periodic'            # ~/solve without re-planning: the paper's periodic problem
     CLOSED_LOOP = 'closed_loop'      # the receding-horizon plan from the measured state
+    FOLLOWING = 'following'          # closed loop with a lead or a speed limit: the pulse-and-glide follower
 
 
 class PlanTrigger(enum.StrEnum):
@@ -188,6 +189,12 @@ def closed_loop_job(loop: ClosedLoop, req: ClosedLoopRequest) -> Outcome:
 
 def plan_log_line(info: dict, target: float, soc: float) -> str:
     """One log line for a published plan."""
+    if info['family'] == Family.FOLLOWING:
+        lead = ('no lead' if info['lead_gap_m'] is None
+                else f"lead {info['lead_gap_m']:.1f} m at {info['lead_speed_mps']:.2f} m/s")
+        return (f"plan {info['plan_id']} ({info['trigger']}, following, {info['follower_mode']}): {lead}, "
+                f"from {info['measured_speed_mps']:.3f} m/s for {target:.3f} m/s, SOC {soc:.3f}; "
+                f"{info['solve_time_s']:.3f} s")
     if info['family'] == Family.CLOSED_LOOP:
         return (f"plan {info['plan_id']} ({info['trigger']}, closed loop, {info['plan_kind']}): "
                 f"{info['corrected_fuel_l_per_100km']:.3f} l/100km corrected (hold "

@@ -24,6 +24,7 @@ from ..planning.closed_loop import ClosedLoop
 from . import jobs, parameters, wire
 from .configuration import Configuration
 from .diagnostics import Health, to_array, to_status
+from .following import FollowingMixin
 from .inputs import Inputs
 from .jobs import ErrorKind, Outcome, PlanTrigger
 from .parameter_services import ParameterServices
@@ -35,7 +36,7 @@ DIAGNOSTICS_PERIOD_S = 1.0
 WARN_THROTTLE_S = 5.0        # bad-input warnings are logged at most this often
 
 
-class PlannerInterfaceMixin(ReplanningMixin):
+class PlannerInterfaceMixin(FollowingMixin, ReplanningMixin):
     """Everything the plain and the lifecycle node share: parameters, inputs, ~/solve, publishing, health.
 
     The host class is an rclpy Node; it calls :meth:`_init_interface` in its constructor, then
@@ -48,6 +49,7 @@ class PlannerInterfaceMixin(ReplanningMixin):
         self.config = Configuration({name: self.get_parameter(name).value for name in parameters.PARAMETERS},
                                     planner_factory, horizon_factory)
         self.inputs = Inputs()
+        self._init_following()
         self._parameter_services = ParameterServices(self, self._wake_executor)
         self._loop = ClosedLoop()          # the closed loop's controller (used in the worker thread only)
         self._prepared = None              # (planner id, target, generation, period) of the last preparation
@@ -78,9 +80,12 @@ class PlannerInterfaceMixin(ReplanningMixin):
                           (Float64, wire.TARGET_SPEED_TOPIC, self._on_target_speed),
                           (Float64, wire.SOC_TOPIC, self._on_soc),
                           (Float64, wire.VEHICLE_SPEED_TOPIC, self._on_vehicle_speed),
-                          (Float64MultiArray, wire.ROAD_GRADE_TOPIC, self._on_road_grade))]
+                          (Float64MultiArray, wire.ROAD_GRADE_TOPIC, self._on_road_grade),
+                          *self._traffic_subscriptions())]
         self._publishers_by_key = {key: self.create_publisher(Float64MultiArray, topic, wire.PLAN_QOS)
                                    for key, (topic, _unit) in wire.SEQUENCES.items()}
+        gap_key, gap_topic, _unit = wire.GAP_SEQUENCE            # plans made with a lead only (.following)
+        self._publishers_by_key[gap_key] = self.create_publisher(Float64MultiArray, gap_topic, wire.PLAN_QOS)
         self._info_pub = self.create_publisher(String, wire.PLAN_INFO_TOPIC, wire.PLAN_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, wire.DIAGNOSTICS_TOPIC, wire.DIAGNOSTICS_QOS)
         self._service = self.create_service(Trigger, wire.SOLVE_SERVICE, self._on_solve,
@@ -237,7 +242,8 @@ class PlannerInterfaceMixin(ReplanningMixin):
         if kind is None:
             self._plan_id, self._last_info, self._last_stale = outcome.info['plan_id'], outcome.info, False
             for key, pub in self._publishers_by_key.items():
-                pub.publish(outcome.messages[key])
+                if key in outcome.messages:                  # gap_setpoints: with a lead only
+                    pub.publish(outcome.messages[key])
             self._info_pub.publish(String(data=outcome.info_json))
             text = jobs.plan_log_line(outcome.info, target, soc)
         else:
@@ -265,6 +271,8 @@ class PlannerInterfaceMixin(ReplanningMixin):
         self.health.active = self._active
         self.health.measurement_max_age_s = self.config.measurement_max_age_s
         self.health.measurement_age_s = self.inputs.measurement_age_s(self._now_ns())
+        if self.config.configured:
+            self.note_lead()
         status = to_status(self.health, self._diag_name, self.config.max_input_age_s)
         self._diag_pub.publish(to_array(status, self.get_clock().now().to_msg()))
 

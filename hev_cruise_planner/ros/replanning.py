@@ -83,6 +83,12 @@ class ReplanningMixin:
             return refusal, target, soc
         max_age, constant = self.config.max_input_age_s, float(self.config.cfg['road_grade_percent'])
         measurement, stamp_ns, road, source, stale = self.inputs.closed_loop_state(soc, max_age, constant)
+        self._warn_throttled('clock', jobs.CLOCK_ZERO_WARNING if stamp_ns == 0 else None)
+        following = await self._solve_following(target, soc, measurement, stamp_ns, road, trigger)
+        if following is not None:                 # a lead or a speed limit: the follower plans (.following)
+            self.health.grade_source = source
+            return following.mark_clock_zero(stamp_ns), target, soc
+        self.health.follower_mode = ''
         req = jobs.ClosedLoopRequest(self.config.horizon, self.planner, float(target), measurement, road, source,
                                      self.inputs.generation, self.config.setpoint_period_s, self._plan_id + 1,
                                      stamp_ns, self._topics, trigger)
@@ -90,6 +96,5 @@ class ReplanningMixin:
             self._warn_throttled('grade_stale', f'the latest road_grade is older than max_input_age_s = {max_age:g} s: '
                                                 f'planning on road_grade_percent = {constant:g} %')
         self.health.grade_source = source
-        self._warn_throttled('clock', jobs.CLOCK_ZERO_WARNING if stamp_ns == 0 else None)
         outcome = await self._worker.run(lambda: jobs.closed_loop_job(self._loop, req))
         return outcome.mark_clock_zero(stamp_ns), target, soc

@@ -16,7 +16,22 @@ planner needs:
 - ``road_grade`` (std_msgs/Float64MultiArray, labelled ``distance;step_m=...;s0_m=0.0;unit=percent``, see
   :mod:`.road`): with ``grade_preview_m`` > 0, the grade over that many metres ahead of the vehicle every
   ``grade_preview_step_m``, with the same period (the input a grade-aware planner takes);
-- ``/clock`` (rosgraph_msgs/Clock) when ``real_time_factor`` is not 1.
+- ``/clock`` (rosgraph_msgs/Clock) when ``real_time_factor`` is not 1;
+- ``lead_gap`` (m) and ``lead_speed`` (m/s), std_msgs/Float64, with ``lead_cycle`` set, with the same period,
+  just before ``vehicle_speed``.
+
+**A lead vehicle** (``lead_cycle``: ``hwfet``, ``udds``, ``us06`` or a ``time_s,speed_mps`` CSV, from
+``lead_cycle_start_s`` of the cycle, ``lead_initial_gap_m`` ahead): :mod:`.sim_traffic`. The vehicle is then the
+core's stop-and-go plant, and every command (the plan's sample, or the hold before a plan) passes the safety
+filter against the lead as measured at that plant step: safety never rests on the planner or on messages
+arriving. ``~/state`` then carries the gap, the lead's speed, the collisions counted and the steps the filter
+overrode.
+
+**Lockstep** (``lockstep``, with its own clock): the simulation does not start before ``vehicle_speed`` has a
+subscriber, and at every publish period it stops until a new plan has arrived (at most ``lockstep_timeout_s``
+of wall time, then it goes on and counts ``lockstep_timeouts``). With a planner that re-plans every publish
+period on this clock (``use_sim_time``), each period then gets the plan made from its own measurement however
+loaded the machine is: simulated time runs as fast as the planner answers, never ahead of it.
 
 **Following a plan.** Each setpoint array carries the layout label
 ``time;period_s=...;t0_s=...;plan_id=...;unit=W`` and, when the planner gives it, ``stamp_ns=<plan start on
@@ -42,6 +57,7 @@ with one line; SIGINT and SIGTERM end it cleanly (status 0).
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 from rcl_interfaces.msg import FloatingPointRange, ParameterDescriptor
@@ -58,7 +74,18 @@ from ..sim.plant import PlantError, VehiclePlant
 from ..vehicle.loader import default_config_path, load_params
 from ..vehicle.road import GradeProfile
 from .runner import run
-from .wire import INPUT_QOS, PLAN_QOS, ROAD_GRADE_TOPIC, SEQUENCES, SOC_TOPIC, VEHICLE_SPEED_TOPIC, grade_to_multiarray
+from .sim_traffic import LeadScene
+from .wire import (
+    INPUT_QOS,
+    LEAD_GAP_TOPIC,
+    LEAD_SPEED_TOPIC,
+    PLAN_QOS,
+    ROAD_GRADE_TOPIC,
+    SEQUENCES,
+    SOC_TOPIC,
+    VEHICLE_SPEED_TOPIC,
+    grade_to_multiarray,
+)
 
 NODE_NAME = 'vehicle_sim'
 # The plan topics as the planner publishes them (PLAN_QOS: a late subscriber gets the latest plan), and the
@@ -70,7 +97,8 @@ STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=R
 ENGINE_TOPIC, MOTOR_TOPIC = SEQUENCES['engine_power_w'][0], SEQUENCES['motor_power_w'][0]
 STATE_TOPIC = '~/state'
 STATE_FIELDS = ('t_s', 'distance_m', 'speed_mps', 'soc', 'fuel_l', 'engine_power_w', 'motor_power_w',
-                'brake_power_w', 'grade_percent', 'plan_id')
+                'brake_power_w', 'grade_percent', 'plan_id', 'gap_m', 'lead_speed_mps', 'collisions',
+                'safety_overrides', 'plans_received', 'lockstep_timeouts')
 STATE_LABEL = 'state;fields=' + ','.join(STATE_FIELDS)
 FAST_TICK_S = 0.01            # wall-clock tick when the node is the clock
 MAX_CATCH_UP_S = 5.0          # real time: a larger jump of the clock re-synchronises instead of simulating it
@@ -102,6 +130,18 @@ PARAMETERS = {
     'grade_preview_step_m': (10.0, _descriptor('Sample spacing of road_grade, m.', (0.1, 1000.0))),
     'hold_speed_before_plan': (True, _descriptor('Until the first plan starts, hold the initial speed with the '
                                                  'baseline cruise controller (false: coast).')),
+    'lead_cycle': ('', _descriptor('A lead vehicle driven along this cycle: hwfet, udds, us06 or a time_s,speed_mps '
+                                   'CSV file; its gap and speed are published on lead_gap and lead_speed, and every '
+                                   'command passes the safety filter. Empty = no lead.')),
+    'lead_cycle_start_s': (0.0, _descriptor('Time of the lead cycle at the start of the simulation, s.',
+                                            (0.0, 100000.0))),
+    'lead_initial_gap_m': (0.0, _descriptor('Gap to the lead at the start (bumper to bumper), m; 0 = d0 + 2.1 s x '
+                                            'the initial speed (the middle of the gap band).', (0.0, 10000.0))),
+    'lockstep': (False, _descriptor('With its own /clock: stop at every publish period until a new plan arrives '
+                                    '(at most lockstep_timeout_s of wall time), and start only once vehicle_speed '
+                                    'has a subscriber: the simulation waits for the planner, as fast as it answers.')),
+    'lockstep_timeout_s': (10.0, _descriptor('Lockstep: wall time to wait for a plan before going on (counted in '
+                                             '~/state lockstep_timeouts), s.', (0.01, 3600.0))),
 }
 
 
@@ -177,12 +217,27 @@ class VehicleSimNode(Node):
             name = cfg['vehicle_config'] or '(bundled)'
             raise ValueError(f'vehicle_config {name!r} cannot be loaded: {exc}') from None
         road = GradeProfile.from_csv(cfg['grade_file']) if cfg['grade_file'] else GradeProfile.flat()
-        self.plant = VehiclePlant(params, cfg['initial_speed_mps'], cfg['initial_soc'], road=road,
-                                  mass_error_percent=cfg['mass_error_percent'])
+        self.scene = None                 # the lead and the safety filter (.sim_traffic), with lead_cycle
+        if cfg['lead_cycle']:
+            self.scene = LeadScene(params, cfg['lead_cycle'], self._scene_command,
+                                   initial_speed_mps=cfg['initial_speed_mps'], soc0=cfg['initial_soc'],
+                                   start_s=cfg['lead_cycle_start_s'], initial_gap_m=cfg['lead_initial_gap_m'],
+                                   road=road, mass_error_percent=cfg['mass_error_percent'], step_s=cfg['step_s'])
+            self.plant = self.scene.car.plant
+        else:
+            self.plant = VehiclePlant(params, cfg['initial_speed_mps'], cfg['initial_soc'], road=road,
+                                      mass_error_percent=cfg['mass_error_percent'])
         self.step_ns = int(round(cfg['step_s'] * 1e9))
         self.publish_ns = max(int(round(cfg['publish_period_s'] * 1e9)), self.step_ns)
         self.factor = float(cfg['real_time_factor'])
         self.own_clock = self.factor != 1.0
+        if cfg['lockstep'] and not self.own_clock:
+            raise ValueError('lockstep needs the node to be the clock: set real_time_factor to a value other than 1')
+        self.lockstep, self.lockstep_timeout_s = bool(cfg['lockstep']), float(cfg['lockstep_timeout_s'])
+        self.plans_received = 0           # complete plans (engine and motor arrays of one plan_id) taken
+        self.lockstep_timeouts = 0
+        self._awaiting: tuple[int, float] | None = None   # lockstep: (plans received, since) while waiting
+        self._started = not self.lockstep
         self.holder = (BaselineCruiseController(params, cfg['initial_speed_mps'], cfg['initial_soc'])
                        if cfg['hold_speed_before_plan'] else None)
         self.active: _Plan | None = None
@@ -199,10 +254,15 @@ class VehicleSimNode(Node):
         self.preview = (cfg['grade_preview_m'], cfg['grade_preview_step_m'])
         self.grade_pub = (self.create_publisher(Float64MultiArray, ROAD_GRADE_TOPIC, MEASUREMENT_QOS)
                           if cfg['grade_preview_m'] > 0 else None)
+        self.lead_pubs = None if self.scene is None else (
+            self.create_publisher(Float64, LEAD_GAP_TOPIC, MEASUREMENT_QOS),
+            self.create_publisher(Float64, LEAD_SPEED_TOPIC, MEASUREMENT_QOS))
         if self.own_clock:
             self.clock_pub = self.create_publisher(ClockMsg, '/clock', 10)
             self.sim_ns = 0
             self.steps_per_tick = max(1, int(round(self.factor * FAST_TICK_S * 1e9 / self.step_ns)))
+            if self.lockstep:             # at least a period per tick: the planner's answer is what paces it
+                self.steps_per_tick = max(self.steps_per_tick, -(-self.publish_ns // self.step_ns))
             self.timer = self.create_timer(FAST_TICK_S, self._tick_fast, clock=Clock(clock_type=ClockType.STEADY_TIME))
         else:
             self.sim_ns = self.get_clock().now().nanoseconds
@@ -214,6 +274,9 @@ class VehicleSimNode(Node):
             f"{cfg['mass_error_percent']:g} %, road {road.source}, step {cfg['step_s']:g} s, "
             + (f'own /clock at {self.steps_per_tick * self.step_ns / (FAST_TICK_S * 1e9):g}x real time'
                if self.own_clock else 'real time on the node clock')
+            + ('' if self.scene is None else f'; lead on {self.scene.name} from {self.scene.start_s:g} s, '
+               f'{self.scene.measured().gap_m:.1f} m ahead, under the safety filter')
+            + (', in lockstep with the plans' if self.lockstep else '')
             + f"; following {self.resolve_topic_name(ENGINE_TOPIC)} and {self.resolve_topic_name(MOTOR_TOPIC)}")
 
     # --- setpoints ------------------------------------------------------------------------------------
@@ -238,6 +301,7 @@ class VehicleSimNode(Node):
         plan = _Plan(engine['plan_id'], base + int(round(engine['t0_s'] * 1e9)), engine['period_s'],
                      engine['values'], motor['values'])
         self.pending = plan
+        self.plans_received += 1
         self.get_logger().debug(f"plan {plan.plan_id}: {plan.engine_w.size} samples every {plan.period_s:g} s "
                                 f"from {plan.start_ns * 1e-9:.3f} s")
 
@@ -254,13 +318,20 @@ class VehicleSimNode(Node):
 
     # --- time -----------------------------------------------------------------------------------------
 
+    def _scene_command(self, dt_s: float) -> tuple[float, float]:
+        return self._command(self.sim_ns, dt_s)
+
     def _advance_one_step(self) -> None:
         dt = self.step_ns * 1e-9
         if self.failed is None:
-            pe, pm = self._command(self.sim_ns, dt)
             try:
-                a = self.plant.step(pe, pm, dt)
-                self._last_applied = (a.engine_power_w, a.motor_power_w, a.brake_power_w, a.grade_percent)
+                if self.scene is not None:          # the safety filter has the last word
+                    pe, pm, brake = self.scene.step()
+                    self._last_applied = (pe, pm, brake, self.plant.grade_percent())
+                else:
+                    pe, pm = self._command(self.sim_ns, dt)
+                    a = self.plant.step(pe, pm, dt)
+                    self._last_applied = (a.engine_power_w, a.motor_power_w, a.brake_power_w, a.grade_percent)
             except PlantError as exc:
                 self.failed = str(exc)
                 self.get_logger().error(f'simulation stopped: {exc}; the state is frozen')
@@ -269,9 +340,30 @@ class VehicleSimNode(Node):
             self.next_publish_ns += self.publish_ns
             self._publish()
 
+    def _waiting(self) -> bool:
+        """Lockstep: whether the simulation waits (for its planner to appear, or for the next plan)."""
+        if not self._started:
+            if self.speed_pub.get_subscription_count() == 0:
+                return True
+            self._started = True
+            self._publish()                    # the start, now that someone listens
+        if self._awaiting is None:
+            return False
+        count, since = self._awaiting
+        if self.plans_received > count:
+            self._awaiting = None
+        elif time.monotonic() - since > self.lockstep_timeout_s:
+            self.lockstep_timeouts += 1
+            self.get_logger().warning(f'lockstep: no plan within {self.lockstep_timeout_s:g} s at '
+                                      f'{self.sim_ns * 1e-9:.2f} s; going on', throttle_duration_sec=5.0)
+            self._awaiting = None
+        return self._awaiting is not None
+
     def _tick_fast(self) -> None:
         try:
             for _ in range(self.steps_per_tick):
+                if self.lockstep and self._waiting():
+                    break
                 self._advance_one_step()
             self._publish_clock()
         except Exception:  # noqa: BLE001 - RCLError if the context's owner shuts it down mid-publish (a test)
@@ -307,8 +399,13 @@ class VehicleSimNode(Node):
         st = self.plant.state
         pe, pm, brake, grade = self._last_applied
         plan_id = self.active.plan_id if self.active is not None and self.active.plan_id is not None else -1
+        lead = None if self.scene is None else self.scene.measured()
         values = [self.sim_ns * 1e-9, st.distance_m, st.speed_mps, st.soc, st.fuel_l, pe, pm, brake, grade,
-                  float(plan_id)]
+                  float(plan_id), math.nan if lead is None else lead.gap_m,
+                  math.nan if lead is None else lead.speed_mps,
+                  float(0 if self.scene is None else self.scene.collisions),
+                  float(0 if self.scene is None else self.scene.overrides), float(self.plans_received),
+                  float(self.lockstep_timeouts)]
         if self.own_clock:
             self._publish_clock()
         state = Float64MultiArray()
@@ -317,8 +414,13 @@ class VehicleSimNode(Node):
         self.state_pub.publish(state)
         if self.grade_pub is not None:
             self.grade_pub.publish(grade_to_multiarray(self.plant.road.preview(st.distance_m, *self.preview)))
+        if lead is not None:
+            self.lead_pubs[0].publish(Float64(data=float(lead.gap_m)))
+            self.lead_pubs[1].publish(Float64(data=float(lead.speed_mps)))
         self.speed_pub.publish(Float64(data=float(st.speed_mps)))
         self.soc_pub.publish(Float64(data=float(st.soc)))
+        if self.lockstep and self._started:
+            self._awaiting = (self.plans_received, time.monotonic())
 
 
 def main(args=None) -> int:

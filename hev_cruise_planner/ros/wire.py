@@ -8,7 +8,9 @@ Everything a client, the planner node and ``vehicle_sim`` must agree on, and not
   :data:`DIAGNOSTICS_QOS`;
 - one codec for the one-dimensional ``std_msgs/Float64MultiArray`` layouts: the setpoint layout
   (:func:`layout_label`, :func:`to_multiarray`, :func:`parse_layout`) and the ``road_grade`` layout
-  (:func:`parse_grade`, :func:`grade_to_multiarray`; the label itself is :mod:`..vehicle.road`'s).
+  (:func:`parse_grade`, :func:`grade_to_multiarray`; the label itself is :mod:`..vehicle.road`'s), and the
+  ``speed_limit`` layout, labelled like it with ``unit=m/s`` (:func:`speed_limit_label`, :func:`parse_speed_limit`,
+  :func:`speed_limit_to_multiarray`).
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ import numpy as np
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+from ..vehicle.road import LAYOUT_NAME as GRADE_DIMENSION
 from ..vehicle.road import GradePreview, parse_layout_label
 
 NODE_NAME = 'hev_cruise_planner'
@@ -28,6 +31,9 @@ TARGET_SPEED_TOPIC = 'target_speed'      # m/s
 SOC_TOPIC = 'soc'                        # fraction 0..1
 VEHICLE_SPEED_TOPIC = 'vehicle_speed'    # m/s, the measured speed (closed loop)
 ROAD_GRADE_TOPIC = 'road_grade'          # Float64MultiArray, per cent over distance ahead (closed loop)
+LEAD_GAP_TOPIC = 'lead_gap'              # m, the lead's rear bumper to the ego's front bumper (closed loop)
+LEAD_SPEED_TOPIC = 'lead_speed'          # m/s, the lead's speed (closed loop)
+SPEED_LIMIT_TOPIC = 'speed_limit'        # Float64MultiArray, m/s over distance ahead (closed loop)
 
 # Published sequences: plan key (Plan.resample) -> (topic, unit).
 SEQUENCES = {
@@ -38,6 +44,8 @@ SEQUENCES = {
     'engine_speed_radps': ('engine_speed_setpoints', 'rad/s'),
     'cvt_ratio': ('cvt_ratio_setpoints', '1'),
 }
+# Published with the plans made with a lead only: the gap each plan predicts, m (same layout, same plan_id).
+GAP_SEQUENCE = ('gap_m', 'gap_setpoints', 'm')
 PLAN_INFO_TOPIC = '~/plan_info'
 SOLVE_SERVICE = '~/solve'
 DIAGNOSTICS_TOPIC = '/diagnostics'
@@ -131,3 +139,50 @@ def parse_grade(msg: Float64MultiArray) -> GradePreview:
 def grade_to_multiarray(preview: GradePreview) -> Float64MultiArray:
     """A grade preview as ``vehicle_sim`` publishes it on ``road_grade``."""
     return _labelled(preview.values, preview.label())
+
+
+# --- speed limit -----------------------------------------------------------------------------------
+
+SPEED_LIMIT_UNIT = 'm/s'
+MAX_SPEED_LIMIT_MPS = 300.0 / 3.6
+
+
+def speed_limit_label(step_m: float, s0_m: float = 0.0) -> str:
+    """``distance;step_m=10.0;s0_m=0.0;unit=m/s``: the one dimension of a ``speed_limit`` array (sample k is the
+    limit from ``s0_m + k step_m`` metres ahead of the vehicle to the next sample; the last holds beyond)."""
+    return f'{GRADE_DIMENSION};step_m={float(step_m)!r};s0_m={float(s0_m)!r};unit={SPEED_LIMIT_UNIT}'
+
+
+def parse_speed_limit(msg: Float64MultiArray) -> tuple[float, float, np.ndarray]:
+    """A ``speed_limit`` array: (step_m, s0_m, limits m/s), at least one sample, every limit finite and in
+    (0, 300 km/h]; ValueError with the reason otherwise."""
+    dim, values = _one_dimension(msg)
+    name, *items = dim.label.split(';')
+    if name.strip() != GRADE_DIMENSION:
+        raise ValueError(f'speed limit label {dim.label!r} does not start with {GRADE_DIMENSION!r}')
+    fields = {}
+    for item in items:
+        key, sep, value = item.partition('=')
+        if not sep:
+            raise ValueError(f'speed limit label {dim.label!r}: {item!r} is not key=value')
+        fields[key.strip()] = value.strip()
+    if fields.get('unit') != SPEED_LIMIT_UNIT:
+        raise ValueError(f'speed limit label {dim.label!r}: unit must be {SPEED_LIMIT_UNIT}')
+    try:
+        step, s0 = float(fields['step_m']), float(fields.get('s0_m', 0.0))
+    except KeyError:
+        raise ValueError(f'speed limit label {dim.label!r} has no step_m') from None
+    except ValueError:
+        raise ValueError(f'speed limit label {dim.label!r}: step_m or s0_m is not a number') from None
+    if not (np.isfinite(step) and step > 0 and np.isfinite(s0) and s0 >= 0):
+        raise ValueError(f'speed limit label {dim.label!r}: need step_m > 0 and s0_m >= 0, finite')
+    if values.size < 1:
+        raise ValueError('speed limit: no samples')
+    if not (np.all(np.isfinite(values)) and np.all(values > 0) and np.all(values <= MAX_SPEED_LIMIT_MPS)):
+        raise ValueError(f'speed limit: every limit must be finite and in (0, {MAX_SPEED_LIMIT_MPS:.2f}] m/s')
+    return step, s0, values
+
+
+def speed_limit_to_multiarray(limits_mps, step_m: float, s0_m: float = 0.0) -> Float64MultiArray:
+    """A speed-limit preview as a publisher sends it on ``speed_limit``."""
+    return _labelled(limits_mps, speed_limit_label(step_m, s0_m))

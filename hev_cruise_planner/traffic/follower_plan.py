@@ -1,0 +1,90 @@
+"""The pulse-and-glide follower as a re-planning host publishes it: every call a plan of setpoints, with the gap
+it predicts.
+
+:class:`PlanningFollower` is a :class:`~.pg_follower.PulseGlideFollower` (same arguments, same decisions) whose
+:meth:`~PlanningFollower.plan_step` returns, besides the command for now, the plan a host (the ROS node) hands to
+the vehicle: samples every ``replan_period_s`` from the measurement on, with the keys of
+:meth:`~hev_cruise_planner.planning.plan.Plan.resample` (``t_s``, ``engine_power_w``, ``motor_power_w``,
+``speed_mps``, ``soc``, ``engine_speed_radps``, ``cvt_ratio``) and ``gap_m``, the gap to the lead it predicts
+(the lead at constant speed, :func:`~.pg_follower.predicted_gap_m`; NaN without a lead):
+
+- **pulse and glide**: the rest of the plan being followed, from the sample in force now (the re-plan made at
+  this call, so normally all of it), and its predicted gap;
+- **follow**: the ACC law's command for this period, two samples (now and one period later, the same powers:
+  the vehicle holds the last sample until the next plan); speed, SOC and gap one period ahead from the model's
+  acceleration and SOC rate under that command at the measured state (constant over the period).
+
+The vehicle's safety filter, not this plan, keeps the minimum gap (:mod:`.safety`). Pure Python, no ROS.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..planning.plan import ENGINE_ON_THRESHOLD_W
+from ..sim.drive import Measurement
+from ..vehicle import model
+from .actuation import command_acceleration_mps2
+from .lead import LeadState
+from .pg_follower import PNG, PulseGlideFollower
+
+PLAN_KEYS = ('t_s', 'engine_power_w', 'motor_power_w', 'speed_mps', 'soc', 'engine_speed_radps', 'cvt_ratio',
+             'gap_m')
+
+
+class PlanningFollower(PulseGlideFollower):
+    """See the module docstring; ``last_reason`` is why the latest call followed (None: pulse and glide)."""
+
+    name = 'planning_follower'
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.last_reason: str | None = None
+
+    def plan_step(self, measurement: Measurement, lead: LeadState | None, grade_percent: float,
+                  dt_s: float) -> dict:
+        """One step of the follower (:meth:`__call__`) and the plan from now on (module docstring)."""
+        before = dict(self.follow_reasons)
+        command = self(measurement, lead, grade_percent, dt_s)
+        changed = [k for k, n in self.follow_reasons.items() if n != before.get(k, 0)]
+        if self.mode == PNG:
+            self.last_reason = None
+            return self._rest_of_plan(measurement)
+        if changed:
+            self.last_reason = changed[-1]
+        return self._held_command(measurement, lead, grade_percent, dt_s, command)
+
+    def _rest_of_plan(self, measurement: Measurement) -> dict:
+        sp, period = self._setpoints, self.replan_period_s
+        k = min(int(math.floor((measurement.t_s - self._plan_t) / period + 1e-9)), sp['t_s'].size - 1)
+        out = {key: np.asarray(sp[key], dtype=float)[k:] for key in PLAN_KEYS if key not in ('t_s', 'gap_m')}
+        n = out['engine_power_w'].size
+        out['t_s'] = np.arange(n) * period
+        gap = self.planned_gap_m
+        out['gap_m'] = np.full(n, math.nan) if gap is None else np.asarray(gap, dtype=float)[k:k + n]
+        return out
+
+    def _held_command(self, measurement: Measurement, lead: LeadState | None, grade_percent: float, dt_s: float,
+                      command: tuple[float, float]) -> dict:
+        p, period = self.params, self.replan_period_s
+        v, soc = float(measurement.speed_mps), float(measurement.soc)
+        pe, pm = float(command[0]), float(command[1])
+        a = command_acceleration_mps2(p, v, soc, pe, pm, grade_percent, dt_s)
+        v1 = max(v + a * period, 0.0)
+        soc_rate = float(model.soc_rate(p, float(model.battery_power_any_sign(p, v, pm))))
+        t = np.array([0.0, period])
+        speed = np.array([v, v1])
+        engine = np.array([pe, pe])
+        on = pe > ENGINE_ON_THRESHOLD_W
+        engine_speed = float(model.engine_speed_radps(p, pe)) if on else 0.0
+        ratios = [float(model.cvt_ratio(p, x, pe)) if on and x > 0 else 0.0 for x in speed]
+        if lead is None:
+            gap = np.full(2, math.nan)
+        else:
+            gap = np.array([lead.gap_m, lead.gap_m + (lead.speed_mps - v) * period - 0.5 * a * period ** 2])
+        return {'t_s': t, 'engine_power_w': engine, 'motor_power_w': np.array([pm, pm]), 'speed_mps': speed,
+                'soc': np.array([soc, soc + soc_rate * period]),
+                'engine_speed_radps': np.full(2, engine_speed), 'cvt_ratio': np.array(ratios),
+                'gap_m': gap}
