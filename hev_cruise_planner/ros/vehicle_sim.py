@@ -346,7 +346,9 @@ class VehicleSimNode(Node):
             if self.speed_pub.get_subscription_count() == 0:
                 return True
             self._started = True
-            self._publish()                    # the start, now that someone listens
+            self._publish()                    # the start, now that someone listens; its period runs freely
+            self._awaiting, self.next_publish_ns = None, self.sim_ns + self.publish_ns     # (the first re-plan
+            return False                       # comes at its end)
         if self._awaiting is None:
             return False
         count, since = self._awaiting

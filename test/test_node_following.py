@@ -1,0 +1,222 @@
+"""The planner node in traffic, launch-free and in-process: real rclpy, real DDS, real IPOPT, no mocks.
+
+The drive: ``vehicle_sim`` with an HWFET lead (``lead_cycle: hwfet``) on its own ``/clock`` in lockstep (it
+stops at every 0.1 s until the plan made from that period's measurement has arrived, so the drive is the same
+however loaded the machine is), and the planner on that clock (``use_sim_time``) re-planning every 0.1 s through
+the pulse-and-glide follower. The test only publishes the set speed and records what goes over the wire.
+
+The inputs: bad lead and speed-limit values are refused and change nothing; a lead that stops coming is stale
+after 3 re-plan periods (no lead, said on /diagnostics).
+"""
+
+import json
+import math
+import threading
+import time
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile
+from ros_helpers import Driver, Spinner, node_starter, ros_context, unique_namespace, wait_until
+from std_msgs.msg import Float64, Float64MultiArray, String
+
+from hev_cruise_planner.ros.lead import LEAD_MAX_AGE_PERIODS, LeadStatus
+from hev_cruise_planner.ros.node import CruisePlannerNode
+from hev_cruise_planner.ros.vehicle_sim import STATE_FIELDS, STATE_QOS, VehicleSimNode
+from hev_cruise_planner.ros.wire import INPUT_QOS, NODE_NAME, PLAN_QOS, parse_layout, speed_limit_to_multiarray
+from hev_cruise_planner.traffic.cycles import standard_cycle
+from hev_cruise_planner.traffic.safety import GapBand
+
+KMH = 1 / 3.6
+SET_SPEED = 100 * KMH              # above HWFET's top speed (96.4 km/h): the lead sets the pace
+REPLAN_PERIOD_S = 0.1              # 10 Hz, the issue's
+LEAD_START_S = 60.0                # HWFET from 60 s (19.9 m/s) to 120 s: after its start from rest, which is
+DRIVE_S = 60.0                     # below the planner's speed range (the node refuses vehicle_speed <= 1 m/s)
+FIELD = {name: i for i, name in enumerate(STATE_FIELDS)}
+BAND = GapBand()
+
+
+class Recorder(Node):
+    """Publishes the set speed every 0.2 s of wall time; records plan_info, gap_setpoints, ~/state, /diagnostics."""
+
+    def __init__(self, ctx, ns):
+        super().__init__('recorder', context=ctx)
+        self.lock = threading.Lock()
+        self.infos, self.gaps, self.states, self.diagnostics = [], {}, [], []
+        self.target_pub = self.create_publisher(Float64, f'{ns}/target_speed', INPUT_QOS)
+        deep = QoSProfile(depth=5000, reliability=PLAN_QOS.reliability, durability=PLAN_QOS.durability)
+        self.create_subscription(String, f'{ns}/{NODE_NAME}/plan_info',
+                                 lambda m: self._add(self.infos, json.loads(m.data)), deep)
+        self.create_subscription(Float64MultiArray, f'{ns}/gap_setpoints', self._on_gap, deep)
+        state_qos = QoSProfile(depth=10000, reliability=STATE_QOS.reliability, durability=STATE_QOS.durability)
+        self.create_subscription(Float64MultiArray, f'{ns}/vehicle_sim/state',
+                                 lambda m: self._add(self.states, np.asarray(m.data)), state_qos)
+        name = f'{NODE_NAME}: {ns}/{NODE_NAME}'
+
+        def on_diagnostics(msg):
+            for status in msg.status:
+                if status.name == name:
+                    self._add(self.diagnostics, {kv.key: kv.value for kv in status.values})
+        self.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 100)
+        self.timer = self.create_timer(0.2, lambda: self.target_pub.publish(Float64(data=SET_SPEED)))
+
+    def _add(self, where, item):
+        with self.lock:
+            where.append(item)
+
+    def _on_gap(self, msg):
+        layout = parse_layout(msg)
+        with self.lock:
+            self.gaps[layout['plan_id']] = layout
+
+    def sim_time(self) -> float:
+        with self.lock:
+            return float(self.states[-1][FIELD['t_s']]) if self.states else -math.inf
+
+
+def test_planner_and_vehicle_sim_follow_an_hwfet_lead_at_10_hz():
+    trace = standard_cycle('hwfet')
+    v0 = float(np.interp(LEAD_START_S, trace.t_s, trace.speed_mps))
+    ns = unique_namespace()
+    clock = ['--ros-args', '-r', f'/clock:={ns}/clock']      # no other simulation on this machine drives ours
+    with ros_context() as ctx:
+        planner = CruisePlannerNode(context=ctx, namespace=ns, cli_args=clock, parameter_overrides=[
+            Parameter('use_sim_time', value=True), Parameter('replan_period_s', value=REPLAN_PERIOD_S)])
+        rec = Recorder(ctx, ns)
+        spinners = [Spinner(ctx, planner), Spinner(ctx, rec)]
+        sim = None
+        try:
+            # the planner prepares its free-road closed loop for the set speed before the clock starts
+            assert wait_until(lambda: planner.health.closed_loop_target_mps == pytest.approx(SET_SPEED), 120.0)
+            sim = VehicleSimNode(context=ctx, namespace=ns, cli_args=clock, parameter_overrides=[
+                Parameter(k, value=v) for k, v in {
+                    'lead_cycle': 'hwfet', 'lead_cycle_start_s': LEAD_START_S, 'initial_speed_mps': v0,
+                    'real_time_factor': 100.0, 'lockstep': True, 'lockstep_timeout_s': 10.0}.items()])
+            spinners.append(Spinner(ctx, sim))
+            wall = time.monotonic()
+            assert wait_until(lambda: rec.sim_time() >= DRIVE_S, 900.0), f'the drive stopped at {rec.sim_time()} s'
+            wall = time.monotonic() - wall
+            scene, follower = sim.scene, planner._follow.follower
+            min_gap, steps = scene.min_gap_m, scene.steps
+            timeouts = sim.lockstep_timeouts
+            assert wait_until(lambda: rec.diagnostics and rec.diagnostics[-1]['lead'] == LeadStatus.FRESH, 5.0)
+            diag = rec.diagnostics[-1]
+        finally:
+            for spinner in reversed(spinners):
+                spinner.stop()
+            for node in (sim, rec, planner):
+                if node is not None:
+                    node.destroy_node()
+
+    with rec.lock:
+        states, infos, gaps = np.array(rec.states), list(rec.infos), dict(rec.gaps)
+    window = states[states[:, FIELD['t_s']] <= DRIVE_S + 1e-9]
+    v, gap = window[:, FIELD['speed_mps']], window[:, FIELD['gap_m']]
+
+    # safety: no collision, and the gap never below d0 (the safety filter's bound), at every plant step
+    assert window[-1, FIELD['collisions']] == 0 and min_gap >= BAND.standstill_gap_m, min_gap
+    # the time gap in the band [1.2, 3.0] s (the issue: at least 95 % of the time)
+    time_gap = gap / v
+    share = float(np.mean((time_gap >= BAND.min_time_gap_s) & (time_gap <= BAND.max_time_gap_s)))
+    assert share >= 0.95, (share, np.percentile(time_gap, [0, 5, 50, 95, 100]))
+
+    # re-plans at 10 Hz through the follower, each carrying the gap it predicts
+    plans = [i for i in infos if i['family'] == 'following' and i['stamp_s'] <= DRIVE_S]
+    assert len(plans) >= 0.95 * DRIVE_S / REPLAN_PERIOD_S, (len(plans), timeouts)
+    assert all(i['trigger'] == 'timer' and i['lead_gap_m'] is not None for i in plans)
+    for info in plans:
+        g = gaps[info['plan_id']]
+        assert g['unit'] == 'm' and g['stamp_ns'] == info['stamp_ns'] and g['size'] == info['num_samples']
+        assert g['values'][0] == pytest.approx(info['lead_gap_m'], abs=1e-9)       # it starts at the measured gap
+        assert info['predicted_min_gap_m'] == pytest.approx(float(np.min(g['values'])))
+    # the plans are the ones vehicle_sim followed: it took each (lockstep) and the plan ids it drove on go up
+    followed = window[:, FIELD['plan_id']]
+    assert np.all(np.diff(followed) >= 0) and len(np.unique(followed)) >= 0.9 * len(plans)
+    # the lead and the follower on /diagnostics
+    assert diag['follower_mode'] in ('png', 'follow') and float(diag['lead_age_s']) <= 3 * REPLAN_PERIOD_S
+
+    png = float(np.mean([i['follower_mode'] == 'png' for i in plans]))
+    reasons = {}
+    for i in plans:
+        reasons[i['follow_reason']] = reasons.get(i['follow_reason'], 0) + 1
+    p5, p50, p95 = np.percentile(time_gap, [5, 50, 95])
+    nlp_ms = np.asarray(follower.probe_times_s + follower.replan_times_s) * 1e3
+    nlp = (f'{nlp_ms.size} NLP plans, p50 {np.median(nlp_ms):.0f} ms, max {nlp_ms.max():.0f} ms' if nlp_ms.size
+           else 'no NLP plan')
+    print(f'HWFET lead {LEAD_START_S:g}-{LEAD_START_S + DRIVE_S:g} s in ROS at 10 Hz: {len(plans)} plans '
+          f'({png:.1%} pulse and glide; reasons {reasons}), {timeouts} lockstep timeouts; min gap {min_gap:.2f} m, '
+          f'time gap p5/p50/p95 {p5:.2f}/{p50:.2f}/{p95:.2f} s, {share:.1%} in [1.2, 3.0] s; safety overrides '
+          f'{scene.overrides / steps:.1%} of {steps} steps; {nlp}; wall {wall:.1f} s for {DRIVE_S:g} s')
+
+
+class TrafficDriver(Driver):
+    """The Driver with the closed-loop and traffic inputs."""
+
+    def __init__(self, ctx, ns):
+        super().__init__(ctx, ns)
+        self.pubs = {name: self.create_publisher(kind, f'{ns}/{name}', INPUT_QOS) for name, kind in (
+            ('vehicle_speed', Float64), ('lead_gap', Float64), ('lead_speed', Float64),
+            ('speed_limit', Float64MultiArray))}
+
+    def wait_ready(self, timeout_s: float = 20.0) -> bool:
+        return super().wait_ready(timeout_s) and wait_until(
+            lambda: all(p.get_subscription_count() > 0 for p in self.pubs.values()), timeout_s)
+
+    def send(self, name, value):
+        self.pubs[name].publish(value if isinstance(value, Float64MultiArray) else Float64(data=float(value)))
+
+
+def test_bad_lead_and_speed_limit_are_refused_and_a_silent_lead_goes_stale():
+    with node_starter(CruisePlannerNode, TrafficDriver, 'planner not discovered') as start:
+        node, driver = start({'replan_period_s': 100.0})        # re-planning on, no tick during the test
+        traffic = node.traffic
+        driver.send('vehicle_speed', 20.0)
+        driver.send('lead_gap', 40.0)
+        driver.send('lead_speed', 19.0)
+        driver.send('speed_limit', speed_limit_to_multiarray([25.0, 22.0], 100.0))
+        assert wait_until(lambda: traffic.taken == 3, 10.0)
+        lead, status, _ = traffic.lead(node._now_ns(), node.lead_max_age_s)
+        assert status == LeadStatus.FRESH and (lead.gap_m, lead.speed_mps) == (40.0, 19.0)
+        limit = traffic.fresh_speed_limit(0.0)
+        origin = node.inputs.measured()[1]
+        assert limit.at(origin + 50.0) == 25.0 and limit.at(origin + 150.0) == 22.0
+
+        # refused, nothing changes: a gap that is not > 0, a negative or NaN speed, a limit with a bad unit or value
+        for name, value in (('lead_gap', 0.0), ('lead_gap', math.nan), ('lead_gap', -3.0), ('lead_speed', -1.0),
+                            ('lead_speed', math.inf)):
+            driver.send(name, value)
+        bad_unit = speed_limit_to_multiarray([25.0], 10.0)
+        bad_unit.layout.dim[0].label = bad_unit.layout.dim[0].label.replace('unit=m/s', 'unit=percent')
+        for msg in (bad_unit, speed_limit_to_multiarray([25.0, -1.0], 10.0),
+                    speed_limit_to_multiarray([math.nan], 10.0)):
+            driver.send('speed_limit', msg)
+        driver.send('vehicle_speed', 20.0)                   # a good message after the bad ones: all were taken
+        assert wait_until(lambda: node.inputs.taken >= 2, 10.0)
+        time.sleep(0.3)
+        assert traffic.taken == 3 and (traffic.gap_m, traffic.speed_mps) == (40.0, 19.0)
+        assert traffic.fresh_speed_limit(0.0) is limit
+
+        # a lead that stops coming: no lead after LEAD_MAX_AGE_PERIODS re-plan periods
+        assert node.lead_max_age_s == LEAD_MAX_AGE_PERIODS * 100.0
+        assert all(r.successful for r in driver.set_parameters(replan_period_s=0.1))
+        assert wait_until(lambda: node.config.replan_period_s == 0.1, 30.0)
+        assert wait_until(lambda: traffic.lead(node._now_ns(), node.lead_max_age_s)[1] == LeadStatus.STALE, 5.0)
+        node.publish_diagnostics()
+        assert node.health.lead_status == LeadStatus.STALE and 'no lead' in node.health.lead_text
+        assert all(r.successful for r in driver.set_parameters(replan_period_s=0.0))
+        assert wait_until(lambda: node.config.replan_period_s == 0.0, 30.0)
+        assert traffic.lead(node._now_ns(), node.lead_max_age_s)[1] == LeadStatus.UNUSED
+
+
+def test_absent_lead_is_free_road():
+    with ros_context() as ctx:
+        node = CruisePlannerNode(context=ctx, namespace=unique_namespace(),
+                                 parameter_overrides=[Parameter('replan_period_s', value=100.0)])
+        try:
+            lead, status, text = node.traffic.lead(node._now_ns(), node.lead_max_age_s)
+            assert lead is None and status == LeadStatus.ABSENT and 'lead_gap and lead_speed never received' in text
+        finally:
+            node.destroy_node()
