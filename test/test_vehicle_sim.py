@@ -346,3 +346,31 @@ def test_console_script_refuses_bad_start_up_with_one_line(tmp_path):
         finally:
             proc.kill()
         assert rc == 1 and 'Traceback' not in err and 'cannot start' in err, err
+
+
+@pytest.mark.parametrize('plan', ['none', 'full_throttle'])
+def test_lead_braking_to_a_stop_is_met_by_the_safety_filter_without_a_planner(sim, tmp_path, plan):
+    """The lead brakes at 6 m/s^2 from 80 km/h to a stop; no planner runs. The car, holding its speed before any
+    plan (or told to pull 60 kW by a plan that never changes), is stopped by vehicle_sim's safety filter alone:
+    no collision, the gap never below d0."""
+    v0, brake_at, decel = 80 / 3.6, 5.0, 6.0
+    stop_at = brake_at + v0 / decel
+    trace = tmp_path / 'brake.csv'
+    trace.write_text('time_s,speed_mps\n' + ''.join(f'{t!r},{max(v0 - decel * max(t - brake_at, 0.0), 0.0)!r}\n'
+                                                   for t in (0.0, brake_at, stop_at, 40.0)))
+    node, probe = sim(lead_cycle=str(trace), initial_speed_mps=v0)
+    gap0 = 5.0 + 2.1 * v0
+    if plan == 'full_throttle':
+        probe.publish_plan([60e3] * 400, [0.0] * 400, 0.1, 1, stamp_ns=0)
+    assert wait_until(lambda: probe.last_time() >= stop_at + 5.0, 60.0)
+    states = probe.state_array()
+    gap, v = states[:, FIELD['gap_m']], states[:, FIELD['speed_mps']]
+    assert gap[0] == pytest.approx(gap0, abs=0.5)
+    assert states[-1, FIELD['collisions']] == 0 and node.scene.collisions == 0
+    assert node.scene.min_gap_m >= 5.0 and gap.min() >= 5.0          # d0, at every plant step
+    assert v[-1] < 2.0 and states[-1, FIELD['lead_speed_mps']] == 0.0      # from 22 m/s to the stop-and-go range
+    assert states[-1, FIELD['safety_overrides']] > 0
+    if plan == 'full_throttle':
+        assert np.any(states[:, FIELD['plan_id']] == 1)
+    print(f'lead braking at 6 m/s^2 from 80 km/h, plan {plan}: min gap {node.scene.min_gap_m:.2f} m, '
+          f'{node.scene.overrides} of {node.scene.steps} steps overridden, {v[-1]:.2f} m/s at the end')
