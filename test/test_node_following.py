@@ -220,3 +220,44 @@ def test_absent_lead_is_free_road():
             assert lead is None and status == LeadStatus.ABSENT and 'lead_gap and lead_speed never received' in text
         finally:
             node.destroy_node()
+
+
+def test_re_plans_follow_the_lead_while_it_is_there_and_the_free_road_after():
+    """Wall clock, re-plans every 0.2 s; a feeder publishes the set speed, SOC and measured speed every 50 ms, and
+    the lead while ``with_lead`` is set. With the lead the plans are the follower's (with gap_setpoints); once it is
+    stale they are the free road's closed loop again, started afresh."""
+    with node_starter(CruisePlannerNode, TrafficDriver, 'planner not discovered') as start:
+        node, driver = start({'replan_period_s': 0.2})
+        gaps = []
+        driver.create_subscription(Float64MultiArray, f'{node.get_namespace()}/gap_setpoints',
+                                   lambda m: gaps.append(parse_layout(m)), PLAN_QOS)
+        with_lead, stop = threading.Event(), threading.Event()
+        with_lead.set()
+
+        def feed():
+            while not stop.wait(0.05):
+                driver.publish_inputs(60 * KMH, 0.5)
+                driver.send('vehicle_speed', 55 * KMH)
+                if with_lead.is_set():
+                    driver.send('lead_gap', 45.0)
+                    driver.send('lead_speed', 55 * KMH)
+        feeder = threading.Thread(target=feed, daemon=True)
+        feeder.start()
+        try:
+            assert wait_until(lambda: sum(i['family'] == 'following' for i in list(driver.infos)) >= 3, 120.0)
+            generation = node.inputs.generation
+            with_lead.clear()
+            n = len(driver.infos)
+            assert wait_until(lambda: any(i['family'] == 'closed_loop' for i in list(driver.infos)[n:]), 120.0)
+        finally:
+            stop.set()
+            feeder.join(5.0)
+        infos = list(driver.infos)
+        following = [i for i in infos if i['family'] == 'following']
+        assert all(i['lead_gap_m'] == 45.0 and i['lead_speed_mps'] == pytest.approx(55 * KMH) for i in following)
+        ids = {g['plan_id'] for g in gaps}
+        assert all(i['plan_id'] in ids for i in following)                   # each with its gap_setpoints
+        free = [i for i in infos[n:] if i['family'] == 'closed_loop']
+        assert free and all(i['plan_id'] not in ids for i in free)           # no gap without a lead
+        assert node.inputs.generation > generation                           # the free road started afresh
+        assert node.health.lead_status == LeadStatus.STALE and node.health.follower_mode == ''

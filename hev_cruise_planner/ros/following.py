@@ -6,7 +6,9 @@ With ``replan_period_s`` > 0 and a lead (:mod:`.lead`: ``lead_gap`` and ``lead_s
 core's :class:`~..traffic.pg_follower.PulseGlideFollower`: pulse and glide where the gap band allows it, the ACC
 law where not) from the latest measurement, in real time (``max_replan_wall_s`` = the re-plan period: a plan
 that took longer is late and the ACC law commands). The published plan carries the gap it predicts on
-``gap_setpoints`` (with a lead). Without either, the closed loop is the free road's (:mod:`.replanning`).
+``gap_setpoints`` (with a lead). Without either, the closed loop is the free road's (:mod:`.replanning`). Each
+switch between the two starts the one switched to afresh (the follower; the free road's closed loop, whose
+virtual vehicle at the target drove on while the car followed).
 
 :class:`FollowingMixin` is part of :class:`.node.PlannerInterfaceMixin`; :func:`follow_job` runs in the worker
 thread and calls no rcl.
@@ -129,6 +131,7 @@ class FollowingMixin:
     def _init_following(self) -> None:
         self.traffic = TrafficInputs()
         self._follow = FollowSession()
+        self._following = False            # the latest closed-loop re-plan went through the follower
 
     def _traffic_subscriptions(self):
         return ((Float64, LEAD_GAP_TOPIC, self._on_lead_gap), (Float64, LEAD_SPEED_TOPIC, self._on_lead_speed),
@@ -166,6 +169,9 @@ class FollowingMixin:
         lead, limit = self.note_lead()
         if lead is None and limit is None:
             return None
+        if not self._following:            # from the free road: the follower starts afresh (its plan, virtual
+            self._following = True         # vehicle and engine timing are from before)
+            self._follow.key = None
         grade = float(road.grade_percent(float(measurement.distance_m)))
         topics = dict(self._topics, **{GAP_SEQUENCE[0]: self.resolve_topic_name(GAP_SEQUENCE[1])})
         req = FollowRequest(self.planner.params, self.planner, float(target), measurement, lead,

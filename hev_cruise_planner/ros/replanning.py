@@ -88,6 +88,9 @@ class ReplanningMixin:
         if following is not None:                 # a lead or a speed limit: the follower plans (.following)
             self.health.grade_source = source
             return following.mark_clock_zero(stamp_ns), target, soc
+        if self._following:                       # back on the free road: its closed loop starts afresh (its
+            self._following = False               # virtual vehicle drove on while the car followed)
+            self.inputs.new_generation()
         self.health.follower_mode = ''
         req = jobs.ClosedLoopRequest(self.config.horizon, self.planner, float(target), measurement, road, source,
                                      self.inputs.generation, self.config.setpoint_period_s, self._plan_id + 1,
