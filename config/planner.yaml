@@ -35,6 +35,10 @@ hev_cruise_planner:
     replan_horizon_s: 60.0
     # Closed loop: LGL collocation points per phase. Range [3, 60].
     replan_nodes_per_phase: 8
+    # In traffic (closed loop with a lead or a speed limit): the follower plans pulse and glide only where the
+    # periodic orbit at its target saves at least this much fuel on holding that speed, per cent; elsewhere it
+    # follows with the ACC law. Range [0, 100].
+    follow_min_cycle_saving_percent: 5.0
     # Closed loop: constant road grade, per cent (positive uphill), used while no fresh road_grade preview is
     # at hand (a preview wins while it is younger than max_input_age_s). Range [-30, 30].
     road_grade_percent: 0.0

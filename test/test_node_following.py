@@ -77,14 +77,14 @@ class Recorder(Node):
             return float(self.states[-1][FIELD['t_s']]) if self.states else -math.inf
 
 
-def test_planner_and_vehicle_sim_follow_an_hwfet_lead_at_10_hz():
-    trace = standard_cycle('hwfet')
-    v0 = float(np.interp(LEAD_START_S, trace.t_s, trace.speed_mps))
+def drive_behind(cycle: str, start_s: float, v0: float, drive_s: float, **planner_parameters) -> dict:
+    """planner + vehicle_sim (lockstep) behind ``cycle`` from ``start_s`` for ``drive_s`` of simulated time."""
     ns = unique_namespace()
     clock = ['--ros-args', '-r', f'/clock:={ns}/clock']      # no other simulation on this machine drives ours
     with ros_context() as ctx:
         planner = CruisePlannerNode(context=ctx, namespace=ns, cli_args=clock, parameter_overrides=[
-            Parameter('use_sim_time', value=True), Parameter('replan_period_s', value=REPLAN_PERIOD_S)])
+            Parameter(k, value=v) for k, v in dict(planner_parameters, use_sim_time=True,
+                                                     replan_period_s=REPLAN_PERIOD_S).items()])
         rec = Recorder(ctx, ns)
         spinners = [Spinner(ctx, planner), Spinner(ctx, rec)]
         sim = None
@@ -93,39 +93,43 @@ def test_planner_and_vehicle_sim_follow_an_hwfet_lead_at_10_hz():
             assert wait_until(lambda: planner.health.closed_loop_target_mps == pytest.approx(SET_SPEED), 120.0)
             sim = VehicleSimNode(context=ctx, namespace=ns, cli_args=clock, parameter_overrides=[
                 Parameter(k, value=v) for k, v in {
-                    'lead_cycle': 'hwfet', 'lead_cycle_start_s': LEAD_START_S, 'initial_speed_mps': v0,
+                    'lead_cycle': cycle, 'lead_cycle_start_s': start_s, 'initial_speed_mps': v0,
                     'real_time_factor': 100.0, 'lockstep': True, 'lockstep_timeout_s': 10.0}.items()])
             spinners.append(Spinner(ctx, sim))
             wall = time.monotonic()
-            assert wait_until(lambda: rec.sim_time() >= DRIVE_S, 900.0), f'the drive stopped at {rec.sim_time()} s'
+            assert wait_until(lambda: rec.sim_time() >= drive_s, 900.0), f'the drive stopped at {rec.sim_time()} s'
             wall = time.monotonic() - wall
-            scene, follower = sim.scene, planner._follow.follower
-            min_gap, steps = scene.min_gap_m, scene.steps
-            timeouts = sim.lockstep_timeouts
+            out = {'scene': sim.scene, 'follower': planner._follow.follower, 'timeouts': sim.lockstep_timeouts,
+                   'min_gap': sim.scene.min_gap_m, 'steps': sim.scene.steps, 'overrides': sim.scene.overrides,
+                   'wall': wall}
             assert wait_until(lambda: rec.diagnostics and rec.diagnostics[-1]['lead'] == LeadStatus.FRESH, 5.0)
-            diag = rec.diagnostics[-1]
+            out['diag'] = rec.diagnostics[-1]
         finally:
             for spinner in reversed(spinners):
                 spinner.stop()
             for node in (sim, rec, planner):
                 if node is not None:
                     node.destroy_node()
-
     with rec.lock:
         states, infos, gaps = np.array(rec.states), list(rec.infos), dict(rec.gaps)
-    window = states[states[:, FIELD['t_s']] <= DRIVE_S + 1e-9]
+    window = states[states[:, FIELD['t_s']] <= drive_s + 1e-9]
     v, gap = window[:, FIELD['speed_mps']], window[:, FIELD['gap_m']]
-
-    # safety: no collision, and the gap never below d0 (the safety filter's bound), at every plant step
-    assert window[-1, FIELD['collisions']] == 0 and min_gap >= BAND.standstill_gap_m, min_gap
-    # the time gap in the band [1.2, 3.0] s (the issue: at least 95 % of the time)
     time_gap = gap / v
-    share = float(np.mean((time_gap >= BAND.min_time_gap_s) & (time_gap <= BAND.max_time_gap_s)))
-    assert share >= 0.95, (share, np.percentile(time_gap, [0, 5, 50, 95, 100]))
+    out.update(window=window, time_gap=time_gap, gaps=gaps,
+               share=float(np.mean((time_gap >= BAND.min_time_gap_s) & (time_gap <= BAND.max_time_gap_s))),
+               plans=[i for i in infos if i['family'] == 'following' and i['stamp_s'] <= drive_s])
+    return out
 
+
+def check_drive(r: dict, drive_s: float, label: str) -> None:
+    """What every drive in traffic must show, and one line of figures."""
+    window, plans, gaps = r['window'], r['plans'], r['gaps']
+    # safety: no collision, and the gap never below d0 (the safety filter's bound), at every plant step
+    assert window[-1, FIELD['collisions']] == 0 and r['min_gap'] >= BAND.standstill_gap_m, r['min_gap']
+    # the time gap in the band [1.2, 3.0] s (the issue: at least 95 % of the time)
+    assert r['share'] >= 0.95, (r['share'], np.percentile(r['time_gap'], [0, 5, 50, 95, 100]))
     # re-plans at 10 Hz through the follower, each carrying the gap it predicts
-    plans = [i for i in infos if i['family'] == 'following' and i['stamp_s'] <= DRIVE_S]
-    assert len(plans) >= 0.95 * DRIVE_S / REPLAN_PERIOD_S, (len(plans), timeouts)
+    assert len(plans) >= 0.95 * drive_s / REPLAN_PERIOD_S, (len(plans), r['timeouts'])
     assert all(i['trigger'] == 'timer' and i['lead_gap_m'] is not None for i in plans)
     for info in plans:
         g = gaps[info['plan_id']]
@@ -136,20 +140,46 @@ def test_planner_and_vehicle_sim_follow_an_hwfet_lead_at_10_hz():
     followed = window[:, FIELD['plan_id']]
     assert np.all(np.diff(followed) >= 0) and len(np.unique(followed)) >= 0.9 * len(plans)
     # the lead and the follower on /diagnostics
+    diag = r['diag']
     assert diag['follower_mode'] in ('png', 'follow') and float(diag['lead_age_s']) <= 3 * REPLAN_PERIOD_S
 
     png = float(np.mean([i['follower_mode'] == 'png' for i in plans]))
     reasons = {}
     for i in plans:
         reasons[i['follow_reason']] = reasons.get(i['follow_reason'], 0) + 1
-    p5, p50, p95 = np.percentile(time_gap, [5, 50, 95])
+    p5, p50, p95 = np.percentile(r['time_gap'], [5, 50, 95])
+    follower = r['follower']
     nlp_ms = np.asarray(follower.probe_times_s + follower.replan_times_s) * 1e3
     nlp = (f'{nlp_ms.size} NLP plans, p50 {np.median(nlp_ms):.0f} ms, max {nlp_ms.max():.0f} ms' if nlp_ms.size
            else 'no NLP plan')
-    print(f'HWFET lead {LEAD_START_S:g}-{LEAD_START_S + DRIVE_S:g} s in ROS at 10 Hz: {len(plans)} plans '
-          f'({png:.1%} pulse and glide; reasons {reasons}), {timeouts} lockstep timeouts; min gap {min_gap:.2f} m, '
-          f'time gap p5/p50/p95 {p5:.2f}/{p50:.2f}/{p95:.2f} s, {share:.1%} in [1.2, 3.0] s; safety overrides '
-          f'{scene.overrides / steps:.1%} of {steps} steps; {nlp}; wall {wall:.1f} s for {DRIVE_S:g} s')
+    print(f'{label} in ROS at 10 Hz: {len(plans)} plans ({png:.1%} pulse and glide; reasons {reasons}), '
+          f'{r["timeouts"]} lockstep timeouts; min gap {r["min_gap"]:.2f} m, time gap p5/p50/p95 '
+          f'{p5:.2f}/{p50:.2f}/{p95:.2f} s, {r["share"]:.1%} in [1.2, 3.0] s; safety overrides '
+          f'{r["overrides"] / r["steps"]:.1%} of {r["steps"]} steps; {nlp}; wall {r["wall"]:.1f} s for {drive_s:g} s')
+
+
+def test_planner_and_vehicle_sim_follow_an_hwfet_lead_at_10_hz():
+    trace = standard_cycle('hwfet')
+    v0 = float(np.interp(LEAD_START_S, trace.t_s, trace.speed_mps))
+    r = drive_behind('hwfet', LEAD_START_S, v0, DRIVE_S)
+    check_drive(r, DRIVE_S, f'HWFET lead {LEAD_START_S:g}-{LEAD_START_S + DRIVE_S:g} s')
+
+
+def test_pulse_and_glide_behind_a_steady_lead_publishes_the_plans_gap(tmp_path):
+    """A steady 80 km/h lead, every orbit allowed (follow_min_cycle_saving_percent 0, as test_traffic_pg's steady
+    lead): the follower pulses and glides, and each such plan carries the gap it predicts over its horizon."""
+    v, drive_s = 80 * KMH, 30.0
+    trace = tmp_path / 'steady.csv'
+    trace.write_text(f'time_s,speed_mps\n0.0,{v!r}\n1000.0,{v!r}\n')
+    r = drive_behind(str(trace), 0.0, v, drive_s, follow_min_cycle_saving_percent=0.0)
+    check_drive(r, drive_s, 'steady 80 km/h lead')
+    png = [i for i in r['plans'] if i['follower_mode'] == 'png']
+    # pulse and glide once a probe is on time (the first, cold, may take longer than the 0.1 s period: late)
+    assert len(png) >= 0.25 * len(r['plans']), len(png)
+    for info in png:
+        g = r['gaps'][info['plan_id']]['values']
+        assert info['plan_kind'] == 'pulse_glide' and g.size > 100          # a horizon of tens of seconds
+        assert np.all(g > BAND.standstill_gap_m + BAND.min_time_gap_s * v * 0.8)
 
 
 class TrafficDriver(Driver):

@@ -49,6 +49,7 @@ class FollowRequest:
     lead: LeadState | None
     grade_percent: float
     speed_limit: SpeedLimit | None
+    min_cycle_saving_percent: float
     generation: int
     period_s: float
     plan_id: int
@@ -58,19 +59,20 @@ class FollowRequest:
 
 
 class FollowSession:
-    """The follower of the node (worker thread only): one per (vehicle, generation, re-plan period); a new
-    target speed is a new set speed of the same follower."""
+    """The follower of the node (worker thread only): one per (vehicle, generation, re-plan period,
+    ``follow_min_cycle_saving_percent``); a new target speed is a new set speed of the same follower."""
 
     def __init__(self):
         self.follower: PlanningFollower | None = None
         self.key = None
 
     def follower_for(self, req: FollowRequest) -> PlanningFollower:
-        key = (id(req.params), req.generation, req.period_s)
+        key = (id(req.params), req.generation, req.period_s, req.min_cycle_saving_percent)
         if key != self.key:
             self.follower, self.key = None, None
             self.follower = PlanningFollower(req.params, req.target_speed_mps, replan_period_s=req.period_s,
-                                             max_replan_wall_s=req.period_s)
+                                             max_replan_wall_s=req.period_s,
+                                             min_cycle_saving_percent=req.min_cycle_saving_percent)
             self.key = key
         elif self.follower.set_speed_mps != req.target_speed_mps:
             self.follower.set_target_speed(req.target_speed_mps)
@@ -175,7 +177,8 @@ class FollowingMixin:
         grade = float(road.grade_percent(float(measurement.distance_m)))
         topics = dict(self._topics, **{GAP_SEQUENCE[0]: self.resolve_topic_name(GAP_SEQUENCE[1])})
         req = FollowRequest(self.planner.params, self.planner, float(target), measurement, lead,
-                            grade if math.isfinite(grade) else 0.0, limit, self.inputs.generation,
+                            grade if math.isfinite(grade) else 0.0, limit,
+                            float(self.config.cfg['follow_min_cycle_saving_percent']), self.inputs.generation,
                             self.config.replan_period_s, self._plan_id + 1, stamp_ns, topics, trigger)
         outcome = await self._worker.run(lambda: follow_job(self._follow, req))
         if outcome.ok:

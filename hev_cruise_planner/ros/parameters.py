@@ -25,6 +25,7 @@ from ..planning.receding import CLOSED_LOOP_HORIZON_RANGE_S as REPLAN_HORIZON_RA
 from ..planning.receding import CLOSED_LOOP_HORIZON_S, LONGEST_PLAN_FRACTION, HorizonPlanner
 from ..planning.receding import DEFAULT_MAX_WALL_TIME_S as CLOSED_LOOP_MAX_WALL_TIME_S
 from ..planning.receding import DEFAULT_NODES as CLOSED_LOOP_NODES
+from ..traffic.pg_follower import DEFAULT_MIN_CYCLE_SAVING_PERCENT
 from ..vehicle.loader import default_config_path, load_params
 from ..vehicle.road import MAX_GRADE_PERCENT
 
@@ -108,6 +109,10 @@ PARAMETERS = {d.name: d for d in (
                 REPLAN_HORIZON_RANGE_S, closed_loop=True),
     Declaration('replan_nodes_per_phase', CLOSED_LOOP_NODES, 'Closed loop: LGL collocation points per phase.',
                 NODES_PER_PHASE_RANGE, closed_loop=True),
+    Declaration('follow_min_cycle_saving_percent', DEFAULT_MIN_CYCLE_SAVING_PERCENT,
+                'In traffic (closed loop with a lead or a speed limit): the follower plans pulse and glide only where '
+                'the periodic orbit at its target saves at least this much fuel on holding that speed, per cent; '
+                'elsewhere it follows with the ACC law.', (0.0, 100.0)),
     Declaration('road_grade_percent', 0.0,
                 'Closed loop: constant road grade, per cent (positive uphill), used while no fresh road_grade '
                 'preview is at hand (a preview wins while it is younger than max_input_age_s).',
