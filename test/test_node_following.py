@@ -291,3 +291,33 @@ def test_re_plans_follow_the_lead_while_it_is_there_and_the_free_road_after():
         assert free and all(i['plan_id'] not in ids for i in free)           # no gap without a lead
         assert node.inputs.generation > generation                           # the free road started afresh
         assert node.health.lead_status == LeadStatus.STALE and node.health.follower_mode == ''
+
+
+def test_a_speed_limit_without_a_lead_caps_the_follower_and_publishes_no_gap():
+    with node_starter(CruisePlannerNode, TrafficDriver, 'planner not discovered') as start:
+        node, driver = start({'replan_period_s': 0.2})
+        gaps = []
+        driver.create_subscription(Float64MultiArray, f'{node.get_namespace()}/gap_setpoints',
+                                   lambda m: gaps.append(parse_layout(m)), PLAN_QOS)
+        stop = threading.Event()
+
+        def feed():
+            while not stop.wait(0.05):
+                driver.publish_inputs(60 * KMH, 0.5)
+                driver.send('vehicle_speed', 52 * KMH)
+                driver.send('speed_limit', speed_limit_to_multiarray([50 * KMH], 100.0))
+        feeder = threading.Thread(target=feed, daemon=True)
+        feeder.start()
+        try:
+            assert wait_until(lambda: sum(i['family'] == 'following' for i in list(driver.infos)) >= 3, 120.0)
+        finally:
+            stop.set()
+            feeder.join(5.0)
+        following = [i for i in list(driver.infos) if i['family'] == 'following']
+        for info in following:
+            assert info['lead_gap_m'] is None and info['speed_limit_source'] == 'speed_limit'
+            assert info['speed_cap_mps'] == pytest.approx(50 * KMH)          # the limit, below the set speed
+            assert 'gap_m' not in info['topics']
+        assert not gaps and node.health.lead_status == LeadStatus.ABSENT
+        plan = driver.wait_for_plan(following[-1]['plan_id'])
+        assert plan['speed_mps']['values'][0] == pytest.approx(52 * KMH, abs=1e-9)
