@@ -147,3 +147,39 @@ def test_pg_following_is_deterministic(params):
     a, b = (follow(params, PulseGlideFollower(params, 130 * KMH), lead, duration_s=60.0) for _ in range(2))
     np.testing.assert_array_equal(a.traces['speed_mps'], b.traces['speed_mps'])
     assert a.fuel_l == b.fuel_l
+
+
+def test_the_follow_law_lets_the_gap_float(params):
+    f = PulseGlideFollower(params, 130 * KMH)
+    v = 20.0
+    assert f.follow_time_gap_s(v, LeadState(D0 + 2.3 * v, v)) == pytest.approx(2.3)     # inside: where it is
+    assert f.follow_time_gap_s(v, LeadState(D0 + 1.3 * v, v)) == pytest.approx(1.6)     # below: the range's end
+    assert f.follow_time_gap_s(v, LeadState(D0 + 2.9 * v, v)) == pytest.approx(2.55)    # 3.0 - 0.2 - d0 / v
+    assert f.follow_time_gap_s(5.0, LeadState(30.0, 5.0)) == pytest.approx(1.8)         # a crawl: 3.0 - 0.2 - 1
+    assert f.follow_time_gap_s(v, None) == pytest.approx(2.1)
+
+
+def test_in_sumo_behind_hwfet_with_five_followers(params):
+    """The follower and the ACC in the same SUMO traffic (300 s of HWFET, one lane, 5 IDM followers): nobody
+    collides or brakes in an emergency, and the ego's saving is the plain harness's to within the issue's 2 points
+    (the lead in SUMO is where the trace puts it, so the two drives differ by SUMO's rounding only)."""
+    from hev_cruise_planner.traffic.sumo import TrafficScenario, compare, run_traffic
+    trace, scenario = standard_cycle('hwfet'), TrafficScenario(lanes=1, followers=5)
+    runs = [run_traffic(params, c, trace, scenario=scenario, duration_s=300.0)
+            for c in (PulseGlideFollower(params, 130 * KMH), AccController(params, 130 * KMH))]
+    d = compare(*runs)
+    assert d['collisions'] == 0 and runs[1].collisions == 0
+    assert d['emergency_braking'] == {'lead': 0, 'ego': 0, 'followers': 0}
+    assert d['min_gap_m'] >= D0 and d['time_gap_band_fraction'] >= 0.95
+    plain = [follow(params, c, LeadVehicle(trace), duration_s=300.0)
+             for c in (PulseGlideFollower(params, 130 * KMH), AccController(params, 130 * KMH))]
+    assert d['fuel_saving_percent'] == pytest.approx(_saving_percent(*plain), abs=2.0)
+    assert isinstance(d['followers_fuel_change_percent'], float)
+
+
+def test_a_late_plan_hands_over_to_the_acc_law(params):
+    """A real-time host's deadline (max_replan_wall_s): a plan slower than it is not followed."""
+    lead = LeadVehicle(_steady(80.0, 60.0))
+    f = PulseGlideFollower(params, 130 * KMH, min_cycle_saving_percent=0.0, max_replan_wall_s=0.0)
+    r = follow(params, f, lead, duration_s=5.0)
+    assert f.mode_steps[PNG] == 0 and f.follow_reasons == {'late': 5} and r.collisions == 0

@@ -76,6 +76,8 @@ class FollowSession:
             self.key = key
         elif self.follower.set_speed_mps != req.target_speed_mps:
             self.follower.set_target_speed(req.target_speed_mps)
+        if req.speed_limit is None and self.follower.speed_limit is not None:
+            self.follower.planner.speed_band_mps = None      # the follower sets the band only while a limit is given
         self.follower.speed_limit = self.follower.acc.speed_limit = req.speed_limit
         return self.follower
 
