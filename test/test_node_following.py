@@ -134,7 +134,11 @@ def check_drive(r: dict, drive_s: float, label: str) -> None:
     for info in plans:
         g = gaps[info['plan_id']]
         assert g['unit'] == 'm' and g['stamp_ns'] == info['stamp_ns'] and g['size'] == info['num_samples']
-        assert g['values'][0] == pytest.approx(info['lead_gap_m'], abs=1e-9)       # it starts at the measured gap
+        if info['replanned']:                                   # made now: it starts at the measured gap
+            assert g['values'][0] == pytest.approx(info['lead_gap_m'], abs=1e-9)
+            assert info['stamp_ns'] == info['measurement_stamp_ns']
+        else:                                                   # the rest of a plan made less than a period ago
+            assert 0 <= info['measurement_stamp_ns'] - info['stamp_ns'] < REPLAN_PERIOD_S * 1e9
         assert info['predicted_min_gap_m'] == pytest.approx(float(np.min(g['values'])))
     # the plans are the ones vehicle_sim followed: it took each (lockstep) and the plan ids it drove on go up
     followed = window[:, FIELD['plan_id']]
@@ -174,6 +178,9 @@ def test_pulse_and_glide_behind_a_steady_lead_publishes_the_plans_gap(tmp_path):
     r = drive_behind(str(trace), 0.0, v, drive_s, follow_min_cycle_saving_percent=0.0)
     check_drive(r, drive_s, 'steady 80 km/h lead')
     png = [i for i in r['plans'] if i['follower_mode'] == 'png']
+    fresh = sum(i['replanned'] for i in png)
+    print(f'{fresh} of {len(png)} pulse-and-glide plans made at their step, the others the rest of the plan of the '
+          'step before (a measurement stamped less than a period after that plan\'s)')
     # pulse and glide once a probe is on time (the first, cold, may take longer than the 0.1 s period: late)
     assert len(png) >= 0.25 * len(r['plans']), len(png)
     for info in png:

@@ -101,7 +101,9 @@ def follow_job(session: FollowSession, req: FollowRequest) -> Outcome:
     if not all(np.all(np.isfinite(samples[k])) for k in keys):
         return Outcome(ErrorKind.PLANNING_ERROR, 'the follower\'s plan has non-finite samples; nothing published',
                        time.perf_counter() - start)
-    period, pid, stamp = req.period_s, req.plan_id, req.stamp_ns
+    # the first sample's time: the measurement's, or (the rest of a plan made earlier) that plan's sample k
+    period, pid = req.period_s, req.plan_id
+    stamp = max(req.stamp_ns + int(round(follower.sample0_offset_s * 1e9)), 0) if req.stamp_ns else 0
     messages = {key: to_multiarray(samples[key], period, pid, unit, stamp) for key, (_t, unit) in SEQUENCES.items()}
     topics = dict(req.topics)
     gap_key, gap_topic, gap_unit = GAP_SEQUENCE
@@ -115,7 +117,8 @@ def follow_job(session: FollowSession, req: FollowRequest) -> Outcome:
     info = {
         'family': Family.FOLLOWING, 'trigger': req.trigger, 'mode': 'free',
         'plan_kind': 'pulse_glide' if png else 'follow', 'follower_mode': follower.mode,
-        'follow_reason': follower.last_reason, 'target_speed_mps': req.target_speed_mps, 'speed_cap_mps': cap,
+        'follow_reason': follower.last_reason, 'replanned': follower.replanned,
+        'measurement_stamp_ns': req.stamp_ns, 'target_speed_mps': req.target_speed_mps, 'speed_cap_mps': cap,
         'speed_limit_source': 'speed_limit' if req.speed_limit is not None else '',
         'lead_gap_m': None if req.lead is None else req.lead.gap_m,
         'lead_speed_mps': None if req.lead is None else req.lead.speed_mps,

@@ -8,8 +8,10 @@ the vehicle: samples every ``replan_period_s`` from the measurement on, with the
 ``speed_mps``, ``soc``, ``engine_speed_radps``, ``cvt_ratio``) and ``gap_m``, the gap to the lead it predicts
 (the lead at constant speed, :func:`~.pg_follower.predicted_gap_m`; NaN without a lead):
 
-- **pulse and glide**: the rest of the plan being followed, from the sample in force now (the re-plan made at
-  this call, so normally all of it), and its predicted gap;
+- **pulse and glide**: the rest of the plan being followed, from the sample in force now, and its predicted gap:
+  all of it when this call re-planned (normally: every ``replan_period_s``), else from sample k of the plan made
+  earlier; ``sample0_offset_s`` (<= 0) is then the time of the first published sample relative to the
+  measurement (``plan time + k period - t``), and ``replanned`` says which;
 - **follow**: the ACC law's command for this period, two samples (now and one period later, the same powers:
   the vehicle holds the last sample until the next plan); speed, SOC and gap one period ahead from the model's
   acceleration and SOC rate under that command at the measured state (constant over the period).
@@ -42,23 +44,28 @@ class PlanningFollower(PulseGlideFollower):
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
         self.last_reason: str | None = None
+        self.replanned = False           # the latest plan_step's plan was made at that step
+        self.sample0_offset_s = 0.0      # its first sample's time relative to the measurement, s (<= 0)
 
     def plan_step(self, measurement: Measurement, lead: LeadState | None, grade_percent: float,
                   dt_s: float) -> dict:
         """One step of the follower (:meth:`__call__`) and the plan from now on (module docstring)."""
-        before = dict(self.follow_reasons)
+        before, plans = dict(self.follow_reasons), self.plans
         command = self(measurement, lead, grade_percent, dt_s)
         changed = [k for k, n in self.follow_reasons.items() if n != before.get(k, 0)]
         if self.mode == PNG:
             self.last_reason = None
+            self.replanned = self.plans > plans and self._plan_t == measurement.t_s
             return self._rest_of_plan(measurement)
         if changed:
             self.last_reason = changed[-1]
+        self.replanned, self.sample0_offset_s = True, 0.0
         return self._held_command(measurement, lead, grade_percent, dt_s, command)
 
     def _rest_of_plan(self, measurement: Measurement) -> dict:
         sp, period = self._setpoints, self.replan_period_s
         k = min(int(math.floor((measurement.t_s - self._plan_t) / period + 1e-9)), sp['t_s'].size - 1)
+        self.sample0_offset_s = min(self._plan_t + k * period - measurement.t_s, 0.0)
         out = {key: np.asarray(sp[key], dtype=float)[k:] for key in PLAN_KEYS if key not in ('t_s', 'gap_m')}
         n = out['engine_power_w'].size
         out['t_s'] = np.arange(n) * period
