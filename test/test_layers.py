@@ -15,7 +15,7 @@ ROOT = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
 
 # lowest first; a module may import from its own layer and those before it
 LAYERS = ('vehicle', 'solvers', 'ocp', 'sim', 'planning', 'traffic', 'ros', 'analysis', 'study', 'cli')
-SHARED = {'errors', 'kinds', 'jsonio'}       # import nothing of the package
+SHARED = {'errors', 'kinds', 'jsonio', 'csvio'}       # import nothing of the package
 ALIASES = {'__main__': 'cli'}                # python -m hev_cruise_planner is the command line
 # the ROS layer and the app on top may use the study's plotting; the node never imports study/analysis
 ALLOWED_UP = {('cli', 'study'), ('cli', 'analysis'), ('cli', 'ros')}

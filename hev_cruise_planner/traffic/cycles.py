@@ -36,6 +36,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..csvio import read_pairs
+
 CSV_HEADER = ('time_s', 'speed_mps')
 FASTSIM3_CYCLES = {'hwfet': 'hwfet.csv', 'udds': 'udds.csv'}
 STANDARD_CYCLES = ('hwfet', 'udds', 'us06')
@@ -100,28 +102,9 @@ class SpeedTrace:
 
 def read_trace_csv(path: str) -> SpeedTrace:
     """Read a ``time_s,speed_mps`` file (see the module docstring)."""
-    try:
-        with open(path, encoding='utf-8', newline='') as stream:
-            rows = [(n, row) for n, row in enumerate(csv.reader(stream), start=1)
-                    if row and any(c.strip() for c in row) and not row[0].lstrip().startswith('#')]
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f'{path}: cannot read the speed trace: {exc}') from None
-    except csv.Error as exc:
-        raise ValueError(f'{path}: not a valid CSV file: {exc}') from None
-    if not rows or tuple(c.strip() for c in rows[0][1]) != CSV_HEADER:
-        found = ','.join(rows[0][1]) if rows else '(empty file)'
-        raise ValueError(f'{path}: line {rows[0][0] if rows else 1}: the first line must be the header '
-                         f'{",".join(CSV_HEADER)}, got {found!r}')
+    rows, last = read_pairs(path, CSV_HEADER, 'speed trace')
     times, speeds = [], []
-    for n, row in rows[1:]:
-        if len(row) != 2:
-            raise ValueError(f'{path}: line {n}: expected 2 values (time_s, speed_mps), got {len(row)}')
-        try:
-            t, v = float(row[0]), float(row[1])
-        except ValueError:
-            raise ValueError(f'{path}: line {n}: not a number: {",".join(row)!r}') from None
-        if not (math.isfinite(t) and math.isfinite(v)):
-            raise ValueError(f'{path}: line {n}: not a finite number: {",".join(row)!r}')
+    for n, t, v in rows:
         if times and t <= times[-1]:
             raise ValueError(f'{path}: line {n}: time {t:g} s is not after the previous {times[-1]:g} s')
         if not 0.0 <= v <= MAX_TRACE_SPEED_MPS:
@@ -129,7 +112,7 @@ def read_trace_csv(path: str) -> SpeedTrace:
         times.append(t)
         speeds.append(v)
     if len(times) < 2:
-        raise ValueError(f'{path}: line {rows[-1][0]}: a trace needs at least two samples, got {len(times)}')
+        raise ValueError(f'{path}: line {last}: a trace needs at least two samples, got {len(times)}')
     return SpeedTrace(path, np.array(times), np.array(speeds))
 
 

@@ -11,10 +11,9 @@ no ROS.
 
 from __future__ import annotations
 
-import csv
-import math
-
 import numpy as np
+
+from ..csvio import read_pairs
 
 CSV_HEADER = ('distance_m', 'speed_limit_kmh')
 MAX_SPEED_LIMIT_KMH = 300.0
@@ -55,28 +54,9 @@ class SpeedLimit:
 
 def read_speed_limit_csv(path: str) -> SpeedLimit:
     """Read a ``distance_m,speed_limit_kmh`` file (see the module docstring)."""
-    try:
-        with open(path, encoding='utf-8', newline='') as stream:
-            rows = [(n, row) for n, row in enumerate(csv.reader(stream), start=1)
-                    if row and any(c.strip() for c in row) and not row[0].lstrip().startswith('#')]
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ValueError(f'{path}: cannot read the speed limits: {exc}') from None
-    except csv.Error as exc:
-        raise ValueError(f'{path}: not a valid CSV file: {exc}') from None
-    if not rows or tuple(c.strip() for c in rows[0][1]) != CSV_HEADER:
-        found = ','.join(rows[0][1]) if rows else '(empty file)'
-        raise ValueError(f'{path}: line {rows[0][0] if rows else 1}: the first line must be the header '
-                         f'{",".join(CSV_HEADER)}, got {found!r}')
+    rows, last = read_pairs(path, CSV_HEADER, 'speed limits')
     distances, limits = [], []
-    for n, row in rows[1:]:
-        if len(row) != 2:
-            raise ValueError(f'{path}: line {n}: expected 2 values (distance_m, speed_limit_kmh), got {len(row)}')
-        try:
-            s, v = float(row[0]), float(row[1])
-        except ValueError:
-            raise ValueError(f'{path}: line {n}: not a number: {",".join(row)!r}') from None
-        if not (math.isfinite(s) and math.isfinite(v)):
-            raise ValueError(f'{path}: line {n}: not a finite number: {",".join(row)!r}')
+    for n, s, v in rows:
         if not distances and s != 0.0:
             raise ValueError(f'{path}: line {n}: the first limit must be at distance 0, got {s:g} m')
         if distances and s <= distances[-1]:
@@ -86,5 +66,5 @@ def read_speed_limit_csv(path: str) -> SpeedLimit:
         distances.append(s)
         limits.append(v / 3.6)
     if not distances:
-        raise ValueError(f'{path}: line {rows[-1][0]}: no speed limit after the header')
+        raise ValueError(f'{path}: line {last}: no speed limit after the header')
     return SpeedLimit(distances, limits, path)

@@ -49,12 +49,13 @@ Pure Python with NumPy and CasADi, no ROS.
 
 from __future__ import annotations
 
-import csv
 import math
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
+
+from ..csvio import read_pairs
 
 MAX_GRADE_PERCENT = 30.0          # steeper than any public road; beyond it the data is taken as a mistake
 CSV_HEADER = ('distance_m', 'grade_percent')
@@ -150,26 +151,8 @@ class GradeProfile:
     @classmethod
     def from_csv(cls, path: str) -> 'GradeProfile':
         """Read a ``distance_m,grade_percent`` file (blank lines and lines starting with ``#`` ignored)."""
-        try:
-            with open(path, encoding='utf-8', newline='') as stream:
-                rows = [(n, row) for n, row in enumerate(csv.reader(stream), start=1)
-                        if row and any(c.strip() for c in row) and not row[0].lstrip().startswith('#')]
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ValueError(f'{path}: cannot read the grade file: {exc}') from None
-        except csv.Error as exc:
-            raise ValueError(f'{path}: not a valid CSV file: {exc}') from None
-        if not rows or tuple(c.strip() for c in rows[0][1]) != CSV_HEADER:
-            found = ','.join(rows[0][1]) if rows else '(empty file)'
-            raise ValueError(f'{path}: the first line must be the header {",".join(CSV_HEADER)}, got {found!r}')
-        distances, grades = [], []
-        for n, row in rows[1:]:
-            if len(row) != 2:
-                raise ValueError(f'{path}: line {n}: expected 2 values (distance_m, grade_percent), got {len(row)}')
-            try:
-                distances.append(float(row[0]))
-                grades.append(float(row[1]))
-            except ValueError:
-                raise ValueError(f'{path}: line {n}: not a number: {",".join(row)!r}') from None
+        rows, _ = read_pairs(path, CSV_HEADER, 'grade file')
+        distances, grades = [r[1] for r in rows], [r[2] for r in rows]
         return cls.from_points(distances, grades, source=path)
 
     # --- evaluation -------------------------------------------------------------------------------
