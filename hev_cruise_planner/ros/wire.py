@@ -21,8 +21,8 @@ import numpy as np
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from ..vehicle.road import LAYOUT_NAME as GRADE_DIMENSION
-from ..vehicle.road import GradePreview, parse_layout_label
+from ..vehicle.road import GradePreview, layout_fields, parse_layout_label
+from ..vehicle.road import layout_label as distance_label
 
 NODE_NAME = 'hev_cruise_planner'
 
@@ -150,22 +150,14 @@ MAX_SPEED_LIMIT_MPS = 300.0 / 3.6
 def speed_limit_label(step_m: float, s0_m: float = 0.0) -> str:
     """``distance;step_m=10.0;s0_m=0.0;unit=m/s``: the one dimension of a ``speed_limit`` array (sample k is the
     limit from ``s0_m + k step_m`` metres ahead of the vehicle to the next sample; the last holds beyond)."""
-    return f'{GRADE_DIMENSION};step_m={float(step_m)!r};s0_m={float(s0_m)!r};unit={SPEED_LIMIT_UNIT}'
+    return distance_label(step_m, s0_m, SPEED_LIMIT_UNIT)
 
 
 def parse_speed_limit(msg: Float64MultiArray) -> tuple[float, float, np.ndarray]:
     """A ``speed_limit`` array: (step_m, s0_m, limits m/s), at least one sample, every limit finite and in
     (0, 300 km/h]; ValueError with the reason otherwise."""
     dim, values = _one_dimension(msg)
-    name, *items = dim.label.split(';')
-    if name.strip() != GRADE_DIMENSION:
-        raise ValueError(f'speed limit label {dim.label!r} does not start with {GRADE_DIMENSION!r}')
-    fields = {}
-    for item in items:
-        key, sep, value = item.partition('=')
-        if not sep:
-            raise ValueError(f'speed limit label {dim.label!r}: {item!r} is not key=value')
-        fields[key.strip()] = value.strip()
+    fields = layout_fields(dim.label, 'speed limit')
     if fields.get('unit') != SPEED_LIMIT_UNIT:
         raise ValueError(f'speed limit label {dim.label!r}: unit must be {SPEED_LIMIT_UNIT}')
     try:

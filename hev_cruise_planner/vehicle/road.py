@@ -278,22 +278,30 @@ def preview_grade(values, step_m: float, relative_distance_m, s0_m: float = 0.0,
     return total
 
 
-def layout_label(step_m: float, s0_m: float = 0.0) -> str:
-    """``distance;step_m=10.0;s0_m=0.0;unit=percent``: the one dimension of a ``road_grade`` array."""
-    return f'{LAYOUT_NAME};step_m={float(step_m)!r};s0_m={float(s0_m)!r};unit=percent'
+def layout_label(step_m: float, s0_m: float = 0.0, unit: str = 'percent') -> str:
+    """``distance;step_m=10.0;s0_m=0.0;unit=percent``: the one dimension of a ``road_grade`` array (and, with
+    its own unit, of any array sampled by distance ahead, such as the node's ``speed_limit``)."""
+    return f'{LAYOUT_NAME};step_m={float(step_m)!r};s0_m={float(s0_m)!r};unit={unit}'
 
 
-def parse_layout_label(label: str, values) -> GradePreview:
-    """A :class:`GradePreview` from a ``road_grade`` label and its values; ValueError with the reason."""
+def layout_fields(label: str, what: str) -> dict[str, str]:
+    """The ``key=value`` fields of a :func:`layout_label` (``what``: whose label, for the message); ValueError if
+    it does not start with LAYOUT_NAME or a field is not ``key=value``."""
     name, *items = str(label).split(';')
     if name.strip() != LAYOUT_NAME:
-        raise ValueError(f'road grade label {label!r} does not start with {LAYOUT_NAME!r}')
+        raise ValueError(f'{what} label {label!r} does not start with {LAYOUT_NAME!r}')
     fields = {}
     for item in items:
         key, sep, value = item.partition('=')
         if not sep:
-            raise ValueError(f'road grade label {label!r}: {item!r} is not key=value')
+            raise ValueError(f'{what} label {label!r}: {item!r} is not key=value')
         fields[key.strip()] = value.strip()
+    return fields
+
+
+def parse_layout_label(label: str, values) -> GradePreview:
+    """A :class:`GradePreview` from a ``road_grade`` label and its values; ValueError with the reason."""
+    fields = layout_fields(label, 'road grade')
     if 'step_m' not in fields:
         raise ValueError(f'road grade label {label!r} has no step_m')
     unit = fields.get('unit', 'percent')
