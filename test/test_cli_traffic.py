@@ -12,8 +12,8 @@ LEAD_KEYS = ('fuel_saving_percent', 'baseline', 'collisions', 'min_gap_m', 'time
              'replan_time_ms')
 
 
-def run(*args):
-    env = dict(os.environ, PYTHONPATH=ROOT, MPLBACKEND='Agg')
+def run(*args, **env_vars):
+    env = dict(os.environ, PYTHONPATH=ROOT, MPLBACKEND='Agg', **env_vars)
     return subprocess.run([sys.executable, '-m', 'hev_cruise_planner', *args], capture_output=True, text=True,
                           env=env, timeout=300)
 
@@ -77,7 +77,6 @@ CL = ['closed-loop', '--mode', 'free', '--speed-kmh', '100', '--duration-s', '30
     (CL + ['--lead-cycle', 'hwfet', '--speed-limit-file', '/nonexistent.csv'], '--speed-limit-file'),
     (CL + ['--speed-limit-file', '/nonexistent.csv'], 'need --lead-cycle'),
     (CL + ['--lead-cycle', 'hwfet', '--trace-csv', 'trace.csv'], '--trace-csv'),
-    (CL + ['--lead-cycle', 'us06'], 'us06'),
     (['traffic', '--followers', '3'], 'needs --lead-cycle'),
     (['traffic', '--lead-cycle', 'hwfet', '--followers', '-1'], '--followers'),
     (['traffic', '--lead-cycle', 'hwfet', '--lanes', '3'], 'lanes'),
@@ -89,6 +88,13 @@ def test_bad_lead_arguments_exit_2_with_one_line(args, reason):
     assert out.returncode == 2, out.stderr
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and reason in lines[0] and out.stdout == ''
+
+
+def test_us06_without_its_wheel_says_the_download_command(tmp_path):
+    out = run(*CL, '--lead-cycle', 'us06', HEV_CYCLE_CACHE=str(tmp_path))
+    assert out.returncode == 2 and out.stdout == ''
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and '--lead-cycle: us06' in lines[0] and 'pip download' in lines[0]
 
 
 def test_a_bad_lead_file_names_its_line(tmp_path):
