@@ -2,12 +2,14 @@
 
 from importlib.metadata import version
 
+import numpy as np
 import pytest
 
 from hev_cruise_planner.traffic.acc import AccController
 from hev_cruise_planner.traffic.cycles import SpeedTrace, standard_cycle
 from hev_cruise_planner.traffic.following import follow
 from hev_cruise_planner.traffic.lead import LeadVehicle
+from hev_cruise_planner.traffic.pg_follower import PulseGlideFollower
 from hev_cruise_planner.traffic.sumo import TrafficScenario, compare, run_traffic, sumo_version
 
 KMH = 1 / 3.6
@@ -77,3 +79,34 @@ def test_bad_scenarios():
     for bad in [dict(lanes=3), dict(followers=-1), dict(follower_model='IDM"/>')]:
         with pytest.raises(ValueError):
             TrafficScenario(**bad)
+
+
+@pytest.mark.parametrize('which', ['acc', 'pulse_glide'])
+def test_forced_cut_in_on_the_two_lane_road(params, which):
+    """A SUMO car beside the gap changes into it at 30 s (forced, laneChangeMode 0) behind a steady 80 km/h lead:
+    it lands inside the band's lower edge (time gap < h_min); no collision, the gap never below d0, and the filter
+    opens the gap back to h_min x v within 20 s. The pulse-and-glide follower is asked to plan at 80 km/h
+    (min_cycle_saving_percent 0), so the cut-in finds it pulsing and gliding."""
+    trace = SpeedTrace('steady 80 km/h', np.array([0.0, 200.0]), np.array([80 * KMH] * 2))
+    controller = (AccController(params, 130 * KMH) if which == 'acc'
+                  else PulseGlideFollower(params, 130 * KMH, min_cycle_saving_percent=0.0))
+    r = run_traffic(params, controller, trace, duration_s=75.0,
+                    scenario=TrafficScenario(lanes=2, followers=2, cut_in_at_s=30.0))
+    d = r.to_dict()
+    cut = d['cut_in']
+    assert cut is not None and 30.0 <= cut['time_s'] <= 30.5 and d['ego_leader_changes'] == 1
+    assert cut['gap_m'] < cut['gap_before_m'] and cut['time_gap_s'] < 1.2        # a real cut-in, inside the band
+    assert d['collisions'] == 0 and d['ego_collisions'] == 0 and d['min_gap_m'] >= 5.0
+    assert d['emergency_braking'] == {'lead': 0, 'ego': 0, 'followers': 0, 'cut_in': 0}
+    t, gap, v = r.traces['t_s'], r.traces['gap_m'], r.traces['speed_mps']
+    after = t >= cut['time_s'] + 20.0
+    assert np.all(gap[after] >= 5.0 + 1.2 * v[after] - 0.05)       # back at the band's lower edge (its 5 cm)
+    if which == 'pulse_glide':
+        assert controller.mode_steps['png'] > 0
+
+
+def test_a_cut_in_needs_two_lanes():
+    with pytest.raises(ValueError, match='two-lane'):
+        TrafficScenario(lanes=1, cut_in_at_s=10.0)
+    with pytest.raises(ValueError, match='cut_in_at_s'):
+        TrafficScenario(lanes=2, cut_in_at_s=-1.0)

@@ -9,7 +9,6 @@ import math
 
 from .. import jsonio
 from ..traffic.cycles import lead_trace
-from ..traffic.pg_follower import PulseGlideFollower, SpeedLimitedAcc
 from ..traffic.safety import GapBand
 from ..traffic.speed_limit import read_speed_limit_csv
 from ..vehicle.loader import load_params
@@ -47,6 +46,8 @@ def add_traffic_parser(sub) -> None:
     tr.add_argument('--lanes', type=int, choices=(1, 2), default=1, help='1 lane, or a 2-lane highway')
     tr.add_argument('--duration-s', type=_number, default=None, help='length of the drive, s (default: the cycle)')
     tr.add_argument('--speed-kmh', type=_number, default=130.0, help='set speed, km/h (default 130)')
+    tr.add_argument('--cut-in-at-s', type=_number, default=None, metavar='T',
+                    help='with --lanes 2: a SUMO car cuts in between the ego and the lead at T s (forced lane change)')
     tr.add_argument('--json', action='store_true', help='print one JSON object instead of a summary')
 
 
@@ -80,15 +81,6 @@ def _lead_inputs(args, duration_s, speed_kmh):
     return params, trace, limit, None
 
 
-def _report(result: dict, follower: PulseGlideFollower) -> dict:
-    st = follower.stats()
-    result.update({'baseline': 'acc', 'replan_time_ms': st['replan_time_ms'], 'probe_time_ms': st['probe_time_ms'],
-                   'replans': st['replans'], 'probes': st['probes'],
-                   'pulse_glide_fraction': st['pulse_glide_fraction'], 'follow_reasons': st['follow_reasons'],
-                   'replan_period_s': follower.replan_period_s})
-    return result
-
-
 def _summary(d: dict, what: str) -> str:
     tg, ms = d['time_gap_s'], d['replan_time_ms']
 
@@ -106,8 +98,7 @@ def _summary(d: dict, what: str) -> str:
 
 def run_following(args) -> int:
     """``closed-loop --lead-cycle``: the follower and the ACC behind the lead on the project's plant."""
-    from ..traffic.following import follow
-    from ..traffic.lead import LeadVehicle
+    from ..study.traffic import following_pair
     if args.mode != 'free':
         return fail('--lead-cycle needs --mode free (pulse and glide in speed; fixed mode does not follow)')
     if args.plot:
@@ -125,23 +116,14 @@ def run_following(args) -> int:
     v0 = None if args.initial_speed_kmh is None else args.initial_speed_kmh / 3.6
     if v0 is not None and not (math.isfinite(v0) and 0 <= v0 <= params.max_speed):
         return fail(f'--initial-speed-kmh must be within [0, {km_h(params.max_speed * 3.6)}] km/h')
-    target = args.speed_kmh / 3.6
-    follower = PulseGlideFollower(params, target, speed_limit=limit, replan_period_s=args.replan_period_s)
     common = dict(duration_s=args.duration_s, initial_gap_m=args.lead_initial_gap_m, initial_speed_mps=v0,
                   soc0=args.soc, road=case_road, mass_error_percent=args.mass_error_percent)
     try:
-        result = follow(params, follower, LeadVehicle(trace), **common)
-        acc = follow(params, SpeedLimitedAcc(params, target, speed_limit=limit), LeadVehicle(trace), **common)
+        d, _, _ = following_pair(params, trace, args.speed_kmh / 3.6, speed_limit=limit,
+                                 replan_period_s=args.replan_period_s, **common)
     except ValueError as exc:
         return fail(str(exc))
-    d = result.to_dict()
-    d.update({'baseline_fuel_l_per_100km': acc.fuel_l_per_100km,
-              'baseline_corrected_fuel_l_per_100km': acc.corrected_fuel_l_per_100km,
-              'fuel_saving_percent': (1.0 - result.corrected_fuel_l_per_100km / acc.corrected_fuel_l_per_100km) * 100.0,
-              'baseline_collisions': acc.collisions, 'baseline_min_gap_m': acc.min_gap_m,
-              'baseline_time_gap_s': acc.time_gap_s, 'speed_limit_file': args.speed_limit_file,
-              'target_speed_kmh': args.speed_kmh})
-    d = _report(d, follower)
+    d['speed_limit_file'] = args.speed_limit_file
     say(jsonio.dumps(d) if args.json else _summary(d, 'closed loop, pulse-and-glide follower'))
     return 0
 
@@ -155,22 +137,20 @@ def run_traffic_command(args) -> int:
     params, trace, limit, problem = _lead_inputs(args, args.duration_s, args.speed_kmh)
     if problem:
         return fail(problem)
-    from ..traffic.sumo import TrafficScenario, compare, run_traffic
-    scenario = TrafficScenario(lanes=args.lanes, followers=args.followers)
-    target = args.speed_kmh / 3.6
-    follower = PulseGlideFollower(params, target, speed_limit=limit)
-    common = dict(scenario=scenario, duration_s=args.duration_s, initial_gap_m=args.lead_initial_gap_m)
+    from ..study.traffic import sumo_pair
+    from ..traffic.sumo import TrafficScenario
+    cut_in = args.cut_in_at_s
+    if cut_in is not None and args.lanes != 2:
+        return fail('--cut-in-at-s needs --lanes 2 (the car cuts in from the other lane)')
+    if cut_in is not None and not (math.isfinite(cut_in) and 0 < cut_in < (args.duration_s or trace.duration_s)):
+        return fail(f'--cut-in-at-s must be within the drive (0, {args.duration_s or trace.duration_s:g}) s, '
+                    f'got {cut_in}')
+    common = dict(duration_s=args.duration_s, initial_gap_m=args.lead_initial_gap_m)
     try:
-        result = run_traffic(params, follower, trace, **common)
-        acc = run_traffic(params, SpeedLimitedAcc(params, target, speed_limit=limit), trace, **common)
+        scenario = TrafficScenario(lanes=args.lanes, followers=args.followers, cut_in_at_s=cut_in)
+        d, _, _ = sumo_pair(params, trace, args.speed_kmh / 3.6, scenario, speed_limit=limit, **common)
     except (ValueError, RuntimeError) as exc:
         return fail(str(exc))
-    d = compare(result, acc)
-    d.update({'baseline_corrected_fuel_l_per_100km': acc.ego['corrected_fuel_l_per_100km'],
-              'baseline_collisions': acc.collisions, 'baseline_emergency_braking': acc.emergency_braking,
-              'baseline_followers_fuel_l_per_100km': acc.followers_fuel_l_per_100km,
-              'baseline_followers_travel_time_s': acc.followers_travel_time_s})
-    d = _report(d, follower)
     if args.json:
         say(jsonio.dumps(d))
     else:

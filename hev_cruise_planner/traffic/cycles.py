@@ -30,9 +30,9 @@ Pure Python with NumPy, no ROS.
 from __future__ import annotations
 
 import csv
+import glob
 import io
 import json
-import glob
 import math
 import os
 import sys

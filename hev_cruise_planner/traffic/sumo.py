@@ -16,7 +16,14 @@ lanes (SUMO's LC2013 model) and may cut in between the ego and its lead. On it, 
   plant's distance (mostly at stops within a step), the ego is moved back onto it (``vehicle.moveTo``, counted
   in ``ego_position_corrections``: 641 of the 13 690 steps of UDDS, 46 of the 7650 of HWFET);
 - ``followers`` SUMO vehicles behind it, departing at rest, each with SUMO's own car following (IDM by default,
-  SUMO's parameters), its own lane changing, and the HBEFA4 petrol Euro 6 emission model for their fuel.
+  SUMO's parameters), its own lane changing, and the HBEFA4 petrol Euro 6 emission model for their fuel;
+- with ``cut_in_at_s`` (two lanes only), a **forced cut-in**: a SUMO car (``cutin``) drives in the left lane
+  beside the gap between the ego and the lead, scripted (``speedMode 0``, its speed set every step to the mean of
+  the two and a pull of 1/CUT_IN_TRACKING_S towards the middle of their fronts), and at ``cut_in_at_s`` changes
+  into the ego's lane (``vehicle.changeLane``, forced: ``laneChangeMode 0`` respects no one), so that it lands
+  in the middle of the gap, at about half the ego's gap and time gap; from the step it is in the lane on, SUMO's
+  own car following drives it (its speed released, ``speedMode`` back to SUMO's default 31, no lane changes).
+  The ego's leader becomes the cut-in car (``vehicle.getLeader``), and the safety filter opens the gap again.
 
 Reported (:func:`run_traffic`): SUMO's version; the ego's report as in :mod:`.following` (fuel, gap, time gap,
 overrides; here the gap is to the ego's leader in SUMO); ``collisions`` as SUMO reports them
@@ -65,6 +72,9 @@ CAR_LENGTH_M = 4.5                  # SUMO's default passenger car is 5 m; 4.5 m
 FOLLOWER_START_GAP_M = 4.0          # at rest behind each other, beyond SUMO's minGap 2.5 m
 FOLLOWER_START_TIME_GAP_S = 2.0     # and this much more per m/s of a moving start (SUMO inserts only safe gaps)
 ROAD_MARGIN_M = 1000.0
+CUT_IN_ID = 'cutin'
+CUT_IN_TRACKING_S = 2.0             # the scripted cut-in car closes on the gap's middle with this time constant
+SUMO_DEFAULT_SPEED_MODE = 31
 LEADER_RANGE_M = 500.0              # beyond it there is no leader
 EGO_ID, LEAD_ID = 'ego', 'lead'
 EGO_LANE = 'road_0'
@@ -77,13 +87,15 @@ FOLLOWER_EMISSION_CLASS = 'HBEFA4/PC_petrol_Euro-6ab'
 class TrafficScenario:
     """The road and the traffic: ``lanes`` 1 or 2, ``followers`` >= 0 SUMO cars behind the ego with
     ``follower_model`` (a SUMO ``carFollowModel``), the road's speed limit (raised above the trace's top speed
-    if lower), SUMO's ``seed``."""
+    if lower), SUMO's ``seed``; ``cut_in_at_s``: when a car cuts in between the ego and the lead (two lanes only;
+    None: no cut-in; see the module docstring)."""
 
     lanes: int = 1
     followers: int = 5
     follower_model: str = 'IDM'
     speed_limit_mps: float = DEFAULT_SPEED_LIMIT_MPS
     seed: int = 42
+    cut_in_at_s: float | None = None
 
     def __post_init__(self):
         if self.lanes not in (1, 2):
@@ -94,6 +106,12 @@ class TrafficScenario:
             raise ValueError(f'follower_model must be a SUMO carFollowModel name, got {self.follower_model!r}')
         if not (math.isfinite(self.speed_limit_mps) and self.speed_limit_mps > 0):
             raise ValueError(f'speed_limit_mps must be positive, got {self.speed_limit_mps!r}')
+        if self.cut_in_at_s is not None:
+            if self.lanes != 2:
+                raise ValueError('a cut-in needs the two-lane road (lanes=2)')
+            if not (isinstance(self.cut_in_at_s, (int, float)) and math.isfinite(self.cut_in_at_s)
+                    and self.cut_in_at_s > 0):
+                raise ValueError(f'cut_in_at_s must be a positive time, s, got {self.cut_in_at_s!r}')
 
 
 def sumo_version() -> str:
@@ -143,6 +161,10 @@ def _write_routes(folder: str, scenario: TrafficScenario, lead_front_m: float, e
         pos = ego_front_m - (row + 1) * spacing
         lines.append(f'  <vehicle id="f{i}" type="{SUMO_FOLLOWER_TYPE}" route="road" depart="0" departLane="{lane}" '
                      f'departPos="{pos:.6f}" departSpeed="{speed_mps:.6f}"/>')
+    if scenario.cut_in_at_s is not None:        # beside the middle of the gap, in the left lane
+        lines.append(f'  <vehicle id="{CUT_IN_ID}" type="{SUMO_LEAD_TYPE}" route="road" depart="0" '
+                     f'departLane="1" departPos="{0.5 * (lead_front_m + ego_front_m):.6f}" '
+                     f'departSpeed="{speed_mps:.6f}" color="1,0.5,0"/>')
     lines.append('</routes>')
     with open(routes, 'w', encoding='utf-8') as f:
         f.write('\n'.join(lines) + '\n')
@@ -167,6 +189,7 @@ class TrafficResult:
     ego_position_corrections: int
     ego_leader_changes: int
     wall_time_s: float
+    cut_in: dict | None                 # None, or when the cut-in car was in the ego's lane and the gap it left
     fuel_density_kg_per_l: float        # to put the followers' fuel in litres (the project's petrol)
     traces: dict = field(repr=False, default_factory=dict)
 
@@ -189,17 +212,17 @@ class TrafficResult:
             'followers_travel_time_s': self.followers_travel_time_s, 'followers_finished': self.followers_finished,
             'ego_position_drift_m': self.ego_position_drift_m,
             'ego_position_corrections': self.ego_position_corrections, 'ego_leader_changes': self.ego_leader_changes,
-            'sumo_wall_time_s': self.wall_time_s,
+            'cut_in': self.cut_in, 'sumo_wall_time_s': self.wall_time_s,
         })
         return d
 
 
 def _role(vehicle_id: str) -> str:
-    return vehicle_id if vehicle_id in (EGO_ID, LEAD_ID) else 'followers'
+    return {EGO_ID: 'ego', LEAD_ID: 'lead', CUT_IN_ID: 'cut_in'}.get(vehicle_id, 'followers')
 
 
-def _emergency_braking(log_path: str) -> dict:
-    counts = {'lead': 0, 'ego': 0, 'followers': 0}
+def _emergency_braking(log_path: str, cut_in: bool = False) -> dict:
+    counts = {'lead': 0, 'ego': 0, 'followers': 0, **({'cut_in': 0} if cut_in else {})}
     try:
         with open(log_path, encoding='utf-8', errors='replace') as f:
             for line in f:
@@ -262,12 +285,15 @@ def run_traffic(params: HEVParams, controller, trace: SpeedTrace, *, scenario: T
         try:
             version = str(libsumo.getVersion()[1])
             libsumo.simulationStep()                 # inserts everyone at rest (SUMO's clock: one step)
-            missing = {LEAD_ID, EGO_ID, *followers} - set(libsumo.vehicle.getIDList())
+            cast = {LEAD_ID, EGO_ID, *followers} | ({CUT_IN_ID} if scenario.cut_in_at_s is not None else set())
+            missing = cast - set(libsumo.vehicle.getIDList())
             if missing:
                 raise RuntimeError(f'SUMO could not insert {sorted(missing)}')
-            for vid in (LEAD_ID, EGO_ID):
+            scripted = (LEAD_ID, EGO_ID) + ((CUT_IN_ID,) if scenario.cut_in_at_s is not None else ())
+            for vid in scripted:
                 libsumo.vehicle.setSpeedMode(vid, 0)
                 libsumo.vehicle.setLaneChangeMode(vid, 0)
+            cut_in, cut_in_state = None, 'beside' if scenario.cut_in_at_s is not None else None
             ego_sumo0 = libsumo.vehicle.getLanePosition(EGO_ID)
             min_gap_ego = libsumo.vehicle.getMinGap(EGO_ID)
             lead_state, last_leader, leader_changes, corrections = None, None, 0, 0
@@ -286,6 +312,9 @@ def run_traffic(params: HEVParams, controller, trace: SpeedTrace, *, scenario: T
                 ego.step(lead_state)
                 libsumo.vehicle.setSpeed(EGO_ID, ego.state.speed_mps)
                 libsumo.vehicle.setSpeed(LEAD_ID, lead_model.speed_mps(t0 + (k + 1) * step))
+                if cut_in_state is not None:
+                    cut_in_state, cut_in = _drive_cut_in(libsumo, cut_in_state, cut_in, scenario.cut_in_at_s,
+                                                         k * step, lead_state, min_gap_ego)
                 libsumo.simulationStep()
                 for c in libsumo.simulation.getCollisions():
                     pairs.setdefault((c.collider, c.victim), (k + 1) * step)
@@ -302,7 +331,7 @@ def run_traffic(params: HEVParams, controller, trace: SpeedTrace, *, scenario: T
             drift = (libsumo.vehicle.getLanePosition(EGO_ID) - ego_sumo0) - ego.state.distance_m
         finally:
             libsumo.close()
-        emergency = _emergency_braking(log)
+        emergency = _emergency_braking(log, scenario.cut_in_at_s is not None)
     report = summarise(ego, final, trace.name, time.perf_counter() - wall)
     travel = float(np.mean([finish_time[f] for f in followers])) if followers and len(finish_time) == len(followers) \
         else None
@@ -311,8 +340,34 @@ def run_traffic(params: HEVParams, controller, trace: SpeedTrace, *, scenario: T
         collision_pairs=sorted(pairs), emergency_braking=emergency, followers_fuel_g=fuel_mg / 1000.0,
         followers_distance_m=float(sum(last_distance.values())), followers_travel_time_s=travel,
         followers_finished=len(finish_time), ego_position_drift_m=float(drift), ego_position_corrections=corrections,
-        ego_leader_changes=int(leader_changes), wall_time_s=time.perf_counter() - wall,
+        ego_leader_changes=int(leader_changes), wall_time_s=time.perf_counter() - wall, cut_in=cut_in,
         fuel_density_kg_per_l=params.fuel.density, traces=report.traces)
+
+
+def _drive_cut_in(libsumo, state: str, cut_in: dict | None, at_s: float, t_s: float, lead: LeadState | None,
+                  min_gap_ego: float) -> tuple[str | None, dict | None]:
+    """One step of the cut-in car (the module docstring): ``beside`` (scripted beside the gap's middle), ``changing``
+    (asked to change lanes), then None (SUMO drives it); returns the new state and the record of the cut-in."""
+    v = libsumo.vehicle
+    if state == 'changing':
+        if v.getLaneIndex(CUT_IN_ID) != 0:
+            return state, cut_in
+        leader = v.getLeader(EGO_ID, LEADER_RANGE_M)
+        v.setSpeedMode(CUT_IN_ID, SUMO_DEFAULT_SPEED_MODE)
+        v.setSpeed(CUT_IN_ID, -1.0)                           # SUMO's car following from now on
+        speed = v.getSpeed(EGO_ID)
+        gap = leader[1] + min_gap_ego if leader and leader[0] == CUT_IN_ID else None
+        return None, {'time_s': t_s, 'gap_m': gap, 'ego_speed_mps': speed,
+                      'time_gap_s': gap / speed if gap is not None and speed > 0 else None,
+                      'gap_before_m': cut_in['gap_before_m'] if cut_in else None}
+    ego_front, lead_front = v.getLanePosition(EGO_ID), v.getLanePosition(LEAD_ID)
+    middle = 0.5 * (ego_front + lead_front)
+    pull = (middle - v.getLanePosition(CUT_IN_ID)) / CUT_IN_TRACKING_S
+    v.setSpeed(CUT_IN_ID, max(0.0, 0.5 * (v.getSpeed(EGO_ID) + v.getSpeed(LEAD_ID)) + pull))
+    if t_s + 1e-9 >= at_s:
+        v.changeLane(CUT_IN_ID, 0, 1.0)
+        return 'changing', {'gap_before_m': None if lead is None else lead.gap_m}
+    return state, cut_in
 
 
 def change_percent(new: float | None, old: float | None) -> float | None:

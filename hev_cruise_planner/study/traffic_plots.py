@@ -1,0 +1,102 @@
+"""The traffic study's figures (:mod:`.traffic`), drawn from its rows alone (a saved ``--json`` file redraws them).
+
+- :func:`plot_fuel`: fuel per cycle, the follower against the ACC, in the harness and in SUMO, the saving written
+  above each pair;
+- :func:`plot_gap_speed`: for each cycle, the lead's and both egos' speeds over time, and both egos' gaps with the
+  band ``[d0 + h_min v, d0 + h_max v]`` of the follower's speed.
+
+Needs matplotlib.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .plotting import pyplot, save_figure
+from .traffic import cycle_name
+
+FOLLOWER_COLOUR, ACC_COLOUR, LEAD_COLOUR = 'C0', 'C3', '0.35'
+
+
+def _ok(rows):
+    return [r for r in rows if r.get('success')]
+
+
+def plot_fuel(rows: list[dict], path: str) -> None:
+    """Bars of fuel (l/100 km, the SOC difference as fuel) per cycle and traffic, follower beside ACC."""
+    plt = pyplot()
+    rows = _ok(rows)
+    if not rows:
+        raise ValueError('no successful drive to draw')
+    cycles = list(dict.fromkeys(cycle_name(r) for r in rows))
+    traffic = sorted({r['case']['followers'] for r in rows})
+    fig, ax = plt.subplots(figsize=(1.9 + 1.5 * len(cycles) * len(traffic), 4.0))
+    width = 0.8 / (2 * len(traffic))
+    for i, c in enumerate(cycles):
+        for j, n in enumerate(traffic):
+            r = next((r for r in rows if cycle_name(r) == c and r['case']['followers'] == n), None)
+            if r is None:
+                continue
+            x = i + (2 * j - len(traffic) + 0.5) * width
+            where = 'harness' if n == 0 else f'SUMO, {n} followers'
+            ax.bar(x, r['baseline_corrected_fuel_l_per_100km'], width, color=ACC_COLOUR, alpha=0.45 + 0.4 * j,
+                   label=f'ACC ({where})' if i == 0 else None)
+            ax.bar(x + width, r['corrected_fuel_l_per_100km'], width, color=FOLLOWER_COLOUR, alpha=0.45 + 0.4 * j,
+                   label=f'pulse-and-glide follower ({where})' if i == 0 else None)
+            top = max(r['baseline_corrected_fuel_l_per_100km'], r['corrected_fuel_l_per_100km'])
+            ax.text(x + 0.5 * width, top * 1.01, f"{r['fuel_saving_percent']:+.2f} %", ha='center', va='bottom',
+                    fontsize=7)
+    ax.set_xticks(range(len(cycles)), [f'{c} lead' for c in cycles])
+    ax.set_ylabel('fuel, l/100 km (SOC difference as fuel)')
+    ax.set_title('Behind a lead: the follower against the ACC on the same plant (saving above each pair)',
+                 fontsize=9, loc='left')
+    ax.grid(axis='y', alpha=0.3)
+    ax.set_ylim(0.0, 1.4 * max(max(r['baseline_corrected_fuel_l_per_100km'], r['corrected_fuel_l_per_100km'])
+                               for r in rows))
+    ax.legend(fontsize=7, loc='upper left', ncol=len(traffic))
+    fig.tight_layout()
+    try:
+        save_figure(fig, path, dpi=110)
+    finally:
+        plt.close(fig)
+
+
+def plot_gap_speed(rows: list[dict], path: str, followers: int = 0) -> None:
+    """Speed (top) and gap (bottom) over time, one column per cycle, for the rows with ``followers`` SUMO cars
+    behind (0: the harness)."""
+    plt = pyplot()
+    rows = [r for r in _ok(rows) if r['case']['followers'] == followers and r.get('traces')]
+    if not rows:
+        raise ValueError(f'no successful drive with {followers} followers to draw')
+    fig, axes = plt.subplots(2, len(rows), figsize=(4.6 * len(rows), 5.6), squeeze=False, sharex='col')
+    for k, r in enumerate(rows):
+        f, a = r['traces']['follower'], r['traces']['acc']
+        t, v = np.asarray(f['t_s']), np.asarray(f['speed_mps'])
+        band = r['gap_band']
+        top, bottom = axes[0][k], axes[1][k]
+        top.plot(t, np.asarray(f['lead_speed_mps']) * 3.6, color=LEAD_COLOUR, lw=0.8, label='lead')
+        top.plot(np.asarray(a['t_s']), np.asarray(a['speed_mps']) * 3.6, color=ACC_COLOUR, lw=0.8, label='ACC')
+        top.plot(t, v * 3.6, color=FOLLOWER_COLOUR, lw=0.8, label='follower')
+        top.set_ylabel('speed (km/h)')
+        top.set_title(f"{cycle_name(r)} lead: follower {r['fuel_saving_percent']:+.2f} % fuel against the ACC",
+                      fontsize=9, loc='left')
+        lo = band['standstill_gap_m'] + band['min_time_gap_s'] * v
+        hi = band['standstill_gap_m'] + band['max_time_gap_s'] * v
+        bottom.fill_between(t, lo, hi, color=FOLLOWER_COLOUR, alpha=0.12, lw=0,
+                            label=f"band d0 + [{band['min_time_gap_s']:g}, {band['max_time_gap_s']:g}] s x v "
+                                  '(follower)')
+        bottom.plot(np.asarray(a['t_s']), np.asarray(a['gap_m']), color=ACC_COLOUR, lw=0.8, label='ACC')
+        bottom.plot(t, np.asarray(f['gap_m']), color=FOLLOWER_COLOUR, lw=0.8, label='follower')
+        bottom.set_ylabel('gap to the lead (m)')
+        bottom.set_xlabel('time (s)')
+        for ax in (top, bottom):
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7, loc='upper right')
+    where = 'the following harness' if followers == 0 else f'SUMO with {followers} followers'
+    fig.suptitle(f'Following a lead in {where}: speed and gap, pulse-and-glide follower against the ACC '
+                 '(traces every 1 s)', fontsize=9)
+    fig.tight_layout()
+    try:
+        save_figure(fig, path, dpi=110)
+    finally:
+        plt.close(fig)
