@@ -52,6 +52,23 @@ def test_closed_loop_behind_a_csv_lead_with_a_speed_limit(tmp_path):
     assert d['speed_limit_file'] == str(limits)
 
 
+def test_free_road_with_a_speed_limit(tmp_path):
+    """closed-loop --speed-limit-file without a lead: the follower on the free road against the cruise control."""
+    limits = tmp_path / 'limits.csv'
+    limits.write_text('distance_m,speed_limit_kmh\n0,80\n200,50\n')
+    out = run('closed-loop', '--mode', 'free', '--speed-kmh', '40', '--duration-s', '30', '--replan-period-s', '0.1',
+              '--speed-limit-file', str(limits), '--json')
+    assert out.returncode == 0, out.stderr
+    d = json.loads(out.stdout)
+    assert d['baseline'] == 'cruise_control' and d['lead'] == 'none' and d['speed_limit_file'] == str(limits)
+    assert isinstance(d['fuel_saving_percent'], float) and d['collisions'] == 0 and d['min_gap_m'] is None
+    grade = tmp_path / 'grade.csv'
+    grade.write_text('distance_m,grade_percent\n0,0\n1000,1\n')
+    out = run('closed-loop', '--mode', 'free', '--speed-kmh', '40', '--duration-s', '30', '--replan-period-s', '0.1',
+              '--speed-limit-file', str(limits), '--grade-file', str(grade))
+    assert out.returncode == 2 and '--grade-file with --speed-limit-file' in out.stderr
+
+
 def test_traffic_in_sumo():
     out = run('traffic', '--lead-cycle', 'hwfet', '--followers', '3', '--duration-s', '60', '--json')
     assert out.returncode == 0, out.stderr
@@ -75,7 +92,13 @@ CL = ['closed-loop', '--mode', 'free', '--speed-kmh', '100', '--duration-s', '30
     (CL + ['--lead-cycle', 'hwfet', '--lead-initial-gap-m', '1'], '--lead-initial-gap-m'),
     (CL + ['--lead-cycle', 'hwfet', '--lead-initial-gap-m', 'nan'], '--lead-initial-gap-m'),
     (CL + ['--lead-cycle', 'hwfet', '--speed-limit-file', '/nonexistent.csv'], '--speed-limit-file'),
-    (CL + ['--speed-limit-file', '/nonexistent.csv'], 'need --lead-cycle'),
+    (CL + ['--speed-limit-file', '/nonexistent.csv'], '--speed-limit-file: /nonexistent.csv'),
+    (CL + ['--lead-initial-gap-m', '20'], '--lead-initial-gap-m needs --lead-cycle'),
+    (['closed-loop', '--mode', 'fixed', '--speed-kmh', '30', '--duration-s', '30', '--replan-period-s', '0.1',
+      '--speed-limit-file', '/nonexistent.csv'], '--speed-limit-file needs --mode free'),
+    (CL + ['--speed-limit-file', '/nonexistent.csv', '--trace-csv', 'x.csv'], '--trace-csv'),
+    (['traffic', '--lead-cycle', 'hwfet', '--cut-in-at-s', '100'], '--cut-in-at-s needs --lanes 2'),
+    (['traffic', '--lead-cycle', 'hwfet', '--lanes', '2', '--cut-in-at-s', '900'], '--cut-in-at-s must be within'),
     (CL + ['--lead-cycle', 'hwfet', '--trace-csv', 'trace.csv'], '--trace-csv'),
     (['traffic', '--followers', '3'], 'needs --lead-cycle'),
     (['traffic', '--lead-cycle', 'hwfet', '--followers', '-1'], '--followers'),

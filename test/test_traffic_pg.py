@@ -120,6 +120,31 @@ def test_speed_limit_caps_the_set_speed(params, tmp_path):
         assert r.collisions == 0
 
 
+def test_free_road_speed_limit_bounds_the_pulses(params, tmp_path):
+    """No lead (closed-loop --speed-limit-file alone): the follower pulses and glides around a 40 km/h set speed,
+    up to 55 km/h under the 80 km/h limit and never above the 50 km/h limit after its sign (plus the plans' speed
+    tolerance, SPEED_LIMIT_TOLERANCE_MPS); its saving on the cruise control, with the kinetic energy put back to
+    40 km/h in both, is positive and at most the unconstrained orbit's (26.2 % at 40 km/h) plus a point."""
+    from hev_cruise_planner.study.traffic import following_pair
+    from hev_cruise_planner.traffic.pg_follower import SPEED_LIMIT_TOLERANCE_MPS
+    path = tmp_path / 'limits.csv'
+    path.write_text('distance_m,speed_limit_kmh\n0,80\n1000,50\n')
+    d, r, acc = following_pair(params, None, 40 * KMH, speed_limit=read_speed_limit_csv(str(path)),
+                               duration_s=150.0, initial_speed_mps=40 * KMH)
+    assert d['baseline'] == 'cruise_control' and d['pulse_glide_fraction'] > 0.5
+    s, v = r.traces['distance_m'], r.traces['speed_mps']
+    assert v[s < 1000.0].max() > 50 * KMH + 1.0                    # the limit, not the orbit, bounds it after the sign
+    assert v[s >= 1000.0].max() <= 50 * KMH + SPEED_LIMIT_TOLERANCE_MPS
+    assert acc.traces['speed_mps'].max() == pytest.approx(40 * KMH, abs=1e-6)
+
+    def put_back(res):
+        return (res.fuel_l + res.soc_fuel_equivalent_l + kinetic_fuel_equivalent_l(
+            params, float(res.traces['speed_mps'][-1]), 40 * KMH)) / res.distance_m
+    saving = (1.0 - put_back(r) / put_back(acc)) * 100.0
+    orbit = PulseGlideFollower(params, 40 * KMH).cycle_saving_percent(40 * KMH)
+    assert 0.0 < saving <= orbit + 1.0
+
+
 @pytest.mark.parametrize('text, where', [
     ('distance,limit\n0,50\n', 'line 1'), ('distance_m,speed_limit_kmh\n0,50\n0,60\n', 'line 3'),
     ('distance_m,speed_limit_kmh\n10,50\n', 'line 2'), ('distance_m,speed_limit_kmh\n0,-5\n', 'line 2'),

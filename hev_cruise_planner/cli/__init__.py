@@ -215,15 +215,16 @@ def _closed_loop_case(args):
 def run_closed_loop(args) -> int:
     from ..sim.plant import PlantError
     from ..study.closed_loop import drive_case, plot_run
-    if args.lead_cycle is None and (args.speed_limit_file is not None or args.lead_initial_gap_m is not None):
-        return fail('--speed-limit-file and --lead-initial-gap-m need --lead-cycle (the free-road drive has no '
-                    'speed limit yet)')
-    if args.lead_cycle is not None and args.trace_csv is not None:
-        return fail('--trace-csv is for the free-road drive (not yet with --lead-cycle)')
+    if args.lead_cycle is None and args.lead_initial_gap_m is not None:
+        return fail('--lead-initial-gap-m needs --lead-cycle')
+    following = args.lead_cycle is not None or args.speed_limit_file is not None
+    if following and args.trace_csv is not None:
+        return fail('--trace-csv is for the free-road drive without a speed limit (not yet with --lead-cycle or '
+                    '--speed-limit-file)')
     case, problem = _closed_loop_case(args)
     if problem:
         return fail(problem)
-    if args.lead_cycle is not None:
+    if following:
         return run_following(args)
     try:
         run = drive_case(case)

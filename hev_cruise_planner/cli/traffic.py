@@ -64,10 +64,12 @@ def _lead_inputs(args, duration_s, speed_kmh):
     if not params.vehicle.min_speed < speed_kmh / 3.6 <= params.max_speed:
         return None, None, None, (f'--speed-kmh {km_h(speed_kmh)} is outside the model\'s range '
                                   f'({km_h(params.vehicle.min_speed * 3.6)}, {km_h(params.max_speed * 3.6)}] km/h')
-    try:
-        trace = lead_trace(args.lead_cycle)
-    except ValueError as exc:
-        return None, None, None, f'--lead-cycle: {exc}'
+    trace = None
+    if args.lead_cycle is not None:
+        try:
+            trace = lead_trace(args.lead_cycle)
+        except ValueError as exc:
+            return None, None, None, f'--lead-cycle: {exc}'
     gap = args.lead_initial_gap_m
     d0 = GapBand().standstill_gap_m
     if gap is not None and not (math.isfinite(gap) and d0 <= gap <= 1000.0):
@@ -83,30 +85,40 @@ def _lead_inputs(args, duration_s, speed_kmh):
 
 def _summary(d: dict, what: str) -> str:
     tg, ms = d['time_gap_s'], d['replan_time_ms']
+    lead = d['baseline'] == 'acc'
 
     def f(x, spec='.1f'):
         return 'n/a' if x is None else format(x, spec)
-    return (f"{what} behind {d['lead']} for {d['duration_s']:g} s\n"
+    where = f"behind {d['lead']}" if lead else f"on the free road, speed limits {d.get('speed_limit_file')}"
+    gaps = (f"  collisions {d['collisions']}, min gap {d['min_gap_m']:.2f} m, time gap p5/p50/p95 "
+            f"{f(tg['p5'], '.2f')}/{f(tg['p50'], '.2f')}/{f(tg['p95'], '.2f')} s, " if lead else '  ')
+    return (f"{what} {where} for {d['duration_s']:g} s\n"
             f"  pulse-and-glide follower {d['corrected_fuel_l_per_100km']:.4f} l/100 km (SOC difference as fuel), "
-            f"ACC {d['baseline_corrected_fuel_l_per_100km']:.4f}: saving {d['fuel_saving_percent']:.2f} %\n"
-            f"  collisions {d['collisions']}, min gap {d['min_gap_m']:.2f} m, time gap p5/p50/p95 "
-            f"{f(tg['p5'], '.2f')}/{f(tg['p50'], '.2f')}/{f(tg['p95'], '.2f')} s, safety overrides "
-            f"{d['safety_override_fraction'] * 100:.2f} % of steps, pulse and glide "
+            f"{'ACC' if lead else 'cruise control'} {d['baseline_corrected_fuel_l_per_100km']:.4f}: saving "
+            f"{d['fuel_saving_percent']:.2f} %\n"
+            f"{gaps}safety overrides {d['safety_override_fraction'] * 100:.2f} % of steps, pulse and glide "
             f"{d['pulse_glide_fraction'] * 100:.1f} %"
-            f"\n  10 Hz re-plans {d['replans']}: p50 {f(ms['p50'])} ms, p99 {f(ms['p99'])} ms, max {f(ms['max'])} ms")
+            f"\n  re-plans {d['replans']}: p50 {f(ms['p50'])} ms, p99 {f(ms['p99'])} ms, max {f(ms['max'])} ms")
 
 
 def run_following(args) -> int:
-    """``closed-loop --lead-cycle``: the follower and the ACC behind the lead on the project's plant."""
+    """``closed-loop --lead-cycle``: the follower and the ACC behind the lead on the project's plant; without a
+    lead (``--speed-limit-file`` alone), the same follower on the free road against the cruise control, both with
+    the speed limit (:func:`~hev_cruise_planner.study.traffic.following_pair`)."""
     from ..study.traffic import following_pair
+    what = '--lead-cycle' if args.lead_cycle is not None else '--speed-limit-file'
     if args.mode != 'free':
-        return fail('--lead-cycle needs --mode free (pulse and glide in speed; fixed mode does not follow)')
+        return fail(f'{what} needs --mode free (pulse and glide in speed; fixed mode does not follow a lead nor a '
+                    'speed limit yet)')
     if args.plot:
-        return fail('--plot is not drawn with --lead-cycle yet')
+        return fail(f'--plot is not drawn with {what} yet')
     params, trace, limit, problem = _lead_inputs(args, args.duration_s, args.speed_kmh)
     if problem:
         return fail(problem)
     case_road = None
+    if args.grade_file and trace is None:
+        return fail('--grade-file with --speed-limit-file needs --lead-cycle for now (the follower plans the road as '
+                    'flat; the free-road planner with a grade has no speed limit yet)')
     if args.grade_file:
         from ..vehicle.road import GradeProfile
         try:
@@ -116,6 +128,8 @@ def run_following(args) -> int:
     v0 = None if args.initial_speed_kmh is None else args.initial_speed_kmh / 3.6
     if v0 is not None and not (math.isfinite(v0) and 0 <= v0 <= params.max_speed):
         return fail(f'--initial-speed-kmh must be within [0, {km_h(params.max_speed * 3.6)}] km/h')
+    if trace is None and v0 is None:          # the free road starts at the target or the first limit, the lower
+        v0 = min(args.speed_kmh / 3.6, limit.at(0.0))
     common = dict(duration_s=args.duration_s, initial_gap_m=args.lead_initial_gap_m, initial_speed_mps=v0,
                   soc0=args.soc, road=case_road, mass_error_percent=args.mass_error_percent)
     try:

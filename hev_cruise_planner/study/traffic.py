@@ -64,22 +64,30 @@ def follower_report(d: dict, follower: PulseGlideFollower) -> dict:
     return d
 
 
-def following_pair(params: HEVParams, trace: SpeedTrace, target_speed_mps: float, *,
+def following_pair(params: HEVParams, trace: SpeedTrace | None, target_speed_mps: float, *,
                    speed_limit: SpeedLimit | None = None, replan_period_s: float = DEFAULT_REPLAN_PERIOD_S,
                    **common):
     """The follower and the ACC behind ``trace`` in the plain harness (``closed-loop --lead-cycle``); ``common``:
-    :func:`~..traffic.following.follow`'s keywords. Returns (report, follower's drive, ACC's drive)."""
+    :func:`~..traffic.following.follow`'s keywords. Returns (report, follower's drive, ACC's drive).
+
+    ``trace`` None: the free road (``closed-loop --speed-limit-file`` without a lead): the same follower, without
+    a lead, plans to a virtual vehicle at the set speed or the limit ahead, whichever is lower, and the ACC without
+    a lead is the cruise-control baseline (to the last bit) at that set speed: ``baseline`` is then
+    ``cruise_control``; ``initial_speed_mps`` is needed."""
     follower = PulseGlideFollower(params, target_speed_mps, speed_limit=speed_limit, replan_period_s=replan_period_s)
-    result = follow(params, follower, LeadVehicle(trace), **common)
-    acc = follow(params, SpeedLimitedAcc(params, target_speed_mps, speed_limit=speed_limit), LeadVehicle(trace),
-                 **common)
+    result = follow(params, follower, None if trace is None else LeadVehicle(trace), **common)
+    acc = follow(params, SpeedLimitedAcc(params, target_speed_mps, speed_limit=speed_limit),
+                 None if trace is None else LeadVehicle(trace), **common)
     d = result.to_dict()
     d.update({'baseline_fuel_l_per_100km': acc.fuel_l_per_100km,
               'baseline_corrected_fuel_l_per_100km': acc.corrected_fuel_l_per_100km,
               'fuel_saving_percent': (1.0 - result.corrected_fuel_l_per_100km / acc.corrected_fuel_l_per_100km) * 100.0,
               'baseline_collisions': acc.collisions, 'baseline_min_gap_m': acc.min_gap_m,
               'baseline_time_gap_s': acc.time_gap_s, 'target_speed_kmh': target_speed_mps * 3.6})
-    return follower_report(d, follower), result, acc
+    d = follower_report(d, follower)
+    if trace is None:
+        d['baseline'] = 'cruise_control'
+    return d, result, acc
 
 
 def sumo_pair(params: HEVParams, trace: SpeedTrace, target_speed_mps: float, scenario, *,

@@ -33,7 +33,10 @@ plan: holding is the ACC's job) and its predicted gap ``gap + v_lead tau - s_pla
 ``[d0 + h_min v(tau), d0 + h_max v(tau)]`` over the whole plan with a margin of ``enter_margin_s`` x v(tau) to
 enter pulse-and-glide and ``stay_margin_s`` x v(tau) to stay in it (the upper edge only where the lead is the
 target: a lead faster than the limit may leave). Where the speed limit is set, the plan's speeds are bounded by
-the lowest limit ahead (the planner's speed band, ``HorizonPlanner.speed_band_mps``). A plan that fails, is
+the lowest limit ahead (the planner's speed band, ``HorizonPlanner.speed_band_mps``; behind a lead that is the
+target also by the set speed). Without a lead (the free road), the target is the set speed or the limit ahead,
+whichever is lower, as a mean speed: the plan pulses above it up to the limit, so it pulses only where the target
+is below the limit. A plan that fails, is
 refused, is a hold plan, or fails the check: the ACC law at once, from this step on.
 
 **Safety is not here.** Every command, whichever mode made it, passes the safety filter of the harness
@@ -297,7 +300,10 @@ class PulseGlideFollower:
         elapsed = None if self._last_plan_t is None else t - self._last_plan_t
         planner.max_plan_iterations = self.replan_iterations if self.mode == PNG else self.probe_iterations
         if self.speed_limit is not None:
-            planner.speed_band_mps = (0.0, cap)
+            # behind a lead, up to the set speed or the limit; to a virtual vehicle (no lead, or one faster than
+            # the cap), the target is the mean speed, as on the free road, and the limit alone is the upper bound
+            planner.speed_band_mps = (0.0, cap if lead_bound else self.speed_limit.ahead(
+                measurement.distance_m, max(v, 0.0) * LIMIT_PREVIEW_S))
         started, times = time.perf_counter(), self.replan_times_s if self.mode == PNG else self.probe_times_s
         try:
             result = planner.plan(v, measurement.soc, target, None, gap, soc_reference=self.soc_reference,
