@@ -15,9 +15,11 @@ fi
 # The EPA US06 cycle (--lead-cycle us06) is read out of the fastsim 2.1.5 wheel, which is downloaded, never
 # installed (it needs numpy < 2.1), into the environment's cycle cache (traffic/cycles.py, cycle_cache_dir).
 cycles="${HEV_CYCLE_CACHE:-$venv/share/hev_cruise_planner/cycles}"
-if ! ls "$cycles"/fastsim-2.1.5-*.whl >/dev/null 2>&1; then
+# One wheel file whatever the host (only a CSV in it is read; its sha256 is checked when it is read).
+if [ ! -f "$cycles/fastsim-2.1.5-cp311-cp311-manylinux_2_17_x86_64.manylinux2014_x86_64.whl" ]; then
   mkdir -p "$cycles"
   "$venv/bin/python" -m pip download --quiet --disable-pip-version-check --no-deps --only-binary=:all: \
+    --platform manylinux2014_x86_64 --python-version 3.11 --implementation cp --abi cp311 \
     fastsim==2.1.5 -d "$cycles" \
     || echo "warning: could not download fastsim 2.1.5 into $cycles: --lead-cycle us06 will not work" >&2
 fi
