@@ -208,12 +208,16 @@ class PlainYardstick:
         transcriptions = {}
         plain, iterations, ok = zip(*(self.solve_plain(problem, transcriptions) for _, problem in self.recorded))
         replan = [ms for ms, _ in self.recorded]
-        ratios = sorted(r / q for r, q, good in zip(replan, plain, ok) if good)     # against converged solves
-        return (f'  plain IPOPT of the same NLP, every {self.every}th NLP re-plan, after the drive: {len(plain)} '
+        # against converged solves only: IPOPT from the cold start may end without a point (under some of
+        # OpenBLAS's kernels one of the test drive's four ends in Restoration_Failed), said by the count
+        ratios = sorted(r / q for r, q, good in zip(replan, plain, ok) if good)
+        text = (f'  plain IPOPT of the same NLP, every {self.every}th NLP re-plan, after the drive: {len(plain)} '
                 f'solves ({sum(ok)} converged), median {statistics.median(plain):.2f} ms, median '
                 f'{statistics.median(iterations):g} iterations; those re-plans: median '
-                f'{statistics.median(replan):.2f} ms; re-plan / plain (where it converged): median '
-                f'{statistics.median(ratios):.3f}, '
+                f'{statistics.median(replan):.2f} ms; re-plan / plain (where it converged): ')
+        if not ratios:
+            return text + 'none converged'
+        return (text + f'median {statistics.median(ratios):.3f}, '
                 f'p90 {ratios[int(0.9 * (len(ratios) - 1))]:.3f}, max {ratios[-1]:.3f}')
 
 
