@@ -9,6 +9,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 import json
+import math
 import os
 import signal
 import subprocess
@@ -16,16 +17,20 @@ import sys
 import threading
 import time
 
+import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.parameter_client import AsyncParameterClient
+from rclpy.qos import QoSProfile
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
+from hev_cruise_planner.ros.vehicle_sim import STATE_FIELDS, STATE_QOS
 from hev_cruise_planner.ros.wire import INPUT_QOS, NODE_NAME, PLAN_QOS, SEQUENCES, parse_layout
 
 _counter = itertools.count()
@@ -126,6 +131,45 @@ def wait_until(predicate, timeout_s: float, period_s: float = 0.01) -> bool:
             return True
         time.sleep(period_s)
     return bool(predicate())
+
+
+class DriveRecorder(Node):
+    """A driver's set speed, published every 0.2 s of wall time, and what a drive sends over the wire: the
+    planner's plan_info, vehicle_sim's ``~/state`` (every sample) and the planner's /diagnostics (spun by a
+    Spinner). Subclasses subscribe to more with ``self.deep`` (a queue of ``plan_depth``) and ``self._add``."""
+
+    def __init__(self, ctx, ns, set_speed_mps: float, plan_depth: int):
+        super().__init__('recorder', context=ctx)
+        self.lock = threading.Lock()
+        self.infos, self.states, self.diagnostics = [], [], []
+        self.target_pub = self.create_publisher(Float64, f'{ns}/target_speed', INPUT_QOS)
+        self.deep = QoSProfile(depth=plan_depth, reliability=PLAN_QOS.reliability, durability=PLAN_QOS.durability)
+        self.create_subscription(String, f'{ns}/{NODE_NAME}/plan_info',
+                                 lambda m: self._add(self.infos, json.loads(m.data)), self.deep)
+        state_qos = QoSProfile(depth=10000, reliability=STATE_QOS.reliability, durability=STATE_QOS.durability)
+        self.create_subscription(Float64MultiArray, f'{ns}/vehicle_sim/state',
+                                 lambda m: self._add(self.states, np.asarray(m.data)), state_qos)
+        name = f'{NODE_NAME}: {ns}/{NODE_NAME}'
+
+        def on_diagnostics(msg):
+            for status in msg.status:
+                if status.name == name:
+                    self._add(self.diagnostics, {kv.key: kv.value for kv in status.values})
+        self.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 100)
+        self.timer = self.create_timer(0.2, lambda: self.target_pub.publish(Float64(data=set_speed_mps)))
+
+    def _add(self, where, item):
+        with self.lock:
+            where.append(item)
+
+    def last(self, where):
+        with self.lock:
+            return where[-1] if where else None
+
+    def sim_time(self) -> float:
+        """vehicle_sim's time in its last ``~/state`` sample, s (-inf before the first)."""
+        state = self.last(self.states)
+        return -math.inf if state is None else float(state[STATE_FIELDS.index('t_s')])
 
 
 class Driver(Node):

@@ -14,16 +14,12 @@ process running, a re-plan took 0.07-0.09 s median and up to 0.6-0.9 s of wall t
 20 % the test allows in two of four runs); 2x is the factor the machine keeps up with.
 """
 
-import json
 import math
-import threading
 
 import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.node import Node
-from rclpy.qos import QoSProfile
 from ros_helpers import (
+    DriveRecorder,
     NodeProcess,
     Spinner,
     process_domain_id,
@@ -33,11 +29,11 @@ from ros_helpers import (
     unique_namespace,
     wait_until,
 )
-from std_msgs.msg import Float64, Float64MultiArray, String
+from std_msgs.msg import Float64MultiArray
 
 from hev_cruise_planner.planning.plan import ENGINE_ON_THRESHOLD_W
-from hev_cruise_planner.ros.vehicle_sim import STATE_FIELDS, STATE_QOS
-from hev_cruise_planner.ros.wire import INPUT_QOS, NODE_NAME, PLAN_QOS, parse_layout
+from hev_cruise_planner.ros.vehicle_sim import STATE_FIELDS
+from hev_cruise_planner.ros.wire import parse_layout
 from hev_cruise_planner.sim.baseline import BaselineCruiseController
 from hev_cruise_planner.sim.drive import drive
 from hev_cruise_planner.vehicle.equivalence import kinetic_fuel_equivalent_l, soc_fuel_equivalent_l
@@ -59,44 +55,16 @@ FIELD = {name: i for i, name in enumerate(STATE_FIELDS)}
 JOIN_TOLERANCE_W = 500.0
 
 
-class Recorder(Node):
-    """Publishes the target speed; records plans, ~/state and /diagnostics (spun by a Spinner)."""
+class Recorder(DriveRecorder):
+    """Publishes the target speed; records plans, plan_info, ~/state and /diagnostics (spun by a Spinner)."""
 
     def __init__(self, ctx, ns):
-        super().__init__('recorder', context=ctx)
-        self.lock = threading.Lock()
-        self.engine, self.motor, self.speed, self.infos, self.states, self.diagnostics = [], [], [], [], [], []
-        self.target_pub = self.create_publisher(Float64, f'{ns}/target_speed', INPUT_QOS)
-        deep = QoSProfile(depth=1000, reliability=PLAN_QOS.reliability, durability=PLAN_QOS.durability)
+        super().__init__(ctx, ns, TARGET, plan_depth=1000)
+        self.engine, self.motor, self.speed = [], [], []
         for topic, where in (('engine_power_setpoints', self.engine), ('motor_power_setpoints', self.motor),
                              ('speed_setpoints', self.speed)):
             self.create_subscription(Float64MultiArray, f'{ns}/{topic}',
-                                     lambda m, where=where: self._add(where, parse_layout(m)), deep)
-        self.create_subscription(String, f'{ns}/{NODE_NAME}/plan_info',
-                                 lambda m: self._add(self.infos, json.loads(m.data)), deep)
-        state_qos = QoSProfile(depth=10000, reliability=STATE_QOS.reliability, durability=STATE_QOS.durability)
-        self.create_subscription(Float64MultiArray, f'{ns}/vehicle_sim/state',
-                                 lambda m: self._add(self.states, np.asarray(m.data)), state_qos)
-        name = f'{NODE_NAME}: {ns}/{NODE_NAME}'
-
-        def on_diagnostics(msg):
-            for status in msg.status:
-                if status.name == name:
-                    self._add(self.diagnostics, {kv.key: kv.value for kv in status.values})
-        self.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 100)
-        self.timer = self.create_timer(0.2, lambda: self.target_pub.publish(Float64(data=TARGET)))
-
-    def _add(self, where, item):
-        with self.lock:
-            where.append(item)
-
-    def last(self, where):
-        with self.lock:
-            return where[-1] if where else None
-
-    def sim_time(self) -> float:
-        state = self.last(self.states)
-        return -math.inf if state is None else float(state[FIELD['t_s']])
+                                     lambda m, where=where: self._add(where, parse_layout(m)), self.deep)
 
 
 def by_plan_id(messages) -> dict:

@@ -9,24 +9,20 @@ The inputs: bad lead and speed-limit values are refused and change nothing; a le
 after 3 re-plan periods (no lead, said on /diagnostics).
 """
 
-import json
 import math
 import threading
 import time
 
 import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import QoSProfile
-from ros_helpers import Driver, Spinner, node_starter, ros_context, unique_namespace, wait_until
-from std_msgs.msg import Float64, Float64MultiArray, String
+from ros_helpers import Driver, DriveRecorder, Spinner, node_starter, ros_context, unique_namespace, wait_until
+from std_msgs.msg import Float64, Float64MultiArray
 
 from hev_cruise_planner.ros.lead import LEAD_MAX_AGE_PERIODS, LeadStatus
 from hev_cruise_planner.ros.node import CruisePlannerNode
-from hev_cruise_planner.ros.vehicle_sim import STATE_FIELDS, STATE_QOS, VehicleSimNode
-from hev_cruise_planner.ros.wire import INPUT_QOS, NODE_NAME, PLAN_QOS, parse_layout, speed_limit_to_multiarray
+from hev_cruise_planner.ros.vehicle_sim import STATE_FIELDS, VehicleSimNode
+from hev_cruise_planner.ros.wire import INPUT_QOS, PLAN_QOS, parse_layout, speed_limit_to_multiarray
 from hev_cruise_planner.traffic.cycles import standard_cycle
 from hev_cruise_planner.traffic.safety import GapBand
 
@@ -39,42 +35,18 @@ FIELD = {name: i for i, name in enumerate(STATE_FIELDS)}
 BAND = GapBand()
 
 
-class Recorder(Node):
-    """Publishes the set speed every 0.2 s of wall time; records plan_info, gap_setpoints, ~/state, /diagnostics."""
+class Recorder(DriveRecorder):
+    """Publishes the set speed; records plan_info, gap_setpoints, ~/state and /diagnostics."""
 
     def __init__(self, ctx, ns):
-        super().__init__('recorder', context=ctx)
-        self.lock = threading.Lock()
-        self.infos, self.gaps, self.states, self.diagnostics = [], {}, [], []
-        self.target_pub = self.create_publisher(Float64, f'{ns}/target_speed', INPUT_QOS)
-        deep = QoSProfile(depth=5000, reliability=PLAN_QOS.reliability, durability=PLAN_QOS.durability)
-        self.create_subscription(String, f'{ns}/{NODE_NAME}/plan_info',
-                                 lambda m: self._add(self.infos, json.loads(m.data)), deep)
-        self.create_subscription(Float64MultiArray, f'{ns}/gap_setpoints', self._on_gap, deep)
-        state_qos = QoSProfile(depth=10000, reliability=STATE_QOS.reliability, durability=STATE_QOS.durability)
-        self.create_subscription(Float64MultiArray, f'{ns}/vehicle_sim/state',
-                                 lambda m: self._add(self.states, np.asarray(m.data)), state_qos)
-        name = f'{NODE_NAME}: {ns}/{NODE_NAME}'
-
-        def on_diagnostics(msg):
-            for status in msg.status:
-                if status.name == name:
-                    self._add(self.diagnostics, {kv.key: kv.value for kv in status.values})
-        self.create_subscription(DiagnosticArray, '/diagnostics', on_diagnostics, 100)
-        self.timer = self.create_timer(0.2, lambda: self.target_pub.publish(Float64(data=SET_SPEED)))
-
-    def _add(self, where, item):
-        with self.lock:
-            where.append(item)
+        super().__init__(ctx, ns, SET_SPEED, plan_depth=5000)
+        self.gaps = {}
+        self.create_subscription(Float64MultiArray, f'{ns}/gap_setpoints', self._on_gap, self.deep)
 
     def _on_gap(self, msg):
         layout = parse_layout(msg)
         with self.lock:
             self.gaps[layout['plan_id']] = layout
-
-    def sim_time(self) -> float:
-        with self.lock:
-            return float(self.states[-1][FIELD['t_s']]) if self.states else -math.inf
 
 
 def drive_behind(cycle: str, start_s: float, v0: float, drive_s: float, **planner_parameters) -> dict:
