@@ -47,6 +47,44 @@ def test_fast_path_declines_when_its_estimate_is_large(solved, params):
     assert abs(y[3] - reference.fuel_l) <= err[3] + 1e-12              # and the estimate bounds its error
 
 
+@pytest.mark.parametrize('speed_kmh', [10, 17])
+def test_fast_path_refines_the_capped_pulse(solved, params, speed_kmh):
+    """At free 10 and 17 km/h (the CVT-ratio cap kinks the pulse's engine power) 12 steps a phase estimate an
+    error above FAST_SIM_TOL; the fast path integrates the phases over their share again in more steps, and
+    that result is used: it matches CVODES within the tolerances the fast path is held to at 20-80 km/h, and
+    its estimate bounds its error against the independent SciPy reference."""
+    phases = solved('free', speed_kmh).phases
+    coarse = forward_sim._integrate_fast(params, phases, [forward_sim.FAST_SIM_STEPS] * len(phases))
+    assert coarse is not None
+    y, err, each = coarse
+    assert forward_sim._excess(err, y[3], phases[0].speed_mps[0], 1.0) > 1.0       # 12 steps: too coarse here
+    fast = forward_sim._forward_simulate_fast(params, phases)
+    assert fast is not None                                                       # refined, not CVODES
+    cvodes = forward_simulate(params, phases, rtol=1e-12)
+    assert fast.fuel_l == pytest.approx(cvodes.fuel_l, rel=1e-9)
+    assert fast.final_speed_mps == pytest.approx(cvodes.final_speed_mps, abs=1e-8)
+    assert fast.final_soc == pytest.approx(cvodes.final_soc, abs=1e-11)
+    steps = [forward_sim._refined_steps(forward_sim._excess(e, y[3], phases[0].speed_mps[0], 1.0 / len(phases)))
+             for e in each]
+    assert max(steps) > forward_sim.FAST_SIM_STEPS
+    y_fine, err_fine, _ = forward_sim._integrate_fast(params, phases, steps)
+    reference = forward_simulate_scipy(params, phases)
+    assert abs(y_fine[3] - reference.fuel_l) <= err_fine[3] + 1e-12
+    assert abs(y_fine[1] - reference.final_speed_mps) <= err_fine[1] + 1e-9
+
+
+def test_refined_steps():
+    """Within its share a phase keeps FAST_SIM_STEPS; above it, the fewest doublings whose estimate (4th power
+    of the step) is predicted at a quarter of the share; never more than FAST_SIM_MAX_STEPS."""
+    base = forward_sim.FAST_SIM_STEPS
+    assert forward_sim._refined_steps(1.0) == base
+    assert forward_sim._refined_steps(4.0) == 2 * base            # 4 / 16 = 0.25
+    assert forward_sim._refined_steps(4.1) == 4 * base
+    assert forward_sim._refined_steps(1e12) == forward_sim.FAST_SIM_MAX_STEPS
+    assert forward_sim._excess(np.zeros(4), 0.0, 1.0, 1.0) == 0.0
+    assert forward_sim._excess(np.array([0.0, 0.0, 0.0, 1e-15]), 0.0, 1.0, 1.0) == np.inf   # no fuel to be relative to
+
+
 def test_simulation_detects_a_wrong_plan(solved, params):
     phases = solved('free', 20).phases
     import copy

@@ -17,6 +17,7 @@ reference with SciPy's DOP853, test/reference_sim.py.)
 
 from __future__ import annotations
 
+import math
 import threading
 from dataclasses import dataclass
 from functools import lru_cache
@@ -28,6 +29,7 @@ from numpy.polynomial import legendre
 from ..solvers import codegen
 from ..solvers.build_lock import CASADI_BUILD_LOCK
 from ..solvers.options import (
+    FAST_SIM_MAX_STEPS,
     FAST_SIM_RTOL,
     FAST_SIM_STEPS,
     FAST_SIM_TOL,
@@ -244,9 +246,13 @@ _EVALUATORS = threading.local()
 _COMPILED: dict = {}        # the phase function -> its compiled copy (:mod:`.codegen`), once there is one
 
 
-def _phase_function(p: HEVParams, n_points: int) -> ca.Function:
-    """:func:`_dopri_phase_function`, compiled when a compiled copy is ready (asked for on first use)."""
-    function = _dopri_phase_function(p, n_points)
+def _phase_function(p: HEVParams, n_points: int, steps: int = FAST_SIM_STEPS) -> ca.Function:
+    """:func:`_dopri_phase_function`; with the default steps compiled when a compiled copy is ready (asked for
+    on first use). The refined ones (the rare second pass, :func:`_refined_steps`) are not compiled: large C
+    files for calls that cost 0.1-0.5 ms as they are."""
+    function = _dopri_phase_function(p, n_points, steps)
+    if steps != FAST_SIM_STEPS:
+        return function
     if function not in _COMPILED:
         _COMPILED[function] = None
         ready = codegen.compiled(function, on_ready=lambda compiled: _COMPILED.__setitem__(function, compiled))
@@ -255,36 +261,75 @@ def _phase_function(p: HEVParams, n_points: int) -> ca.Function:
     return _COMPILED[function] or function
 
 
-def _phase_evaluator(p: HEVParams, n_points: int) -> _PhaseEvaluator:
+def _phase_evaluator(p: HEVParams, n_points: int, steps: int = FAST_SIM_STEPS) -> _PhaseEvaluator:
     cache = getattr(_EVALUATORS, 'cache', None)
     if cache is None:
         cache = _EVALUATORS.cache = {}
-    function = _phase_function(p, n_points)
-    key = (p, n_points)
+    function = _phase_function(p, n_points, steps)
+    key = (p, n_points, steps)
     evaluator = cache.get(key)
     if evaluator is None or evaluator.function is not function:
         evaluator = cache[key] = _PhaseEvaluator(function, n_points)
     return evaluator
 
 
+def _excess(err: np.ndarray, fuel_l: float, start_speed_mps: float, scale: float) -> float:
+    """An error estimate (per state) over FAST_SIM_TOL x ``scale`` (fuel relative to ``fuel_l``, speed relative to
+    the start speed), the largest ratio of the three: within the tolerance if <= 1."""
+    limits = (scale * FAST_SIM_TOL['fuel'] * abs(fuel_l), scale * FAST_SIM_TOL['soc'],
+              scale * FAST_SIM_TOL['speed'] * start_speed_mps)
+    return max(float(e) / limit if limit > 0 else (0.0 if e <= 0 else math.inf)
+               for e, limit in zip((err[3], err[2], err[1]), limits))
+
+
+def _refined_steps(excess: float) -> int:
+    """The steps for a phase whose FAST_SIM_STEPS-step estimate is ``excess`` x its share of the tolerance: the
+    fewest of FAST_SIM_STEPS x 2^k (up to FAST_SIM_MAX_STEPS) whose estimate, falling as the 4th power of the
+    step, is predicted at a quarter of the share or less; FAST_SIM_STEPS for a phase within its share."""
+    steps = FAST_SIM_STEPS
+    if excess <= 1.0:
+        return steps
+    while steps < FAST_SIM_MAX_STEPS and excess * (FAST_SIM_STEPS / steps) ** 4 > 0.25:
+        steps *= 2
+    return steps
+
+
+def _integrate_fast(p: HEVParams, phases: list[PhaseTrajectory], steps: list[int]):
+    """(end state, summed estimate, each phase's estimate), phase ``q`` in ``steps[q]`` Dormand-Prince steps;
+    None if the speed collapses or a value is not finite."""
+    y = np.array([phases[0].distance_m[0], phases[0].speed_mps[0], phases[0].soc[0], 0.0])
+    err, each = np.zeros(4), []
+    for ph, n_steps in zip(phases, steps):
+        duration = float(ph.t_s[-1] - ph.t_s[0])
+        if duration <= 0:
+            each.append(np.zeros(4))
+            continue
+        y, estimate = _phase_evaluator(p, ph.t_s.size, n_steps)(y, duration, ph.engine_power_w, ph.motor_power_w)
+        err += estimate
+        each.append(estimate)
+        if not np.isfinite(y).all() or y[1] <= 0:
+            return None
+    return y, err, each
+
+
 def _forward_simulate_fast(p: HEVParams, phases: list[PhaseTrajectory],
                            tol_scale: float = 1.0) -> ForwardSimResult | None:
     """The fast path of :func:`forward_simulate`, or None if its error estimate exceeds FAST_SIM_TOL x
-    ``tol_scale``."""
-    y = np.array([phases[0].distance_m[0], phases[0].speed_mps[0], phases[0].soc[0], 0.0])
-    err = np.zeros(4)
-    for ph in phases:
-        duration = float(ph.t_s[-1] - ph.t_s[0])
-        if duration <= 0:
-            continue
-        y, estimate = _phase_evaluator(p, ph.t_s.size)(y, duration, ph.engine_power_w, ph.motor_power_w)
-        err += estimate
-        if not np.isfinite(y).all() or y[1] <= 0:
-            return None
-    if (err[3] <= tol_scale * FAST_SIM_TOL['fuel'] * abs(y[3]) and err[2] <= tol_scale * FAST_SIM_TOL['soc']
-            and err[1] <= tol_scale * FAST_SIM_TOL['speed'] * phases[0].speed_mps[0]):
+    ``tol_scale``: FAST_SIM_STEPS steps a phase; where that estimate is too large, the phases whose own
+    estimate exceeds their share of the tolerance (its 1/number of phases) again, in as many more steps as
+    that estimate needs (:func:`_refined_steps`)."""
+    v0 = phases[0].speed_mps[0]
+    run = _integrate_fast(p, phases, [FAST_SIM_STEPS] * len(phases))
+    if run is None:
+        return None
+    y, err, each = run
+    if _excess(err, y[3], v0, tol_scale) <= 1.0:
         return result_from_end_state(p, phases, y)
-    return None
+    share = tol_scale / len(phases)
+    run = _integrate_fast(p, phases, [_refined_steps(_excess(e, y[3], v0, share)) for e in each])
+    if run is None or _excess(run[1], run[0][3], v0, tol_scale) > 1.0:
+        return None
+    return result_from_end_state(p, phases, run[0])
 
 
 # --- the acceptance check of a solved point, used by the planner and the study alike ---------------------
