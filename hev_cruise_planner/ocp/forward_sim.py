@@ -8,7 +8,9 @@ plan's users are told.
 :func:`forward_simulate` uses CasADi's CVODES (BDF/Adams with error control, rtol 1e-11), with the
 interpolating polynomial written in the Legendre basis; one integrator per (vehicle, points per phase) is
 built once and cached, so a check costs about a millisecond; on a flat road a fixed-step Dormand-Prince
-integration with its own error estimate serves first. It takes an optional road grade ahead of the plan's
+integration with its own error estimate serves first (12 steps a phase; a phase whose estimate takes more than
+its share of the tolerance again in as many more steps as it needs, as at free 10-17 km/h, where the CVT-ratio
+cap kinks the pulse). It takes an optional road grade ahead of the plan's
 start (a :class:`~.road.GradePreview`, the closed-loop plans); without it the road is flat, as in the paper,
 and nothing changes. :func:`confirm` is the acceptance check of a solved point; its limits and the
 integrators' tolerances are in :mod:`..solvers.options`. (The tests cross-check against an independent
@@ -186,8 +188,8 @@ def forward_simulate(p: HEVParams, phases: list[PhaseTrajectory], rtol: float = 
 
     On a flat road at the default tolerance or a looser one, a fixed-step Dormand-Prince 5(4) integration
     is tried first (:func:`_forward_simulate_fast`, several times cheaper) and used if its own error estimate
-    is within FAST_SIM_TOL (scaled by rtol / FAST_SIM_RTOL); otherwise, and on a grade, CVODES with error
-    control at ``rtol``.
+    is within FAST_SIM_TOL (scaled by rtol / FAST_SIM_RTOL), after refining the phases that need it; otherwise,
+    and on a grade, CVODES with error control at ``rtol``.
 
     The battery power takes the sign of the interpolated motor power (eqs. 7, 8), as the real plant does.
     ``grade``: the road ahead of the plan's start (distance 0), as the closed-loop NLP sees it

@@ -88,15 +88,17 @@ COMPILE_AFTER_SOLVES = 20
 FAST_SIM_STEPS = 12             # Dormand-Prince steps per phase of the fast path of forward_simulate
 # The fast path's result is used only if its error estimate is below these (else CVODES): fuel relative,
 # SOC absolute, speed relative to the start speed. Measured at 20-95 km/h (both modes): the estimate is
-# 1e-12..1e-10 and bounds the difference from CVODES at rtol 1e-11 (1e-14..5e-11); at 12 km/h in free
-# mode it is 2e-9, and CVODES is used. These are for FAST_SIM_RTOL; a looser rtol scales them with it.
+# 1e-12..1e-10 and bounds the difference from CVODES at rtol 1e-11 (1e-14..5e-11); at 10-17 km/h in free
+# mode it is larger (below), and the phases that need it are refined. These are for FAST_SIM_RTOL; a looser rtol
+# scales them with it.
 FAST_SIM_TOL = {'fuel': 1e-9, 'soc': 1e-9, 'speed': 1e-8}
 # Where the estimate exceeds them, the phases whose own estimate takes more than their share (the tolerance over
 # the number of phases) are integrated again in FAST_SIM_STEPS x 2^k steps (at most this many) before CVODES is
 # tried, k from the 4th power of the step by which the estimate falls (DP's 4th-order solution; measured 12 -> 24
 # -> 48 steps: 14-16x each). Measured on the free-mode optima at 10-17 km/h (the capped pulse, a 15-degree
-# polynomial through a kinked engine power): the estimate at 12 steps is up to 6.6e3 times the tolerance (fuel,
-# 17 km/h: 20 s at low power burn 1.9 ml, so the fuel's 1e-9 is 1.9e-12 l), in the capped phase.
+# polynomial through a kinked engine power): the estimate at 12 steps is up to 4.4e3 times the tolerance (fuel,
+# 17 km/h: 20 s at low power burn 1.9 ml, so the fuel's 1e-9 is 1.9e-12 l), in the capped phase; the phases are
+# then refined to 24-192 steps.
 FAST_SIM_MAX_STEPS = 384
 # forward_simulate's default tolerance (the periodic plans' check): its error, ~1e-11, is far below the
 # mismatch it looks for; the fast path serves rtol >= this
