@@ -8,6 +8,7 @@ from reference_sim import forward_simulate_scipy
 
 from hev_cruise_planner.ocp import forward_sim, guesses
 from hev_cruise_planner.ocp.forward_sim import forward_simulate
+from hev_cruise_planner.planning.periodic import CruisePlanner
 from hev_cruise_planner.vehicle import model, pulse_cycles
 
 
@@ -47,13 +48,21 @@ def test_fast_path_declines_when_its_estimate_is_large(solved, params):
     assert abs(y[3] - reference.fuel_l) <= err[3] + 1e-12              # and the estimate bounds its error
 
 
+@pytest.fixture(scope='module')
+def capped_plans(params):
+    """First requests at free 10 and 17 km/h from the mechanism's starts alone (a planner of its own, so the plans
+    do not depend on what the session's planners solved before)."""
+    planner = CruisePlanner(params, mode='free', seed_speeds_kmh=())
+    return {kmh: planner.solve(kmh / 3.6, 0.5, warm_start=False) for kmh in (10, 17)}
+
+
 @pytest.mark.parametrize('speed_kmh', [10, 17])
-def test_fast_path_refines_the_capped_pulse(solved, params, speed_kmh):
+def test_fast_path_refines_the_capped_pulse(capped_plans, params, speed_kmh):
     """At free 10 and 17 km/h (the CVT-ratio cap kinks the pulse's engine power) 12 steps a phase estimate an
     error above FAST_SIM_TOL; the fast path integrates the phases over their share again in more steps, and
     that result is used: it matches CVODES within the tolerances the fast path is held to at 20-80 km/h, and
     its estimate bounds its error against the independent SciPy reference."""
-    phases = solved('free', speed_kmh).phases
+    phases = capped_plans[speed_kmh].phases
     coarse = forward_sim._integrate_fast(params, phases, [forward_sim.FAST_SIM_STEPS] * len(phases))
     assert coarse is not None
     y, err, each = coarse
