@@ -52,6 +52,17 @@ def test_closed_loop_behind_a_csv_lead_with_a_speed_limit(tmp_path):
     assert d['speed_limit_file'] == str(limits)
 
 
+def test_traffic_with_a_forced_cut_in():
+    out = run('traffic', '--lead-cycle', 'hwfet', '--lanes', '2', '--followers', '2', '--duration-s', '60',
+              '--cut-in-at-s', '30', '--json')
+    assert out.returncode == 0, out.stderr
+    d = json.loads(out.stdout)
+    _check_lead_report(d)
+    cut = d['cut_in']
+    assert 30.0 <= cut['time_s'] <= 30.5 and cut['gap_m'] < cut['gap_before_m'] and d['ego_leader_changes'] == 1
+    assert d['collisions'] == 0 and d['emergency_braking']['cut_in'] == 0
+
+
 def test_free_road_with_a_speed_limit(tmp_path):
     """closed-loop --speed-limit-file without a lead: the follower on the free road against the cruise control."""
     limits = tmp_path / 'limits.csv'

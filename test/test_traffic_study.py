@@ -107,6 +107,7 @@ def test_fixed_mode_does_not_follow():
     (['--json', '/nonexistent/study.json'], '--json'),
     (['--plot-fuel', '/nonexistent/f.png'], '--plot-fuel'),
     (['--from-json', '/nonexistent/study.json'], '--from-json /nonexistent/study.json: not a traffic-study file'),
+    (['--followers', '5', '--plot-gap-speed', 'gs.png'], '--plot-followers 0 is not in --followers 5'),
 ])
 def test_bad_arguments_exit_2_with_one_line(args, words, capsys):
     assert main(['traffic-study', *args]) == 2

@@ -101,6 +101,14 @@ def _summary(d: dict, what: str) -> str:
             f"\n  re-plans {d['replans']}: p50 {f(ms['p50'])} ms, p99 {f(ms['p99'])} ms, max {f(ms['max'])} ms")
 
 
+def _signed(x) -> str:
+    return 'n/a' if x is None else f'{x:+.2f} %'
+
+
+def _metres(x) -> str:
+    return 'n/a' if x is None else f'{x:.1f} m'
+
+
 def run_following(args) -> int:
     """``closed-loop --lead-cycle``: the follower and the ACC behind the lead on the project's plant; without a
     lead (``--speed-limit-file`` alone), the same follower on the free road against the cruise control, both with
@@ -168,7 +176,11 @@ def run_traffic_command(args) -> int:
     if args.json:
         say(jsonio.dumps(d))
     else:
-        say(_summary(d, f"SUMO {d['sumo_version']}, {args.lanes} lane(s), {args.followers} followers")
-            + f"\n  followers: fuel {d['followers_fuel_change_percent']:+.2f} %, travel time "
-              f"{d['followers_travel_time_change_percent']:+.2f} % against the ACC ego")
+        cut = d.get('cut_in')
+        say(_summary(d, f"{d['sumo_version']}, {args.lanes} lane(s), {args.followers} followers")
+            + f"\n  followers: fuel {_signed(d['followers_fuel_change_percent'])}, travel time "
+              f"{_signed(d['followers_travel_time_change_percent'])} against the ACC ego"
+            + ('' if not cut else f"\n  cut-in at {cut['time_s']:g} s: it left a gap of {_metres(cut['gap_m'])} "
+                                  f"(was {_metres(cut['gap_before_m'])}); collisions {d['collisions']}, emergency "
+                                  f"braking {d['emergency_braking']}"))
     return 0

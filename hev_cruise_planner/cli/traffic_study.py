@@ -100,6 +100,8 @@ def _arguments(args) -> dict:
     duration = None if args.duration_s is None else _number('--duration-s', args.duration_s, 0.0,
                                                             TRAFFIC_MAX_DURATION_S)
     modes = _items('--modes', args.modes)
+    if args.plot_gap_speed and plot_followers not in followers:
+        raise _Bad(f'--plot-followers {plot_followers} is not in --followers {args.followers}: nothing to draw')
     if lanes == 2 and 0 in followers:
         raise _Bad('--lanes 2 is a SUMO road: --followers 0 (the plain harness) has one lane')
     workers = None
@@ -149,10 +151,7 @@ def run_traffic_study_command(args) -> int:
             return fail(f'--from-json {args.from_json}: not a traffic-study file ({type(exc).__name__}: {exc})')
         for line in lines:
             say(line)
-        try:
-            _draw(args, rows, a['plot_followers'])
-        except ValueError as exc:
-            return fail(str(exc))
+        _draw(args, rows, a['plot_followers'])       # nothing to draw: OutputError, one line (main)
         return 0
     executor = (f'Dask scheduler {args.scheduler}' if args.scheduler else 'this process' if a['workers'] == 1
                 else f"process pool of {a['workers'] or os.cpu_count()} workers")
@@ -170,9 +169,6 @@ def run_traffic_study_command(args) -> int:
         data = {'settings': {**a['settings'], 'executor': executor}, 'drives': rows, 'wall_time_s': wall}
         write_output('--json', args.json, lambda path: write_file(path, (jsonio.dumps(data) + '\n').encode('utf-8')))
         say(f'wrote {args.json}')
-    try:
-        _draw(args, rows, a['plot_followers'])
-    except ValueError as exc:
-        say(f'nothing drawn: {exc}')
+    _draw(args, rows, a['plot_followers'])
     say(f'{len(rows)} drive pairs ({failed} failed) in {wall:.1f} s')
     return 1 if failed else 0
