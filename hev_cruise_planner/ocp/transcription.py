@@ -65,6 +65,8 @@ class NLPSolution:
     # the factorised KKT matrix at (or near) this point, for Newton re-plans from it (planner's cache):
     # None = not made yet, False = could not be made
     linearization: object = field(default=None, repr=False)
+    # that linearisation was made elsewhere (the one Newton's steps to this point were taken on, not at it)
+    linearization_inherited: bool = field(default=False, repr=False)
 
     @property
     def converged(self) -> bool:
@@ -311,7 +313,11 @@ class Transcription:
         (:meth:`KKTNewton.solve`): the optimum as an NLPSolution, or None (then solve with IPOPT)."""
         began = time.perf_counter()
         start = self.start(target_speed_mps, soc0, None, x0, lam_x0, lam_g0, deadline, parameters, lin)
-        return self._newton_solution(self.backend('kkt_newton').solve(start), start, target_speed_mps, began)
+        result = self.backend('kkt_newton').solve(start)
+        sol = self._newton_solution(result, start, target_speed_mps, began)
+        if sol is not None:
+            sol.linearization = result.linearization   # ``lin``, or where the steps factorised again
+        return sol
 
     def solve_newton_from(self, guess: list[PhaseTrajectory], target_speed_mps: float, soc0: float,
                           deadline: float = float('inf')) -> NLPSolution | None:

@@ -300,26 +300,41 @@ class CruisePlanner:
             if rejected is not None:
                 rejected[f'{label}/seed'] = Rejection(RejectionKind.NEWTON, tr.newton.last_failure)
             return None
-        sol.linearization = seed.linearization if sol.iterations <= NEWTON_REFRESH_STEPS else None
+        if sol.linearization is seed.linearization and sol.iterations > NEWTON_REFRESH_STEPS:
+            sol.linearization = None
         return sol
 
     def _solve_newton(self, tr: Transcription, w: WarmPoint, v: float, soc0: float,
                       deadline: float, linearize: bool = True) -> NLPSolution | None:
         """Newton's method from a warm point on its source's linearisation (made on first use if
-        ``linearize``), or None."""
+        ``linearize``), or None. A point found keeps the linearisation its steps ended on; where that was
+        another point's and the steps do not converge on it, the source is factorised and the steps tried
+        once more (``linearize`` only): the factorisation follows the requests where it must, and only then
+        (one costs 2.6-10 ms, some ten times a chord solve)."""
         source = w.source
         if source is None:
-            lin = None
-        else:
-            lin = tr.linearization(source) if linearize else (source.linearization or None)
+            return None
+        lin = tr.linearization(source) if linearize else (source.linearization or None)
         if lin is None:
             return None
-        from_newton = source.status == NEWTON_STATUS     # its multipliers belong to this linearisation
-        sol = tr.solve_newton(lin, v, soc0, w.x, lam_g0=w.lam_g if from_newton else None,
-                              lam_x0=w.lam_x if from_newton else None, deadline=deadline)
+        sol = self._newton_steps(tr, lin, w, v, soc0, deadline)
+        if (sol is None and linearize and source.linearization_inherited
+                and tr.newton.last_failure.startswith('no convergence')):
+            source.linearization, source.linearization_inherited = tr.linearize(source) or False, False
+            lin = source.linearization or None
+            sol = self._newton_steps(tr, lin, w, v, soc0, deadline) if lin is not None else None
         if sol is not None:
-            sol.linearization = lin if sol.iterations <= NEWTON_REFRESH_STEPS else None
+            sol.linearization_inherited = sol.linearization is lin
+            if not linearize and sol.linearization is lin and sol.iterations > NEWTON_REFRESH_STEPS:
+                sol.linearization = None
         return sol
+
+    @staticmethod
+    def _newton_steps(tr: Transcription, lin, w: WarmPoint, v: float, soc0: float,
+                      deadline: float) -> NLPSolution | None:
+        from_newton = w.source.status == NEWTON_STATUS     # its multipliers belong to this linearisation
+        return tr.solve_newton(lin, v, soc0, w.x, lam_g0=w.lam_g if from_newton else None,
+                               lam_x0=w.lam_x if from_newton else None, deadline=deadline)
 
     def _check_physics(self, best: Candidate, v: float) -> None:
         """Refuse a plan that no real vehicle could drive: cheaper than the physical lower bound."""

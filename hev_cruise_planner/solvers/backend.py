@@ -134,7 +134,7 @@ class KKTNewtonBackend:
             return self._declined(begin)
         return SolverResult(success=True, status=NEWTON_STATUS, iterations=res.steps,
                             solve_time_s=time.perf_counter() - begin, x=res.x, lam_x=res.lam_x, lam_g=res.lam_g,
-                            f=res.f, linearization=lin)
+                            f=res.f, linearization=res.linearization or lin)
 
     def _declined(self, begin: float) -> SolverResult:
         return SolverResult(success=False, status=DECLINED_STATUS, iterations=0,

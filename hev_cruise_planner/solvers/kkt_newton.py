@@ -45,9 +45,12 @@ from . import codegen
 from .evaluation import bind, rows_cols
 from .options import (
     DEPENDENT_REL_TOL,
+    DUAL_SCALE_MAX,
     FEASIBILITY_TOL,
     KKT_MAX_GROWTH,
     KKT_MAX_STEPS,
+    KKT_REFACTOR_RESIDUAL,
+    KKT_STALL_RATIO,
     KKT_TOL,
     MULTIPLIER_ACTIVE,
     MULTIPLIER_SIGN_TOL,
@@ -87,6 +90,12 @@ class Linearization:
     free_bounds: tuple        # (lbx, ubx) of the free variables
     inactive: np.ndarray      # the constraints checked at the end: the inactive ones and the dependent active ones
     inactive_bounds: tuple    # (lbg, ubg) of those
+    sets: tuple = ()          # (held, upper_x, active, upper_g) masks: the active set, to factorise again on it
+    # made at a chord iterate (:meth:`KKTNewton.solve` factorised again where its steps stalled): its Hessian is
+    # that iterate's multipliers', so later solves on it start from those (``lam_g``), not from the multipliers
+    # of the point they found, which _accept may have moved along the dependent rows' null directions (at free
+    # 95 km/h by up to 3e4: the first chord step from them then grows the residual 39 -> 85)
+    at_iterate: bool = False
 
 
 @dataclass
@@ -96,6 +105,7 @@ class NewtonResult:
     lam_g: np.ndarray
     f: float
     steps: int
+    linearization: Linearization | None = None   # the one the last steps were taken on (a refactorisation's)
 
 
 class KKTNewton:
@@ -140,16 +150,21 @@ class KKTNewton:
 
     # --- the linearisation ------------------------------------------------------------------------------
 
-    def linearize(self, x, lam_x, lam_g, p, invert: bool = True) -> Linearization | None:
+    def linearize(self, x, lam_x, lam_g, p, invert: bool = True, sets: tuple = ()) -> Linearization | None:
         """Factorise the KKT matrix at a KKT point (x, lam_x, lam_g) of parameters p; None if singular.
-        ``invert``: also form its inverse, for a linearisation that will serve many steps (a seed's)."""
+        ``invert``: also form its inverse, for a linearisation that will serve many steps (a seed's).
+        ``sets``: the active set to factorise on (another linearisation's ``sets``), instead of the one the
+        multipliers mark."""
         x, lam_x, lam_g = (np.asarray(a, float).ravel() for a in (x, lam_x, lam_g))
         fixed = self.lbx == self.ubx
-        held_mask = fixed | (np.abs(lam_x) > MULTIPLIER_ACTIVE)
-        upper_x = lam_x > 0
         equality = self.lbg == self.ubg
-        active_mask = equality | (np.abs(lam_g) > MULTIPLIER_ACTIVE)
-        upper_g = lam_g > 0
+        if sets:
+            held_mask, upper_x, active_mask, upper_g = sets
+        else:
+            held_mask = fixed | (np.abs(lam_x) > MULTIPLIER_ACTIVE)
+            upper_x = lam_x > 0
+            active_mask = equality | (np.abs(lam_g) > MULTIPLIER_ACTIVE)
+            upper_g = lam_g > 0
         free, held = np.flatnonzero(~held_mask), np.flatnonzero(held_mask)
         active = np.flatnonzero(active_mask)
         held_values = np.where(upper_x[held] & ~fixed[held], self.ubx[held], self.lbx[held])
@@ -198,7 +213,8 @@ class KKTNewton:
                              null_held=null_held, signed_reference=signed_reference, signed_change=signed_change,
                              signed_pinv=np.linalg.pinv(signed_change), signed_sense=signed_sense,
                              free_bounds=(self.lbx[free], self.ubx[free]), inactive=inactive,
-                             inactive_bounds=(self.lbg[inactive], self.ubg[inactive]))
+                             inactive_bounds=(self.lbg[inactive], self.ubg[inactive]),
+                             sets=(held_mask, upper_x, active_mask, upper_g))
 
     def active_sets(self, x, p, tol: float = FEASIBILITY_TOL):
         """Where a point x of parameters p stands: (held, active, grad f, g), ``held`` marking the variables
@@ -252,7 +268,9 @@ class KKTNewton:
         problem, or None (no convergence, the active set changed, the deadline passed). ``lam_g0``: start
         multipliers of a point found on the same linearisation (default: the linearisation point's); only
         the active constraints' are taken; ``lam_x0``: that point's bound multipliers (with ``lam_g0``, the
-        signs of the result are judged against them, see :meth:`_accept`)."""
+        signs of the result are judged against them, see :meth:`_accept`); both ignored on a linearisation made
+        at an iterate (``at_iterate``). Where the steps stall near the solution they go on, once, on a matrix
+        factorised at that iterate (KKT_STALL_RATIO); the result's ``linearization`` is the one they ended on."""
         if self._pending is not None:
             self._bind_residual(self._pending)
             self._pending = None
@@ -262,6 +280,8 @@ class KKTNewton:
         x[:] = np.asarray(x0, float).ravel()
         x[lin.held] = lin.held_values
         lam_g[:] = lin.lam_g
+        if lin.at_iterate:
+            lam_g0 = lam_x0 = None
         if lam_g0 is not None:
             lam_g[lin.all_active] = np.asarray(lam_g0, float).ravel()[lin.all_active]
         self._p[:] = np.asarray(p, float).ravel()
@@ -272,7 +292,9 @@ class KKTNewton:
         free, active, nf = lin.free, lin.active, lin.free.size
         r, magnitude, d = np.empty(nf + active.size), np.empty(nf + active.size), np.empty(nf + active.size)
         r_x, r_g = r[:nf], r[nf:]
-        first = None
+        first = previous = None
+        refactorised = False
+        dual_scale = None
         for step in range(KKT_MAX_STEPS + 1):
             self._residual()
             self._grad.take(free, out=r_x)
@@ -281,7 +303,10 @@ class KKTNewton:
             norm = float(_max(np.abs(r, out=magnitude), initial=0.0))
             if not math.isfinite(norm):
                 return self._fail('non-finite residual')
-            if norm <= KKT_TOL:
+            if dual_scale is None:
+                dual_scale = self._dual_scale(lin)
+            if (float(_max(magnitude[:nf], initial=0.0)) <= KKT_TOL * dual_scale
+                    and float(_max(magnitude[nf:], initial=0.0)) <= KKT_TOL):
                 return self._accept(lin, x.copy(), lam_g.copy(), self._f[0], self._grad.copy(), self._g.copy(),
                                     step, reference)
             first = norm if first is None else first
@@ -289,6 +314,20 @@ class KKTNewton:
                 return self._fail(f'no convergence: residual {norm:.1e} after {step} steps')
             if time.perf_counter() > deadline:
                 return self._fail('deadline')
+            if (not refactorised and previous is not None and norm > KKT_STALL_RATIO * previous
+                    and norm <= KKT_REFACTOR_RESIDUAL):
+                # the chord steps have stalled near the solution (see KKT_STALL_RATIO): factorise once more,
+                # here, on the same active set, and go on with Newton's steps on that matrix
+                refactorised = True
+                lin = self._refactorise(lin, x, lam_g, reference)
+                if lin is None:
+                    return self._fail('the KKT matrix at the stalled point is singular')
+                free, active, nf = lin.free, lin.active, lin.free.size
+                r, magnitude, d = np.empty(nf + active.size), np.empty(nf + active.size), np.empty(nf + active.size)
+                r_x, r_g = r[:nf], r[nf:]
+                previous = None
+                continue
+            previous = norm
             if lin.inverse is not None:
                 np.dot(lin.inverse, r, out=d)
             else:
@@ -296,6 +335,30 @@ class KKTNewton:
             x[free] -= d[:nf]
             lam_g[active] -= d[nf:]
         return None
+
+    def _dual_scale(self, lin: Linearization) -> float:
+        """IPOPT's scaling of the dual infeasibility (its s_d) at the current iterate: max(1, the mean
+        |multiplier| over the constraints and bounds / DUAL_SCALE_MAX), the bound multipliers of the held
+        variables being what their stationarity rows leave (-grad L there)."""
+        total = float(np.abs(self._lam).sum()) + float(np.abs(self._grad[lin.held]).sum())
+        return max(1.0, total / (self.n + self.m) / DUAL_SCALE_MAX)
+
+    def _refactorise(self, lin: Linearization, x: np.ndarray, lam_g: np.ndarray,
+                     reference: np.ndarray) -> Linearization | None:
+        """``lin``'s active set factorised again at the iterate (x, lam_g) (the evaluation buffers, whose
+        residual is current); the buffers hold the iterate again afterwards. The new linearisation keeps
+        ``reference`` (the signed multipliers this solve's signs are judged against) as its own: the iterate's
+        may have wrong signs along the dependent rows' null directions (at free 95 km/h by up to -0.05), and
+        later solves on it, which start from its multipliers, would then need _accept's linear programme."""
+        x_now, lam_now, p = x.copy(), lam_g.copy(), self._p.copy()
+        lam_x = np.zeros(self.n)
+        lam_x[lin.held] = -self._grad[lin.held]
+        new = self.linearize(x_now, lam_x, lam_now, p, sets=lin.sets)
+        self._load(x_now, lam_now, p)
+        if new is not None:
+            new.at_iterate = True
+            new.signed_reference = reference
+        return new
 
     def _accept(self, lin, x, lam_g, f, grad, g, steps, reference) -> NewtonResult | None:
         """The converged point, if it is a KKT point of the full problem (else None)."""
@@ -323,7 +386,7 @@ class KKTNewton:
         lam_x[lin.held] = held_lam - lin.null_held @ c
         np.maximum(x, self.lbx, out=x)          # np.clip, without its wrapper's cost
         np.minimum(x, self.ubx, out=x)
-        return NewtonResult(x=x, lam_x=lam_x, lam_g=lam_g, f=float(f), steps=steps)
+        return NewtonResult(x=x, lam_x=lam_x, lam_g=lam_g, f=float(f), steps=steps, linearization=lin)
 
     def _fail(self, why: str) -> None:
         self.last_failure = why

@@ -51,8 +51,13 @@ IPOPT_WARM_OPTIONS = {
 # --- Newton's method on the KKT system (:mod:`.kkt_newton`) -------------------------------------------------
 
 # Convergence: max |residual| of stationarity and the active constraints (scaled units), IPOPT_TOL, so that a
-# point found here is as good as IPOPT's
+# point found here is as good as IPOPT's; the stationarity rows, as IPOPT's dual infeasibility, over IPOPT's
+# s_d = max(1, mean |multiplier| / DUAL_SCALE_MAX) (IPOPT's s_max, 100): where the multipliers are large the
+# stationarity rows are sums of large terms (free 95 km/h: mean |multiplier| 1.7e3, the largest 4.7e4, rows of
+# terms up to 1.3e5) and their rounding, amplified by the chord steps, sets a floor of 4e-9..4.5e-8 (see
+# KKT_STALL_RATIO); IPOPT accepts 1.7e-8 there
 KKT_TOL = 1e-9
+DUAL_SCALE_MAX = 100.0
 FEASIBILITY_TOL = 1e-9      # inactive bounds and constraints must hold to this (scaled units): as KKT_TOL
 # At the linearisation point, |multiplier| above this marks a bound or constraint as active. At IPOPT's
 # periodic optima (free mode 20-80 km/h, fixed 20-40, cold starts) the active ones' are at least 2.4e-5 and the
@@ -67,6 +72,15 @@ DEPENDENT_REL_TOL = 1e-9
 # seed 12-20 (docs/performance.md); a slower contraction would cost more than IPOPT's warm start
 KKT_MAX_STEPS = 20
 KKT_MAX_GROWTH = 2.0        # give up when a step multiplies the residual by more than this (divergence)
+# A chord step that does not halve the residual once it is below KKT_REFACTOR_RESIDUAL has stalled: the
+# matrix is factorised once more at that iterate (same active set) and the steps go on with it. Why: the chord
+# map of the residual is (K - K0) K0^-1, whose eigenvalues are small (0.036 at free 95 -> 97 km/h on the 95
+# km/h matrix) but whose norm is not (the KKT matrix's condition number is about 2.5e10, multipliers up to 5e4):
+# it amplifies the residual's rounding (about 5e-11 there) to a floor of 4e-9..4.5e-8, above KKT_TOL, where the
+# steps wander. One step on a matrix factorised at that iterate reaches 1.2e-10..2e-10 (the floor of a fresh
+# matrix). 1e-6: where Newton's full steps converge in one or two (1e3 x KKT_TOL).
+KKT_STALL_RATIO = 0.5
+KKT_REFACTOR_RESIDUAL = 1e-6
 
 # --- Newton's method on the barrier problem (:mod:`.barrier_newton`) --------------------------------------
 
