@@ -6,6 +6,7 @@ CasADi/IPOPT solves throughout."""
 import numpy as np
 import pytest
 
+from hev_cruise_planner.planning.factorisations import RecentFactorisations
 from hev_cruise_planner.planning.periodic import CruisePlanner
 from hev_cruise_planner.solvers import kkt_newton as newton_module
 from hev_cruise_planner.solvers.kkt_newton import NEWTON_STATUS
@@ -94,14 +95,14 @@ class _Counting:
         monkeypatch.setattr(newton, 'linearize', linearize)
 
 
-@pytest.mark.parametrize('speed_kmh', [25, 95])
+@pytest.mark.parametrize('speed_kmh', [25, 90, 95])
 def test_warm_re_plans_need_few_factorisations(params, monkeypatch, speed_kmh):
     """The benchmark's warm re-plans (+-2 km/h, then +-2 SOC points, then +-2 km/h again, alternating): every one
     by Newton's method (no IPOPT), with at most two factorisations over the 32 requests and none over the last 8
     (at 25 km/h the chord steps take 11-16 steps, which used to make every next request factorise; at 95 km/h they
-    stalled and IPOPT took over, every other request). Measured: 1 at 25 km/h (the first request, from the seed's
-    linearisation), 2 at 95 km/h (a refactorisation where the steps stall, at the first request and at the first
-    change of SOC)."""
+    stalled and IPOPT took over, every other request; at 90 km/h each target's factorisation is then found among the
+    recent ones). Measured: 1 at 25 km/h (the first request, from the seed's linearisation), 2 at 90 and 95 km/h
+    (refactorisations where the steps stall)."""
     planner = CruisePlanner(params, mode='free')
     v = speed_kmh / 3.6
     planner.solve(v, 0.5, warm_start=False)
@@ -115,3 +116,23 @@ def test_warm_re_plans_need_few_factorisations(params, monkeypatch, speed_kmh):
         if k >= len(requests) - 8:
             assert counting.calls == before, k
     assert counting.calls <= 2
+
+
+def test_recent_factorisations_nearest_of_the_same_active_set(at_95):
+    """The nearest kept linearisation of the same active set is chosen, another active set's never."""
+    tr, last = at_95
+    sol = last.solution
+    here = tr.linearize(sol)
+    p97 = np.asarray(tr.parameter_vector(97 / 3.6, 0.5))
+    near = tr.newton.linearize(sol.x, sol.lam_x, sol.lam_g, p97, sets=here.sets)
+    other = tr.newton.linearize(sol.x, sol.lam_x, sol.lam_g, p97)
+    other.sets = tuple(mask.copy() for mask in other.sets)
+    other.sets[0][np.flatnonzero(~other.sets[0])[0]] = True        # one more variable held: another active set
+    recent = RecentFactorisations()
+    for lin in (other, near, near):
+        recent.add(lin)
+    assert recent.nearest(here, p97) is near
+    assert recent.nearest(here, last.solution.parameters) is here
+    recent = RecentFactorisations()
+    recent.add(other)
+    assert recent.nearest(here, p97) is here

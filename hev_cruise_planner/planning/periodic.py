@@ -27,6 +27,7 @@ from ..vehicle.loader import load_params
 from ..vehicle.params import HEVParams
 from .chain import Attempt, Candidate, Share, StartChain, Tally, WallClock, run_chain, run_chains
 from .checks import finite_number, integer_in
+from .factorisations import RecentFactorisations
 from .outcomes import Rejection, RejectionKind
 from .plan import Plan
 
@@ -56,9 +57,9 @@ SEED_SOC = 0.5
 # A plan whose fuel falls below pulse_cycles.fuel_lower_bound_l_per_100km by more than this is refused: it can only
 # be an artefact (of a horizon too short for the SOC tolerance, or of a vehicle file without physical sense).
 LOWER_BOUND_REL_TOL = 1e-6
-# A warm or seeded re-plan first tries Newton's method on the KKT system from the previous optimum
-# (:mod:`.newton`); a point it finds in more than this many steps gets a fresh linearisation when it is
-# next used as a start, so the factorisation follows the requests.
+# A warm or seeded re-plan first tries Newton's method on the KKT system from the previous optimum. In fixed mode
+# (which factorises nothing at a request) a point it finds in more than this many steps on a seed's factorisation
+# keeps none; free mode keeps it while the steps converge (:meth:`CruisePlanner._solve_newton`).
 NEWTON_REFRESH_STEPS = 10
 
 
@@ -170,6 +171,7 @@ class CruisePlanner:
         self._last: Optimum | None = None      # the last plan that came from an NLP
         self._seeds: list[Optimum] = []
         self._factorisations: dict[ProblemSpec, list[Factorisation]] = {}   # fixed mode's seeds, by problem
+        self._recent: dict[ProblemSpec, RecentFactorisations] = {}          # free mode's, by problem
         if not self._custom:
             self._build_seeds(DEFAULT_SEEDS_KMH[self.mode] if seed_speeds_kmh is None else seed_speeds_kmh)
 
@@ -306,33 +308,39 @@ class CruisePlanner:
 
     def _solve_newton(self, tr: Transcription, w: WarmPoint, v: float, soc0: float,
                       deadline: float, linearize: bool = True) -> NLPSolution | None:
-        """Newton's method from a warm point on its source's linearisation (made on first use if
-        ``linearize``), or None. A point found keeps the linearisation its steps ended on; where that was
-        another point's and the steps do not converge on it, the source is factorised and the steps tried
-        once more (``linearize`` only): the factorisation follows the requests where it must, and only then
-        (one costs 2.6-10 ms, some ten times a chord solve)."""
+        """Newton's method from a warm point on its source's linearisation (made on first use if ``linearize``),
+        or None. With ``linearize``: first on the recent factorisation (:mod:`.factorisations`) of that active set
+        made nearest the request, from its own multipliers; where the steps on the source's do not converge and it
+        was another point's, the source is factorised and they are tried once more (one factorisation costs
+        2.6-10 ms, some ten times a chord solve). A point found keeps the linearisation its steps ended on."""
         source = w.source
-        if source is None:
-            return None
-        lin = tr.linearization(source) if linearize else (source.linearization or None)
+        lin = None if source is None else tr.linearization(source) if linearize else (source.linearization or None)
         if lin is None:
             return None
-        sol = self._newton_steps(tr, lin, w, v, soc0, deadline)
+        recent = self._recent.setdefault(tr.spec, RecentFactorisations()) if linearize else None
+        near = recent.nearest(lin, tr.parameter_vector(v, soc0)) if recent is not None else lin
+        sol = self._newton_steps(tr, near, w, v, soc0, deadline, own=near is lin)
+        if sol is None and near is not lin:
+            near, sol = lin, self._newton_steps(tr, lin, w, v, soc0, deadline)
         if (sol is None and linearize and source.linearization_inherited
                 and tr.newton.last_failure.startswith('no convergence')):
             source.linearization, source.linearization_inherited = tr.linearize(source) or False, False
-            lin = source.linearization or None
-            sol = self._newton_steps(tr, lin, w, v, soc0, deadline) if lin is not None else None
+            near = source.linearization or None
+            sol = self._newton_steps(tr, near, w, v, soc0, deadline) if near is not None else None
         if sol is not None:
-            sol.linearization_inherited = sol.linearization is lin
-            if not linearize and sol.linearization is lin and sol.iterations > NEWTON_REFRESH_STEPS:
+            sol.linearization_inherited = sol.linearization is near
+            if recent is not None:
+                recent.add(sol.linearization)
+            elif sol.linearization is near and sol.iterations > NEWTON_REFRESH_STEPS:
                 sol.linearization = None
         return sol
 
     @staticmethod
     def _newton_steps(tr: Transcription, lin, w: WarmPoint, v: float, soc0: float,
-                      deadline: float) -> NLPSolution | None:
-        from_newton = w.source.status == NEWTON_STATUS     # its multipliers belong to this linearisation
+                      deadline: float, own: bool = True) -> NLPSolution | None:
+        """Newton's steps from ``w`` on ``lin``; from ``w``'s multipliers if they belong to it (``own``: the
+        source's linearisation, and the source a Newton point), else from ``lin``'s."""
+        from_newton = own and w.source.status == NEWTON_STATUS
         return tr.solve_newton(lin, v, soc0, w.x, lam_g0=w.lam_g if from_newton else None,
                                lam_x0=w.lam_x if from_newton else None, deadline=deadline)
 

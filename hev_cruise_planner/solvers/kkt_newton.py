@@ -96,6 +96,7 @@ class Linearization:
     # of the point they found, which _accept may have moved along the dependent rows' null directions (at free
     # 95 km/h by up to 3e4: the first chord step from them then grows the residual 39 -> 85)
     at_iterate: bool = False
+    p: np.ndarray | None = None   # the parameters it was made at
 
 
 @dataclass
@@ -214,7 +215,12 @@ class KKTNewton:
                              signed_pinv=np.linalg.pinv(signed_change), signed_sense=signed_sense,
                              free_bounds=(self.lbx[free], self.ubx[free]), inactive=inactive,
                              inactive_bounds=(self.lbg[inactive], self.ubg[inactive]),
-                             sets=(held_mask, upper_x, active_mask, upper_g))
+                             sets=(held_mask, upper_x, active_mask, upper_g), p=np.asarray(p, float).ravel().copy())
+
+    @staticmethod
+    def same_active_set(a: Linearization, b: Linearization) -> bool:
+        """Whether two linearisations hold the same bounds and constraints active, at the same bounds."""
+        return bool(a.sets) and bool(b.sets) and all(np.array_equal(u, v) for u, v in zip(a.sets, b.sets))
 
     def active_sets(self, x, p, tol: float = FEASIBILITY_TOL):
         """Where a point x of parameters p stands: (held, active, grad f, g), ``held`` marking the variables
