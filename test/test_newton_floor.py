@@ -136,3 +136,22 @@ def test_recent_factorisations_nearest_of_the_same_active_set(at_95):
     recent = RecentFactorisations()
     recent.add(other)
     assert recent.nearest(here, p97) is here
+
+
+def test_start_multipliers_are_taken_in_the_linearisations_representation(params):
+    """Free 90 km/h, its optimum's factorisation: to 92 km/h and back, the second solve starting from the first's
+    multipliers (which _accept moved along the dependent rows' null directions). In the linearisation's
+    representation (the dependent rows at the values its Hessian was formed with) the steps back converge without
+    a refactorisation, to the optimum. (Where the planner's chain of points met it, from the seed@90 optimum, the
+    multipliers as given made the steps stall at 92 -> 90 km/h and factorise again.)"""
+    tr, last = _optimum(params, 90)
+    sol = last.solution
+    lin = tr.linearize(sol)
+    assert lin.null_dependent_inverse is not None
+    there = tr.solve_newton(lin, 92 / 3.6, 0.5, sol.x, lam_g0=sol.lam_g, lam_x0=sol.lam_x)
+    assert there is not None and there.linearization is lin, tr.newton.last_failure
+    assert np.max(np.abs(there.lam_g[lin.dependent] - lin.lam_g[lin.dependent])) > 1.0   # moved by _accept
+    back = tr.solve_newton(lin, last.target_speed_mps, 0.5, there.x, lam_g0=there.lam_g, lam_x0=there.lam_x)
+    assert back is not None and back.linearization is lin, tr.newton.last_failure
+    assert back.iterations <= 10
+    assert back.fuel_l_per_100km == pytest.approx(sol.fuel_l_per_100km, rel=IPOPT_REL)

@@ -97,6 +97,9 @@ class Linearization:
     # 95 km/h by up to 3e4: the first chord step from them then grows the residual 39 -> 85)
     at_iterate: bool = False
     p: np.ndarray | None = None   # the parameters it was made at
+    # the inverse of null_basis's rows of the dependent constraints (None: no dependent rows): moves a start's
+    # multipliers along the null directions until the dependent rows' equal lam_g's (see KKTNewton.solve)
+    null_dependent_inverse: np.ndarray | None = None
 
 
 @dataclass
@@ -186,6 +189,11 @@ class KKTNewton:
                                        np.where(upper_g[all_active], 1.0, -1.0)[sign_checked_g]])
         keep = np.zeros(active.size, bool)
         keep[independent] = True
+        null_dependent_inverse = None
+        if null_basis.shape[1] and null_basis.shape[1] == active.size - independent.size:
+            block = null_basis[~keep]
+            if np.linalg.cond(block) < 1.0 / DEPENDENT_REL_TOL:
+                null_dependent_inverse = np.linalg.inv(block)
         dependent = active[~keep]
         active, active_bound, ja = active[keep], active_bound[keep], ja[keep]
         nf, na = free.size, active.size
@@ -215,7 +223,8 @@ class KKTNewton:
                              signed_pinv=np.linalg.pinv(signed_change), signed_sense=signed_sense,
                              free_bounds=(self.lbx[free], self.ubx[free]), inactive=inactive,
                              inactive_bounds=(self.lbg[inactive], self.ubg[inactive]),
-                             sets=(held_mask, upper_x, active_mask, upper_g), p=np.asarray(p, float).ravel().copy())
+                             sets=(held_mask, upper_x, active_mask, upper_g), p=np.asarray(p, float).ravel().copy(),
+                             null_dependent_inverse=null_dependent_inverse)
 
     @staticmethod
     def same_active_set(a: Linearization, b: Linearization) -> bool:
@@ -295,6 +304,13 @@ class KKTNewton:
         if lam_g0 is not None and lam_x0 is not None:
             reference = np.concatenate([np.asarray(lam_x0, float).ravel()[lin.held][lin.sign_checked],
                                         lam_g[lin.all_active][lin.sign_checked_g]])
+        if lam_g0 is not None and lin.null_dependent_inverse is not None:
+            # the same multipliers in the linearisation's representation: moved along the null directions until
+            # the dependent rows (constants in the steps) have the values its Hessian was formed with; _accept
+            # moves a point's multipliers along them (by up to 2.4e4 at free 90-95 km/h), and from those the
+            # first chord step can grow the residual (39 -> 85) or the steps stall
+            c = lin.null_dependent_inverse @ (lin.lam_g[lin.dependent] - lam_g[lin.dependent])
+            lam_g[lin.all_active] += lin.null_basis @ c
         free, active, nf = lin.free, lin.active, lin.free.size
         r, magnitude, d = np.empty(nf + active.size), np.empty(nf + active.size), np.empty(nf + active.size)
         r_x, r_g = r[:nf], r[nf:]
