@@ -14,7 +14,10 @@ costly as one IPOPT iteration), and that factorisation serves every later re-pla
 one evaluation of the residual and one back-substitution. The first step from the previous optimum at the
 new parameters is the tangential predictor (the parametric sensitivity of the KKT point times the change of
 the parameters); the following ones correct it. The steps converge to the KKT point of the exact NLP (the
-residual is always the exact one; only the matrix is from the linearisation point), to 1e-10.
+residual is always the exact one; only the matrix is from the linearisation point), to KKT_TOL, the stationarity
+rows over IPOPT's dual scaling s_d. Where the multipliers are large the chord map amplifies the residual's
+rounding to a floor above that (free 95 km/h, see KKT_STALL_RATIO): where the steps stall near the solution the
+matrix is factorised once more, at that iterate, and they go on with it.
 
 The result is accepted only as a KKT point of the full problem: every inactive bound and constraint must
 hold, and every active multiplier must have the sign of a minimum. Anything else (the active set changed,
