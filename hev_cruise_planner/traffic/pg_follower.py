@@ -66,6 +66,7 @@ from ..sim.plant import PlantError
 from ..vehicle import model
 from ..vehicle.params import HEVParams
 from .acc import AccController
+from .eco_follow import EcoFollowLaw
 from .lead import LeadState
 from .safety import GapBand
 from .speed_limit import SpeedLimit
@@ -86,6 +87,8 @@ TARGET_STEP_KMH = 1.0
 LIMIT_PREVIEW_S = 5.0                  # the ACC's set speed: the lowest limit within this many seconds ahead
 SPEED_LIMIT_TOLERANCE_MPS = 0.05       # a plan's speed may exceed the limit by the NLP's tolerance
 PNG, FOLLOW = 'png', 'follow'
+FOLLOW_LAWS = ('eco', 'acc')           # the follow mode's law behind a lead (eco: :mod:`.eco_follow` where it pays)
+DEFAULT_FOLLOW_LAW = 'eco'
 
 
 class SpeedLimitedAcc(AccController):
@@ -131,8 +134,13 @@ class PulseGlideFollower:
                  min_cycle_saving_percent: float = DEFAULT_MIN_CYCLE_SAVING_PERCENT,
                  centre_gain: float = DEFAULT_CENTRE_GAIN,
                  follow_time_gap_range_s: tuple[float, float] | None = DEFAULT_FOLLOW_TIME_GAP_RANGE_S,
-                 soc_reference: float | None = None, max_replan_wall_s: float | None = None):
+                 soc_reference: float | None = None, max_replan_wall_s: float | None = None,
+                 follow_law: str = DEFAULT_FOLLOW_LAW,
+                 eco_min_cycle_saving_percent: float = DEFAULT_MIN_CYCLE_SAVING_PERCENT):
         self.params = params
+        if follow_law not in FOLLOW_LAWS:
+            raise ValueError(f'follow_law must be one of {FOLLOW_LAWS}, got {follow_law!r}')
+        self.follow_law = follow_law
         self.band = band or GapBand()
         for name, x in (('replan_period_s', replan_period_s), ('probe_period_s', probe_period_s)):
             if not (isinstance(x, (int, float)) and math.isfinite(x) and x > 0):
@@ -166,6 +174,9 @@ class PulseGlideFollower:
             raise ValueError('the planner must be budgeted in iterations (max_plan_iterations) for a simulated drive')
         self.acc = SpeedLimitedAcc(params, target_speed_mps, self.band, speed_limit=speed_limit, time_gap_s=h,
                                    soc_reference=soc_reference)
+        self.eco = EcoFollowLaw(params, self.band, soc_reference=soc_reference) if follow_law == 'eco' else None
+        self.eco_steps = 0
+        self.eco_min_cycle_saving_percent = float(eco_min_cycle_saving_percent)
         self.set_speed_mps = float(target_speed_mps)
         self.soc_reference = soc_reference
         self.mode = FOLLOW
@@ -211,6 +222,8 @@ class PulseGlideFollower:
     def __call__(self, measurement: Measurement, lead: LeadState | None, grade_percent: float,
                  dt_s: float) -> tuple[float, float]:
         t = measurement.t_s
+        if self.eco is not None and self.eco.soc_reference is None:     # the SOC at the first call, as the ACC's
+            self.eco.soc_reference = measurement.soc if self.soc_reference is None else self.soc_reference
         if t >= self._next_plan_t - 1e-9:
             why = self._replan(measurement, lead)
             if why is not None:
@@ -224,6 +237,11 @@ class PulseGlideFollower:
                 sp = self._setpoints
                 k = min(int(math.floor((t - self._plan_t) / self.replan_period_s + 1e-9)), sp['t_s'].size - 1)
                 command = (float(sp['engine_power_w'][k]), float(sp['motor_power_w'][k]))
+        if command is None and self._eco_pays(measurement, lead):
+            command = self.eco(measurement, lead, grade_percent, dt_s)
+            self.eco_steps += 1
+        elif self.eco is not None:
+            self.eco.reset()
         if command is None:
             self.acc.time_gap_s = self.follow_time_gap_s(measurement.speed_mps, lead)
             command = self.acc(measurement, lead, grade_percent, dt_s)
@@ -246,6 +264,23 @@ class PulseGlideFollower:
         if speed_mps < self.min_plan_speed_mps:
             return float(min(self.plan_time_gap_s, hi))
         return float(min(max((lead.gap_m - d0) / speed_mps, lo), hi))
+
+    def _eco_pays(self, measurement: Measurement, lead: LeadState | None) -> bool:
+        """Whether the follow mode's law is the eco-following law now: behind a lead that is the target (not faster
+        than the set speed or the limit ahead), where the planner's periodic orbit at the lead's speed (rounded as
+        the plans' target) saves at least ``eco_min_cycle_saving_percent`` (the plans' default threshold, 5 %, kept
+        apart so that a planner allowed to plan at any speed does not also move the eco law's range), or the lead is
+        slower than the planner's lowest target (pulse and glide pays most at low speed)."""
+        if self.eco is None or lead is None:
+            return False
+        cap = self.cap_mps(measurement)
+        if lead.speed_mps > cap:
+            return False
+        target = round(lead.speed_mps * 3.6 / TARGET_STEP_KMH) * TARGET_STEP_KMH / 3.6
+        if target < self.planner.min_target_speed_mps:
+            return True
+        return self.cycle_saving_percent(min(target, self.planner.max_target_speed_mps)) >= \
+            self.eco_min_cycle_saving_percent
 
     def _follow(self, reason: str) -> None:
         self.mode, self._setpoints, self._plan_t, self.planned_gap_m = FOLLOW, None, None, None
