@@ -97,7 +97,7 @@ def _summary(d: dict, what: str) -> str:
             f"{'ACC' if lead else 'cruise control'} {d['baseline_corrected_fuel_l_per_100km']:.4f}: saving "
             f"{d['fuel_saving_percent']:.2f} %\n"
             f"{gaps}safety overrides {d['safety_override_fraction'] * 100:.2f} % of steps, pulse and glide "
-            f"{d['pulse_glide_fraction'] * 100:.1f} %"
+            f"{d['pulse_glide_fraction'] * 100:.1f} %, eco-following {d.get('eco_follow_fraction', 0.0) * 100:.1f} %"
             f"\n  re-plans {d['replans']}: p50 {f(ms['p50'])} ms, p99 {f(ms['p99'])} ms, max {f(ms['max'])} ms")
 
 

@@ -60,6 +60,7 @@ def follower_report(d: dict, follower: PulseGlideFollower) -> dict:
     st = follower.stats()
     d.update({'baseline': 'acc', 'replan_time_ms': st['replan_time_ms'], 'probe_time_ms': st['probe_time_ms'],
               'replans': st['replans'], 'probes': st['probes'], 'pulse_glide_fraction': st['pulse_glide_fraction'],
+              'eco_follow_fraction': st['eco_follow_fraction'],
               'follow_reasons': st['follow_reasons'], 'replan_period_s': follower.replan_period_s})
     return d
 
@@ -224,15 +225,15 @@ def _percent(x) -> str:
 def traffic_study_table(rows: list[dict]) -> list[str]:
     """The study as a Markdown table, one line per drive pair (failed ones with their reason)."""
     lines = ['| lead | followers | mode | follower l/100 km | ACC | saving | collisions (ACC) | min gap m | '
-             'time gap p5 / p50 / p95 s | in [1.2, 3] s | overrides | pulse and glide | followers fuel | '
-             'followers travel time | 10 Hz re-plans p50 / p99 / max ms | s |',
+             'time gap p5 / p50 / p95 s | in [1.2, 3] s | overrides | pulse and glide | eco-following | '
+             'followers fuel | followers travel time | 10 Hz re-plans p50 / p99 / max ms | s |',
              '| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | --- '
-             '| ---: |']
+             '| ---: | ---: |']
     for r in rows:
         c = r['case']
         head = f"| {cycle_name(r)} | {c['followers']} | {c['mode']} |"
         if not r['success']:
-            lines.append(f"{head} failed: {r['status']} |" + ' |' * 12)
+            lines.append(f"{head} failed: {r['status']} |" + ' |' * 13)
             continue
         tg, ms = r['time_gap_s'], r['replan_time_ms']
         lines.append(
@@ -241,6 +242,7 @@ def traffic_study_table(rows: list[dict]) -> list[str]:
             f"{r['min_gap_m']:.2f} | {_fmt(tg['p5'])} / {_fmt(tg['p50'])} / {_fmt(tg['p95'])} | "
             f"{_fmt(r['time_gap_band_fraction'] and r['time_gap_band_fraction'] * 100, '.1f')} % | "
             f"{r['safety_override_fraction'] * 100:.2f} % | {r['pulse_glide_fraction'] * 100:.1f} % | "
+            f"{_fmt(r.get('eco_follow_fraction') and r['eco_follow_fraction'] * 100, '.1f')} % | "
             f"{_percent(r.get('followers_fuel_change_percent'))} | "
             f"{_percent(r.get('followers_travel_time_change_percent'))} "
             f"| {_fmt(ms['p50'], '.1f')} / {_fmt(ms['p99'], '.1f')} / {_fmt(ms['max'], '.1f')} | "

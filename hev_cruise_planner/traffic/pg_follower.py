@@ -400,11 +400,12 @@ class PulseGlideFollower:
     # --- the report ----------------------------------------------------------------------------------------
 
     def stats(self) -> dict:
-        """Plans made, the share of steps in pulse-and-glide, why it followed, the wall time (ms) of the 10 Hz
-        re-plans (``replan_time_ms``) and of the probes (``probe_time_ms``)."""
+        """Plans made, the share of steps in pulse-and-glide and under the eco-following law, why it followed, the
+        wall time (ms) of the 10 Hz re-plans (``replan_time_ms``) and of the probes (``probe_time_ms``)."""
         steps = sum(self.mode_steps.values())
         return {'plans': self.plans, 'replans': len(self.replan_times_s), 'probes': len(self.probe_times_s),
                 'pulse_glide_fraction': self.mode_steps[PNG] / steps if steps else 0.0,
+                'eco_follow_fraction': self.eco_steps / steps if steps else 0.0,
                 'follow_reasons': dict(self.follow_reasons), 'replan_time_ms': time_stats_ms(self.replan_times_s),
                 'probe_time_ms': time_stats_ms(self.probe_times_s)}
 
