@@ -7,8 +7,11 @@ the engine from one efficient pulse to the next (the speed pulse and glide of th
 law instead of a plan). Two phases, with hysteresis:
 
 - **glide**: engine off, motor off: the car coasts (the road load alone, ``-F_r(v) / M``). Where the lead slows
-  down harder than that, the law brakes as the ACC does, regenerating, to the gap's lower threshold: the
-  constant-time-gap law ``(v_lead - v + lambda (gap - G_lo)) / h_lo`` where it decelerates more than coasting;
+  down harder than that, the law brakes as the ACC does, regenerating, to the gap's lower threshold: the more
+  braking of the constant-time-gap law ``(v_lead - v + lambda (gap - G_lo)) / h_lo`` and the constant deceleration
+  that meets the lead's speed at ``G_lo`` (``-(v - v_lead)^2 / (2 (gap - G_lo))``: early and gentle, so that the
+  motor rather than the friction brake takes it), where it decelerates more than coasting. Where no pulse fits
+  (below), it follows smoothly at the upper threshold instead (the constant-time-gap law at ``G_hi``);
 - **pulse**: the engine at its most efficient power (:func:`~hev_cruise_planner.vehicle.model.best_efficiency_point`,
   18.5 kW for the paper's car: the fuel this law saves is the engine's low-load efficiency it avoids), with the
   baseline's charge-sustaining motor share, the acceleration capped at +1 m/s^2 (the baseline's comfort limit:
@@ -17,14 +20,18 @@ law instead of a plan). Two phases, with hysteresis:
   ``G_hi``, where it accelerates more than the pulse, within +1 m/s^2).
 
 The switches look ahead with the lead at constant speed (:mod:`.lead`): glide -> pulse when, were the pulse to
-start now, the gap would peak at the upper threshold (``gap + (v_lead - v)^2 / (2 a_pulse) >= G_hi``); pulse ->
+start now, the gap would peak at the upper threshold (``gap + (v_lead - v)^2 / (2 a_pulse) >= G_hi``, the lead not
+slower than the car: no pulse while the gap closes) or when even gliding it would not come down to it, and only if
+the shortest pulse (``min_on_s``) and the glide after it keep the gap above ``G_lo`` (:meth:`EcoFollowLaw.
+pulse_fits`; where the band is too narrow for it, at low speed, the law follows smoothly instead); pulse ->
 glide when, were the glide to start now, the gap would bottom out at the lower threshold (``gap - (v - v_lead)^2 /
 (2 a_coast) <= G_lo``). So the gap swings between the thresholds, ``G_lo = d0 + h_lo v`` and ``G_hi = min(d0 + h_hi
 v, (h_max - margin) v)`` (the second keeps the time gap ``gap / v`` inside ``h_max`` at low speed), with ``h_lo =
 h_min + margin`` and ``h_hi = h_max - margin``, margin DEFAULT_MARGIN_S: the whole band, less a margin that keeps
 the car off the safety filter's barrier (:mod:`.safety`) and the time gap inside the band. The wider the swing,
 the fewer engine starts; the engine stays on (off) at least DEFAULT_MIN_ON_S (DEFAULT_MIN_OFF_S), the planner's
-minimum on and off times, unless a threshold is crossed (the gap law's demand wins at once).
+minimum on and off times, unless a threshold is crossed (the gap law's demand wins at once). The defaults and
+how they were calibrated, once for every lead: docs/traffic.md, "Eco-following".
 
 Safety is not here: every command still passes the harness's safety filter, which rests on no law or plan.
 Pure Python, no ROS.

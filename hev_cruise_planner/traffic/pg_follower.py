@@ -6,13 +6,17 @@
 - **pulse and glide** (``png``): every ``replan_period_s`` (0.1 s: 10 Hz) it asks the receding-horizon planner
   (:class:`~hev_cruise_planner.planning.receding.HorizonPlanner`, free mode) for a plan from the measured state and
   follows it sample by sample until the next re-plan;
-- **follow** (``follow``): the ACC law (:class:`~.acc.AccController`: the cruise baseline's speed controller and
-  the constant-time-gap law, whichever accelerates less) at the current time gap within
+- **follow** (``follow``): behind a lead that is the target, where the planner's orbit at the lead's speed saves
+  at least ``eco_min_cycle_saving_percent`` (5 %: below about 70 km/h), the eco-following law
+  (:class:`~.eco_follow.EcoFollowLaw`: pulse and glide inside the band by a switching law, no optimiser;
+  ``follow_law='acc'``: not used, the follower of before); elsewhere the ACC law (:class:`~.acc.AccController`:
+  the cruise baseline's speed controller and the constant-time-gap law, whichever accelerates less) at the
+  current time gap within
   ``follow_time_gap_range_s`` (1.6-2.6 s, :meth:`PulseGlideFollower.follow_time_gap_s`): inside it the law only
   matches the lead's speed and lets the gap float, so that a plan dropped mid-pulse is not followed by a pull
   back to a set gap (with a fixed 2.1 s such pulls took up to 32 kW and regenerative braking, and cost more than
   the pulse and glide saved). While following it probes for a plan every ``probe_period_s`` (1 s) with a larger
-  iteration budget (the ACC law commands meanwhile: a probe is never late). It plans only where the periodic
+  iteration budget (the follow law commands meanwhile: a probe is never late). It plans only where the periodic
   orbit at the target saves at least ``min_cycle_saving_percent`` (5 %) on constant speed: above about 70 km/h
   the orbit saves too little to pay for the plans' gap closures to a lead whose speed keeps changing
   (docs/traffic.md).
