@@ -59,10 +59,16 @@ def test_lead_brakes_at_6_to_a_stop_while_it_pulses(params):
     assert r.traces['speed_mps'][-1] < 0.2
 
 
-def test_where_the_orbit_does_not_pay_the_acc_law_follows(params):
-    """Behind a steady 100 km/h lead (the orbit saves nothing there) the eco law is never asked."""
+def test_where_the_planner_is_told_to_plan_the_acc_law_follows(params):
+    """Behind a steady 100 km/h lead (the orbit saves nothing there) the eco law drives by default (the planner does
+    not plan there); told to plan at any speed (``min_cycle_saving_percent=0``), the follower keeps the ACC law
+    where the orbit saves less than 5 %, and the eco law is never asked."""
+    lead = LeadVehicle(_steady(100.0, 60.0))
     f = PulseGlideFollower(params, 130 * KMH)
-    follow(params, f, LeadVehicle(_steady(100.0, 60.0)), duration_s=20.0)
+    r = follow(params, f, lead, duration_s=20.0)
+    assert f.eco_steps == 200 and r.collisions == 0
+    f = PulseGlideFollower(params, 130 * KMH, min_cycle_saving_percent=0.0)
+    follow(params, f, lead, duration_s=20.0)
     assert f.eco_steps == 0
 
 

@@ -271,10 +271,12 @@ class PulseGlideFollower:
 
     def _eco_pays(self, measurement: Measurement, lead: LeadState | None) -> bool:
         """Whether the follow mode's law is the eco-following law now: behind a lead that is the target (not faster
-        than the set speed or the limit ahead), where the planner's periodic orbit at the lead's speed (rounded as
-        the plans' target) saves at least ``eco_min_cycle_saving_percent`` (the plans' default threshold, 5 %, kept
-        apart so that a planner allowed to plan at any speed does not also move the eco law's range), or the lead is
-        slower than the planner's lowest target (pulse and glide pays most at low speed)."""
+        than the set speed or the limit ahead), wherever the planner is not asked to plan (the orbit at the lead's
+        speed, rounded as the plans' target, saves less than ``min_cycle_saving_percent``: by default above about
+        70 km/h) or the orbit saves at least ``eco_min_cycle_saving_percent`` (5 %), or the lead is slower than the
+        planner's lowest target. So by default everywhere behind such a lead; a planner told to plan where its orbit
+        saves less than 5 % (``min_cycle_saving_percent`` below it) keeps the ACC law there, whose steady following
+        its plans start from."""
         if self.eco is None or lead is None:
             return False
         cap = self.cap_mps(measurement)
@@ -283,8 +285,8 @@ class PulseGlideFollower:
         target = round(lead.speed_mps * 3.6 / TARGET_STEP_KMH) * TARGET_STEP_KMH / 3.6
         if target < self.planner.min_target_speed_mps:
             return True
-        return self.cycle_saving_percent(min(target, self.planner.max_target_speed_mps)) >= \
-            self.eco_min_cycle_saving_percent
+        saving = self.cycle_saving_percent(min(target, self.planner.max_target_speed_mps))
+        return saving < self.min_cycle_saving_percent or saving >= self.eco_min_cycle_saving_percent
 
     def _follow(self, reason: str) -> None:
         self.mode, self._setpoints, self._plan_t, self.planned_gap_m = FOLLOW, None, None, None
