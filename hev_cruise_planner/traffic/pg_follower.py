@@ -6,13 +6,17 @@
 - **pulse and glide** (``png``): every ``replan_period_s`` (0.1 s: 10 Hz) it asks the receding-horizon planner
   (:class:`~hev_cruise_planner.planning.receding.HorizonPlanner`, free mode) for a plan from the measured state and
   follows it sample by sample until the next re-plan;
-- **follow** (``follow``): the ACC law (:class:`~.acc.AccController`: the cruise baseline's speed controller and
-  the constant-time-gap law, whichever accelerates less) at the current time gap within
+- **follow** (``follow``): behind a lead that is the target, where the planner's orbit at the lead's speed saves
+  at least ``eco_min_cycle_saving_percent`` (5 %: below about 70 km/h), the eco-following law
+  (:class:`~.eco_follow.EcoFollowLaw`: pulse and glide inside the band by a switching law, no optimiser;
+  ``follow_law='acc'``: not used, the follower of before); elsewhere the ACC law (:class:`~.acc.AccController`:
+  the cruise baseline's speed controller and the constant-time-gap law, whichever accelerates less) at the
+  current time gap within
   ``follow_time_gap_range_s`` (1.6-2.6 s, :meth:`PulseGlideFollower.follow_time_gap_s`): inside it the law only
   matches the lead's speed and lets the gap float, so that a plan dropped mid-pulse is not followed by a pull
   back to a set gap (with a fixed 2.1 s such pulls took up to 32 kW and regenerative braking, and cost more than
   the pulse and glide saved). While following it probes for a plan every ``probe_period_s`` (1 s) with a larger
-  iteration budget (the ACC law commands meanwhile: a probe is never late). It plans only where the periodic
+  iteration budget (the follow law commands meanwhile: a probe is never late). It plans only where the periodic
   orbit at the target saves at least ``min_cycle_saving_percent`` (5 %) on constant speed: above about 70 km/h
   the orbit saves too little to pay for the plans' gap closures to a lead whose speed keeps changing
   (docs/traffic.md).
@@ -66,6 +70,7 @@ from ..sim.plant import PlantError
 from ..vehicle import model
 from ..vehicle.params import HEVParams
 from .acc import AccController
+from .eco_follow import EcoFollowLaw
 from .lead import LeadState
 from .safety import GapBand
 from .speed_limit import SpeedLimit
@@ -86,6 +91,8 @@ TARGET_STEP_KMH = 1.0
 LIMIT_PREVIEW_S = 5.0                  # the ACC's set speed: the lowest limit within this many seconds ahead
 SPEED_LIMIT_TOLERANCE_MPS = 0.05       # a plan's speed may exceed the limit by the NLP's tolerance
 PNG, FOLLOW = 'png', 'follow'
+FOLLOW_LAWS = ('eco', 'acc')           # the follow mode's law behind a lead (eco: :mod:`.eco_follow` where it pays)
+DEFAULT_FOLLOW_LAW = 'eco'
 
 
 class SpeedLimitedAcc(AccController):
@@ -131,8 +138,13 @@ class PulseGlideFollower:
                  min_cycle_saving_percent: float = DEFAULT_MIN_CYCLE_SAVING_PERCENT,
                  centre_gain: float = DEFAULT_CENTRE_GAIN,
                  follow_time_gap_range_s: tuple[float, float] | None = DEFAULT_FOLLOW_TIME_GAP_RANGE_S,
-                 soc_reference: float | None = None, max_replan_wall_s: float | None = None):
+                 soc_reference: float | None = None, max_replan_wall_s: float | None = None,
+                 follow_law: str = DEFAULT_FOLLOW_LAW,
+                 eco_min_cycle_saving_percent: float = DEFAULT_MIN_CYCLE_SAVING_PERCENT):
         self.params = params
+        if follow_law not in FOLLOW_LAWS:
+            raise ValueError(f'follow_law must be one of {FOLLOW_LAWS}, got {follow_law!r}')
+        self.follow_law = follow_law
         self.band = band or GapBand()
         for name, x in (('replan_period_s', replan_period_s), ('probe_period_s', probe_period_s)):
             if not (isinstance(x, (int, float)) and math.isfinite(x) and x > 0):
@@ -166,6 +178,9 @@ class PulseGlideFollower:
             raise ValueError('the planner must be budgeted in iterations (max_plan_iterations) for a simulated drive')
         self.acc = SpeedLimitedAcc(params, target_speed_mps, self.band, speed_limit=speed_limit, time_gap_s=h,
                                    soc_reference=soc_reference)
+        self.eco = EcoFollowLaw(params, self.band, soc_reference=soc_reference) if follow_law == 'eco' else None
+        self.eco_steps = 0
+        self.eco_min_cycle_saving_percent = float(eco_min_cycle_saving_percent)
         self.set_speed_mps = float(target_speed_mps)
         self.soc_reference = soc_reference
         self.mode = FOLLOW
@@ -211,6 +226,8 @@ class PulseGlideFollower:
     def __call__(self, measurement: Measurement, lead: LeadState | None, grade_percent: float,
                  dt_s: float) -> tuple[float, float]:
         t = measurement.t_s
+        if self.eco is not None and self.eco.soc_reference is None:     # the SOC at the first call, as the ACC's
+            self.eco.soc_reference = measurement.soc if self.soc_reference is None else self.soc_reference
         if t >= self._next_plan_t - 1e-9:
             why = self._replan(measurement, lead)
             if why is not None:
@@ -224,6 +241,11 @@ class PulseGlideFollower:
                 sp = self._setpoints
                 k = min(int(math.floor((t - self._plan_t) / self.replan_period_s + 1e-9)), sp['t_s'].size - 1)
                 command = (float(sp['engine_power_w'][k]), float(sp['motor_power_w'][k]))
+        if command is None and self._eco_pays(measurement, lead):
+            command = self.eco(measurement, lead, grade_percent, dt_s)
+            self.eco_steps += 1
+        elif self.eco is not None:
+            self.eco.reset()
         if command is None:
             self.acc.time_gap_s = self.follow_time_gap_s(measurement.speed_mps, lead)
             command = self.acc(measurement, lead, grade_percent, dt_s)
@@ -246,6 +268,25 @@ class PulseGlideFollower:
         if speed_mps < self.min_plan_speed_mps:
             return float(min(self.plan_time_gap_s, hi))
         return float(min(max((lead.gap_m - d0) / speed_mps, lo), hi))
+
+    def _eco_pays(self, measurement: Measurement, lead: LeadState | None) -> bool:
+        """Whether the follow mode's law is the eco-following law now: behind a lead that is the target (not faster
+        than the set speed or the limit ahead), wherever the planner is not asked to plan (the orbit at the lead's
+        speed, rounded as the plans' target, saves less than ``min_cycle_saving_percent``: by default above about
+        70 km/h) or the orbit saves at least ``eco_min_cycle_saving_percent`` (5 %), or the lead is slower than the
+        planner's lowest target. So by default everywhere behind such a lead; a planner told to plan where its orbit
+        saves less than 5 % (``min_cycle_saving_percent`` below it) keeps the ACC law there, whose steady following
+        its plans start from."""
+        if self.eco is None or lead is None:
+            return False
+        cap = self.cap_mps(measurement)
+        if lead.speed_mps > cap:
+            return False
+        target = round(lead.speed_mps * 3.6 / TARGET_STEP_KMH) * TARGET_STEP_KMH / 3.6
+        if target < self.planner.min_target_speed_mps:
+            return True
+        saving = self.cycle_saving_percent(min(target, self.planner.max_target_speed_mps))
+        return saving < self.min_cycle_saving_percent or saving >= self.eco_min_cycle_saving_percent
 
     def _follow(self, reason: str) -> None:
         self.mode, self._setpoints, self._plan_t, self.planned_gap_m = FOLLOW, None, None, None
@@ -365,11 +406,12 @@ class PulseGlideFollower:
     # --- the report ----------------------------------------------------------------------------------------
 
     def stats(self) -> dict:
-        """Plans made, the share of steps in pulse-and-glide, why it followed, the wall time (ms) of the 10 Hz
-        re-plans (``replan_time_ms``) and of the probes (``probe_time_ms``)."""
+        """Plans made, the share of steps in pulse-and-glide and under the eco-following law, why it followed, the
+        wall time (ms) of the 10 Hz re-plans (``replan_time_ms``) and of the probes (``probe_time_ms``)."""
         steps = sum(self.mode_steps.values())
         return {'plans': self.plans, 'replans': len(self.replan_times_s), 'probes': len(self.probe_times_s),
                 'pulse_glide_fraction': self.mode_steps[PNG] / steps if steps else 0.0,
+                'eco_follow_fraction': self.eco_steps / steps if steps else 0.0,
                 'follow_reasons': dict(self.follow_reasons), 'replan_time_ms': time_stats_ms(self.replan_times_s),
                 'probe_time_ms': time_stats_ms(self.probe_times_s)}
 
