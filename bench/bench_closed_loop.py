@@ -34,7 +34,7 @@ ROOT = os.path.dirname(HERE)
 sys.path.insert(0, ROOT)
 
 from hev_cruise_planner.ocp.transcription import Transcription  # noqa: E402
-from hev_cruise_planner.planning import receding  # noqa: E402
+from hev_cruise_planner.planning import choice, receding  # noqa: E402
 from hev_cruise_planner.planning.controller import HorizonController  # noqa: E402
 from hev_cruise_planner.planning.receding import HorizonPlanner  # noqa: E402
 from hev_cruise_planner.study.closed_loop import ClosedLoopCase, run_study  # noqa: E402
@@ -80,7 +80,7 @@ def report(name: str, d: dict) -> str:
 class Breakdown:
     """Times the parts of the re-plans while it is entered: Newton's method on the barrier problem
     (Transcription.solve_barrier, converged or not), IPOPT (Transcription.solve on a closed-loop NLP), the
-    forward simulation (receding.confirm) and the hold candidate (receding.hold_candidate), wrapped where the
+    forward simulation (receding.confirm) and the hold candidate (choice.hold_candidate), wrapped where the
     planner looks them up; each call's wall time in ms, IPOPT's iterations and how many barrier attempts
     converged."""
 
@@ -90,7 +90,7 @@ class Breakdown:
         self.barrier_converged = 0
 
     def __enter__(self):
-        self._saved = (Transcription.solve, Transcription.solve_barrier, receding.confirm, receding.hold_candidate)
+        self._saved = (Transcription.solve, Transcription.solve_barrier, receding.confirm, choice.hold_candidate)
         solve, solve_barrier, confirm, hold = self._saved
 
         def timed(name, function):
@@ -119,11 +119,11 @@ class Breakdown:
         Transcription.solve = timed_solve
         Transcription.solve_barrier = timed('barrier Newton', counted_barrier)
         receding.confirm = timed('forward simulation', confirm)
-        receding.hold_candidate = timed('hold candidate', hold)
+        choice.hold_candidate = timed('hold candidate', hold)
         return self
 
     def __exit__(self, *exc):
-        Transcription.solve, Transcription.solve_barrier, receding.confirm, receding.hold_candidate = self._saved
+        Transcription.solve, Transcription.solve_barrier, receding.confirm, choice.hold_candidate = self._saved
 
     def report(self) -> str:
         lines = []

@@ -45,6 +45,7 @@ class HoldReason(enum.Enum):
     CYCLE_DOES_NOT_PAY = 'cycle_does_not_pay'    # pulse-and-glide saves nothing at this target: no NLP tried
     CHEAPER = 'cheaper'                          # the confirmed NLP plan was no cheaper than holding the target
     NO_PLAN_CONFIRMED = 'no_plan_confirmed'      # every NLP start was refused (solver, check or budget)
+    OFF_TARGET = 'off_target'                    # the confirmed NLP plan ran away from the virtual vehicle
 
 
 class RejectionKind(enum.StrEnum):
@@ -56,6 +57,7 @@ class RejectionKind(enum.StrEnum):
     NEWTON = 'newton'          # a Newton method did not converge, or had nothing to start from; the next took over
     CHECK = 'check'            # the forward simulation refused the point
     DEARER = 'dearer'          # confirmed, but no cheaper than holding the target
+    OFF_TARGET = 'off_target'  # confirmed, but it leaves the virtual vehicle further than the orbit swings (choice)
 
 
 # rejections that depend on the plan's budget: where the budget is wall time, on the machine's speed and load

@@ -35,21 +35,20 @@ import numpy as np
 from ..errors import InvalidRequest, PlanningError
 from ..kinds import Mode
 from ..ocp.closed_loop_starts import hill_schedule, mechanism_start, scheduled_start, shifted_start_sources
-from ..ocp.forward_sim import confirm, planned_fuel_l
+from ..ocp.forward_sim import confirm
 from ..ocp.problem import CLOSED_LOOP_PARAMETERS, PhaseTrajectory, ProblemSpec, horizon_spec
 from ..ocp.transcription import Transcription
 from ..sim.baseline import BASELINE_MAX_ACCEL_MPS2
 from ..sim.plant import PlantError
 from ..solvers.options import IPOPT_NO_WALL_TIME_S, NLP_TOL, PLAN_GRADE_SPEED_REL_TOL, PLAN_SIM_RTOL, PLAN_SOC_TOL
 from ..vehicle import model, pulse_cycles
-from ..vehicle.equivalence import corrected_fuel_l
 from ..vehicle.loader import load_params
 from ..vehicle.params import HEVParams
 from ..vehicle.road import GradePreview
 from . import checks
 from .chain import Attempt, Budget, Candidate, Iterations, Share, StartChain, Tally, WallClock, run_chain
 from .checks import integer_in
-from .hold import hold_candidate
+from .choice import choose
 from .horizon_defaults import (
     CLOSED_LOOP_HORIZON_RANGE_S,
     CLOSED_LOOP_HORIZON_S,
@@ -67,8 +66,7 @@ from .horizon_defaults import (
     SOC_SUSTAIN_BAND,
     SPEED_AT_TARGET_MPS,
 )
-from .outcomes import HoldReason, HorizonPlan, PlanKind, Rejection, RejectionKind, Start
-from .plan import Plan
+from .outcomes import HorizonPlan, Rejection, RejectionKind, Start
 from .reference import (
     DEFAULT_MIN_OFF_S,
     DEFAULT_MIN_ON_S,
@@ -334,7 +332,7 @@ class HorizonPlanner:
         tally = Tally(self.budget(started))
         candidate = self._solve_nlp(req, grade_preview, elapsed_s, tally) if req.cycle.pays else None
         try:
-            result = self._choose(req, candidate, grade_preview, tally)
+            result = choose(self, req, candidate, grade_preview, tally)
         except PlantError as exc:       # holding the target leaves the model's range (a climb too steep for it)
             raise PlanningError(f'holding the target from this state: {exc}') from None
         self._last = candidate
@@ -455,45 +453,6 @@ class HorizonPlanner:
             return confirm(self.params, sol.phases, req.target, grade=None if flat else grade, **tolerances)
         return run_chain(StartChain('closed_loop', self.starts(req, spec, elapsed_s, hill_start)), solve, check,
                          tally)
-
-    def _choose(self, req: PlanRequest, candidate: Candidate | None, grade_preview, tally: Tally) -> HorizonPlan:
-        """The NLP plan if it is no dearer than holding the target (by corrected_fuel_l per distance), else
-        the hold plan, over the NLP plan's horizon (or the nominal one)."""
-        p, target, rejected = self.params, req.target, tally.rejected
-        horizon = (sum(float(ph.t_s[-1] - ph.t_s[0]) for ph in candidate.solution.phases) if candidate is not None
-                   else self.horizon_s)
-        hold = hold_candidate(p, req.v0, req.soc0, target, req.soc_end, horizon, grade_preview, req.engine_on)
-        hold_cost = corrected_fuel_l(p, hold.fuel_l, hold.starts, self.start_penalty_l, req.soc_end, hold.final_soc,
-                                     hold.final_speed_mps, target)
-        common = dict(target_speed_mps=target, horizon_s=horizon, hold_corrected_fuel_l=hold_cost,
-                      hold_distance_m=hold.distance_m, solve_time_s=0.0, iterations=tally.iterations, hold=hold,
-                      rejected=rejected, params=p)
-        if candidate is not None:
-            label, spec, sol = candidate.label, candidate.spec, candidate.solution
-            phases = sol.phases
-            last = phases[-1]
-            fuel = planned_fuel_l(p, phases)
-            starts = spec.closed_loop.engine_starts(spec)
-            cost = corrected_fuel_l(p, fuel, starts, self.start_penalty_l, req.soc_end, float(last.soc[-1]),
-                                    float(last.speed_mps[-1]), target)
-            distance = float(last.distance_m[-1])
-            if model.l_per_100km(cost, distance) <= model.l_per_100km(hold_cost, hold.distance_m):
-                cs_power, cs_fuel = model.constant_speed_fuel(p, target)
-                plan = Plan(mode=self.mode, target_speed_mps=target, soc0=req.soc_in, horizon_s=horizon,
-                            fuel_l_per_100km=model.l_per_100km(fuel, distance), cs_fuel_l_per_100km=float(cs_fuel),
-                            cs_engine_power_w=float(cs_power), knot_times_s=list(sol.knot_times_s),
-                            converged=sol.converged, solve_time_s=0.0, phases=phases,
-                            charging_modes=sol.charging_modes, start=label, iterations=tally.iterations,
-                            forward_sim=candidate.check, rejected=rejected, params=p)
-                return HorizonPlan(kind=PlanKind.PULSE_GLIDE, corrected_fuel_l=cost, distance_m=distance,
-                                   engine_starts=starts, start=label, converged=sol.converged, plan=plan, spec=spec,
-                                   **common)
-            rejected[label] = Rejection(RejectionKind.DEARER, 'no cheaper than holding the target')
-            reason = HoldReason.CHEAPER
-        else:
-            reason = HoldReason.NO_PLAN_CONFIRMED if rejected else HoldReason.CYCLE_DOES_NOT_PAY
-        return HorizonPlan(kind=PlanKind.HOLD, corrected_fuel_l=hold_cost, distance_m=hold.distance_m,
-                           engine_starts=hold.starts, start=Start.HOLD, converged=True, hold_reason=reason, **common)
 
     def validate(self, v0_mps: float, soc0: float, target_speed_mps: float) -> None:
         """Raise :class:`~hev_cruise_planner.errors.InvalidRequest` if :meth:`plan` would refuse this state and

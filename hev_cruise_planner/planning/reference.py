@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
+from scipy.integrate import solve_ivp
 
 from ..kinds import Mode
 from ..vehicle import model, pulse_cycles
@@ -63,6 +64,7 @@ class ReferenceCycle:
     cs_rate_l_per_s: float
     pays: bool
     soc_swing: float = 0.0               # fixed mode: SOC gained in the pulse (and spent in the glide)
+    excursion_m: float = 0.0             # free mode: how far the orbit swings about the virtual vehicle, m
 
 
 def plan_cycles(mode: str, horizon_s: float, period_s: float, one_cycle: bool = False) -> int:
@@ -83,6 +85,20 @@ def plan_horizon_s(mode: str, cycles: int, period_s: float, one_cycle: bool = Fa
     if mode == Mode.FIXED and one_cycle:
         return max(period_s, float(PERIODIC_HORIZON_S[Mode.FIXED]))
     return cycles * period_s
+
+
+def orbit_excursion_m(p: HEVParams, pulse_power_w: float, pulse_s: float, period_s: float, v_low_mps: float,
+                      target_speed_mps: float) -> float:
+    """How far the engine-on/off orbit swings about a virtual vehicle at its mean speed, peak to peak, m: the
+    cycle simulated from v_low (:func:`~hev_cruise_planner.vehicle.pulse_cycles.on_off_rhs`, DOP853, 1e-9), its
+    s(t) - v_e t sampled every period / 2000 (sampling error below 1e-3 m). A plan that enters the orbit and ends
+    on the virtual vehicle stays within this of it (28.2, 31.6 and 41.4 m at 80, 60 and 40 km/h)."""
+    rhs = pulse_cycles.on_off_rhs(p, pulse_power_w, pulse_s)
+    sol = solve_ivp(rhs, (0.0, period_s), [0.0, v_low_mps], method='DOP853', rtol=1e-9, atol=1e-9,
+                    dense_output=True, max_step=0.5)
+    t = np.linspace(0.0, period_s, 2001)
+    offset = sol.sol(t)[0] - target_speed_mps * t
+    return float(offset.max() - offset.min())
 
 
 @lru_cache(maxsize=64)
@@ -130,4 +146,5 @@ def reference_cycle(p: HEVParams, mode: str, target_speed_mps: float, start_pena
         return none
     rate, period, (v_low, v_high, t_pulse, fuel) = best
     return ReferenceCycle(mode, v, period, float(t_pulse), float(v_low), float(v_high), float(sweet), float(fuel),
-                          float(rate), cs_rate, rate < cs_rate)
+                          float(rate), cs_rate, rate < cs_rate,
+                          excursion_m=orbit_excursion_m(p, sweet, float(t_pulse), period, float(v_low), v))
