@@ -21,8 +21,15 @@ from .hold import hold_candidate
 from .outcomes import HoldReason, HorizonPlan, PlanKind, Rejection, RejectionKind, Start
 from .plan import Plan
 
-# a plan may leave the virtual vehicle this much further than the orbit's own excursion allows, m (the plan's
-# distance is the NLP's collocated one; a metre is well above its error and well below a cycle's 28-41 m)
+# How far a plan may take the vehicle from the virtual vehicle, in peak-to-peak swings of the periodic orbit about it
+# (ReferenceCycle.excursion_m: 28.2, 31.6 and 41.4 m at 80, 60 and 40 km/h). A plan that ends on the orbit can start
+# anywhere in its phase, so one swing is its least room; on hills the optimum also runs ahead on the descents and
+# falls behind on the rises: on the +-3 % sine hills (docs/roads/rolling_hills_3pct.csv, 300 s at 60 km/h, free
+# mode) a band of 1 swing refused 59 of its 300 plans (saving 6.82 -> 5.80 %), 1.5 and 2 swings none. Two swings
+# (63 m at 60 km/h): on piecewise_4's 2.8 km descents the plans had run 184 m ahead.
+RUN_AWAY_SWINGS = 2.0
+# beyond the band by more than this, m (the plan's distance is the NLP's collocated one; a metre is well above
+# its error)
 RUN_AWAY_MARGIN_M = 1.0
 
 
@@ -41,12 +48,14 @@ def virtual_vehicle_offsets(phases, target_speed_mps: float, gap_m: float) -> np
 
 
 def runs_away(offsets: np.ndarray, gap_m: float, excursion_m: float) -> bool:
-    """Does a plan take the vehicle further from the virtual vehicle than it is now and than the periodic orbit
-    itself swings (``excursion_m``, :attr:`~.reference.ReferenceCycle.excursion_m`), by more than
-    RUN_AWAY_MARGIN_M? Such a plan puts the return to the virtual vehicle at the end of its horizon, which the
-    next plan moves on again: on a long descent the vehicle ran 184 m ahead (issue 27). Refused, the drive holds
-    (:func:`hold_speed_mps`) and the lead cannot grow beyond max(the lead now, excursion_m)."""
-    ahead, behind = max(-gap_m, excursion_m), min(-gap_m, -excursion_m)
+    """Does a plan (its :func:`virtual_vehicle_offsets`) take the vehicle further from the virtual vehicle than
+    it is now and than RUN_AWAY_SWINGS of the periodic orbit's own swing (``excursion_m``,
+    :attr:`~.reference.ReferenceCycle.excursion_m`), by more than RUN_AWAY_MARGIN_M? Such a plan puts the return
+    to the virtual vehicle at the end of its horizon, which the next plan moves on again: on a long descent the
+    vehicle ran 184 m ahead (issue 27). Refused, the drive holds (:func:`hold_speed_mps`), so that the lead
+    cannot grow beyond max(the lead now, the band)."""
+    band = RUN_AWAY_SWINGS * excursion_m
+    ahead, behind = max(-gap_m, band), min(-gap_m, -band)
     return bool(np.max(offsets) > ahead + RUN_AWAY_MARGIN_M or np.min(offsets) < behind - RUN_AWAY_MARGIN_M)
 
 
@@ -78,7 +87,7 @@ def choose(planner, req, candidate, grade_preview, tally) -> HorizonPlan:
         if planner.mode is Mode.FREE and runs_away(offsets, req.gap_m, req.cycle.excursion_m):
             rejected[label] = Rejection(RejectionKind.OFF_TARGET, (
                 f'leaves the virtual vehicle ({offsets.min():.1f} to {offsets.max():.1f} m ahead of it, now '
-                f'{-req.gap_m:.1f}; the orbit swings {req.cycle.excursion_m:.1f} m)'))
+                f'{-req.gap_m:.1f}; the band {RUN_AWAY_SWINGS * req.cycle.excursion_m:.1f} m)'))
             reason = HoldReason.OFF_TARGET
         elif model.l_per_100km(cost, distance) <= model.l_per_100km(hold_cost, hold.distance_m):
             cs_power, cs_fuel = model.constant_speed_fuel(p, target)
