@@ -78,25 +78,24 @@ def test_hold_speed_closes_the_gap_within_the_band():
 
 
 def test_on_a_long_descent_a_plan_that_runs_ahead_is_refused_and_the_hold_closes_the_gap(planner):
-    """2.3 km down the 3.3 % descent at 60 km/h, engine off, on the virtual vehicle: the NLP's optimum coasts
-    down the rest of the descent and would be 78 m ahead of the virtual vehicle before its end (twice the orbit's
-    swing is 63 m). Such plans are how a drive on piecewise_4 ran 2.5 % fast: each put the return at its own
-    end, which the next moved on. It is refused; the hold plan holds the target. 40 m ahead of the virtual vehicle,
-    the hold holds 40 m / 60 s below the target, so that it is back on the virtual vehicle over the nominal
-    horizon (the baseline's PI on the model: its integrated speed error after the step decays as t e^{-t/4 s},
-    well below a metre after the 20 s or more of a hold)."""
+    """2.3 km down the 3.3 % descent, at 19.5 m/s on the virtual vehicle with the engine off: the NLP's optimum
+    coasts down the rest of the descent and would be 109 m ahead of the virtual vehicle before its end (the band,
+    three of the orbit's swings, is 95 m). Such plans are how a drive on piecewise_4 ran 2.5 % fast: each put the
+    return at its own end, which the next moved on. It is refused for the hold plan. 40 m ahead of the virtual
+    vehicle at the target, the hold holds 40 m / 60 s below the target, so that it is back on the virtual vehicle
+    over the nominal horizon (the baseline's PI on the model: its integrated speed error after the step decays as
+    t e^{-t/4 s}, well below a metre after the 20 s or more of a hold)."""
     target = 60 * KMH
     preview = DESCENT.preview(2500.0, planner.preview_length_m(target) + 80.0)
-    on = planner.plan(target, 0.51, target, preview, 0.0, engine_on=False)
-    assert on.kind == 'hold' and on.hold_reason is HoldReason.OFF_TARGET
-    assert [r.kind for r in on.rejected.values()] == [RejectionKind.OFF_TARGET]
-    hold = on.hold
-    assert np.all(np.abs(hold.speed_mps - target) < 0.05)           # the target, regenerating down the hill
+    fast = planner.plan(19.5, 0.51, target, preview, 0.0, engine_on=False)
+    assert fast.kind == 'hold' and fast.hold_reason is HoldReason.OFF_TARGET
+    assert [r.kind for r in fast.rejected.values()] == [RejectionKind.OFF_TARGET]
 
     ahead = planner.plan(target, 0.51, target, preview, -40.0, engine_on=False)
-    assert ahead.kind == 'hold'
     duration = ahead.hold.engine_power_w.size * HOLD_STEP_S
     assert ahead.hold.distance_m == pytest.approx((target - 40.0 / planner.horizon_s) * duration, abs=1.0)
+    on = planner.plan(target, 0.51, target, preview, 0.0, engine_on=False)
+    assert on.hold.distance_m == pytest.approx(target * on.hold.engine_power_w.size * HOLD_STEP_S, abs=1.0)
 
 
 def test_offsets_are_measured_from_the_virtual_vehicle(planner):

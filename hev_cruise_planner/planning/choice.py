@@ -22,12 +22,14 @@ from .outcomes import HoldReason, HorizonPlan, PlanKind, Rejection, RejectionKin
 from .plan import Plan
 
 # How far a plan may take the vehicle from the virtual vehicle, in peak-to-peak swings of the periodic orbit about it
-# (ReferenceCycle.excursion_m: 28.2, 31.6 and 41.4 m at 80, 60 and 40 km/h). A plan that ends on the orbit can start
-# anywhere in its phase, so one swing is its least room; on hills the optimum also runs ahead on the descents and
-# falls behind on the rises: on the +-3 % sine hills (docs/roads/rolling_hills_3pct.csv, 300 s at 60 km/h, free
-# mode) a band of 1 swing refused 59 of its 300 plans (saving 6.82 -> 5.80 %), 1.5 and 2 swings none. Two swings
-# (63 m at 60 km/h): on piecewise_4's 2.8 km descents the plans had run 184 m ahead.
-RUN_AWAY_SWINGS = 2.0
+# (ReferenceCycle.excursion_m: 28.2, 31.6 and 41.4 m at 80, 60 and 40 km/h). Entering the orbit a plan swings more
+# than the orbit (on the flat from the target speed: 44.6 m at 60 km/h, test_choice), and on hills the optimum runs
+# ahead on the descents and falls behind on the rises: the cold plans on the +-3 % sine hills from 250 m before a
+# crest (test_horizon) reach 82 m ahead, 2.6 swings; in the 600 s hill drive at 60 km/h a band of 2 swings refused
+# one plan (saving 8.46 -> 8.00 %, 7.97 -> 7.96 % at equal distance and time), 3 swings none. On the generated road
+# piecewise_4 the plans had run 184 m ahead down its 2.8 km descents; with 3 swings (95 m at 60 km/h) the drive's
+# mean speed is 0.33 % above the target (docs/closed_loop.md).
+RUN_AWAY_SWINGS = 3.0
 # beyond the band by more than this, m (the plan's distance is the NLP's collocated one; a metre is well above
 # its error)
 RUN_AWAY_MARGIN_M = 1.0
