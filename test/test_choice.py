@@ -80,7 +80,7 @@ def test_hold_speed_closes_the_gap_within_the_band():
 def test_on_a_long_descent_a_plan_that_runs_ahead_is_refused_and_the_hold_closes_the_gap(planner):
     """2.3 km down the 3.3 % descent, at 19.5 m/s on the virtual vehicle with the engine off: the NLP's optimum
     coasts down the rest of the descent and would be 109 m ahead of the virtual vehicle before its end (the band,
-    three of the orbit's swings, is 95 m). Such plans are how a drive on piecewise_4 ran 2.5 % fast: each put the
+    three of the orbit's swings, is 95 m). Such plans are how a drive on piecewise_4 ran 1.8 % fast: each put the
     return at its own end, which the next moved on. It is refused for the hold plan. 40 m ahead of the virtual
     vehicle at the target, the hold holds 40 m / 60 s below the target, so that it is back on the virtual vehicle
     over the nominal horizon (the baseline's PI on the model: its integrated speed error after the step decays as

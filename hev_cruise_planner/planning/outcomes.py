@@ -99,7 +99,7 @@ class HorizonPlan:
     """One closed-loop plan (SI units; times from the measurement). ``kind``: PlanKind.PULSE_GLIDE (an NLP plan,
     forward-simulated) or PlanKind.HOLD (the hold candidate, for ``hold_reason``).
 
-    ``corrected_fuel_l`` (and ``hold_corrected_fuel_l``, holding the target from the same state) is the measure
+    ``corrected_fuel_l`` (and ``hold_corrected_fuel_l``, the hold candidate from the same state) is the measure
     by which the planner compares the two (:func:`~hev_cruise_planner.vehicle.equivalence.corrected_fuel_l`):
     fuel burnt, start penalties, and the fuel equivalents of the SOC and the speed a plan leaves against the
     target state (the target speed, the plan's terminal SOC reference). Both plans start from the measured

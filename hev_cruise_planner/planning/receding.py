@@ -17,9 +17,10 @@ The pieces, each in its own module:
 * every NLP point is verified by :func:`~hev_cruise_planner.ocp.forward_sim.confirm` (forward simulation, on
   the grade);
 * :mod:`.hold`: what holding the target speed from the same state costs on the same road ahead (the baseline
-  cruise control run on the model); the plan returned is never worse than it (by
+  cruise control run on the model, at the speed that closes the gap to the virtual vehicle over the nominal
+  horizon); :mod:`.choice` returns the NLP plan where it is no worse than that (by
   :func:`~hev_cruise_planner.vehicle.equivalence.corrected_fuel_l`, which counts the SOC and speed left at the
-  end as fuel).
+  end as fuel) and, in free mode, does not run away from the virtual vehicle.
 
 Defaults: :mod:`.reference`'s and :mod:`.horizon_defaults`' (docs/closed_loop.md). Pure Python, no ROS.
 """
@@ -321,8 +322,9 @@ class HorizonPlanner:
         out of its range; nothing changes) and :class:`~hev_cruise_planner.errors.PlanningError` where no
         plan can be made (holding the target from this state leaves the model's range). Otherwise returns a
         plan, every figure finite: the NLP's, or the hold candidate where no NLP point is confirmed within the
-        plan's budget (:meth:`budget`) or the NLP's is no cheaper (by ``corrected_fuel_l``, which may be
-        negative: see :class:`~.outcomes.HorizonPlan`).
+        plan's budget (:meth:`budget`), the NLP's is no cheaper (by ``corrected_fuel_l``, which may be
+        negative: see :class:`~.outcomes.HorizonPlan`) or it runs away from the virtual vehicle
+        (:func:`~.choice.runs_away`).
         """
         started = time.perf_counter()
         req = self.request(v0_mps, soc0, target_speed_mps, gap_m, soc_reference, engine_on, first_min_s)
