@@ -45,6 +45,7 @@ class HoldReason(enum.Enum):
     CYCLE_DOES_NOT_PAY = 'cycle_does_not_pay'    # pulse-and-glide saves nothing at this target: no NLP tried
     CHEAPER = 'cheaper'                          # the confirmed NLP plan was no cheaper than holding the target
     NO_PLAN_CONFIRMED = 'no_plan_confirmed'      # every NLP start was refused (solver, check or budget)
+    OFF_TARGET = 'off_target'                    # the confirmed NLP plan ran away from the virtual vehicle
 
 
 class RejectionKind(enum.StrEnum):
@@ -56,6 +57,7 @@ class RejectionKind(enum.StrEnum):
     NEWTON = 'newton'          # a Newton method did not converge, or had nothing to start from; the next took over
     CHECK = 'check'            # the forward simulation refused the point
     DEARER = 'dearer'          # confirmed, but no cheaper than holding the target
+    OFF_TARGET = 'off_target'  # confirmed, but it leaves the virtual vehicle further than the orbit swings (choice)
 
 
 # rejections that depend on the plan's budget: where the budget is wall time, on the machine's speed and load
@@ -97,7 +99,7 @@ class HorizonPlan:
     """One closed-loop plan (SI units; times from the measurement). ``kind``: PlanKind.PULSE_GLIDE (an NLP plan,
     forward-simulated) or PlanKind.HOLD (the hold candidate, for ``hold_reason``).
 
-    ``corrected_fuel_l`` (and ``hold_corrected_fuel_l``, holding the target from the same state) is the measure
+    ``corrected_fuel_l`` (and ``hold_corrected_fuel_l``, the hold candidate from the same state) is the measure
     by which the planner compares the two (:func:`~hev_cruise_planner.vehicle.equivalence.corrected_fuel_l`):
     fuel burnt, start penalties, and the fuel equivalents of the SOC and the speed a plan leaves against the
     target state (the target speed, the plan's terminal SOC reference). Both plans start from the measured
