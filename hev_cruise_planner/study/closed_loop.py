@@ -34,7 +34,6 @@ from __future__ import annotations
 import math
 import os
 import time
-import traceback
 from collections import Counter
 from dataclasses import asdict, dataclass, field
 
@@ -54,7 +53,7 @@ from ..vehicle.equivalence import distance_fuel_equivalent_l, kinetic_fuel_equiv
 from ..vehicle.loader import load_params
 from ..vehicle.params import HEVParams
 from ..vehicle.road import GradeProfile, rolling_hills
-from .compute import Runner
+from .compute import Runner, unexpected_failure
 
 HILLS_WAVELENGTH_M = 2000.0          # rolling hills: one rise and one descent every 2 km (docs/roads)
 HILLS_MIN_LENGTH_M = 20000.0         # ... over at least 20 km, and at least twice the drive at the target speed
@@ -259,9 +258,7 @@ def run_case(case: ClosedLoopCase) -> dict:
     except (InvalidRequest, PlantError, PlanningError, ValueError) as exc:
         row.update({'success': False, 'status': f'{type(exc).__name__}: {exc}'})
     except Exception as exc:       # a bug: kept with where it happened, so that one drive does not end a study
-        frame = traceback.extract_tb(exc.__traceback__)[-1]
-        row.update({'success': False, 'status': f'unexpected {type(exc).__name__}: {exc} '
-                                                f'({os.path.basename(frame.filename)}:{frame.lineno})'})
+        row.update({'success': False, 'status': unexpected_failure(exc)})
     else:
         row.update(run.report)
         row.update({'success': True, 'status': 'ok'})

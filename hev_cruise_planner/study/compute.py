@@ -16,8 +16,10 @@ scheduler. The closed-loop study (:mod:`.closed_loop`) runs its drives on the sa
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
+import traceback
 from contextlib import contextmanager
 
 import numpy as np
@@ -45,6 +47,13 @@ PROFILE_DRAWN_KEYS = ('t_s', 'speed_mps', 'soc', 'engine_power_w', 'motor_power_
 
 
 SCHEDULER_TIMEOUT_S = 10.0           # how long a Runner waits for a Dask scheduler to answer, s
+
+
+def unexpected_failure(exc: BaseException) -> str:
+    """The ``status`` of a study row whose drive raised what it should not (a bug): the exception with the file
+    and line where it happened, so that one drive does not end a study and the bug can be found."""
+    frame = traceback.extract_tb(exc.__traceback__)[-1]
+    return f'unexpected {type(exc).__name__}: {exc} ({os.path.basename(frame.filename)}:{frame.lineno})'
 
 
 class ExecutorError(RuntimeError):

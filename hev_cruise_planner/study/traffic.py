@@ -30,7 +30,6 @@ from __future__ import annotations
 import math
 import os
 import time
-import traceback
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -45,7 +44,7 @@ from ..traffic.pg_follower import DEFAULT_REPLAN_PERIOD_S, PulseGlideFollower, S
 from ..traffic.speed_limit import SpeedLimit, read_speed_limit_csv
 from ..vehicle.loader import load_params
 from ..vehicle.params import HEVParams
-from .compute import Runner
+from .compute import Runner, unexpected_failure
 
 FOLLOWING_MODES = ('free',)
 TRACE_EVERY_S = 1.0                    # the rows keep the traces every 1 s (HWFET: 766 samples a drive)
@@ -177,9 +176,7 @@ def run_traffic_case(case: TrafficCase) -> dict:
     except (InvalidRequest, PlantError, PlanningError, ValueError, RuntimeError) as exc:
         row.update({'success': False, 'status': f'{type(exc).__name__}: {exc}'})
     except Exception as exc:       # a bug: kept with where it happened, so that one drive does not end a study
-        frame = traceback.extract_tb(exc.__traceback__)[-1]
-        row.update({'success': False, 'status': f'unexpected {type(exc).__name__}: {exc} '
-                                                f'({os.path.basename(frame.filename)}:{frame.lineno})'})
+        row.update({'success': False, 'status': unexpected_failure(exc)})
     else:
         row.update(d)
         row.update({'success': True, 'status': 'ok', 'traces': {'follower': traces, 'acc': base}})
