@@ -2,7 +2,10 @@
 machine, a disk cache, and nothing at all when compiling is off. Real gcc and CasADi."""
 
 import shutil
+import subprocess
+import sys
 import threading
+import time
 
 import casadi as ca
 import numpy as np
@@ -117,3 +120,89 @@ def test_barrier_newton_takes_its_compiled_functions(tmp_path, monkeypatch):
     np.testing.assert_array_equal(second.x, first.x)
     np.testing.assert_array_equal(second.lam_g, first.lam_g)
     np.testing.assert_array_equal(second.lam_x, first.lam_x)
+
+
+# --- the compiler's bounds: a compile never outlives its bounds, its caller or its process -----------------------
+
+_FAKE_COMPILER = '''
+import subprocess, sys, time
+child = subprocess.Popen([sys.executable, '-c', {child!r}])
+with open({pid_file!r}, 'w') as fh:
+    fh.write(str(child.pid))
+sys.exit(1 if child.wait() else 0)      # as gcc fails when cc1 does
+'''
+
+
+def _fake_compiler(tmp_path, child_code):
+    """A stand-in for gcc that, like gcc with cc1, does its work in a child process whose pid it writes down."""
+    pid_file = tmp_path / 'child.pid'
+    script = tmp_path / 'fake_cc.py'
+    script.write_text(_FAKE_COMPILER.format(child=child_code, pid_file=str(pid_file)))
+    return script, pid_file
+
+
+def _child_pid(pid_file, timeout_s=60.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pid_file.exists() and pid_file.read_text():
+            return int(pid_file.read_text())
+        time.sleep(0.05)
+    raise AssertionError('the fake compiler did not start its child')
+
+
+def _gone(pid, timeout_s=10.0):
+    """True once ``pid`` has ended (no process, or a zombie nobody has reaped yet)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with open(f'/proc/{pid}/stat') as fh:
+                state = fh.read().rsplit(')', 1)[1].split()[0]
+        except (FileNotFoundError, ProcessLookupError):
+            return True
+        if state in ('Z', 'X'):
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_a_compile_past_its_time_is_killed_with_its_children(tmp_path, monkeypatch):
+    monkeypatch.setattr(codegen, 'COMPILE_TIMEOUT_S', 2.0)
+    script, pid_file = _fake_compiler(tmp_path, 'import time; time.sleep(120)')
+    started = time.monotonic()
+    assert codegen.run_compiler([sys.executable, str(script)]) is None
+    assert time.monotonic() - started < 60.0
+    assert _gone(_child_pid(pid_file)), "the compiler's child outlived the timeout"
+
+
+def test_the_cpu_limit_reaches_the_compilers_children(tmp_path, monkeypatch):
+    """The child of the compiler spins; the inherited CPU-time limit ends it long before the wall-time kill."""
+    monkeypatch.setattr(codegen, 'COMPILE_CPU_S', 1)
+    monkeypatch.setattr(codegen, 'COMPILE_TIMEOUT_S', 300.0)
+    script, pid_file = _fake_compiler(tmp_path, 'while True: pass')
+    monkeypatch.setattr(codegen, 'COMPILER', (sys.executable, str(script)))
+    started = time.monotonic()
+    status = codegen.run_compiler(codegen.compile_command(str(tmp_path / 'x.c'), str(tmp_path / 'x.so')))
+    assert status is not None and status != 0
+    assert time.monotonic() - started < 250.0
+    assert _gone(_child_pid(pid_file))
+
+
+def test_a_process_that_exits_takes_its_compilers_along(tmp_path):
+    script, pid_file = _fake_compiler(tmp_path, 'import time; time.sleep(120)')
+    program = (
+        'import sys, threading, time\n'
+        'from hev_cruise_planner.solvers import codegen\n'
+        f'command = [sys.executable, {str(script)!r}]\n'
+        'threading.Thread(target=codegen.run_compiler, args=(command,), daemon=True).start()\n'
+        f'while not __import__("os").path.exists({str(pid_file)!r}): time.sleep(0.05)\n'
+        'time.sleep(0.2)\n')
+    subprocess.run([sys.executable, '-c', program], check=True, timeout=120)
+    assert _gone(_child_pid(pid_file)), "the compiler's child outlived the process that started it"
+
+
+def test_a_source_over_the_bound_is_not_compiled(tmp_path, monkeypatch):
+    monkeypatch.setenv('HEV_CRUISE_PLANNER_CACHE', str(tmp_path))
+    monkeypatch.setattr(codegen, 'MAX_SOURCE_BYTES', 100)
+    assert codegen.compiled(_function('cg_too_large')) is None
+    assert not any(t.name == 'codegen-cg_too_large' for t in threading.enumerate())
+    assert list(tmp_path.iterdir()) == []

@@ -16,14 +16,22 @@ The cache is ``$HEV_CRUISE_PLANNER_CACHE``, else ``$XDG_CACHE_HOME/hev_cruise_pl
 or a writable cache, nothing is compiled and everything runs as before. Files are written under temporary
 names and renamed, so several processes may share the cache; a compile folder that a process left behind
 when it ended mid-compile is removed after an hour, and at most MAX_ENTRIES libraries are kept (the least
-recently used go). Pure Python and CasADi, no ROS.
+recently used go).
+
+A compile is bounded: sources over MAX_SOURCE_BYTES are not compiled (gcc -O1 takes 14 s and 350 MB for a 1 MB
+source here, and grows faster than the source); the compiler runs in its own process group under a CPU-time
+limit (COMPILE_CPU_S) and an address-space limit (COMPILE_MEMORY_BYTES) that its children (cc1, as, ld) inherit, so
+even a compiler orphaned by a killed process ends; the whole group is killed after COMPILE_TIMEOUT_S and when
+the process exits. Pure Python and CasADi, no ROS.
 """
 
 from __future__ import annotations
 
+import atexit
 import hashlib
 import os
 import shutil
+import signal
 import subprocess
 import tempfile
 import threading
@@ -34,8 +42,13 @@ import casadi as ca
 from .build_lock import CASADI_BUILD_LOCK  # loading a library is a CasADi build
 
 COMPILER = ('gcc', '-O1', '-shared', '-fPIC')
+MAX_SOURCE_BYTES = 4_000_000      # larger functions stay in the virtual machine
+COMPILE_CPU_S = 300               # CPU seconds for the compiler and each of its children
+COMPILE_MEMORY_BYTES = 4 << 30    # address space for each of them
+COMPILE_TIMEOUT_S = 600.0         # wall time, then the compiler's process group is killed
 _LOAD_LOCK = threading.Lock()
-_PENDING: set[str] = set()      # entries being compiled by this process
+_PENDING: set[str] = set()        # entries being compiled by this process
+_RUNNING: set = set()             # the compilers' processes (each the leader of its own group)
 
 
 def cache_dir() -> str:
@@ -68,7 +81,7 @@ def compiled(function: ca.Function, on_ready=None) -> ca.Function | None:
     library = os.path.join(folder, f'{key}.so')
     if os.path.exists(library):
         return _load(function.name(), library)
-    if _claim(folder, key):
+    if len(source) <= MAX_SOURCE_BYTES and _claim(folder, key):
         threading.Thread(target=_compile, args=(function.name(), source, folder, key, on_ready),
                          name=f'codegen-{function.name()}', daemon=True).start()
     return None
@@ -91,7 +104,7 @@ def compiled_later(function: ca.Function, on_ready) -> None:
             loaded = _load(function.name(), library)
             if loaded is not None:
                 on_ready(loaded)
-        elif _claim(folder, key):
+        elif len(source) <= MAX_SOURCE_BYTES and _claim(folder, key):
             _compile(function.name(), source, folder, key, on_ready)
 
     threading.Thread(target=run, name=f'codegen-{function.name()}', daemon=True).start()
@@ -143,6 +156,57 @@ def _load(name: str, library: str) -> ca.Function | None:
         return None
 
 
+def compile_command(source_path: str, library_path: str) -> list[str]:
+    """The compiler's command line: under ``ulimit`` (CPU time, address space; inherited by the compiler's
+    children) and ``nice -n 19`` where there is one."""
+    command = list(COMPILER) + ['-o', library_path, source_path]
+    if shutil.which('nice'):
+        command = ['nice', '-n', '19'] + command
+    limits = f'ulimit -t {int(COMPILE_CPU_S)} && ulimit -v {int(COMPILE_MEMORY_BYTES) // 1024} && exec "$@"'
+    return ['sh', '-c', limits, 'sh'] + command
+
+
+def run_compiler(command: list[str]) -> int | None:
+    """Run ``command`` in a process group of its own and return its exit status, or None when it was killed
+    after COMPILE_TIMEOUT_S or could not start; the group (the compiler's children with it) never outlives
+    this call or this process."""
+    try:
+        process = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                   stderr=subprocess.DEVNULL, start_new_session=True)
+    except OSError:
+        return None
+    with _LOAD_LOCK:
+        _RUNNING.add(process)
+    try:
+        return process.wait(timeout=COMPILE_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        return None
+    finally:
+        _kill_group(process)
+        with _LOAD_LOCK:
+            _RUNNING.discard(process)
+
+
+def _kill_group(process: subprocess.Popen) -> None:
+    try:
+        os.killpg(process.pid, signal.SIGKILL)    # the group outlives its leader when a child is still running
+    except OSError:
+        pass
+    try:
+        process.wait(timeout=5.0)
+    except subprocess.TimeoutExpired:
+        pass
+
+
+@atexit.register
+def _kill_running_compilers() -> None:
+    """At exit, the background compiles (daemon threads, stopped without clean-up) take their compilers along."""
+    with _LOAD_LOCK:
+        running = list(_RUNNING)
+    for process in running:
+        _kill_group(process)
+
+
 def _compile(name: str, source: str, folder: str, key: str, on_ready) -> None:
     try:
         os.makedirs(folder, exist_ok=True)
@@ -151,18 +215,14 @@ def _compile(name: str, source: str, folder: str, key: str, on_ready) -> None:
             with open(src, 'w') as fh:
                 fh.write(source)
             out = os.path.join(tmp, f'{key}.so')
-            command = list(COMPILER) + ['-o', out, src]
-            if shutil.which('nice'):
-                command = ['nice', '-n', '19'] + command
-            done = subprocess.run(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, timeout=600)
-            if done.returncode != 0 or not os.path.exists(out):
+            if run_compiler(compile_command(src, out)) != 0 or not os.path.exists(out):
                 return
             library = os.path.join(folder, f'{key}.so')
             os.replace(out, library)
         function = _load(name, library)
         if function is not None and on_ready is not None:
             on_ready(function)
-    except (OSError, subprocess.SubprocessError):
+    except OSError:
         return
     finally:
         with _LOAD_LOCK:
