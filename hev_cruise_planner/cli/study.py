@@ -31,9 +31,13 @@ def add_closed_loop_study_parser(sub) -> None:
     st.add_argument('--roads', default=None, metavar='N',
                     help='instead of --hills-percent: N generated roads (road_families, the families in turn), '
                          'summarised as distributions with the worst road named')
+    st.add_argument('--real-roads', default=None, metavar='NAMES',
+                    help="instead of or beside --roads: real roads recorded in drives ('all', or names among "
+                         'tsdc_42648, longhaul_00 ... longhaul_19; read out of the fastsim 2 wheel that '
+                         'scripts/setup.sh downloads)')
     st.add_argument('--first-road-seed', default='0', metavar='S', help='seed of the first generated road (default 0)')
     st.add_argument('--roads-dir', default='roads', metavar='DIR',
-                    help='where the generated roads are written as grade files (default ./roads)')
+                    help='where the generated and real roads are written as grade files (default ./roads)')
     st.add_argument('--mass-errors-percent', default='0', metavar='E1,E2,...',
                     help='the plant is this much heavier than the model, per cent (default 0)')
     st.add_argument('--modes', default='free,fixed', help='free, fixed or both (default free,fixed)')
@@ -122,15 +126,27 @@ def _study_arguments(args) -> dict:
         if path and (problem := check_output_file(path, option)):
             raise _BadArgument(problem)
     roads = None
+    if args.roads is not None or args.real_roads is not None:
+        if args.hills_percent != '0':
+            raise _BadArgument('--roads or --real-roads and --hills-percent exclude each other (roads or rolling '
+                               'hills)')
+        roads = []
     if args.roads is not None:
         from ..vehicle.road_families import road_suite
-        if args.hills_percent != '0':
-            raise _BadArgument('--roads and --hills-percent exclude each other (generated roads or rolling hills)')
         count = _number('--roads', args.roads, low=1, high=1000)
         seed = _number('--first-road-seed', args.first_road_seed, low=0, high=1e9)
         if count != int(count) or seed != int(seed):
             raise _BadArgument('--roads and --first-road-seed must be whole numbers')
-        roads = road_suite(int(count), int(seed))
+        roads += road_suite(int(count), int(seed))
+    if args.real_roads is not None:
+        from ..study.real_roads import parse_real_roads, real_road
+        try:
+            names = parse_real_roads(args.real_roads)
+            real_road(names[0])            # the wheel is there and readable (the study reads it again)
+        except ValueError as exc:
+            raise _BadArgument(str(exc)) from None
+        roads += names
+    if roads is not None:
         try:
             os.makedirs(args.roads_dir, exist_ok=True)
         except OSError as exc:
@@ -185,7 +201,8 @@ def run_closed_loop_study(args) -> int:
                              'duration_s': a['duration_s'], **a['options'], 'config': a['params'].source_path},
                 'drives': rows, 'skipped': skipped, 'wall_time_s': wall}
         if summary is not None:
-            data.update(roads=[f'{f}_{seed}' for f, seed in a['roads']], roads_dir=args.roads_dir, summary=summary)
+            from ..study.roads import road_file_name
+            data.update(roads=[road_file_name(r) for r in a['roads']], roads_dir=args.roads_dir, summary=summary)
         write_output('--json', args.json, lambda path: write_file(path, (jsonio.dumps(data) + '\n').encode('utf-8')))
         say(f'wrote {args.json}')
     if args.plot and rows:

@@ -1,7 +1,8 @@
 """The road study: the closed loop on generated roads it was never tuned on, reported as distributions.
 
-Each road is a (family, seed) pair of :mod:`~hev_cruise_planner.vehicle.road_families`, written once into the
-study's folder as a grade file (``<family>_<seed>.csv``), so every drive can be run again alone with
+Each road is a (family, seed) pair of :mod:`~hev_cruise_planner.vehicle.road_families` or the name of a real
+road (:mod:`.real_roads`), written once into the study's folder as a grade file (``<family>_<seed>.csv``,
+``<name>.csv``), so every drive can be run again alone with
 ``python -m hev_cruise_planner closed-loop ... --grade-file FILE``. The cases are the closed-loop study's
 (:class:`~.closed_loop.ClosedLoopCase`), one per road x target speed x mode x mass error, run on the same
 executors (:func:`~.closed_loop.run_study`: a process pool, or a Dask cluster).
@@ -26,14 +27,25 @@ from .closed_loop import ClosedLoopCase, pulse_and_glide_pays
 
 
 def write_roads(roads, folder: str, length_m: float = road_families.DEFAULT_LENGTH_M) -> list[str]:
-    """Write each (family, seed) road as ``folder/<family>_<seed>.csv``; the paths, in order."""
+    """Write each road as ``folder/<name>.csv``: a (family, seed) pair as its generated road of ``length_m``
+    (named ``<family>_<seed>``), a real road's name (:mod:`.real_roads`) as that road; the paths, in order."""
     os.makedirs(folder, exist_ok=True)
     paths = []
-    for family, seed in roads:
-        path = os.path.join(folder, f'{family}_{seed}.csv')
-        road_families.write_csv(road_families.generated_road(family, seed, length_m), path)
+    for road in roads:
+        if isinstance(road, str):
+            from .real_roads import real_road
+            profile = real_road(road)
+        else:
+            profile = road_families.generated_road(*road, length_m)
+        path = os.path.join(folder, f'{road_file_name(road)}.csv')
+        road_families.write_csv(profile, path)
         paths.append(path)
     return paths
+
+
+def road_file_name(road) -> str:
+    """``<family>_<seed>`` for a generated road, the name for a real one."""
+    return road if isinstance(road, str) else f'{road[0]}_{road[1]}'
 
 
 def road_cases(roads, folder: str, speeds_kmh, modes=('free', 'fixed'), mass_errors_percent=(0.0,), *,

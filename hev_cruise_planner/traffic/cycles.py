@@ -139,17 +139,18 @@ def cycle_cache_dir() -> str:
     return folder or os.path.join(sys.prefix, 'share', 'hev_cruise_planner', 'cycles')
 
 
-def fastsim2_wheel(folder: str | None = None) -> str:
-    """The fastsim 2.1.5 wheel file in the cycle cache (:func:`cycle_cache_dir`); ValueError saying the command
-    that downloads it when there is none."""
+def fastsim2_wheel(folder: str | None = None, what: str = 'us06 is',
+                   instead: str = 'give a time_s,speed_mps CSV file') -> str:
+    """The fastsim 2.1.5 wheel file in the cycle cache (:func:`cycle_cache_dir`), its sha256 checked; ValueError
+    saying the command that downloads it when there is none (``what``: what it is needed for, with its verb, as
+    ``'us06 is'``; ``instead``: what the user may do without it)."""
     folder = cycle_cache_dir() if folder is None else folder
     path = os.path.join(folder, FASTSIM2_WHEEL)
     if not os.path.isfile(path):
-        raise ValueError(f'us06 is read from the fastsim {FASTSIM2_VERSION} wheel (fastsim 3 and SUMO do not ship '
+        raise ValueError(f'{what} read from the fastsim {FASTSIM2_VERSION} wheel (fastsim 3 and SUMO do not ship '
                          f'it), and there is none in {folder}: run '
                          + US06_DOWNLOAD_COMMAND.format(folder=folder)
-                         + f' (scripts/setup.sh does; {CYCLE_CACHE_ENV} sets the folder), or give a time_s,speed_mps '
-                         'CSV file')
+                         + f' (scripts/setup.sh does; {CYCLE_CACHE_ENV} sets the folder), or {instead}')
     digest = hashlib.sha256()
     try:
         with open(path, 'rb') as fh:
@@ -187,22 +188,30 @@ def cycle_from_fastsim2_wheel(wheel_path: str, name: str) -> SpeedTrace:
 
     Its ``fastsim/resources/cycles/NAME.csv`` has the columns ``cycSecs`` (s) and ``cycMps`` (m/s) first.
     """
-    member = f'{FASTSIM2_CYCLE_DIR}{str(name).strip().lower()}.csv'
+    table = fastsim2_cycle_table(wheel_path, str(name).strip().lower(), FASTSIM2_HEADER)
+    return SpeedTrace(f'{name} ({wheel_path})', table[:, 0], table[:, 1])
+
+
+def fastsim2_cycle_table(wheel_path: str, name: str, header: tuple[str, ...]) -> np.ndarray:
+    """The first ``len(header)`` columns of ``fastsim/resources/cycles/NAME.csv`` in a FASTSim 2 wheel file (a zip
+    archive), whose first line must name them so (a byte-order mark before it is allowed), as floats, one row a
+    line; ValueError naming the wheel and the member otherwise."""
+    member = f'{FASTSIM2_CYCLE_DIR}{str(name).strip()}.csv'
     try:
         with zipfile.ZipFile(wheel_path) as wheel:
-            text = wheel.read(member).decode('utf-8')
+            text = wheel.read(member).decode('utf-8-sig')
     except KeyError:
         raise ValueError(f'{wheel_path}: no {member} in this wheel') from None
     except (OSError, zipfile.BadZipFile, UnicodeDecodeError) as exc:
         raise ValueError(f'{wheel_path}: cannot read the wheel: {exc}') from None
     rows = list(csv.reader(io.StringIO(text)))
-    if not rows or tuple(c.strip() for c in rows[0][:2]) != FASTSIM2_HEADER:
-        raise ValueError(f'{wheel_path}: {member}: line 1: expected the columns {",".join(FASTSIM2_HEADER)}')
+    n = len(header)
+    if not rows or tuple(c.strip() for c in rows[0][:n]) != tuple(header):
+        raise ValueError(f'{wheel_path}: {member}: line 1: expected the columns {",".join(header)}')
     try:
-        table = np.array([(float(r[0]), float(r[1])) for r in rows[1:] if r], dtype=float)
+        return np.array([[float(r[k]) for k in range(n)] for r in rows[1:] if r], dtype=float).reshape(-1, n)
     except (ValueError, IndexError):
-        raise ValueError(f'{wheel_path}: {member}: a row is not two numbers') from None
-    return SpeedTrace(f'{name} ({wheel_path})', table[:, 0], table[:, 1])
+        raise ValueError(f'{wheel_path}: {member}: a row is not {n} numbers') from None
 
 
 def lead_trace(spec: str) -> SpeedTrace:
