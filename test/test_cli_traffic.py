@@ -26,6 +26,13 @@ def _check_lead_report(d):
     assert set(d['time_gap_s']) == {'p5', 'p50', 'p95'} and set(d['replan_time_ms']) == {'p50', 'p99', 'max'}
     assert 0.0 <= d['safety_override_fraction'] <= 1.0
     assert isinstance(d['fuel_saving_percent'], float)
+    assert set(d['step_time_ms']) == {'median', 'p99', 'max'} and d['step_time_ms']['max'] > 0
+    # the saving with the planner's start penalty charged for every engine start of both egos
+    starts, base_starts, pen = d['engine_starts'], d['baseline_engine_starts'], d['start_penalty_l']
+    assert isinstance(starts, int) and isinstance(base_starts, int) and pen > 0
+    ours = d['corrected_fuel_l_per_100km'] + starts * pen / d['distance_m'] * 1e5
+    acc = d['baseline_corrected_fuel_l_per_100km'] + base_starts * pen / d['baseline_distance_m'] * 1e5
+    assert d['fuel_saving_with_start_penalty_percent'] == pytest.approx((1 - ours / acc) * 100, abs=1e-9)
 
 
 def test_closed_loop_behind_hwfet():

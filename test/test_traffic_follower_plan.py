@@ -41,11 +41,11 @@ def test_pulse_and_glide_plan_carries_its_predicted_gap():
 
 
 def test_following_plan_is_the_acc_command_held_for_a_period():
-    f = PlanningFollower(PARAMS, 130 * KMH)                # 72 km/h: the orbit saves < 5 %: the ACC follows
+    f = PlanningFollower(PARAMS, 130 * KMH)                # behind a lead that is the target the eco law follows
     v, soc = 20.0, 0.5
     lead = LeadState(gap_m=30.0, speed_mps=18.0)          # closer than the plan's 2.1 s and slower: it brakes
     out = f.plan_step(Measurement(0.0, 0.0, v, soc), lead, 0.0, 0.1)
-    assert f.mode == FOLLOW and f.last_reason is not None
+    assert f.mode == FOLLOW and f.last_reason == 'eco' and f.plans == 0     # no plan asked
     assert out['t_s'].tolist() == [0.0, 0.1]
     assert out['engine_power_w'][0] == out['engine_power_w'][1] and out['motor_power_w'][0] == out['motor_power_w'][1]
     a = command_acceleration_mps2(PARAMS, v, soc, out['engine_power_w'][0], out['motor_power_w'][0], 0.0, 0.1)

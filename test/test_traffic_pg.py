@@ -5,9 +5,13 @@ the issue's fuel targets (HWFET >= 8 %, UDDS >= 5 %) are not met and are not ass
 and why.
 """
 
+import copy
+import time
+
 import numpy as np
 import pytest
 
+from hev_cruise_planner.planning.receding import HorizonPlanner
 from hev_cruise_planner.traffic.acc import AccController
 from hev_cruise_planner.traffic.cycles import SpeedTrace, standard_cycle
 from hev_cruise_planner.traffic.following import follow
@@ -102,7 +106,10 @@ def test_behind_standard_cycles(cycles, name):
     # never worse than the ACC: the follow law at the band's middle (2.1 s) follows the lead's swings more softly
     # than the ACC at 1.2 s; both end at rest, so no kinetic energy is left over
     assert _saving_percent(r, acc) >= 0.0
-    assert f.stats()['plans'] > 0
+    # behind a lead that is the target the eco law drives and the planner is not asked (no probe: its plans fitted
+    # the band on 0.4 % of HWFET's steps and cost up to a second a step, docs/traffic.md)
+    assert f.stats()['plans'] == 0 and f.stats()['eco_follow_fraction'] > 0.95
+    assert set(f.follow_reasons) <= {'eco', 'slow'}
 
 
 def test_speed_limit_caps_the_set_speed(params, tmp_path):
@@ -208,3 +215,56 @@ def test_a_late_plan_hands_over_to_the_acc_law(params):
     f = PulseGlideFollower(params, 130 * KMH, min_cycle_saving_percent=0.0, max_replan_wall_s=0.0)
     r = follow(params, f, lead, duration_s=5.0)
     assert f.mode_steps[PNG] == 0 and f.follow_reasons == {'late': 5} and r.collisions == 0
+
+
+class _SlowPlanner(HorizonPlanner):
+    """The real planner (real IPOPT), made late on chosen calls: a loaded host (it sleeps after planning)."""
+
+    def __init__(self, *args, late_calls=(), delay_s=0.0, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.calls, self.late_calls, self.delay_s = 0, set(late_calls), delay_s
+
+    def plan(self, *args, **kwargs):
+        result = super().plan(*args, **kwargs)
+        self.calls += 1
+        if self.calls in self.late_calls:
+            time.sleep(self.delay_s)
+        return result
+
+
+def test_a_late_replan_while_pulsing_hands_over_to_the_acc_law_at_that_step(params):
+    """The staleness rule (docs/traffic.md): never a setpoint older than one period without the safe law having
+    taken over. Behind a steady 80 km/h lead the car pulses and glides on 10 Hz re-plans; the 60th plan (made while
+    pulsing: a 10 Hz re-plan) is made 2 s late for a host whose deadline is 1.5 s. At that step, one period after
+    the last plan on time, the follower hands out the ACC law's command (the plan of a period before is not used),
+    and it pulses and glides again once a probe is on time. On every step a plan's setpoint is handed out, that plan
+    was made at most one period before."""
+    planner = _SlowPlanner(params, 'free', max_plan_iterations=150, grade=False, late_calls={60}, delay_s=2.0)
+    f = PulseGlideFollower(params, 130 * KMH, min_cycle_saving_percent=0.0, planner=planner, max_replan_wall_s=1.5)
+    steps = []
+
+    def controller(measurement, lead, grade, dt):
+        shadow = copy.copy(f.acc)                   # the ACC law as it would command now, on its own state
+        shadow.cruise = copy.copy(f.acc.cruise)
+        shadow.time_gap_s = f.follow_time_gap_s(measurement.speed_mps, lead)
+        expected = shadow(measurement, lead, grade, dt)
+        calls, late = planner.calls, f.follow_reasons.get('late', 0)
+        mode = f.mode
+        command = f(measurement, lead, grade, dt)
+        steps.append((measurement.t_s, mode, planner.calls > calls, f.follow_reasons.get('late', 0) > late,
+                      f.mode, f._plan_t, command, expected))
+        return command
+
+    controller.name, controller.target_speed_mps = f.name, f.target_speed_mps
+    r = follow(params, controller, LeadVehicle(_steady(80.0, 60.0)), duration_s=20.0)
+    assert r.collisions == 0 and planner.calls > 60
+    late_steps = [s for s in steps if s[3]]
+    injected = [s for s in late_steps if s[1] == PNG]
+    assert injected, 'the delayed re-plan was made while pulsing and gliding'
+    for t, before, planned, _, after, _, command, expected in late_steps:
+        assert planned and after == FOLLOW and command == expected     # the ACC law at the late step itself
+    t_late = injected[0][0]
+    assert any(s[4] == PNG for s in steps if s[0] > t_late)             # pulse and glide again afterwards
+    for t, _, _, _, after, plan_t, _, _ in steps:
+        if after == PNG:
+            assert t - plan_t <= f.replan_period_s + 1e-9

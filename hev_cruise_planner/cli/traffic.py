@@ -84,7 +84,7 @@ def _lead_inputs(args, duration_s, speed_kmh):
 
 
 def _summary(d: dict, what: str) -> str:
-    tg, ms = d['time_gap_s'], d['replan_time_ms']
+    tg, ms, step = d['time_gap_s'], d['replan_time_ms'], d['step_time_ms']
     lead = d['baseline'] == 'acc'
 
     def f(x, spec='.1f'):
@@ -98,7 +98,12 @@ def _summary(d: dict, what: str) -> str:
             f"{d['fuel_saving_percent']:.2f} %\n"
             f"{gaps}safety overrides {d['safety_override_fraction'] * 100:.2f} % of steps, pulse and glide "
             f"{d['pulse_glide_fraction'] * 100:.1f} %, eco-following {d.get('eco_follow_fraction', 0.0) * 100:.1f} %"
-            f"\n  re-plans {d['replans']}: p50 {f(ms['p50'])} ms, p99 {f(ms['p99'])} ms, max {f(ms['max'])} ms")
+            f"\n  engine starts {d['engine_starts']} (the {'ACC' if lead else 'cruise control'} "
+            f"{d['baseline_engine_starts']}): saving with {d['start_penalty_l'] * 1e3:g} ml a start charged "
+            f"{d['fuel_saving_with_start_penalty_percent']:.2f} %"
+            f"\n  10 Hz steps: p50 {f(step['median'], '.2f')} ms, p99 {f(step['p99'], '.2f')} ms, max "
+            f"{f(step['max'])} ms; re-plans {d['replans']}: p50 {f(ms['p50'])} ms, p99 {f(ms['p99'])} ms, max "
+            f"{f(ms['max'])} ms")
 
 
 def _signed(x) -> str:

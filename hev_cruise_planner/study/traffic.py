@@ -44,6 +44,7 @@ from ..traffic.pg_follower import DEFAULT_REPLAN_PERIOD_S, PulseGlideFollower, S
 from ..traffic.speed_limit import SpeedLimit, read_speed_limit_csv
 from ..vehicle.loader import load_params
 from ..vehicle.params import HEVParams
+from .closed_loop import engine_starts
 from .compute import Runner, unexpected_failure
 
 FOLLOWING_MODES = ('free',)
@@ -53,10 +54,28 @@ NOT_FOLLOWING = {'fixed': 'fixed mode does not follow a lead: its plans hold the
                           'the follower pulses and glides in speed (free mode)'}
 
 
+def start_penalty_keys(follower: PulseGlideFollower, result: dict, result_traces: dict, acc: dict,
+                       acc_traces: dict) -> dict:
+    """The engine starts of both egos and the saving with the planner's start penalty charged for each
+    (``fuel_saving_with_start_penalty_percent``, as the closed loop's: the plant charges no fuel for a start);
+    ``result``/``acc``: the drives' following reports (:meth:`~..traffic.following.FollowingResult.to_dict`)."""
+    penalty = follower.planner.start_penalty_l
+    starts, base_starts = engine_starts(result_traces['engine_power_w']), engine_starts(acc_traces['engine_power_w'])
+
+    def with_starts(r, n):
+        return (r['fuel_l'] + r['soc_fuel_equivalent_l'] + n * penalty) / r['distance_m'] * 1e5
+    base = with_starts(acc, base_starts)
+    return {'engine_starts': starts, 'baseline_engine_starts': base_starts, 'start_penalty_l': penalty,
+            'baseline_distance_m': acc['distance_m'],
+            'fuel_saving_with_start_penalty_percent': (base - with_starts(result, starts)) / base * 100.0}
+
+
 def follower_report(d: dict, follower: PulseGlideFollower) -> dict:
     """``d`` (a drive's report) with the follower's own figures: re-plan and probe times, plans, the share of
     steps it pulsed and glided, why it followed, and ``baseline: "acc"``."""
     st = follower.stats()
+    # every 10 Hz step of the follower as the harness timed it (what a host stepping it waits for), then its plans
+    d['step_time_ms'] = d.get('replan_time_ms')
     d.update({'baseline': 'acc', 'replan_time_ms': st['replan_time_ms'], 'probe_time_ms': st['probe_time_ms'],
               'replans': st['replans'], 'probes': st['probes'], 'pulse_glide_fraction': st['pulse_glide_fraction'],
               'eco_follow_fraction': st['eco_follow_fraction'],
@@ -84,6 +103,7 @@ def following_pair(params: HEVParams, trace: SpeedTrace | None, target_speed_mps
               'fuel_saving_percent': (1.0 - result.corrected_fuel_l_per_100km / acc.corrected_fuel_l_per_100km) * 100.0,
               'baseline_collisions': acc.collisions, 'baseline_min_gap_m': acc.min_gap_m,
               'baseline_time_gap_s': acc.time_gap_s, 'target_speed_kmh': target_speed_mps * 3.6})
+    d.update(start_penalty_keys(follower, d, result.traces, acc.to_dict(), acc.traces))
     d = follower_report(d, follower)
     if trace is None:
         d['baseline'] = 'cruise_control'
@@ -107,6 +127,7 @@ def sumo_pair(params: HEVParams, trace: SpeedTrace, target_speed_mps: float, sce
               'baseline_followers_fuel_l_per_100km': acc.followers_fuel_l_per_100km,
               'baseline_followers_travel_time_s': acc.followers_travel_time_s,
               'target_speed_kmh': target_speed_mps * 3.6})
+    d.update(start_penalty_keys(follower, result.ego, result.traces, acc.ego, acc.traces))
     return follower_report(d, follower), result, acc
 
 
@@ -221,27 +242,32 @@ def _percent(x) -> str:
 
 def traffic_study_table(rows: list[dict]) -> list[str]:
     """The study as a Markdown table, one line per drive pair (failed ones with their reason)."""
-    lines = ['| lead | followers | mode | follower l/100 km | ACC | saving | collisions (ACC) | min gap m | '
-             'time gap p5 / p50 / p95 s | in [1.2, 3] s | overrides | pulse and glide | eco-following | '
-             'followers fuel | followers travel time | 10 Hz re-plans p50 / p99 / max ms | s |',
-             '| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: | ---: | ---: | --- '
-             '| ---: | ---: |']
+    lines = ['| lead | followers | mode | follower l/100 km | ACC | saving | engine starts (ACC) | saving, starts '
+             'charged | collisions (ACC) | min gap m | time gap p5 / p50 / p95 s | in [1.2, 3] s | overrides | '
+             'pulse and glide | eco-following | followers fuel | followers travel time | 10 Hz steps p50 / p99 / '
+             'max ms | re-plans p99 ms (n) | s |',
+             '| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: | ---: '
+             '| ---: | --- | ---: | ---: | ---: |']
     for r in rows:
         c = r['case']
         head = f"| {cycle_name(r)} | {c['followers']} | {c['mode']} |"
         if not r['success']:
-            lines.append(f"{head} failed: {r['status']} |" + ' |' * 13)
+            lines.append(f"{head} failed: {r['status']} |" + ' |' * 16)
             continue
-        tg, ms = r['time_gap_s'], r['replan_time_ms']
+        tg, ms, step = r['time_gap_s'], r['replan_time_ms'], r.get('step_time_ms') or {}
         lines.append(
             f"{head} {r['corrected_fuel_l_per_100km']:.4f} | {r['baseline_corrected_fuel_l_per_100km']:.4f} | "
-            f"{r['fuel_saving_percent']:+.2f} % | {r['collisions']} ({r['baseline_collisions']}) | "
+            f"{r['fuel_saving_percent']:+.2f} % | {r.get('engine_starts', 'n/a')} "
+            f"({r.get('baseline_engine_starts', 'n/a')}) | "
+            f"{_percent(r.get('fuel_saving_with_start_penalty_percent'))} | "
+            f"{r['collisions']} ({r['baseline_collisions']}) | "
             f"{r['min_gap_m']:.2f} | {_fmt(tg['p5'])} / {_fmt(tg['p50'])} / {_fmt(tg['p95'])} | "
             f"{_fmt(r['time_gap_band_fraction'] and r['time_gap_band_fraction'] * 100, '.1f')} % | "
             f"{r['safety_override_fraction'] * 100:.2f} % | {r['pulse_glide_fraction'] * 100:.1f} % | "
             f"{_fmt(r.get('eco_follow_fraction') and r['eco_follow_fraction'] * 100, '.1f')} % | "
             f"{_percent(r.get('followers_fuel_change_percent'))} | "
             f"{_percent(r.get('followers_travel_time_change_percent'))} "
-            f"| {_fmt(ms['p50'], '.1f')} / {_fmt(ms['p99'], '.1f')} / {_fmt(ms['max'], '.1f')} | "
+            f"| {_fmt(step.get('median'), '.2f')} / {_fmt(step.get('p99'), '.2f')} / {_fmt(step.get('max'), '.1f')} | "
+            f"{_fmt(ms['p99'], '.1f', '-')} ({r.get('replans', 0)}) | "
             f"{r['worker_wall_time_s']:.0f} |")
     return lines

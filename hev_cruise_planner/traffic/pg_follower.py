@@ -140,7 +140,8 @@ class PulseGlideFollower:
                  follow_time_gap_range_s: tuple[float, float] | None = DEFAULT_FOLLOW_TIME_GAP_RANGE_S,
                  soc_reference: float | None = None, max_replan_wall_s: float | None = None,
                  follow_law: str = DEFAULT_FOLLOW_LAW,
-                 eco_min_cycle_saving_percent: float = DEFAULT_MIN_CYCLE_SAVING_PERCENT):
+                 eco_min_cycle_saving_percent: float = DEFAULT_MIN_CYCLE_SAVING_PERCENT,
+                 probe_behind_eco: bool = False):
         self.params = params
         if follow_law not in FOLLOW_LAWS:
             raise ValueError(f'follow_law must be one of {FOLLOW_LAWS}, got {follow_law!r}')
@@ -181,6 +182,7 @@ class PulseGlideFollower:
         self.eco = EcoFollowLaw(params, self.band, soc_reference=soc_reference) if follow_law == 'eco' else None
         self.eco_steps = 0
         self.eco_min_cycle_saving_percent = float(eco_min_cycle_saving_percent)
+        self.probe_behind_eco = bool(probe_behind_eco)
         self.set_speed_mps = float(target_speed_mps)
         self.soc_reference = soc_reference
         self.mode = FOLLOW
@@ -228,8 +230,12 @@ class PulseGlideFollower:
         t = measurement.t_s
         if self.eco is not None and self.eco.soc_reference is None:     # the SOC at the first call, as the ACC's
             self.eco.soc_reference = measurement.soc if self.soc_reference is None else self.soc_reference
+        eco = None                              # whether the eco law drives (asked once a step, when needed)
         if t >= self._next_plan_t - 1e-9:
-            why = self._replan(measurement, lead)
+            if self.mode == FOLLOW and not self.probe_behind_eco:
+                eco = self._eco_pays(measurement, lead)
+            # no probe where the eco law drives (the reason 'eco'; probe_behind_eco: the follower of before)
+            why = 'eco' if eco else self._replan(measurement, lead)
             if why is not None:
                 self._follow(why)
             self._next_plan_t = t + (self.replan_period_s if self.mode == PNG else self.probe_period_s)
@@ -241,7 +247,7 @@ class PulseGlideFollower:
                 sp = self._setpoints
                 k = min(int(math.floor((t - self._plan_t) / self.replan_period_s + 1e-9)), sp['t_s'].size - 1)
                 command = (float(sp['engine_power_w'][k]), float(sp['motor_power_w'][k]))
-        if command is None and self._eco_pays(measurement, lead):
+        if command is None and (eco if eco is not None else self._eco_pays(measurement, lead)):
             command = self.eco(measurement, lead, grade_percent, dt_s)
             self.eco_steps += 1
         elif self.eco is not None:
@@ -282,6 +288,8 @@ class PulseGlideFollower:
         cap = self.cap_mps(measurement)
         if lead.speed_mps > cap:
             return False
+        if self.min_cycle_saving_percent >= self.eco_min_cycle_saving_percent:
+            return True         # saving < the one or >= the other whatever it is: no orbit needed (the default)
         target = round(lead.speed_mps * 3.6 / TARGET_STEP_KMH) * TARGET_STEP_KMH / 3.6
         if target < self.planner.min_target_speed_mps:
             return True
@@ -319,7 +327,9 @@ class PulseGlideFollower:
         return s0 + target * (t - t0) - s
 
     def _replan(self, measurement: Measurement, lead: LeadState | None) -> str | None:
-        """Make and check a plan; None if it is followed from now on, else why not."""
+        """Make and check a plan; None if it is followed from now on, else why not. Its wall time, from here (the
+        orbit and NLP of a new target included) to the end of the plan, is recorded where a plan is made."""
+        started = time.perf_counter()
         v, t = measurement.speed_mps, measurement.t_s
         target, cap, lead_bound = self._target(measurement, lead)
         if min(v, target) < self.min_plan_speed_mps:
@@ -345,7 +355,7 @@ class PulseGlideFollower:
             # the cap), the target is the mean speed, as on the free road, and the limit alone is the upper bound
             planner.speed_band_mps = (0.0, cap if lead_bound else self.speed_limit.ahead(
                 measurement.distance_m, max(v, 0.0) * LIMIT_PREVIEW_S))
-        started, times = time.perf_counter(), self.replan_times_s if self.mode == PNG else self.probe_times_s
+        times = self.replan_times_s if self.mode == PNG else self.probe_times_s
         try:
             result = planner.plan(v, measurement.soc, target, None, gap, soc_reference=self.soc_reference,
                                   engine_on=self._engine_on, first_min_s=first_min, elapsed_s=elapsed)
@@ -356,7 +366,7 @@ class PulseGlideFollower:
             self.plans += 1
         if result.plan is not None:
             self._last_plan_t = t
-        if self.max_replan_wall_s is not None and result.solve_time_s > self.max_replan_wall_s:
+        if self._late(started):
             return 'late'
         if result.kind is not PlanKind.PULSE_GLIDE:
             return 'hold'
@@ -376,8 +386,14 @@ class PulseGlideFollower:
             if why is not None:
                 return why
             self.planned_gap_m = predicted_gap_m(lead, tau, vp)[0]
+        if self._late(started):             # the check too: what counts is when the setpoints are handed out
+            return 'late'
         self._setpoints, self._plan_t, self.mode = sp, t, PNG
         return None
+
+    def _late(self, started: float) -> bool:
+        """Whether the re-plan begun at ``started`` (perf_counter) is over ``max_replan_wall_s`` by now."""
+        return self.max_replan_wall_s is not None and time.perf_counter() - started > self.max_replan_wall_s
 
     def _centre(self, lead: LeadState, t_s: np.ndarray, speed_mps: np.ndarray) -> None:
         """Move the end gap of the next plans by ``centre_gain`` x half the difference of this plan's rooms to the
