@@ -1,11 +1,14 @@
 """The command line behind a lead: ``closed-loop --lead-cycle`` and ``traffic`` (real SUMO), as subprocesses."""
 
+import csv
 import json
 import os
 import subprocess
 import sys
 
 import pytest
+
+from hev_cruise_planner.vehicle.loader import load_params
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 LEAD_KEYS = ('fuel_saving_percent', 'baseline', 'collisions', 'min_gap_m', 'time_gap_s', 'safety_override_fraction',
@@ -35,15 +38,37 @@ def _check_lead_report(d):
     assert d['fuel_saving_with_start_penalty_percent'] == pytest.approx((1 - ours / acc) * 100, abs=1e-9)
 
 
-def test_closed_loop_behind_hwfet():
+def test_closed_loop_behind_hwfet(tmp_path):
+    csv_path, png = tmp_path / 'trace.csv', tmp_path / 'drive.png'
     out = run('closed-loop', '--mode', 'free', '--speed-kmh', '130', '--duration-s', '60', '--replan-period-s', '0.1',
-              '--lead-cycle', 'hwfet', '--json')
+              '--lead-cycle', 'hwfet', '--json', '--trace-csv', str(csv_path), '--plot', str(png))
     assert out.returncode == 0, out.stderr
     d = json.loads(out.stdout)
     _check_lead_report(d)
     assert d['lead'].startswith('hwfet') and d['duration_s'] == 60.0
     assert d['fuel_saving_percent'] == pytest.approx(
         (1 - d['corrected_fuel_l_per_100km'] / d['baseline_corrected_fuel_l_per_100km']) * 100)
+    # the trace: both drives, every step boundary, the lead's gap and speed and the override flag beside the
+    # free road's columns; it reproduces the report's figures
+    assert png.stat().st_size > 10000
+    with open(csv_path, newline='') as f:
+        rows = list(csv.DictReader(f))
+    assert list(rows[0]) == ['controller', 'time_s', 'distance_m', 'speed_mps', 'soc', 'grade_percent',
+                             'engine_power_w', 'motor_power_w', 'brake_power_w', 'fuel_g', 'gap_m', 'lead_speed_mps',
+                             'safety_override']
+    for name, fuel_key in (('pulse_glide_follower', 'fuel_l'), ('acc', None)):
+        mine = [r for r in rows if r['controller'] == name]
+        assert len(mine) == 601 and mine[-1]['engine_power_w'] == '' and mine[-1]['safety_override'] == ''
+        assert float(mine[-1]['time_s']) == pytest.approx(60.0)
+        gaps = [float(r['gap_m']) for r in mine]
+        assert min(gaps) >= 5.0 and all(float(r['lead_speed_mps']) >= 0 for r in mine)
+        if fuel_key:
+            assert min(gaps) == pytest.approx(d['min_gap_m'])
+            assert float(mine[-1]['distance_m']) == pytest.approx(d['distance_m'])
+            density = load_params().fuel.density
+            assert float(mine[-1]['fuel_g']) == pytest.approx(d['fuel_l'] * density * 1e3, rel=1e-12)
+            flags = [int(r['safety_override']) for r in mine[:-1]]
+            assert sum(flags) / len(flags) == pytest.approx(d['safety_override_fraction'])
 
 
 def test_closed_loop_behind_a_csv_lead_with_a_speed_limit(tmp_path):
@@ -114,10 +139,11 @@ CL = ['closed-loop', '--mode', 'free', '--speed-kmh', '100', '--duration-s', '30
     (CL + ['--lead-initial-gap-m', '20'], '--lead-initial-gap-m needs --lead-cycle'),
     (['closed-loop', '--mode', 'fixed', '--speed-kmh', '30', '--duration-s', '30', '--replan-period-s', '0.1',
       '--speed-limit-file', '/nonexistent.csv'], '--speed-limit-file needs --mode free'),
-    (CL + ['--speed-limit-file', '/nonexistent.csv', '--trace-csv', 'x.csv'], '--trace-csv'),
+    (CL + ['--lead-cycle', 'hwfet', '--trace-csv', '/nonexistent/folder/x.csv'], '--trace-csv'),
+    (CL + ['--speed-limit-file', '/nonexistent.csv', '--plot', 'x.png'], '--plot with --speed-limit-file needs'),
     (['traffic', '--lead-cycle', 'hwfet', '--cut-in-at-s', '100'], '--cut-in-at-s needs --lanes 2'),
     (['traffic', '--lead-cycle', 'hwfet', '--lanes', '2', '--cut-in-at-s', '900'], '--cut-in-at-s must be within'),
-    (CL + ['--lead-cycle', 'hwfet', '--trace-csv', 'trace.csv'], '--trace-csv'),
+    (CL + ['--lead-cycle', 'hwfet', '--plot', '/nonexistent/folder/x.png'], '--plot'),
     (['traffic', '--followers', '3'], 'needs --lead-cycle'),
     (['traffic', '--lead-cycle', 'hwfet', '--followers', '-1'], '--followers'),
     (['traffic', '--lead-cycle', 'hwfet', '--lanes', '3'], 'lanes'),

@@ -157,7 +157,8 @@ def _add_closed_loop_parser(sub) -> None:
     cl.add_argument('--json', action='store_true', help='print one JSON object instead of a summary')
     cl.add_argument('--plot', default=None, metavar='FILE.png', help='speed, SOC, grade and powers over distance')
     cl.add_argument('--trace-csv', default=None, metavar='FILE.csv',
-                    help='write both drives, step by step, as CSV (columns in docs/closed_loop.md)')
+                    help='write both drives, step by step, as CSV (columns in docs/closed_loop.md; with a lead or a '
+                         'speed limit also the gap, the lead\'s speed and the safety override, docs/traffic.md)')
     add_lead_arguments(cl)
 
 
@@ -218,9 +219,6 @@ def run_closed_loop(args) -> int:
     if args.lead_cycle is None and args.lead_initial_gap_m is not None:
         return fail('--lead-initial-gap-m needs --lead-cycle')
     following = args.lead_cycle is not None or args.speed_limit_file is not None
-    if following and args.trace_csv is not None:
-        return fail('--trace-csv is for the free-road drive without a speed limit (not yet with --lead-cycle or '
-                    '--speed-limit-file)')
     case, problem = _closed_loop_case(args)
     if problem:
         return fail(problem)

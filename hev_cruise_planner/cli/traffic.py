@@ -12,7 +12,7 @@ from ..traffic.cycles import lead_trace
 from ..traffic.safety import GapBand
 from ..traffic.speed_limit import read_speed_limit_csv
 from ..vehicle.loader import load_params
-from .output import fail, km_h, say
+from .output import fail, km_h, say, write_output
 
 TRAFFIC_MAX_DURATION_S = 7200.0
 MAX_FOLLOWERS = 200
@@ -123,8 +123,8 @@ def run_following(args) -> int:
     if args.mode != 'free':
         return fail(f'{what} needs --mode free (pulse and glide in speed; fixed mode does not follow a lead nor a '
                     'speed limit yet)')
-    if args.plot:
-        return fail(f'--plot is not drawn with {what} yet')
+    if args.plot and args.lead_cycle is None:
+        return fail('--plot with --speed-limit-file needs --lead-cycle for now (it draws the gap to the lead)')
     params, trace, limit, problem = _lead_inputs(args, args.duration_s, args.speed_kmh)
     if problem:
         return fail(problem)
@@ -146,11 +146,19 @@ def run_following(args) -> int:
     common = dict(duration_s=args.duration_s, initial_gap_m=args.lead_initial_gap_m, initial_speed_mps=v0,
                   soc0=args.soc, road=case_road, mass_error_percent=args.mass_error_percent)
     try:
-        d, _, _ = following_pair(params, trace, args.speed_kmh / 3.6, speed_limit=limit,
+        d, result, acc = following_pair(params, trace, args.speed_kmh / 3.6, speed_limit=limit,
                                  replan_period_s=args.replan_period_s, **common)
     except ValueError as exc:
         return fail(str(exc))
     d['speed_limit_file'] = args.speed_limit_file
+    if args.plot:
+        from ..study.traffic_plots import plot_following
+        write_output('--plot', args.plot, lambda path: plot_following(d, result, acc, path))
+    if args.trace_csv:
+        from ..study.plotting import write_file
+        from ..traffic.following import following_trace_csv
+        text = following_trace_csv((result, acc), params.fuel.density)
+        write_output('--trace-csv', args.trace_csv, lambda path: write_file(path, text.encode('utf-8')))
     say(jsonio.dumps(d) if args.json else _summary(d, 'closed loop, pulse-and-glide follower'))
     return 0
 

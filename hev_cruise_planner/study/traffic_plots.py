@@ -100,3 +100,48 @@ def plot_gap_speed(rows: list[dict], path: str, followers: int = 0) -> None:
         save_figure(fig, path, dpi=110)
     finally:
         plt.close(fig)
+
+
+def plot_following(report: dict, follower, acc, path: str) -> None:
+    """One drive pair of ``closed-loop --lead-cycle ... --plot``, every step: speeds (the lead, the follower and
+    the ACC; top), gaps with the follower's band (middle; the steps where the safety filter commanded the
+    follower marked) and both egos' engine power (bottom). ``follower``/``acc``: the drives'
+    :class:`~..traffic.following.FollowingResult`, ``report``: the JSON report of the pair."""
+    plt = pyplot()
+    f, a = follower.traces, acc.traces
+    t, v = np.asarray(f['t_s']), np.asarray(f['speed_mps'])
+    band = report['gap_band']
+    fig, (top, middle, bottom) = plt.subplots(3, 1, figsize=(9.0, 7.6), sharex=True)
+    try:
+        top.plot(t, np.asarray(f['lead_speed_mps']) * 3.6, color=LEAD_COLOUR, lw=0.8, label='lead')
+        top.plot(np.asarray(a['t_s']), np.asarray(a['speed_mps']) * 3.6, color=ACC_COLOUR, lw=0.8, label='ACC')
+        top.plot(t, v * 3.6, color=FOLLOWER_COLOUR, lw=0.8, label='follower')
+        top.set_ylabel('speed (km/h)')
+        top.set_title(f"behind {report['lead']}: follower {report['fuel_saving_percent']:+.2f} % fuel against the "
+                      f"ACC, {report['collisions']} collisions, min gap {report['min_gap_m']:.1f} m", fontsize=9,
+                      loc='left')
+        lo = band['standstill_gap_m'] + band['min_time_gap_s'] * v
+        hi = band['standstill_gap_m'] + band['max_time_gap_s'] * v
+        middle.fill_between(t, lo, hi, color=FOLLOWER_COLOUR, alpha=0.12, lw=0,
+                            label=f"band d0 + [{band['min_time_gap_s']:g}, {band['max_time_gap_s']:g}] s x v "
+                                  '(follower)')
+        middle.plot(np.asarray(a['t_s']), np.asarray(a['gap_m']), color=ACC_COLOUR, lw=0.8, label='ACC')
+        gap = np.asarray(f['gap_m'])
+        middle.plot(t, gap, color=FOLLOWER_COLOUR, lw=0.8, label='follower')
+        over = np.asarray(f['overridden'], dtype=bool)
+        if np.any(over):
+            middle.plot(t[:-1][over], gap[:-1][over], 'x', color='k', ms=3,
+                        label=f'safety filter commanded ({over.mean() * 100:.2f} % of steps)')
+        middle.set_ylabel('gap to the lead (m)')
+        bottom.plot(np.asarray(a['t_s'])[:-1], np.asarray(a['engine_power_w']) / 1e3, color=ACC_COLOUR, lw=0.6,
+                    label='ACC')
+        bottom.plot(t[:-1], np.asarray(f['engine_power_w']) / 1e3, color=FOLLOWER_COLOUR, lw=0.6, label='follower')
+        bottom.set_ylabel('engine power (kW)')
+        bottom.set_xlabel('time (s)')
+        for ax in (top, middle, bottom):
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7, loc='upper right')
+        fig.tight_layout()
+        save_figure(fig, path, dpi=110)
+    finally:
+        plt.close(fig)

@@ -71,7 +71,11 @@ LOW_SPEED_MAX_ACCEL_MPS2 = 1.0
 STANDSTILL_SPEED_MPS = 0.1          # below it, a demand to slow down stops the car (the brake holds it)
 TRACE_KEYS = ('t_s', 'distance_m', 'speed_mps', 'soc', 'fuel_l', 'gap_m', 'lead_speed_mps')
 STEP_KEYS = ('engine_power_w', 'motor_power_w', 'brake_power_w', 'requested_accel_mps2', 'overridden',
-             'low_speed', 'failed')
+             'low_speed', 'failed', 'grade_percent')
+# following_trace_csv: the cruise harness's columns (sim.drive.TRACE_COLUMNS) and the lead's
+FOLLOWING_TRACE_COLUMNS = ('controller', 'time_s', 'distance_m', 'speed_mps', 'soc', 'grade_percent',
+                           'engine_power_w', 'motor_power_w', 'brake_power_w', 'fuel_g', 'gap_m', 'lead_speed_mps',
+                           'safety_override')
 
 
 def _is_command(command) -> bool:
@@ -127,7 +131,7 @@ class Ego:
             if v < STANDSTILL_SPEED_MPS and accel <= 0.0:
                 accel = -self.limits.ego_max_decel_mps2         # nearly at rest and not to go: hold it there
             applied = self.car.step(0.0, 0.0, dt, low_speed_accel_mps2=accel)
-            self._record(applied, accel, False, False, 'low_speed')
+            self._record(applied, accel, False, False, 'low_speed', grade)
             return
         meas = Measurement(t_s=t, distance_m=st.distance_m, speed_mps=v, soc=soc)
         start = time.perf_counter()
@@ -144,11 +148,11 @@ class Ego:
         decision = self.filter.check(command, v, soc, lead, grade, dt)
         applied = self.car.step(decision.engine_power_w, decision.motor_power_w, dt)
         self._record(applied, decision.requested_accel_mps2, decision.overridden or failed, failed,
-                     'fallback' if failed and not decision.overridden else decision.reason)
+                     'fallback' if failed and not decision.overridden else decision.reason, grade)
 
-    def _record(self, applied, requested, overridden, failed, reason):
+    def _record(self, applied, requested, overridden, failed, reason, grade_percent):
         self.steps.append((applied.engine_power_w, applied.motor_power_w, applied.brake_power_w, requested,
-                           overridden, applied.low_speed, failed))
+                           overridden, applied.low_speed, failed, grade_percent))
         self.reasons[reason] = self.reasons.get(reason, 0) + 1
 
     def traces(self, final_lead: LeadState | None) -> dict:
@@ -314,3 +318,28 @@ def follow(params: HEVParams, controller, lead: LeadVehicle | None, *, duration_
         ego.step(lead.measured(t0 + k * step, ego.state.distance_m) if lead is not None else None)
     final = lead.measured(t0 + n * step, ego.state.distance_m) if lead is not None else None
     return summarise(ego, final, lead.name if lead is not None else 'none', time.perf_counter() - wall)
+
+
+def following_trace_csv(results, fuel_density_kg_per_l: float) -> str:
+    """The drives' traces as CSV text (header FOLLOWING_TRACE_COLUMNS, ``\\n`` line ends), one row per step
+    boundary of each drive in turn, as :func:`~hev_cruise_planner.sim.drive.trace_csv` writes the free road's
+    (the state at ``time_s``; ``fuel_g`` burnt since the start at ``fuel_density_kg_per_l``; the grade and powers
+    held to the next row), and the lead at that instant, ``gap_m`` (bumper to bumper) and ``lead_speed_mps``
+    (empty without a lead), and ``safety_override`` (1 where the safety filter's bound or the fallback commanded
+    the step to the next row, else 0). The last row of a drive, its end state, has no held fields.
+    ``results``: :class:`FollowingResult` objects; their ``controller`` names the rows."""
+    lines = [','.join(FOLLOWING_TRACE_COLUMNS)]
+
+    def number(x) -> str:
+        return '' if not math.isfinite(float(x)) else repr(float(x) + 0.0)
+    for r in results:
+        tr = r.traces
+        held = [tr[k] for k in ('grade_percent', 'engine_power_w', 'motor_power_w', 'brake_power_w')]
+        fuel_g = np.asarray(tr['fuel_l']) * fuel_density_kg_per_l * 1e3
+        for k in range(len(tr['t_s'])):
+            state = [number(tr[key][k]) for key in ('t_s', 'distance_m', 'speed_mps', 'soc')]
+            powers = [number(x[k]) for x in held] if k < len(held[0]) else [''] * 4
+            lead = [number(tr['gap_m'][k]), number(tr['lead_speed_mps'][k])]
+            flag = str(int(bool(tr['overridden'][k]))) if k < len(held[0]) else ''
+            lines.append(','.join([r.controller, *state, *powers, number(fuel_g[k]), *lead, flag]))
+    return '\n'.join(lines) + '\n'
