@@ -15,8 +15,10 @@
   ``follow_time_gap_range_s`` (1.6-2.6 s, :meth:`PulseGlideFollower.follow_time_gap_s`): inside it the law only
   matches the lead's speed and lets the gap float, so that a plan dropped mid-pulse is not followed by a pull
   back to a set gap (with a fixed 2.1 s such pulls took up to 32 kW and regenerative braking, and cost more than
-  the pulse and glide saved). While following it probes for a plan every ``probe_period_s`` (1 s) with a larger
-  iteration budget (the follow law commands meanwhile: a probe is never late). It plans only where the periodic
+  the pulse and glide saved). While the ACC law follows it probes for a plan every ``probe_period_s`` (1 s) with a
+  larger iteration budget; while the eco law drives it does not (reason ``eco``; ``probe_behind_eco=True``: it
+  does, the follower of before: behind the standard cycles those probes' plans drove 0.4 % of HWFET's steps and
+  none of UDDS's or US06's, and took up to a second a step, docs/traffic.md). It plans only where the periodic
   orbit at the target saves at least ``min_cycle_saving_percent`` (5 %) on constant speed: above about 70 km/h
   the orbit saves too little to pay for the plans' gap closures to a lead whose speed keeps changing
   (docs/traffic.md).
@@ -47,8 +49,10 @@ refused, is a hold plan, or fails the check: the ACC law at once, from this step
 (:class:`~.safety.SafetyFilter`, the last word; friction brake allowed), which rests on no plan.
 
 **Deterministic.** Re-plans are budgeted in solver iterations (``replan_iterations``, ``probe_iterations``), never
-wall time; the wall time of every plan is recorded (``replan_times_s``) and reported, not used. A host that plans
-in real time may give ``max_replan_wall_s``: a plan that took longer is late and the ACC law takes over.
+wall time; the wall time of every plan is recorded (``replan_times_s``, ``probe_times_s``: from the start of the
+re-plan, a new target's orbit and NLP build included) and reported, not used. A host that plans in real time gives
+``max_replan_wall_s`` (the node: one period): a re-plan whose checked setpoints are not ready within it is late,
+and the ACC law commands at that very step; a plan older than one period is never followed.
 
 Pure Python, no ROS.
 """
