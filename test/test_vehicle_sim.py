@@ -374,3 +374,32 @@ def test_lead_braking_to_a_stop_is_met_by_the_safety_filter_without_a_planner(si
         assert np.any(states[:, FIELD['plan_id']] == 1)
     print(f'lead braking at 6 m/s^2 from 80 km/h, plan {plan}: min gap {node.scene.min_gap_m:.2f} m, '
           f'{node.scene.overrides} of {node.scene.steps} steps overridden, {v[-1]:.2f} m/s at the end')
+
+
+@pytest.mark.parametrize('max_age_s', [0.0, 0.2])
+def test_a_stale_plan_hands_over_to_the_safe_law_behind_a_lead(sim, tmp_path, max_age_s):
+    """Behind a steady 80 km/h lead, one plan of two samples asking 40 kW of the engine, then none. With
+    ``max_plan_age_s`` 0.2 the car follows it for 0.2 s and then the safe law (the ACC through the filter) drives,
+    every step counted as an override; with 0 (the default) it holds the last sample, 40 kW, and only the filter's
+    bound stops it closing on the lead."""
+    v0 = 80 / 3.6
+    trace = tmp_path / 'steady.csv'
+    trace.write_text(f'time_s,speed_mps\n0.0,{v0!r}\n1000.0,{v0!r}\n')
+    node, probe = sim(lead_cycle=str(trace), initial_speed_mps=v0, max_plan_age_s=max_age_s)
+    probe.publish_plan([40e3, 40e3], [0.0, 0.0], 0.1, 7)
+    assert wait_until(lambda: node.active is not None and node.active.plan_id == 7, 20.0)
+    start = node.active.start_ns * 1e-9
+    assert wait_until(lambda: probe.last_time() >= start + 4.0, 60.0)
+    states = probe.state_array()
+    late = states[:, FIELD['t_s']] >= start + max_age_s + 0.5
+    engine = states[late, FIELD['engine_power_w']]
+    assert node.scene.collisions == 0 and states[:, FIELD['gap_m']].min() >= 5.0
+    if max_age_s > 0:
+        # the ACC holds about the lead's speed: its engine power is the cruise's, far below the stale 40 kW
+        stale_steps = (states[-1, FIELD['t_s']] - start - max_age_s) / 0.01      # plant steps since it went stale
+        assert node.stale_plan_steps >= stale_steps - 20
+        assert np.all(engine < 30e3) and abs(states[-1, FIELD['speed_mps']] - v0) < 1.0
+        assert states[-1, FIELD['safety_overrides']] >= stale_steps - 20
+    else:
+        assert node.stale_plan_steps == 0
+        assert np.mean(np.abs(engine - 40e3) < 1.0) > 0.5     # the last sample, held (till the filter binds)

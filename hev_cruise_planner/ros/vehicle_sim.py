@@ -142,6 +142,10 @@ PARAMETERS = {
                                     'has a subscriber: the simulation waits for the planner, as fast as it answers.')),
     'lockstep_timeout_s': (10.0, _descriptor('Lockstep: wall time to wait for a plan before going on (counted in '
                                              '~/state lockstep_timeouts), s.', (0.01, 3600.0))),
+    'max_plan_age_s': (0.0, _descriptor('With lead_cycle: a plan that started more than this long ago with no newer '
+                                        'one is stale, and the safe law (the ACC, through the safety filter) '
+                                        'drives until the next plan starts (counted in safety_overrides); 0 = '
+                                        'hold the last plan, s.', (0.0, 3600.0))),
 }
 
 
@@ -234,6 +238,8 @@ class VehicleSimNode(Node):
         if cfg['lockstep'] and not self.own_clock:
             raise ValueError('lockstep needs the node to be the clock: set real_time_factor to a value other than 1')
         self.lockstep, self.lockstep_timeout_s = bool(cfg['lockstep']), float(cfg['lockstep_timeout_s'])
+        self.max_plan_age_ns = int(round(cfg['max_plan_age_s'] * 1e9))
+        self.stale_plan_steps = 0         # plant steps the safe law drove because the plan was stale
         self.plans_received = 0           # complete plans (engine and motor arrays of one plan_id) taken
         self.lockstep_timeouts = 0
         self._awaiting: tuple[int, float] | None = None   # lockstep: (plans received, since) while waiting
@@ -318,8 +324,15 @@ class VehicleSimNode(Node):
 
     # --- time -----------------------------------------------------------------------------------------
 
-    def _scene_command(self, dt_s: float) -> tuple[float, float]:
-        return self._command(self.sim_ns, dt_s)
+    def _scene_command(self, dt_s: float) -> tuple[float, float] | None:
+        """The plan's sample now, or None (the Ego's safe law drives) where the plan is older than
+        ``max_plan_age_s``."""
+        command = self._command(self.sim_ns, dt_s)
+        if (self.max_plan_age_ns > 0 and self.active is not None
+                and self.sim_ns - self.active.start_ns > self.max_plan_age_ns):
+            self.stale_plan_steps += 1
+            return None
+        return command
 
     def _advance_one_step(self) -> None:
         dt = self.step_ns * 1e-9
