@@ -38,6 +38,7 @@ from ..vehicle.road import preview_grade
 from .closed_loop_parameters import ClosedLoopParameters
 from .lgl import lgl_diff_matrix, lgl_weights
 from .problem import TRANSIENT_MIN_ACCEL_MPS2, PhaseSpec, ProblemSpec
+from .terminal_value import reference_rates_l_per_s, road_ahead_credit_l
 
 POWER_SCALE_W = 1.0e4      # decision variables hold power / 10 kW
 SOC_SCALE = 100.0          # decision variables hold the SOC in per cent
@@ -348,6 +349,10 @@ class _Assembly:
             horizon_s = tf * sum(phase.theta for phase in phases)
             excess = (fuel_l - extra['ref_rate_l_per_s'] * horizon_s
                       + cl.start_penalty_l * cl.engine_starts(self.spec))
+            if self.spec.mode is Mode.FREE and cl.preview_samples > 0:   # the road beyond the end (.terminal_value)
+                excess = excess - road_ahead_credit_l(
+                    reference_rates_l_per_s(self.params, extra.grade, target, extra['ref_rate_l_per_s']),
+                    cl.preview_step_m, phases[-1].s[-1] * target * tf, target)
             cost = 1.0e5 * excess / (target * tf)
             regen = [phase for phase in phases if phase.spec.regenerating]
             if regen:
