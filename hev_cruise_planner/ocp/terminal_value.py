@@ -21,9 +21,9 @@ a cycle covers more road load by pulsing longer at the sweet spot, and never cos
 :func:`road_ahead_credit_l` integrates r - r_ref over the distance a plan covers, r linear between the samples (the
 integral of a hat function per sample: C^1 in s(T), no kink for IPOPT); beyond the preview the road counts as flat.
 
-Measured (docs/closed_loop.md, "On generated roads"): on a constant 2 % climb at 60 km/h a plan from the target
-stopped at its shortest horizon (20.5 s) with the old cost; with this one its horizon is 64.9 s. Nothing here
-imports ROS.
+Measured (docs/closed_loop.md, "The road ahead's terminal value"): on a constant 2 % climb at 60 km/h a plan
+from the target stopped at its shortest horizon (20.5 s) with the old cost; with this one its horizon is 64.9 s.
+Nothing here imports ROS.
 """
 
 from __future__ import annotations
