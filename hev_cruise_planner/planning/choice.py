@@ -20,6 +20,7 @@ from ..vehicle.equivalence import corrected_fuel_l
 from .hold import hold_candidate
 from .outcomes import HoldReason, HorizonPlan, PlanKind, Rejection, RejectionKind, Start
 from .plan import Plan
+from .sustain import SOC_RETURN_CHECK_S, hold_soc_reference, strays
 
 # How far a plan may take the vehicle from the virtual vehicle, in peak-to-peak swings of the periodic orbit about it
 # (ReferenceCycle.excursion_m: 28.2, 31.6 and 41.4 m at 80, 60 and 40 km/h). Entering the orbit a plan swings more
@@ -70,7 +71,8 @@ def choose(planner, req, candidate, grade_preview, tally) -> HorizonPlan:
     horizon = (sum(float(ph.t_s[-1] - ph.t_s[0]) for ph in candidate.solution.phases) if candidate is not None
                else planner.horizon_s)
     speed = hold_speed_mps(target, req.gap_m, planner.horizon_s, planner.band(target))
-    hold = hold_candidate(p, req.v0, req.soc0, speed, req.soc_end, horizon, grade_preview, req.engine_on)
+    hold = hold_candidate(p, req.v0, req.soc0, speed, hold_soc_reference(planner.mode, req.soc_reference, req.soc_end),
+                          horizon, grade_preview, req.engine_on)
     hold_cost = corrected_fuel_l(p, hold.fuel_l, hold.starts, planner.start_penalty_l, req.soc_end, hold.final_soc,
                                  hold.final_speed_mps, target)
     common = dict(target_speed_mps=target, horizon_s=horizon, hold_corrected_fuel_l=hold_cost,
@@ -91,6 +93,11 @@ def choose(planner, req, candidate, grade_preview, tally) -> HorizonPlan:
                 f'leaves the virtual vehicle ({offsets.min():.1f} to {offsets.max():.1f} m ahead of it, now '
                 f'{-req.gap_m:.1f}; the band {RUN_AWAY_SWINGS * req.cycle.excursion_m:.1f} m)'))
             reason = HoldReason.OFF_TARGET
+        elif (away := strays(planner.mode, req.soc_in, req.soc_reference, phases, hold))[0]:
+            rejected[label] = Rejection(RejectionKind.SOC_AWAY, (
+                f'SOC {away[1]:.4f} after {SOC_RETURN_CHECK_S:g} s, the hold plan {away[2]:.4f}: further from the '
+                f"drive's {req.soc_reference:.4f} (now {req.soc_in:.4f})"))
+            reason = HoldReason.SOC_AWAY
         elif model.l_per_100km(cost, distance) <= model.l_per_100km(hold_cost, hold.distance_m):
             cs_power, cs_fuel = model.constant_speed_fuel(p, target)
             plan = Plan(mode=planner.mode, target_speed_mps=target, soc0=req.soc_in, horizon_s=horizon,

@@ -46,6 +46,7 @@ class HoldReason(enum.Enum):
     CHEAPER = 'cheaper'                          # the confirmed NLP plan was no cheaper than holding the target
     NO_PLAN_CONFIRMED = 'no_plan_confirmed'      # every NLP start was refused (solver, check or budget)
     OFF_TARGET = 'off_target'                    # the confirmed NLP plan ran away from the virtual vehicle
+    SOC_AWAY = 'soc_away'                        # fixed mode: it left the SOC further from the drive's (sustain)
 
 
 class RejectionKind(enum.StrEnum):
@@ -58,6 +59,7 @@ class RejectionKind(enum.StrEnum):
     CHECK = 'check'            # the forward simulation refused the point
     DEARER = 'dearer'          # confirmed, but no cheaper than holding the target
     OFF_TARGET = 'off_target'  # confirmed, but it leaves the virtual vehicle further than the orbit swings (choice)
+    SOC_AWAY = 'soc_away'      # confirmed, but fixed mode's SOC returns slower than the hold plan's (sustain)
 
 
 # rejections that depend on the plan's budget: where the budget is wall time, on the machine's speed and load
