@@ -148,13 +148,15 @@ class PlainYardstick:
     :meth:`report` solves each recorded NLP once by plain IPOPT (module docstring) and sets the times side by
     side. The plain solves run after the drive, so that they are not timed as part of its re-plans."""
 
+    timed = HorizonController       # whose ``plan`` is timed: the re-plan as the drive sees it
+
     def __init__(self, every: int):
         self.every = every
         self.recorded = []              # (re-plan ms, the problem)
         self._seen = 0
 
     def __enter__(self):
-        self._saved = (HorizonController.plan, HorizonPlanner.starts, HorizonPlanner.nlp_parameters)
+        self._saved = (self.timed.plan, HorizonPlanner.starts, HorizonPlanner.nlp_parameters)
         plan, starts, parameters = self._saved
         problem = {}
 
@@ -167,24 +169,25 @@ class PlainYardstick:
             problem['parameters'] = values
             return values
 
-        def timed_plan(controller, *args, **kwargs):
+        def timed_plan(owner, *args, **kwargs):
             problem.clear()
             started = time.perf_counter()
-            setpoints = plan(controller, *args, **kwargs)
+            result = plan(owner, *args, **kwargs)
             replan_ms = (time.perf_counter() - started) * 1e3
             if 'spec' in problem and 'parameters' in problem:
                 self._seen += 1
                 if self._seen % self.every == 0:
                     self.recorded.append((replan_ms, dict(problem)))
-            return setpoints
+            return result
 
-        HorizonController.plan = timed_plan
-        HorizonPlanner.starts = recorded_starts
-        HorizonPlanner.nlp_parameters = recorded_parameters
+        # the planner's two methods first: ``timed`` may be HorizonPlanner itself (a subclass's choice)
+        HorizonPlanner.starts, HorizonPlanner.nlp_parameters = recorded_starts, recorded_parameters
+        self.timed.plan = timed_plan
         return self
 
     def __exit__(self, *exc):
-        HorizonController.plan, HorizonPlanner.starts, HorizonPlanner.nlp_parameters = self._saved
+        plan, HorizonPlanner.starts, HorizonPlanner.nlp_parameters = self._saved
+        self.timed.plan = plan
 
     @staticmethod
     def solve_plain(problem: dict, transcriptions: dict) -> tuple[float, int, bool]:

@@ -116,37 +116,7 @@ class PlanRecorder(bench_closed_loop.PlainYardstick):
     """PlainYardstick for the follower: records every ``every``-th NLP plan of the follower's planner (timed by
     the follower itself) instead of HorizonController's."""
 
-    def __enter__(self):
-        self._saved = (HorizonPlanner.plan, HorizonPlanner.starts, HorizonPlanner.nlp_parameters)
-        plan, starts, parameters = self._saved
-        problem = {}
-
-        def recorded_starts(planner, req, spec, elapsed_s, cold=None):
-            problem.update(planner=planner, req=req, spec=spec, cold=cold)
-            return starts(planner, req, spec, elapsed_s, cold)
-
-        def recorded_parameters(planner, req, spec, grade):
-            values = parameters(planner, req, spec, grade)
-            problem['parameters'] = values
-            return values
-
-        def timed_plan(planner, *args, **kwargs):
-            problem.clear()
-            started = time.perf_counter()
-            result = plan(planner, *args, **kwargs)
-            ms = (time.perf_counter() - started) * 1e3
-            if 'spec' in problem and 'parameters' in problem:
-                self._seen += 1
-                if self._seen % self.every == 0:
-                    self.recorded.append((ms, dict(problem)))
-            return result
-
-        HorizonPlanner.plan, HorizonPlanner.starts, HorizonPlanner.nlp_parameters = \
-            timed_plan, recorded_starts, recorded_parameters
-        return self
-
-    def __exit__(self, *exc):
-        HorizonPlanner.plan, HorizonPlanner.starts, HorizonPlanner.nlp_parameters = self._saved
+    timed = HorizonPlanner
 
 
 def drive(params, name: str, trace: SpeedTrace, duration_s: float | None, follower_kwargs: dict, args) -> dict:
