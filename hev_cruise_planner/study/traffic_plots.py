@@ -71,21 +71,13 @@ def plot_gap_speed(rows: list[dict], path: str, followers: int = 0) -> None:
     fig, axes = plt.subplots(2, len(rows), figsize=(4.6 * len(rows), 5.6), squeeze=False, sharex='col')
     for k, r in enumerate(rows):
         f, a = r['traces']['follower'], r['traces']['acc']
-        t, v = np.asarray(f['t_s']), np.asarray(f['speed_mps'])
+        t = np.asarray(f['t_s'])
         band = r['gap_band']
         top, bottom = axes[0][k], axes[1][k]
-        top.plot(t, np.asarray(f['lead_speed_mps']) * 3.6, color=LEAD_COLOUR, lw=0.8, label='lead')
-        top.plot(np.asarray(a['t_s']), np.asarray(a['speed_mps']) * 3.6, color=ACC_COLOUR, lw=0.8, label='ACC')
-        top.plot(t, v * 3.6, color=FOLLOWER_COLOUR, lw=0.8, label='follower')
-        top.set_ylabel('speed (km/h)')
+        _speeds(top, f, a)
         top.set_title(f"{cycle_name(r)} lead: follower {r['fuel_saving_percent']:+.2f} % fuel against the ACC",
                       fontsize=9, loc='left')
-        lo = band['standstill_gap_m'] + band['min_time_gap_s'] * v
-        hi = band['standstill_gap_m'] + band['max_time_gap_s'] * v
-        bottom.fill_between(t, lo, hi, color=FOLLOWER_COLOUR, alpha=0.12, lw=0,
-                            label=f"band d0 + [{band['min_time_gap_s']:g}, {band['max_time_gap_s']:g}] s x v "
-                                  '(follower)')
-        bottom.plot(np.asarray(a['t_s']), np.asarray(a['gap_m']), color=ACC_COLOUR, lw=0.8, label='ACC')
+        _band_and_acc_gap(bottom, f, a, band)
         bottom.plot(t, np.asarray(f['gap_m']), color=FOLLOWER_COLOUR, lw=0.8, label='follower')
         bottom.set_ylabel('gap to the lead (m)')
         bottom.set_xlabel('time (s)')
@@ -102,6 +94,24 @@ def plot_gap_speed(rows: list[dict], path: str, followers: int = 0) -> None:
         plt.close(fig)
 
 
+def _speeds(ax, f: dict, a: dict) -> None:
+    """The lead's, the ACC's and the follower's speed, km/h (traces ``f`` of the follower, ``a`` of the ACC)."""
+    ax.plot(np.asarray(f['t_s']), np.asarray(f['lead_speed_mps']) * 3.6, color=LEAD_COLOUR, lw=0.8, label='lead')
+    ax.plot(np.asarray(a['t_s']), np.asarray(a['speed_mps']) * 3.6, color=ACC_COLOUR, lw=0.8, label='ACC')
+    ax.plot(np.asarray(f['t_s']), np.asarray(f['speed_mps']) * 3.6, color=FOLLOWER_COLOUR, lw=0.8, label='follower')
+    ax.set_ylabel('speed (km/h)')
+
+
+def _band_and_acc_gap(ax, f: dict, a: dict, band: dict) -> None:
+    """The follower's gap band at its speed (d0 + [h_min, h_max] v) and the ACC's gap, m."""
+    t, v = np.asarray(f['t_s']), np.asarray(f['speed_mps'])
+    lo = band['standstill_gap_m'] + band['min_time_gap_s'] * v
+    hi = band['standstill_gap_m'] + band['max_time_gap_s'] * v
+    ax.fill_between(t, lo, hi, color=FOLLOWER_COLOUR, alpha=0.12, lw=0,
+                    label=f"band d0 + [{band['min_time_gap_s']:g}, {band['max_time_gap_s']:g}] s x v (follower)")
+    ax.plot(np.asarray(a['t_s']), np.asarray(a['gap_m']), color=ACC_COLOUR, lw=0.8, label='ACC')
+
+
 def plot_following(report: dict, follower, acc, path: str) -> None:
     """One drive pair of ``closed-loop --lead-cycle ... --plot``, every step: speeds (the lead, the follower and
     the ACC; top), gaps with the follower's band (middle; the steps where the safety filter commanded the
@@ -109,23 +119,15 @@ def plot_following(report: dict, follower, acc, path: str) -> None:
     :class:`~..traffic.following.FollowingResult`, ``report``: the JSON report of the pair."""
     plt = pyplot()
     f, a = follower.traces, acc.traces
-    t, v = np.asarray(f['t_s']), np.asarray(f['speed_mps'])
+    t = np.asarray(f['t_s'])
     band = report['gap_band']
     fig, (top, middle, bottom) = plt.subplots(3, 1, figsize=(9.0, 7.6), sharex=True)
     try:
-        top.plot(t, np.asarray(f['lead_speed_mps']) * 3.6, color=LEAD_COLOUR, lw=0.8, label='lead')
-        top.plot(np.asarray(a['t_s']), np.asarray(a['speed_mps']) * 3.6, color=ACC_COLOUR, lw=0.8, label='ACC')
-        top.plot(t, v * 3.6, color=FOLLOWER_COLOUR, lw=0.8, label='follower')
-        top.set_ylabel('speed (km/h)')
+        _speeds(top, f, a)
         top.set_title(f"behind {report['lead']}: follower {report['fuel_saving_percent']:+.2f} % fuel against the "
                       f"ACC, {report['collisions']} collisions, min gap {report['min_gap_m']:.1f} m", fontsize=9,
                       loc='left')
-        lo = band['standstill_gap_m'] + band['min_time_gap_s'] * v
-        hi = band['standstill_gap_m'] + band['max_time_gap_s'] * v
-        middle.fill_between(t, lo, hi, color=FOLLOWER_COLOUR, alpha=0.12, lw=0,
-                            label=f"band d0 + [{band['min_time_gap_s']:g}, {band['max_time_gap_s']:g}] s x v "
-                                  '(follower)')
-        middle.plot(np.asarray(a['t_s']), np.asarray(a['gap_m']), color=ACC_COLOUR, lw=0.8, label='ACC')
+        _band_and_acc_gap(middle, f, a, band)
         gap = np.asarray(f['gap_m'])
         middle.plot(t, gap, color=FOLLOWER_COLOUR, lw=0.8, label='follower')
         over = np.asarray(f['overridden'], dtype=bool)
