@@ -18,7 +18,8 @@ same steps with options, its run-time data being further CasADi parameters (:mod
 in the dynamics (:func:`~.road.preview_grade`), the speed band, a free horizon T whose end is the terminal set
 (s(T) = v_e T + gap, v_end <= v(T) <= v_end_max in free mode, SOC(T) = SOC_end), the current phase's remaining
 minimum duration, and the cost fuel - r_ref T (+ the start penalties), r_ref being the periodic optimum's fuel
-rate (docs/closed_loop.md). In fixed mode on a road with descents, regenerating phases (engine off, charge
+rate (docs/closed_loop.md), less in free mode on a grade the road ahead's terminal value (:mod:`.terminal_value`). In
+fixed mode on a road with descents, regenerating phases (engine off, charge
 mode) and engine-off phases whose speed moves within a narrow band (``PhaseSpec.speed_band``; the plan then
 covers the distance at the target) join them. A spec without ``closed_loop`` builds exactly the NLP it always
 did. Nothing here imports ROS.
@@ -38,6 +39,7 @@ from ..vehicle.road import preview_grade
 from .closed_loop_parameters import ClosedLoopParameters
 from .lgl import lgl_diff_matrix, lgl_weights
 from .problem import TRANSIENT_MIN_ACCEL_MPS2, PhaseSpec, ProblemSpec
+from .terminal_value import reference_rates_l_per_s, road_ahead_credit_l
 
 POWER_SCALE_W = 1.0e4      # decision variables hold power / 10 kW
 SOC_SCALE = 100.0          # decision variables hold the SOC in per cent
@@ -337,7 +339,8 @@ class _Assembly:
         """eq. (21): fuel by LGL quadrature, per distance, in l/100 km.
 
         Closed loop: (fuel - r_ref T + starts x penalty) per the nominal distance v_e t_f, in l/100 km: the
-        fuel spent beyond what the periodic optimum spends in the same time (docs/closed_loop.md).
+        fuel spent beyond what the periodic optimum spends in the same time (docs/closed_loop.md); in free mode with a
+        grade preview less :func:`~.terminal_value.road_ahead_credit_l`, the road beyond the plan's end by its grade.
         """
         fuel_l = 0
         for phase in phases:
@@ -348,6 +351,10 @@ class _Assembly:
             horizon_s = tf * sum(phase.theta for phase in phases)
             excess = (fuel_l - extra['ref_rate_l_per_s'] * horizon_s
                       + cl.start_penalty_l * cl.engine_starts(self.spec))
+            if self.spec.mode is Mode.FREE and cl.preview_samples > 0:   # the road beyond the end (.terminal_value)
+                excess = excess - road_ahead_credit_l(
+                    reference_rates_l_per_s(self.params, extra.grade, target, extra['ref_rate_l_per_s']),
+                    cl.preview_step_m, phases[-1].s[-1] * target * tf, target)
             cost = 1.0e5 * excess / (target * tf)
             regen = [phase for phase in phases if phase.spec.regenerating]
             if regen:
