@@ -84,7 +84,7 @@ def test_closed_loop_nlp_meets_its_start_terminal_set_and_mean_speed(params):
     v0, gap = 58 * KMH, 25.0
     values = dict(v0_mps=v0, soc_end=0.5, gap_m=gap, first_min_s=1.0, ref_rate_l_per_s=cycle.rate_l_per_s,
                   v_min_mps=1.0, v_max_mps=40.0, v_end_mps=cycle.v_low_mps, v_end_max_mps=cycle.v_low_mps,
-                  soc_low=0.4, soc_high=0.8, transient_direction=0.0)
+                  soc_low=0.4, soc_high=0.8, transient_direction=0.0, terminal_weight=1.0)
     guess = mechanism_start(params, spec, cycle, v0, 0.5, 0.5)
     sol = tr.solve(target, 0.5, guess, parameters=[values[k] for k in CLOSED_LOOP_PARAMETERS])
     assert sol.success, sol.status
@@ -259,11 +259,13 @@ def test_a_re_plan_after_an_engine_start_takes_newtons_method_from_the_carried_m
 def test_grade_makes_the_optimiser_pulse_uphill_and_glide_downhill(params):
     """Rolling hills ahead, 750 m of rise then the descent: nothing in the planner knows about hills but the
     dynamics. A cold plan on a grade can need more than a re-plan's budget (the drive plans warm): 30 s here.
-    On the linear grade: with the rounded one IPOPT takes this cold start to another local optimum, a plan of
-    the shortest horizon (20.5 s) that ends on the rise (objective 0.89 against the linear grade's 0.29), so
-    it never reaches the descent; from 250 m before the crest both grades reach it."""
+    On free mode's rounded grade (the default). Before the road ahead's terminal value the rounded grade's plan
+    stopped at its shortest horizon (20.5 s) on the rise, so this test planned on the linear grade; but there
+    the NLP's slope jumps at every sample and the cold path is decided by the rounding: a 1e-14 change of the
+    start gives horizons of 21 to 59 s with the terminal value (docs/closed_loop.md, Limits). On the rounded
+    grade the plan is 53.8 s from every start and BLAS kernel tried."""
     target = 60 * KMH
-    planner = H.HorizonPlanner(params, 'free', 60.0, max_wall_time_s=30.0, grade_rounding_steps=0.0)
+    planner = H.HorizonPlanner(params, 'free', 60.0, max_wall_time_s=30.0)
     hills = rolling_hills(3.0, 2000.0, 20000.0)
     s0 = 250.0
     r = planner.plan(target, 0.5, target, hills.preview(s0, 3000.0, 10.0))

@@ -352,7 +352,7 @@ class _Assembly:
             excess = (fuel_l - extra['ref_rate_l_per_s'] * horizon_s
                       + cl.start_penalty_l * cl.engine_starts(self.spec))
             if self.spec.mode is Mode.FREE and cl.preview_samples > 0:   # the road beyond the end (.terminal_value)
-                excess = excess - road_ahead_credit_l(
+                excess = excess - extra['terminal_weight'] * road_ahead_credit_l(
                     reference_rates_l_per_s(self.params, extra.grade, target, extra['ref_rate_l_per_s']),
                     cl.preview_step_m, phases[-1].s[-1] * target * tf, target)
             cost = 1.0e5 * excess / (target * tf)

@@ -98,6 +98,7 @@ CLOSED_LOOP_PARAMETERS = (
     'v_end_max_mps',       # free mode: highest v(T) (the cycle's top speed): the terminal set's speed range
     'soc_low', 'soc_high',     # the SOC band of the plan (fixed mode: the orbit's SOC swing around SOC_end)
     'transient_direction',     # fixed mode's speed transient: +1 accelerate to the target, -1 slow to it, 0 none
+    'terminal_weight',         # free mode on a grade: the road ahead's terminal value's weight (1; 0: without it)
 )
 # Fixed mode's speed transient moves the speed towards the target at least this fast, m/s^2. Without it the
 # optimiser coasted away from the target first (the fixed-mode problem has no distance condition, and a

@@ -375,7 +375,7 @@ class HorizonPlanner:
                   'first_min_s': max(req.first_min_s, CURRENT_PHASE_MIN_S), 'ref_rate_l_per_s': cycle.rate_l_per_s,
                   'v_end_mps': cycle.v_low_mps, 'v_end_max_mps': cycle.v_high_mps,
                   'transient_direction': float(np.sign(req.target - req.v0)) if spec.phases[0].free_speed else 0.0,
-                  'soc_low': b.soc_min, 'soc_high': b.soc_max}
+                  'soc_low': b.soc_min, 'soc_high': b.soc_max, 'terminal_weight': 1.0}
         if self.mode is Mode.FIXED:     # the orbit's SOC swing from SOC_end, with a margin, and room for now
             values['soc_low'], values['soc_high'] = self._soc_band(req)
         return np.concatenate(([values[k] for k in CLOSED_LOOP_PARAMETERS], grade.values))
@@ -449,12 +449,43 @@ class HorizonPlanner:
                 multipliers = attempt.multipliers if attempt.label is Start.WARM else {}
                 sol = tr.solve(req.target, req.soc_in, guess, deadline=share.deadline, parameters=parameters,
                                max_iter=share.max_iter, **multipliers)
+                if self.mode is Mode.FREE and not flat and attempt.label is Start.MECHANISM:
+                    sol = self._better_cold_point(tr, req, guess, parameters, share, sol)
             return sol
 
         def check(attempt: Attempt, sol):
             return confirm(self.params, sol.phases, req.target, grade=None if flat else grade, **tolerances)
         return run_chain(StartChain('closed_loop', self.starts(req, spec, elapsed_s, hill_start)), solve, check,
                          tally)
+
+    def _better_cold_point(self, tr: Transcription, req: PlanRequest, guess, parameters, share: Share, direct):
+        """Free mode's cold start on a grade: the better (lower objective) of IPOPT's point from ``guess``
+        (``direct``) and a second point by continuation in the road ahead's terminal value (IPOPT from ``guess``
+        without it, ``terminal_weight`` 0, then IPOPT's warm start from that optimum with it), in what is left of
+        ``share``; the iterations of both counted on the one returned. Only the point returned is checked.
+
+        Why: which local optimum a cold IPOPT path on a grade reaches is decided by the rounding (the BLAS kernel,
+        a 1e-14 change of the start; docs/closed_loop.md, Limits). On a long descent (test_choice.py) the
+        unperturbed start under OpenBLAS's SkylakeX kernels goes to an optimum of objective -2.154 that the
+        forward simulation refuses, where 20 of 20 perturbed starts reach -2.428; the continuation reaches -2.428
+        under every kernel tried."""
+        left = None if share.max_iter is None else share.max_iter - direct.iterations
+        if left is not None and left < 2:
+            return direct
+        without = np.array(parameters, dtype=float)
+        without[CLOSED_LOOP_PARAMETERS.index('terminal_weight')] = 0.0
+        first = tr.solve(req.target, req.soc_in, guess, deadline=share.deadline, parameters=without,
+                         max_iter=None if left is None else left - 1)
+        other = first
+        if first.success:
+            rest = None if left is None else max(1, left - first.iterations)
+            other = tr.solve(req.target, req.soc_in, x0=first.x, lam_x0=first.lam_x, lam_g0=first.lam_g,
+                             deadline=share.deadline, parameters=parameters, max_iter=rest)
+            other.iterations += first.iterations
+        better = other if other.success and (not direct.success
+                                             or other.fuel_l_per_100km < direct.fuel_l_per_100km) else direct
+        better.iterations = direct.iterations + other.iterations
+        return better
 
     def validate(self, v0_mps: float, soc0: float, target_speed_mps: float) -> None:
         """Raise :class:`~hev_cruise_planner.errors.InvalidRequest` if :meth:`plan` would refuse this state and
