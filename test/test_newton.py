@@ -6,7 +6,7 @@ import pytest
 
 from hev_cruise_planner.ocp import guesses
 from hev_cruise_planner.planning.periodic import CruisePlanner
-from hev_cruise_planner.solvers import kkt_newton as newton_module
+from hev_cruise_planner.solvers import multipliers
 from hev_cruise_planner.solvers.kkt_newton import NEWTON_STATUS
 from hev_cruise_planner.vehicle import pulse_cycles
 
@@ -179,7 +179,7 @@ def test_multipliers_are_not_estimated_at_an_infeasible_point(params):
 def test_sign_feasible_linear_programme():
     # two signed multipliers that must be <= 0, one null direction moving them oppositely
     signed, change, sense = np.array([0.5, -2.0]), np.array([[-1.0], [1.0]]), np.array([-1.0, -1.0])
-    c = newton_module._sign_feasible(signed, change, sense)
+    c = multipliers.sign_feasible_shift(signed, change, sense)
     assert c is not None and np.all(sense * (signed + change @ c) >= 0)
     # no direction can make both non-positive
-    assert newton_module._sign_feasible(np.array([0.5, 0.5]), np.array([[1.0], [1.0]]) * 0, sense) is None
+    assert multipliers.sign_feasible_shift(np.array([0.5, 0.5]), np.array([[1.0], [1.0]]) * 0, sense) is None

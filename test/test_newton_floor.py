@@ -28,7 +28,8 @@ def at_95(params):
 
 
 def test_large_multipliers_scale_the_stationarity_tolerance(params, at_95):
-    """IPOPT's s_d: above 1 where the mean |multiplier| exceeds 100 (95 km/h), 1 at 60 km/h (unchanged there)."""
+    """IPOPT's s_d: above 1 where the mean |multiplier| exceeds 100 (IPOPT's own multipliers at 95 km/h); 1 on the
+    linearisation's least-norm multipliers, at 95 and at 60 km/h, whatever the BLAS kernel."""
     tr, last = at_95
     sol = last.solution
     newton = tr.newton
@@ -36,47 +37,86 @@ def test_large_multipliers_scale_the_stationarity_tolerance(params, at_95):
     newton._load(sol.x, sol.lam_g, sol.parameters)
     newton._residual()
     assert newton._dual_scale(lin) > 5.0
+    newton._load(sol.x, lin.lam_g, sol.parameters)
+    newton._residual()
+    assert newton._dual_scale(lin) == 1.0
     tr60, last60 = _optimum(params, 60)
     sol60 = last60.solution
     lin60 = tr60.linearize(sol60)
-    tr60.newton._load(sol60.x, sol60.lam_g, sol60.parameters)
+    tr60.newton._load(sol60.x, lin60.lam_g, sol60.parameters)
     tr60.newton._residual()
     assert tr60.newton._dual_scale(lin60) == 1.0
 
 
+def test_the_linearisations_multipliers_do_not_depend_on_the_representative_given(at_95):
+    """The dependent constraints' multipliers are not unique (IPOPT's differ by BLAS kernel: at 60 km/h their largest
+    is 2.1e3 under one, 4.9e3 under another). Any representative with the signs of a minimum gives one linearisation:
+    the least-norm multipliers with those signs. Shifted along the null directions (by up to 390
+    here), IPOPT's multipliers give the same ones to rounding."""
+    tr, last = at_95
+    sol = last.solution
+    lin = tr.linearize(sol)
+    assert lin.null_basis.shape[1] > 0
+    assert np.max(np.abs(lin.lam_g)) < 100 < np.max(np.abs(sol.lam_g))
+    # shifts along the null directions that change the signed multipliers least (where IPOPT's go far: at
+    # 95 km/h by 3.8e5), each as large as keeps every signed multiplier's sign, up to 1e5
+    given = np.concatenate([np.asarray(sol.lam_x)[lin.held][lin.sign_checked],
+                            np.asarray(sol.lam_g)[lin.all_active][lin.sign_checked_g]])
+    floor = np.minimum(lin.signed_sense * given, 0.0)
+    directions = np.linalg.svd(lin.signed_change)[2][::-1]
+    scales = []
+    for c in directions[:3]:
+        scale = 1e5
+        while np.any(lin.signed_sense * (given + scale * lin.signed_change @ c) < floor):
+            scale /= 2
+        scales.append(scale)
+        lam_g = np.array(sol.lam_g, float)
+        lam_g[lin.all_active] += scale * (lin.null_basis @ c)
+        lam_x = np.array(sol.lam_x, float)
+        lam_x[lin.held] -= scale * (lin.null_held @ c)
+        other = tr.newton.linearize(sol.x, lam_x, lam_g, sol.parameters, sets=lin.sets)
+        assert np.max(np.abs(other.lam_g - lin.lam_g)) < 1e-9 * max(1.0, scale)
+    assert max(scales) >= 100         # 390 along the first direction here
+
+
 def test_stalled_chord_steps_at_95_kmh(at_95, monkeypatch):
-    """From the 95 km/h optimum at 97 km/h the chord steps on the 95 km/h matrix stall above KKT_TOL (the unscaled
-    test, no refactorisation: no convergence); with the method as it is they converge, within the step budget, to
-    IPOPT's optimum."""
+    """From the 95 km/h optimum at 97 km/h. On IPOPT's own multipliers (up to 1.2e5 along the dependent rows' null
+    directions) the chord steps on the 95 km/h matrix stall above KKT_TOL (the unscaled test, no refactorisation: no
+    convergence); with a refactorisation where they stall they converge. On the linearisation's least-norm
+    multipliers they converge with neither the dual scaling nor a refactorisation, to IPOPT's optimum."""
     tr, last = at_95
     sol = last.solution
     v = 97 / 3.6
     ipopt = tr.solve(v, 0.5, x0=sol.x, lam_x0=sol.lam_x, lam_g0=sol.lam_g)
     assert ipopt.success
     with monkeypatch.context() as patch:
+        patch.setattr(newton_module, 'least_norm_shift', lambda values, change, *_: np.zeros(change.shape[1]))
+        patch.setattr(newton_module, 'DUAL_SCALE_MAX', np.inf)
+        with monkeypatch.context() as no_refactor:
+            no_refactor.setattr(newton_module, 'KKT_REFACTOR_RESIDUAL', -1.0)
+            assert tr.solve_newton(tr.linearize(sol), v, 0.5, sol.x) is None
+            assert tr.newton.last_failure.startswith('no convergence')
+        # with the refactorisation alone: it is the fresh matrix that takes the steps below KKT_TOL, and that
+        # matrix is the solution's linearisation from then on
+        alone = tr.solve_newton(tr.linearize(sol), v, 0.5, sol.x)
+        assert alone is not None, tr.newton.last_failure
+        assert alone.linearization.at_iterate and alone.iterations <= KKT_MAX_STEPS
+        assert alone.fuel_l_per_100km == pytest.approx(ipopt.fuel_l_per_100km, rel=IPOPT_REL)
+    with monkeypatch.context() as patch:
         patch.setattr(newton_module, 'KKT_REFACTOR_RESIDUAL', -1.0)
         patch.setattr(newton_module, 'DUAL_SCALE_MAX', np.inf)
-        assert tr.solve_newton(tr.linearize(sol), v, 0.5, sol.x) is None
-        assert tr.newton.last_failure.startswith('no convergence')
-    lin = tr.linearize(sol)
-    newton = tr.solve_newton(lin, v, 0.5, sol.x)
-    assert newton is not None, tr.newton.last_failure
+        lin = tr.linearize(sol)
+        newton = tr.solve_newton(lin, v, 0.5, sol.x)
+        assert newton is not None, tr.newton.last_failure
+        assert newton.linearization is lin
     assert newton.status == NEWTON_STATUS and newton.iterations <= KKT_MAX_STEPS
     # IPOPT's own points differ by this much here: at 95 km/h its cold solve from the mechanism's start and the
     # seeded planner's plan are 1.4e-9 apart (relative), its tolerance being on the scaled dual infeasibility
     assert newton.fuel_l_per_100km == pytest.approx(ipopt.fuel_l_per_100km, rel=IPOPT_REL)
     assert np.max(np.abs(newton.x - ipopt.x)) < 1e-6
-    # with the refactorisation alone (the unscaled test) too: it is the fresh matrix that takes the steps below
-    # KKT_TOL, and that matrix is the solution's linearisation from then on
-    with monkeypatch.context() as patch:
-        patch.setattr(newton_module, 'DUAL_SCALE_MAX', np.inf)
-        alone = tr.solve_newton(tr.linearize(sol), v, 0.5, sol.x)
-    assert alone is not None, tr.newton.last_failure
-    assert alone.linearization.at_iterate and alone.iterations <= KKT_MAX_STEPS
-    assert alone.fuel_l_per_100km == pytest.approx(ipopt.fuel_l_per_100km, rel=IPOPT_REL)
     # a later solve on it starts from its own multipliers and reaches IPOPT's optimum at 95 km/h again
-    back = tr.solve_newton(alone.linearization, last.target_speed_mps, 0.5, alone.x, lam_g0=alone.lam_g,
-                           lam_x0=alone.lam_x)
+    back = tr.solve_newton(newton.linearization, last.target_speed_mps, 0.5, newton.x, lam_g0=newton.lam_g,
+                           lam_x0=newton.lam_x)
     assert back is not None, tr.newton.last_failure
     assert back.fuel_l_per_100km == pytest.approx(sol.fuel_l_per_100km, rel=IPOPT_REL)
     assert KKT_TOL == 1e-9

@@ -15,9 +15,9 @@ one evaluation of the residual and one back-substitution. The first step from th
 new parameters is the tangential predictor (the parametric sensitivity of the KKT point times the change of
 the parameters); the following ones correct it. The steps converge to the KKT point of the exact NLP (the
 residual is always the exact one; only the matrix is from the linearisation point), to KKT_TOL, the stationarity
-rows over IPOPT's dual scaling s_d. Where the multipliers are large the chord map amplifies the residual's
-rounding to a floor above that (free 95 km/h, see KKT_STALL_RATIO): where the steps stall near the solution the
-matrix is factorised once more, at that iterate, and they go on with it.
+rows over IPOPT's dual scaling s_d. The multipliers are the least-norm ones with the signs of a minimum (see
+below), so s_d is 1 at the optima measured; where the steps stall near the solution all the same (KKT_STALL_RATIO)
+the matrix is factorised once more, at that iterate, and they go on with it.
 
 The result is accepted only as a KKT point of the full problem: every inactive bound and constraint must
 hold, and every active multiplier must have the sign of a minimum. Anything else (the active set changed,
@@ -27,7 +27,13 @@ of this problem are often linearly dependent (a phase whose battery is unused ha
 defects and the boundary conditions); the linearisation keeps a largest independent subset (QR with column
 pivoting of their Jacobian) and checks the others at the end like the inactive ones. A regularised matrix
 (IPOPT's remedy) would do for full Newton steps but not for a chord method: its inverse amplifies every
-change of the Jacobian in the dependent directions by 1/delta, and the steps stall.
+change of the Jacobian in the dependent directions by 1/delta, and the steps stall. The multipliers of dependent
+constraints are not unique, and IPOPT's depend on the BLAS kernel and can be huge along the null directions (free
+95 km/h: up to 1.2e5, against 10 for the least-norm ones): the linearisation takes the least-norm
+multipliers that keep every sign of a minimum with a margin (:func:`~.multipliers.least_norm_shift`), the same
+whatever representative it is given, and forms its Hessian with them. On IPOPT's the stationarity rows summed
+terms up to 1.3e5 and the chord steps amplified their rounding to a floor of 3e-8-5e-8 at free 90-95 km/h; on
+these they converge there.
 
 Pure CasADi/NumPy/SciPy, no ROS.
 """
@@ -46,6 +52,7 @@ from scipy.linalg import lapack
 
 from . import codegen
 from .evaluation import bind, rows_cols
+from .multipliers import least_norm_shift, sign_feasible_shift
 from .options import (
     DEPENDENT_REL_TOL,
     DUAL_SCALE_MAX,
@@ -57,6 +64,7 @@ from .options import (
     KKT_TOL,
     MULTIPLIER_ACTIVE,
     MULTIPLIER_SIGN_TOL,
+    NULL_SHIFT_REL_TOL,
 )
 
 _getrf, _getrs = lapack.dgetrf, lapack.dgetrs
@@ -186,6 +194,26 @@ class KKTNewton:
         null_held = jac[np.ix_(active, held)].T @ null_basis
         all_active = active
         sign_checked, sign_checked_g = ~fixed[held], ~equality[all_active]
+        if null_basis.shape[1]:
+            # the multipliers of dependent constraints are not unique; take the least-norm ones with the signs of
+            # a minimum, which are (IPOPT's depend on the BLAS kernel: at free 60 km/h their largest is 2.1e3 or
+            # 4.9e3, at 95 km/h 1.2e5, where these are below 10). IPOPT's large ones along the null directions
+            # made the stationarity rows sums of large terms whose rounding the chord steps amplified to a floor
+            # of 3e-8-5e-8 at free 90-95 km/h; on these the steps converge to KKT_TOL there
+            change = np.vstack([-null_held, null_basis])
+            shift = least_norm_shift(np.concatenate([lam_x[held], lam_g[active]]), change,
+                                      np.concatenate([sign_checked, sign_checked_g]),
+                                      np.concatenate([np.where(upper_x[held], 1.0, -1.0)[sign_checked],
+                                                      np.where(upper_g[active], 1.0, -1.0)[sign_checked_g]]))
+            move = null_basis @ shift
+            # only where the rows are dependent to rounding: where they are nearly so (free 10-12 km/h, the
+            # directions null to 1e-6-8e-6) the shift would break stationarity by 1e-5, which the steps, holding
+            # the dependent rows' multipliers, cannot take back
+            if _max(np.abs(ja.T @ move), initial=0.0) <= NULL_SHIFT_REL_TOL * _max(np.abs(move), initial=0.0):
+                lam_x, lam_g = lam_x.copy(), lam_g.copy()
+                lam_x[held] -= null_held @ shift
+                lam_g[active] += move
+                hess, _ = self._evaluate_matrices(x, np.where(active_mask, lam_g, 0.0), p)
         signed_reference = np.concatenate([lam_x[held][sign_checked], lam_g[all_active][sign_checked_g]])
         signed_change = np.vstack([-null_held[sign_checked], null_basis[sign_checked_g]])
         signed_sense = np.concatenate([np.where(upper_x[held] & ~fixed[held], 1.0, -1.0)[sign_checked],
@@ -403,7 +431,7 @@ class KKTNewton:
         signed = np.concatenate([held_lam[lin.sign_checked], lam_g[lin.all_active][lin.sign_checked_g]])
         c = lin.signed_pinv @ (reference - signed)
         if _min(lin.signed_sense * (signed + lin.signed_change @ c), initial=np.inf) < -MULTIPLIER_SIGN_TOL:
-            c = _sign_feasible(signed, lin.signed_change, lin.signed_sense)
+            c = sign_feasible_shift(signed, lin.signed_change, lin.signed_sense)
             if c is None:
                 return self._fail('no multipliers with the signs of a minimum: the active set changed')
         lam_g[lin.all_active] += lin.null_basis @ c
@@ -437,25 +465,6 @@ class KKTNewton:
 def _bound_violation(value: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
     """How far ``value`` is outside [lo, hi] at worst (0 inside; NaN if a value is NaN)."""
     return max(_max(lo - value, initial=0.0), _max(value - hi, initial=0.0))
-
-
-def _sign_feasible(signed: np.ndarray, change: np.ndarray, sense: np.ndarray) -> np.ndarray | None:
-    """c with sense * (signed + change c) >= 0 everywhere, the largest margin (up to 1), or None.
-
-    Linear programme: maximise t subject to sense_i (signed_i + change_i c) >= t, t <= 1. Solved by HiGHS
-    through SciPy's ``milp`` (no integer variables): the same solution to the last bit as through ``linprog``,
-    whose input handling makes it cost 1.5-2.1 ms against 1.0-1.4 ms on these programmes (about 30 x 6)."""
-    k = change.shape[1]
-    if k == 0:
-        return None
-    res = scipy.optimize.milp(np.r_[np.zeros(k), -1.0],
-                              constraints=scipy.optimize.LinearConstraint(
-                                  np.hstack([-(sense[:, None] * change), np.ones((sense.size, 1))]),
-                                  -np.inf, sense * signed),
-                              bounds=scipy.optimize.Bounds(np.full(k + 1, -np.inf), np.r_[np.full(k, np.inf), 1.0]))
-    if res.status != 0 or -res.fun < -MULTIPLIER_SIGN_TOL:
-        return None
-    return res.x[:k]
 
 
 def _rank_decomposition(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -64,6 +64,14 @@ FEASIBILITY_TOL = 1e-9      # inactive bounds and constraints must hold to this 
 # inactive ones' (about mu / slack) at most 1.3e-10: this sits between the two
 MULTIPLIER_ACTIVE = 1e-8
 MULTIPLIER_SIGN_TOL = 1e-9  # an active multiplier may have the wrong sign by at most this (KKT_TOL)
+# The margins (scaled units) the linearisation's least-norm multipliers keep on every sign, the first that some
+# representative meets (multipliers.least_norm_shift): IPOPT's active multipliers at the periodic optima are at
+# least 2.4e-5 (above), most above 1e-3; the non-unique ones the least norm would set to 0 get the margin instead
+SIGN_MARGINS = (1e-2, 1e-3, 1e-4, 1e-5, 1e-6)
+# The least-norm shift is taken only where it keeps stationarity to rounding: |J_A^T shift| <= this x |shift|
+# (max norms). Measured: 8.7e-15 at free 60 km/h, 2.4e-14 at 95 km/h; 7e-9 and 1.3e-7 at 10 and 12 km/h, where the
+# dependent rows are so only to 1e-6-8e-6 and the shift (1.5e3, 657) would break stationarity by 1e-5
+NULL_SHIFT_REL_TOL = 1e-12
 # An active constraint row whose QR pivot is below this x the largest is dependent (a phase whose battery is
 # unused has its SOC fixed by both the defects and the boundary conditions). At the same optima as above the
 # independent rows' pivots are at least 7.8e-6 x the largest and the dependent rows' at most 1.6e-12
