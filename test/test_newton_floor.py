@@ -6,6 +6,7 @@ CasADi/IPOPT solves throughout."""
 import numpy as np
 import pytest
 
+from hev_cruise_planner.ocp import guesses
 from hev_cruise_planner.planning.factorisations import RecentFactorisations
 from hev_cruise_planner.planning.periodic import CruisePlanner
 from hev_cruise_planner.solvers import kkt_newton as newton_module
@@ -195,3 +196,22 @@ def test_start_multipliers_are_taken_in_the_linearisations_representation(params
     assert back is not None and back.linearization is lin, tr.newton.last_failure
     assert back.iterations <= 10
     assert back.fuel_l_per_100km == pytest.approx(sol.fuel_l_per_100km, rel=IPOPT_REL)
+
+
+def test_from_a_plain_ipopt_optimum_at_97_kmh(at_95):
+    """The benchmark's backend row: IPOPT's plain optimum at 97 km/h (multipliers up to 1.4e5), its linearisation,
+    Newton's method at 95 km/h. The least-norm multipliers are taken (their margins checked to the sign tolerance,
+    where rounding at 1.4e5 leaves 3e-12) and the steps converge on that matrix to IPOPT's plain optimum at 95 km/h,
+    with no refactorisation."""
+    tr, last = at_95
+    plain = {}
+    for kmh in (95, 97):
+        guess = guesses.all_guesses(tr.params, tr.spec, kmh / 3.6, 0.5)[0][1]
+        plain[kmh] = tr.solve(kmh / 3.6, 0.5, guess)
+        assert plain[kmh].success
+    lin = tr.linearize(plain[97])
+    assert np.max(np.abs(lin.lam_g)) < 100 < np.max(np.abs(plain[97].lam_g))
+    newton = tr.solve_newton(lin, 95 / 3.6, 0.5, plain[97].x)
+    assert newton is not None, tr.newton.last_failure
+    assert newton.linearization is lin and newton.iterations <= KKT_MAX_STEPS
+    assert newton.fuel_l_per_100km == pytest.approx(plain[95].fuel_l_per_100km, rel=IPOPT_REL)

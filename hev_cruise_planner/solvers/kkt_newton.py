@@ -399,7 +399,8 @@ class KKTNewton:
     def _refactorise(self, lin: Linearization, x: np.ndarray, lam_g: np.ndarray,
                      reference: np.ndarray) -> Linearization | None:
         """``lin``'s active set factorised again at the iterate (x, lam_g) (the evaluation buffers, whose
-        residual is current); the buffers hold the iterate again afterwards. The new linearisation keeps
+        residual is current); the buffers hold the iterate again afterwards, with the new linearisation's
+        multipliers where it has one. The new linearisation keeps
         ``reference`` (the signed multipliers this solve's signs are judged against) as its own: the iterate's
         may have wrong signs along the dependent rows' null directions (at free 95 km/h by up to -0.05), and
         later solves on it, which start from its multipliers, would then need _accept's linear programme."""
@@ -407,7 +408,8 @@ class KKTNewton:
         lam_x = np.zeros(self.n)
         lam_x[lin.held] = -self._grad[lin.held]
         new = self.linearize(x_now, lam_x, lam_now, p, sets=lin.sets)
-        self._load(x_now, lam_now, p)
+        # the steps go on from the multipliers its Hessian was formed with (the least-norm ones, if it took them)
+        self._load(x_now, lam_now if new is None else new.lam_g, p)
         if new is not None:
             new.at_iterate = True
             new.signed_reference = reference

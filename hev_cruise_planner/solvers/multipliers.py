@@ -43,7 +43,9 @@ def least_norm_shift(values: np.ndarray, change: np.ndarray, signed: np.ndarray,
     given (a sign right at c = 0 stays right, one wrong by rounding gets no worse). A margin, not 0: the least-norm
     point alone sets the non-unique multipliers of held bounds to 0 (free 60 km/h: two of them), and a later
     solve's signs would then turn on rounding. Each is a least-distance programme, solved as Lawson and Hanson's
-    dual non-negative least squares on the QR factors of ``change`` (full column rank); c = 0 if all fail."""
+    dual non-negative least squares on the QR factors of ``change`` (full column rank), and its margins checked
+    to MULTIPLIER_SIGN_TOL (IPOPT's multipliers up to 1.4e5 round the margins by 3e-12 there); c = 0 if all
+    fail."""
     k = change.shape[1]
     q, r = np.linalg.qr(change)
     qv = q.T @ values
@@ -51,7 +53,7 @@ def least_norm_shift(values: np.ndarray, change: np.ndarray, signed: np.ndarray,
     g = sense[:, None] * q[signed]                 # rows: the signed multipliers' change in z = Q^T v + R c
 
     def margin_ok(c, floor):
-        return _min(sense * (values + change @ c)[signed] - floor, initial=np.inf) >= -1e-3 * MULTIPLIER_SIGN_TOL
+        return _min(sense * (values + change @ c)[signed] - floor, initial=np.inf) >= -MULTIPLIER_SIGN_TOL
 
     unconstrained = -scipy.linalg.solve_triangular(r, qv)
     for floor in (*(np.full(at_c0.size, m) for m in SIGN_MARGINS), np.minimum(at_c0, 0.0)):
