@@ -112,6 +112,27 @@ def test_free_road_with_a_speed_limit(tmp_path):
     assert out.returncode == 2 and '--grade-file with --speed-limit-file' in out.stderr
 
 
+def test_fixed_mode_behind_udds_on_the_harness_and_in_sumo():
+    """``closed-loop --mode fixed --lead-cycle`` and ``traffic --mode fixed``: the fixed-mode follower (the ACC's
+    speed, SOC pulse and glide) against the ACC, the report's keys as in free mode."""
+    out = run('closed-loop', '--mode', 'fixed', '--speed-kmh', '130', '--duration-s', '120', '--replan-period-s',
+              '0.1', '--lead-cycle', 'udds', '--json')
+    assert out.returncode == 0, out.stderr
+    d = json.loads(out.stdout)
+    _check_lead_report(d)
+    assert d['mode'] == 'fixed' and d['controller'] == 'fixed_mode_follower' and d['replans'] == 0
+    assert d['time_gap_s'] == d['baseline_time_gap_s'] and d['min_gap_m'] == d['baseline_min_gap_m']
+    assert 0.0 < d['pulse_glide_fraction'] <= 1.0 and d['safety_override_fraction'] == 0.0
+    out = run('traffic', '--mode', 'fixed', '--lead-cycle', 'udds', '--followers', '2', '--duration-s', '120',
+              '--json')
+    assert out.returncode == 0, out.stderr
+    s = json.loads(out.stdout)
+    _check_lead_report(s)
+    assert s['mode'] == 'fixed' and s['emergency_braking'] == {'lead': 0, 'ego': 0, 'followers': 0}
+    # SUMO moves the ego by the plant: the same drive as the harness's
+    assert s['corrected_fuel_l_per_100km'] == pytest.approx(d['corrected_fuel_l_per_100km'], rel=1e-6)
+
+
 def test_traffic_in_sumo():
     out = run('traffic', '--lead-cycle', 'hwfet', '--followers', '3', '--duration-s', '60', '--json')
     assert out.returncode == 0, out.stderr
@@ -130,15 +151,14 @@ CL = ['closed-loop', '--mode', 'free', '--speed-kmh', '100', '--duration-s', '30
 @pytest.mark.parametrize('args, reason', [
     (CL + ['--lead-cycle', 'nosuch'], '--lead-cycle'),
     (CL + ['--lead-cycle', '/nonexistent/lead.csv'], 'cannot read'),
-    (['closed-loop', '--mode', 'fixed', '--speed-kmh', '30', '--duration-s', '30', '--replan-period-s', '0.1',
-      '--lead-cycle', 'hwfet'], '--mode free'),
     (CL + ['--lead-cycle', 'hwfet', '--lead-initial-gap-m', '1'], '--lead-initial-gap-m'),
     (CL + ['--lead-cycle', 'hwfet', '--lead-initial-gap-m', 'nan'], '--lead-initial-gap-m'),
     (CL + ['--lead-cycle', 'hwfet', '--speed-limit-file', '/nonexistent.csv'], '--speed-limit-file'),
     (CL + ['--speed-limit-file', '/nonexistent.csv'], '--speed-limit-file: /nonexistent.csv'),
     (CL + ['--lead-initial-gap-m', '20'], '--lead-initial-gap-m needs --lead-cycle'),
     (['closed-loop', '--mode', 'fixed', '--speed-kmh', '30', '--duration-s', '30', '--replan-period-s', '0.1',
-      '--speed-limit-file', '/nonexistent.csv'], '--speed-limit-file needs --mode free'),
+      '--speed-limit-file', '/nonexistent.csv'], '--speed-limit-file without --lead-cycle needs --mode free'),
+    (['traffic', '--lead-cycle', 'hwfet', '--mode', 'eco'], 'invalid choice'),
     (CL + ['--lead-cycle', 'hwfet', '--trace-csv', '/nonexistent/folder/x.csv'], '--trace-csv'),
     (CL + ['--speed-limit-file', '/nonexistent.csv', '--plot', 'x.png'], '--plot with --speed-limit-file needs'),
     (['traffic', '--lead-cycle', 'hwfet', '--cut-in-at-s', '100'], '--cut-in-at-s needs --lanes 2'),

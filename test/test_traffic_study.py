@@ -87,11 +87,27 @@ def test_figures_redraw_from_the_saved_file(pool_run, tmp_path, capsys):
     assert '| HWFET | 0 | free |' in out and '| US06 | 3 | free |' in out
 
 
-def test_fixed_mode_does_not_follow():
-    with pytest.raises(ValueError, match='does not follow'):
-        traffic_study_cases(['hwfet'], (0,), ('fixed',))
-    row = run_traffic_case(TrafficCase('hwfet', 0, mode='fixed', duration_s=10.0))
-    assert not row['success'] and 'does not follow' in row['status']
+def test_an_unknown_mode_is_refused():
+    with pytest.raises(ValueError, match="unknown mode 'eco'"):
+        traffic_study_cases(['hwfet'], (0,), ('eco',))
+    row = run_traffic_case(TrafficCase('hwfet', 0, mode='eco', duration_s=10.0))
+    assert not row['success'] and "unknown mode 'eco'" in row['status']
+
+
+def test_both_modes_in_one_study(tmp_path, capsys):
+    """``--modes free,fixed``: a row per mode, the fixed-mode follower's on the ACC's speed (same gap, same
+    time gaps), both against the same ACC."""
+    out = tmp_path / 'modes.json'
+    assert main(['traffic-study', '--lead-cycles', 'udds', '--followers', '0', '--modes', 'free,fixed',
+                 '--duration-s', '120', '--workers', '1', '--no-progress', '--json', str(out)]) == 0
+    text = capsys.readouterr().out
+    assert '| UDDS | 0 | free |' in text and '| UDDS | 0 | fixed |' in text
+    free, fixed = json.loads(out.read_text(encoding='utf-8'))['drives']
+    assert (free['case']['mode'], fixed['case']['mode']) == ('free', 'fixed') and fixed['mode'] == 'fixed'
+    assert fixed['success'] and fixed['baseline'] == 'acc' and fixed['collisions'] == 0 and fixed['min_gap_m'] >= 5.0
+    assert fixed['baseline_corrected_fuel_l_per_100km'] == free['baseline_corrected_fuel_l_per_100km']
+    assert fixed['time_gap_s'] == fixed['baseline_time_gap_s'] and fixed['replans'] == 0
+    assert 0.0 < fixed['pulse_glide_fraction'] < 1.0 and fixed['engine_starts'] > 0
 
 
 @pytest.mark.parametrize('args, words', [
@@ -99,7 +115,7 @@ def test_fixed_mode_does_not_follow():
     (['--lead-cycles', 'hwfet,,udds'], 'comma-separated'),
     (['--followers', '0,-1'], '--followers must be whole numbers within [0, 200]'),
     (['--followers', '2.5'], '--followers must be whole numbers'),
-    (['--modes', 'fixed'], '--modes: fixed mode does not follow'),
+    (['--modes', 'fixed,eco'], "--modes: unknown mode 'eco'"),
     (['--lanes', '2'], '--lanes 2 is a SUMO road'),
     (['--duration-s', '0'], '--duration-s must be within (0'),
     (['--speed-kmh', 'fast'], "--speed-kmh: not a number: 'fast'"),

@@ -1,7 +1,8 @@
-"""Car following on the command line: ``closed-loop --lead-cycle ...`` (the pulse-and-glide follower against the
-ACC behind a lead, :mod:`hev_cruise_planner.traffic.pg_follower`) and ``traffic`` (the same two egos in the same
-SUMO traffic, :mod:`hev_cruise_planner.traffic.sumo`). Every argument and file is checked before anything is
-simulated; a bad one exits 2 with one line."""
+"""Car following on the command line: ``closed-loop --lead-cycle ...`` (the follower against the ACC behind a lead:
+``--mode free`` the pulse-and-glide follower, :mod:`hev_cruise_planner.traffic.pg_follower`; ``--mode fixed`` the
+ACC's speed law with the SOC pulse-and-glide split, :mod:`hev_cruise_planner.traffic.fixed_follow`) and
+``traffic`` (the same two egos in the same SUMO traffic, :mod:`hev_cruise_planner.traffic.sumo`). Every argument
+and file is checked before anything is simulated; a bad one exits 2 with one line."""
 
 from __future__ import annotations
 
@@ -48,6 +49,9 @@ def add_traffic_parser(sub) -> None:
     tr.add_argument('--speed-kmh', type=_number, default=130.0, help='set speed, km/h (default 130)')
     tr.add_argument('--cut-in-at-s', type=_number, default=None, metavar='T',
                     help='with --lanes 2: a SUMO car cuts in between the ego and the lead at T s (forced lane change)')
+    tr.add_argument('--mode', choices=('free', 'fixed'), default='free',
+                    help='the follower: free (speed pulse and glide, default) or fixed (the ACC\'s speed, SOC pulse '
+                         'and glide)')
     tr.add_argument('--json', action='store_true', help='print one JSON object instead of a summary')
 
 
@@ -93,7 +97,8 @@ def _summary(d: dict, what: str) -> str:
     gaps = (f"  collisions {d['collisions']}, min gap {d['min_gap_m']:.2f} m, time gap p5/p50/p95 "
             f"{f(tg['p5'], '.2f')}/{f(tg['p50'], '.2f')}/{f(tg['p95'], '.2f')} s, " if lead else '  ')
     return (f"{what} {where} for {d['duration_s']:g} s\n"
-            f"  pulse-and-glide follower {d['corrected_fuel_l_per_100km']:.4f} l/100 km (SOC difference as fuel), "
+            f"  {d.get('mode', 'free')}-mode follower {d['corrected_fuel_l_per_100km']:.4f} l/100 km "
+            "(SOC difference as fuel), "
             f"{'ACC' if lead else 'cruise control'} {d['baseline_corrected_fuel_l_per_100km']:.4f}: saving "
             f"{d['fuel_saving_percent']:.2f} %\n"
             f"{gaps}safety overrides {d['safety_override_fraction'] * 100:.2f} % of steps, pulse and glide "
@@ -120,9 +125,9 @@ def run_following(args) -> int:
     the speed limit (:func:`~hev_cruise_planner.study.traffic.following_pair`)."""
     from ..study.traffic import following_pair
     what = '--lead-cycle' if args.lead_cycle is not None else '--speed-limit-file'
-    if args.mode != 'free':
-        return fail(f'{what} needs --mode free (pulse and glide in speed; fixed mode does not follow a lead nor a '
-                    'speed limit yet)')
+    if args.mode != 'free' and args.lead_cycle is None:
+        return fail(f'{what} without --lead-cycle needs --mode free (the fixed-mode follower is the ACC\'s speed law '
+                    'with its power split: behind a lead only)')
     if args.plot and args.lead_cycle is None:
         return fail('--plot with --speed-limit-file needs --lead-cycle for now (it draws the gap to the lead)')
     params, trace, limit, problem = _lead_inputs(args, args.duration_s, args.speed_kmh)
@@ -147,7 +152,7 @@ def run_following(args) -> int:
                   soc0=args.soc, road=case_road, mass_error_percent=args.mass_error_percent)
     try:
         d, result, acc = following_pair(params, trace, args.speed_kmh / 3.6, speed_limit=limit,
-                                 replan_period_s=args.replan_period_s, **common)
+                                        replan_period_s=args.replan_period_s, mode=args.mode, **common)
     except ValueError as exc:
         return fail(str(exc))
     d['speed_limit_file'] = args.speed_limit_file
@@ -159,7 +164,7 @@ def run_following(args) -> int:
         from ..traffic.following import following_trace_csv
         text = following_trace_csv((result, acc), params.fuel.density)
         write_output('--trace-csv', args.trace_csv, lambda path: write_file(path, text.encode('utf-8')))
-    say(jsonio.dumps(d) if args.json else _summary(d, 'closed loop, pulse-and-glide follower'))
+    say(jsonio.dumps(d) if args.json else _summary(d, f'closed loop, {args.mode}-mode follower'))
     return 0
 
 
@@ -183,7 +188,8 @@ def run_traffic_command(args) -> int:
     common = dict(duration_s=args.duration_s, initial_gap_m=args.lead_initial_gap_m)
     try:
         scenario = TrafficScenario(lanes=args.lanes, followers=args.followers, cut_in_at_s=cut_in)
-        d, _, _ = sumo_pair(params, trace, args.speed_kmh / 3.6, scenario, speed_limit=limit, **common)
+        d, _, _ = sumo_pair(params, trace, args.speed_kmh / 3.6, scenario, speed_limit=limit, mode=args.mode,
+                            **common)
     except (ValueError, RuntimeError) as exc:
         return fail(str(exc))
     if args.json:

@@ -23,7 +23,9 @@ def add_traffic_study_parser(sub) -> None:
                     help=f'lead cycles: hwfet, udds, us06 or time_s,speed_mps CSV files (default {DEFAULT_CYCLES})')
     st.add_argument('--followers', default='0,5', metavar='N1,N2,...',
                     help='SUMO cars behind the ego; 0 is the plain following harness, no SUMO (default 0,5)')
-    st.add_argument('--modes', default='free', help='the follower planner\'s mode: free (fixed does not follow)')
+    st.add_argument('--modes', default='free',
+                    help='the followers\' modes: free (speed pulse and glide), fixed (the ACC\'s speed, SOC pulse and '
+                         'glide) or free,fixed (default free)')
     st.add_argument('--lanes', default='1', help='SUMO road: 1 lane or a 2-lane highway (default 1)')
     st.add_argument('--speed-kmh', default='130', help='set speed, km/h (default 130)')
     st.add_argument('--duration-s', default=None, help='length of each drive, s (default: each cycle\'s)')

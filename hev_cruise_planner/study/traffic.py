@@ -9,11 +9,11 @@ in the same SUMO traffic with N SUMO cars behind them (:func:`~..traffic.sumo.ru
 command). :func:`following_pair` and :func:`sumo_pair` are those two commands' drives (their one home);
 :func:`run_traffic_case` is a study task (case in, JSON-ready row out, never raising for a failed drive).
 
-**Modes in following.** The mode is the follower planner's: ``free`` is speed pulse-and-glide (the receding-horizon
-planner in free mode, where the gap band allows it, the follow law where not). ``fixed`` (SOC pulse-and-glide at a
-constant speed) does not follow: its plans hold the speed, which a lead whose speed changes does not allow, so a
-fixed-mode follower would be the ACC's speed profile with the planner's power split, which is not built;
-:func:`traffic_study_cases` refuses it with one line.
+**Modes in following.** The mode is the follower's: ``free`` is speed pulse-and-glide (the receding-horizon
+planner in free mode, where the gap band allows it, the eco-following law where not,
+:class:`~..traffic.pg_follower.PulseGlideFollower`); ``fixed`` is SOC pulse-and-glide: the ACC's own speed law with
+the fixed mode's charge-sustaining power split (:class:`~..traffic.fixed_follow.FixedModeFollower`). Both against
+the same ACC from the same start.
 
 The **study** (:func:`traffic_study_cases`, :func:`run_traffic_study`) is the grid cycles x followers x modes on the
 figures study's :class:`~.compute.Runner` (a process pool, any ``concurrent.futures`` executor, a Dask client or a
@@ -38,6 +38,7 @@ from .. import jsonio
 from ..errors import InvalidRequest, PlanningError
 from ..sim.plant import PlantError
 from ..traffic.cycles import SpeedTrace, lead_trace
+from ..traffic.fixed_follow import FixedModeFollower
 from ..traffic.following import follow
 from ..traffic.lead import LeadVehicle
 from ..traffic.pg_follower import DEFAULT_REPLAN_PERIOD_S, PulseGlideFollower, SpeedLimitedAcc
@@ -47,11 +48,20 @@ from ..vehicle.params import HEVParams
 from .closed_loop import engine_starts
 from .compute import Runner, unexpected_failure
 
-FOLLOWING_MODES = ('free',)
+FOLLOWING_MODES = ('free', 'fixed')
+DEFAULT_FOLLOWING_MODES = ('free',)
 TRACE_EVERY_S = 1.0                    # the rows keep the traces every 1 s (HWFET: 766 samples a drive)
 TRACE_KEYS = ('t_s', 'speed_mps', 'gap_m', 'lead_speed_mps')
-NOT_FOLLOWING = {'fixed': 'fixed mode does not follow a lead: its plans hold the speed, and a lead\'s changes; '
-                          'the follower pulses and glides in speed (free mode)'}
+
+
+def make_follower(params: HEVParams, mode: str, target_speed_mps: float, *, speed_limit: SpeedLimit | None = None,
+                  replan_period_s: float = DEFAULT_REPLAN_PERIOD_S):
+    """The follower of ``mode`` (FOLLOWING_MODES; ValueError, one line, for another)."""
+    if mode == 'free':
+        return PulseGlideFollower(params, target_speed_mps, speed_limit=speed_limit, replan_period_s=replan_period_s)
+    if mode == 'fixed':
+        return FixedModeFollower(params, target_speed_mps, speed_limit=speed_limit, replan_period_s=replan_period_s)
+    raise ValueError(f'unknown mode {mode!r}; the followers have {", ".join(FOLLOWING_MODES)}')
 
 
 def start_penalty_keys(follower: PulseGlideFollower, result: dict, result_traces: dict, acc: dict,
@@ -59,7 +69,7 @@ def start_penalty_keys(follower: PulseGlideFollower, result: dict, result_traces
     """The engine starts of both egos and the saving with the planner's start penalty charged for each
     (``fuel_saving_with_start_penalty_percent``, as the closed loop's: the plant charges no fuel for a start);
     ``result``/``acc``: the drives' following reports (:meth:`~..traffic.following.FollowingResult.to_dict`)."""
-    penalty = follower.planner.start_penalty_l
+    penalty = follower.start_penalty_l if isinstance(follower, FixedModeFollower) else follower.planner.start_penalty_l
     starts, base_starts = engine_starts(result_traces['engine_power_w']), engine_starts(acc_traces['engine_power_w'])
 
     def with_starts(r, n):
@@ -79,13 +89,16 @@ def follower_report(d: dict, follower: PulseGlideFollower) -> dict:
     d.update({'baseline': 'acc', 'replan_time_ms': st['replan_time_ms'], 'probe_time_ms': st['probe_time_ms'],
               'replans': st['replans'], 'probes': st['probes'], 'pulse_glide_fraction': st['pulse_glide_fraction'],
               'eco_follow_fraction': st['eco_follow_fraction'],
-              'follow_reasons': st['follow_reasons'], 'replan_period_s': follower.replan_period_s})
+              'follow_reasons': st['follow_reasons'], 'replan_period_s': follower.replan_period_s,
+              'mode': follower.mode if isinstance(follower, FixedModeFollower) else 'free'})
+    if 'soc_pulse_fraction' in st:
+        d['soc_pulse_fraction'] = st['soc_pulse_fraction']
     return d
 
 
 def following_pair(params: HEVParams, trace: SpeedTrace | None, target_speed_mps: float, *,
                    speed_limit: SpeedLimit | None = None, replan_period_s: float = DEFAULT_REPLAN_PERIOD_S,
-                   **common):
+                   mode: str = 'free', **common):
     """The follower and the ACC behind ``trace`` in the plain harness (``closed-loop --lead-cycle``); ``common``:
     :func:`~..traffic.following.follow`'s keywords. Returns (report, follower's drive, ACC's drive).
 
@@ -93,7 +106,7 @@ def following_pair(params: HEVParams, trace: SpeedTrace | None, target_speed_mps
     a lead, plans to a virtual vehicle at the set speed or the limit ahead, whichever is lower, and the ACC without
     a lead is the cruise-control baseline (to the last bit) at that set speed: ``baseline`` is then
     ``cruise_control``; ``initial_speed_mps`` is needed."""
-    follower = PulseGlideFollower(params, target_speed_mps, speed_limit=speed_limit, replan_period_s=replan_period_s)
+    follower = make_follower(params, mode, target_speed_mps, speed_limit=speed_limit, replan_period_s=replan_period_s)
     result = follow(params, follower, None if trace is None else LeadVehicle(trace), **common)
     acc = follow(params, SpeedLimitedAcc(params, target_speed_mps, speed_limit=speed_limit),
                  None if trace is None else LeadVehicle(trace), **common)
@@ -111,12 +124,12 @@ def following_pair(params: HEVParams, trace: SpeedTrace | None, target_speed_mps
 
 
 def sumo_pair(params: HEVParams, trace: SpeedTrace, target_speed_mps: float, scenario, *,
-              speed_limit: SpeedLimit | None = None, **common):
+              speed_limit: SpeedLimit | None = None, mode: str = 'free', **common):
     """The follower and the ACC in the same SUMO traffic (``traffic``); ``scenario``: a
     :class:`~..traffic.sumo.TrafficScenario`, ``common``: :func:`~..traffic.sumo.run_traffic`'s keywords. Returns
     (report with the changes against the ACC ego, follower's run, ACC's run)."""
     from ..traffic.sumo import compare, run_traffic
-    follower = PulseGlideFollower(params, target_speed_mps, speed_limit=speed_limit)
+    follower = make_follower(params, mode, target_speed_mps, speed_limit=speed_limit)
     result = run_traffic(params, follower, trace, scenario=scenario, **common)
     acc = run_traffic(params, SpeedLimitedAcc(params, target_speed_mps, speed_limit=speed_limit), trace,
                       scenario=scenario, **common)
@@ -163,7 +176,7 @@ def drive_traffic_case(case: TrafficCase) -> tuple[dict, dict, dict]:
     """(report, follower's traces, ACC's traces) of one case in this process; ValueError for a bad case (before
     anything is driven), RuntimeError from SUMO, PlanningError/PlantError from a drive."""
     if case.mode not in FOLLOWING_MODES:
-        raise ValueError(NOT_FOLLOWING.get(case.mode, f'unknown mode {case.mode!r}'))
+        raise ValueError(f'unknown mode {case.mode!r}; the followers have {", ".join(FOLLOWING_MODES)}')
     p = case.params or load_params()
     trace = lead_trace(case.cycle)
     limit = read_speed_limit_csv(case.speed_limit_file) if case.speed_limit_file else None
@@ -173,14 +186,14 @@ def drive_traffic_case(case: TrafficCase) -> tuple[dict, dict, dict]:
             raise ValueError('the plain harness (0 followers) has one lane; lanes 2 is a SUMO scenario')
         d, result, acc = following_pair(p, trace, target, speed_limit=limit,
                                         duration_s=trace.duration_s if case.duration_s is None else case.duration_s,
-                                        initial_gap_m=case.initial_gap_m)
+                                        initial_gap_m=case.initial_gap_m, mode=case.mode)
         traces, base, step = result.traces, acc.traces, result.step_s
         d['where'] = 'harness'
     else:
         from ..traffic.sumo import TrafficScenario
         scenario = TrafficScenario(lanes=case.lanes, followers=case.followers)
         d, result, acc = sumo_pair(p, trace, target, scenario, speed_limit=limit, duration_s=case.duration_s,
-                                   initial_gap_m=case.initial_gap_m)
+                                   initial_gap_m=case.initial_gap_m, mode=case.mode)
         traces, base, step = result.traces, acc.traces, float(d['step_s'])
         d['where'] = d['sumo_version']
     return d, _sampled(traces, case.trace_every_s, step), _sampled(base, case.trace_every_s, step)
@@ -205,13 +218,13 @@ def run_traffic_case(case: TrafficCase) -> dict:
     return jsonio.to_jsonable(row)
 
 
-def traffic_study_cases(cycles, followers=(0, 5), modes=FOLLOWING_MODES, *, params: HEVParams | None = None,
+def traffic_study_cases(cycles, followers=(0, 5), modes=DEFAULT_FOLLOWING_MODES, *, params: HEVParams | None = None,
                         **options) -> list[TrafficCase]:
     """The grid in the order mode, cycle, followers; ``options``: the other :class:`TrafficCase` fields. ValueError
-    (one line) for a mode that does not follow (see the module docstring) or a bad count."""
+    (one line) for an unknown mode or a bad count."""
     for mode in modes:
         if mode not in FOLLOWING_MODES:
-            raise ValueError(NOT_FOLLOWING.get(mode, f'unknown mode {mode!r}; the follower has {FOLLOWING_MODES}'))
+            raise ValueError(f'unknown mode {mode!r}; the followers have {", ".join(FOLLOWING_MODES)}')
     for n in followers:
         if not (isinstance(n, int) and 0 <= n <= 200):
             raise ValueError(f'followers must be whole numbers in [0, 200], got {n!r}')

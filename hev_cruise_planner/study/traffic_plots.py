@@ -28,13 +28,15 @@ def plot_fuel(rows: list[dict], path: str) -> None:
     rows = _ok(rows)
     if not rows:
         raise ValueError('no successful drive to draw')
-    cycles = list(dict.fromkeys(cycle_name(r) for r in rows))
+    cycles = list(dict.fromkeys((cycle_name(r), r['case'].get('mode', 'free')) for r in rows))
+    several_modes = len({m for _, m in cycles}) > 1
     traffic = sorted({r['case']['followers'] for r in rows})
     fig, ax = plt.subplots(figsize=(1.9 + 1.5 * len(cycles) * len(traffic), 4.0))
     width = 0.8 / (2 * len(traffic))
     for i, c in enumerate(cycles):
         for j, n in enumerate(traffic):
-            r = next((r for r in rows if cycle_name(r) == c and r['case']['followers'] == n), None)
+            r = next((r for r in rows if (cycle_name(r), r['case'].get('mode', 'free')) == c
+                      and r['case']['followers'] == n), None)
             if r is None:
                 continue
             x = i + (2 * j - len(traffic) + 0.5) * width
@@ -42,11 +44,12 @@ def plot_fuel(rows: list[dict], path: str) -> None:
             ax.bar(x, r['baseline_corrected_fuel_l_per_100km'], width, color=ACC_COLOUR, alpha=0.45 + 0.4 * j,
                    label=f'ACC ({where})' if i == 0 else None)
             ax.bar(x + width, r['corrected_fuel_l_per_100km'], width, color=FOLLOWER_COLOUR, alpha=0.45 + 0.4 * j,
-                   label=f'pulse-and-glide follower ({where})' if i == 0 else None)
+                   label=f'follower ({where})' if i == 0 else None)
             top = max(r['baseline_corrected_fuel_l_per_100km'], r['corrected_fuel_l_per_100km'])
             ax.text(x + 0.5 * width, top * 1.01, f"{r['fuel_saving_percent']:+.2f} %", ha='center', va='bottom',
                     fontsize=7)
-    ax.set_xticks(range(len(cycles)), [f'{c} lead' for c in cycles])
+    ax.set_xticks(range(len(cycles)), [f'{c} lead, {m} mode' if several_modes else f'{c} lead' for c, m in cycles],
+                  fontsize=7 if several_modes else None)
     ax.set_ylabel('fuel, l/100 km (SOC difference as fuel)')
     ax.set_title('Behind a lead: the follower against the ACC on the same plant (saving above each pair)',
                  fontsize=9, loc='left')
@@ -75,7 +78,8 @@ def plot_gap_speed(rows: list[dict], path: str, followers: int = 0) -> None:
         band = r['gap_band']
         top, bottom = axes[0][k], axes[1][k]
         _speeds(top, f, a)
-        top.set_title(f"{cycle_name(r)} lead: follower {r['fuel_saving_percent']:+.2f} % fuel against the ACC",
+        top.set_title(f"{cycle_name(r)} lead, {r['case'].get('mode', 'free')} mode: follower "
+                      f"{r['fuel_saving_percent']:+.2f} % fuel against the ACC",
                       fontsize=9, loc='left')
         _band_and_acc_gap(bottom, f, a, band)
         bottom.plot(t, np.asarray(f['gap_m']), color=FOLLOWER_COLOUR, lw=0.8, label='follower')
@@ -85,7 +89,7 @@ def plot_gap_speed(rows: list[dict], path: str, followers: int = 0) -> None:
             ax.grid(alpha=0.3)
             ax.legend(fontsize=7, loc='upper right')
     where = 'the following harness' if followers == 0 else f'SUMO with {followers} followers'
-    fig.suptitle(f'Following a lead in {where}: speed and gap, pulse-and-glide follower against the ACC '
+    fig.suptitle(f'Following a lead in {where}: speed and gap, the follower against the ACC '
                  '(traces every 1 s)', fontsize=9)
     fig.tight_layout()
     try:
