@@ -3,7 +3,7 @@
 
     python bench/bench_following_replan.py [--cycles hwfet,udds,us06] [--duration-s D] [--steady-kmh 80]
                                            [--steady-s 200] [--breakdown] [--plain-every K] [--probe-behind-eco]
-                                           [--json OUT]
+                                           [--no-prepare] [--json OUT]
 
 Drives the pulse-and-glide follower (``traffic.pg_follower.PulseGlideFollower``, the defaults of
 ``closed-loop --lead-cycle``: eco-following law, 10 Hz) behind each cycle on the following harness, one drive at
@@ -23,7 +23,9 @@ km/h with every orbit allowed and the ACC law as the follow law (``min_cycle_sav
 ``follow_law='acc'``), where the planner re-plans at 10 Hz on most steps: the samples of the 10 Hz re-plan that
 the cycles, where the eco law drives, give few of. ``--breakdown``: the parts of the plans (barrier Newton,
 IPOPT, forward simulation, hold candidate; ``bench_closed_loop.Breakdown``). Prints median / p99 / max (ms) and
-the worst step's time and cause per drive; ``--json`` writes them. Not a test: it asserts nothing.
+the worst step's time and cause per drive, and the first plan's time with what the harness's ``prepare`` built
+before the drive (``--no-prepare``: nothing, the follower of before); ``--json`` writes them. Not a test: it
+asserts nothing.
 """
 
 from __future__ import annotations
@@ -80,7 +82,16 @@ class Timed:
 
 
 class TimedFollower(Timed):
-    """The follower's calls labelled by what they did (module docstring)."""
+    """The follower's calls labelled by what they did (module docstring); the harness's ``prepare`` before the
+    drive passed on to it unless ``prepare`` is False (``--no-prepare``: the follower of before, whose first plan
+    builds its target's NLPs)."""
+
+    def __init__(self, controller, prepare: bool = True):
+        super().__init__(controller)
+        self._prepare = bool(prepare)
+
+    def prepare(self, measurement, lead):
+        return self.controller.prepare(measurement, lead) if self._prepare else None
 
     def before(self) -> None:
         f = self.controller
@@ -121,7 +132,7 @@ class PlanRecorder(bench_closed_loop.PlainYardstick):
 
 def drive(params, name: str, trace: SpeedTrace, duration_s: float | None, follower_kwargs: dict, args) -> dict:
     duration = trace.duration_s if duration_s is None else min(duration_s, trace.duration_s)
-    follower = TimedFollower(PulseGlideFollower(params, SET_SPEED_MPS, **follower_kwargs))
+    follower = TimedFollower(PulseGlideFollower(params, SET_SPEED_MPS, **follower_kwargs), not args.no_prepare)
     with contextlib.ExitStack() as stack:
         parts = stack.enter_context(bench_closed_loop.Breakdown()) if args.breakdown else None
         plain = stack.enter_context(PlanRecorder(args.plain_every)) if args.plain_every else None
@@ -137,6 +148,10 @@ def drive(params, name: str, trace: SpeedTrace, duration_s: float | None, follow
            'collisions': result.collisions, 'pulse_glide_fraction': follower.controller.stats()['pulse_glide_fraction'],
            'follow_reasons': follower.controller.follow_reasons, 'step_ms': timing(calls),
            'acc_step_ms': timing(acc_timed.calls, ('all',))['all']}
+    first = next((c for c in calls if c[0] != 'law'), None)
+    row['prepare_ms'] = follower.controller.prepare_time_s * 1e3
+    row['first_plan'] = None if first is None else {'kind': first[0], 'ms': first[1], 'cpu_ms': first[2],
+                                                    't_s': first[3]}
     worst = max(calls, key=lambda c: c[1]) if calls else None
     row['worst_step'] = None if worst is None else {'kind': worst[0], 'ms': worst[1], 'cpu_ms': worst[2],
                                                     't_s': worst[3]}
@@ -154,6 +169,9 @@ def drive(params, name: str, trace: SpeedTrace, duration_s: float | None, follow
         lines.append(f"  worst step: wall {worst[1]:.1f} ms (CPU {worst[2]:.1f} ms, {worst[0]}) at t = "
                      f"{worst[3]:.1f} s; the most CPU: {worst_cpu[2]:.1f} ms ({worst_cpu[0]}) at t = "
                      f"{worst_cpu[3]:.1f} s; steps over one period ({period_ms:g} ms): {row['steps_over_period']}")
+    if first is not None:
+        lines.append(f"  first plan ({first[0]}) at t = {first[3]:.1f} s: wall {first[1]:.1f} ms, CPU {first[2]:.1f} "
+                     f"ms; prepared before the drive in {row['prepare_ms']:.0f} ms wall")
     if parts is not None:
         lines.append(parts.report())
     if plain is not None:
@@ -172,6 +190,8 @@ def main() -> int:
     ap.add_argument('--plain-every', type=int, default=0, metavar='K', help='plain IPOPT of every K-th NLP plan')
     ap.add_argument('--probe-behind-eco', action='store_true',
                     help='the follower of before: probes for a plan every 1 s while the eco law drives')
+    ap.add_argument('--no-prepare', action='store_true',
+                    help="the follower of before: nothing built before the drive (its first plan builds its NLPs)")
     ap.add_argument('--json', default=None, metavar='OUT', help='write the rows to this JSON file')
     args = ap.parse_args()
     if args.plain_every < 0:

@@ -268,3 +268,48 @@ def test_a_late_replan_while_pulsing_hands_over_to_the_acc_law_at_that_step(para
     for t, _, _, _, after, plan_t, _, _ in steps:
         if after == PNG:
             assert t - plan_t <= f.replan_period_s + 1e-9
+
+
+def test_prepare_builds_the_first_targets_nlps_before_the_drive(params, monkeypatch):
+    """The harness calls the follower's ``prepare`` before its first, timed step: behind a steady 80 km/h lead with
+    every orbit allowed (the planner plans from the first step) the target's NLPs are built then, and none while
+    the car drives; without it the first plan builds them. Either way the same drive, to the last bit."""
+    from hev_cruise_planner.planning import receding
+
+    events = []
+
+    class Counted(receding.Transcription):
+        def __init__(self, *args, **kwargs):
+            events.append('build')
+            super().__init__(*args, **kwargs)
+
+    monkeypatch.setattr(receding, 'Transcription', Counted)
+
+    class Host:
+        """Marks when the drive's steps begin."""
+
+        def __init__(self, follower, prepare):
+            self.f, self.name, self.target_speed_mps = follower, follower.name, follower.target_speed_mps
+            if prepare:
+                self.prepare = follower.prepare
+
+        def __call__(self, *args):
+            if not events or events[-1] != 'step':
+                events.append('step')
+            return self.f(*args)
+
+    lead = LeadVehicle(_steady(80.0, 60.0))
+    runs = {}
+    for prepare in (True, False):
+        events.clear()
+        f = PulseGlideFollower(params, 130 * KMH, min_cycle_saving_percent=0.0, follow_law='acc')
+        r = follow(params, Host(f, prepare), lead, duration_s=30.0)
+        first_step = events.index('step')
+        runs[prepare] = (r, f, events[:first_step].count('build'), events[first_step:].count('build'))
+    r, f, before, during = runs[True]
+    assert before >= 2 and during == 0 and f.stats()['prepare_time_ms'] > 0.0
+    assert f.stats()['pulse_glide_fraction'] > 0.5            # it did plan: pulse and glide from the first probe
+    r0, f0, before0, during0 = runs[False]
+    assert before0 == 0 and during0 >= 2 and f0.stats()['prepare_time_ms'] == 0.0
+    for key in ('speed_mps', 'soc', 'fuel_l', 'gap_m', 'engine_power_w'):
+        assert np.array_equal(r.traces[key], r0.traces[key], equal_nan=True), key

@@ -23,7 +23,9 @@ filter (:class:`~.safety.SafetyFilter`), which overrides what would break the mi
 controller returns None or raises PlanningError, the **fallback** drives for that step: the ACC baseline
 (:class:`~.acc.AccController`, its own instance, also through the filter), counted as an override
 (``safety_override_fraction``) and in ``controller_failures``. The harness measures each call's wall time
-(``replan_time_ms``) but does not simulate it.
+(``replan_time_ms``) but does not simulate it. A controller with ``prepare(measurement, lead)`` is given the first
+measurement and lead before the first, timed call, to build what the drive will need (the pulse-and-glide
+follower: the first target's NLPs, :meth:`~.pg_follower.PulseGlideFollower.prepare`); its return is not used.
 
 Below 2 m/s (:mod:`.stop_and_go`), the controller is not asked: the car creeps and stops under the safe law,
 ``a = min(+1 m/s^2, the filter's bound)`` (the ACC's gap law at ``h_min``, by the force model of the same car;
@@ -113,6 +115,7 @@ class Ego:
         self.steps: list[tuple] = []
         self.call_times_s: list[float] = []
         self.reasons: dict[str, int] = {}
+        self._prepared = False
 
     @property
     def state(self):
@@ -134,6 +137,11 @@ class Ego:
             self._record(applied, accel, False, False, 'low_speed', grade)
             return
         meas = Measurement(t_s=t, distance_m=st.distance_m, speed_mps=v, soc=soc)
+        if not self._prepared:
+            self._prepared = True
+            prepare = getattr(self.controller, 'prepare', None)
+            if callable(prepare):
+                prepare(meas, lead)                 # before the drive's first timed call: what it will need built
         start = time.perf_counter()
         try:
             command = self.controller(meas, lead, grade, dt)

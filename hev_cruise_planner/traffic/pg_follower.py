@@ -203,6 +203,7 @@ class PulseGlideFollower:
         self.mode_steps = {PNG: 0, FOLLOW: 0}
         self.follow_reasons: dict[str, int] = {}
         self.planned_gap_m: np.ndarray | None = None     # the predicted gap of the plan being followed
+        self.prepare_time_s = 0.0                  # :meth:`prepare`'s wall time, s
 
     # --- the set speed -------------------------------------------------------------------------------------
 
@@ -226,6 +227,23 @@ class PulseGlideFollower:
             cap = min(cap, self.speed_limit.ahead(measurement.distance_m,
                                                   max(measurement.speed_mps, 0.0) * LIMIT_PREVIEW_S))
         return cap
+
+    def prepare(self, measurement: Measurement, lead: LeadState | None) -> list[float]:
+        """Before the drive (the harness calls it ahead of its first, timed step): the orbit and the NLPs
+        (:meth:`~hev_cruise_planner.planning.receding.HorizonPlanner.prepare`) of the target the first step would
+        plan for at ``measurement`` and ``lead``, so that the drive's first plan builds nothing. The targets
+        prepared (none where the first step plans nothing: the eco law drives, the car is too slow, the orbit does
+        not pay); its wall time in ``prepare_time_s``."""
+        started = time.perf_counter()
+        targets = []
+        if not (self.mode == FOLLOW and not self.probe_behind_eco and self._eco_pays(measurement, lead)):
+            target, _, _ = self._target(measurement, lead)
+            if min(measurement.speed_mps, target) >= self.min_plan_speed_mps and \
+                    self.cycle_saving_percent(target) >= self.min_cycle_saving_percent:
+                self.planner.prepare(target)
+                targets.append(target)
+        self.prepare_time_s += time.perf_counter() - started
+        return targets
 
     # --- one step ------------------------------------------------------------------------------------------
 
@@ -433,7 +451,7 @@ class PulseGlideFollower:
                 'pulse_glide_fraction': self.mode_steps[PNG] / steps if steps else 0.0,
                 'eco_follow_fraction': self.eco_steps / steps if steps else 0.0,
                 'follow_reasons': dict(self.follow_reasons), 'replan_time_ms': time_stats_ms(self.replan_times_s),
-                'probe_time_ms': time_stats_ms(self.probe_times_s)}
+                'probe_time_ms': time_stats_ms(self.probe_times_s), 'prepare_time_ms': self.prepare_time_s * 1e3}
 
 
 def time_stats_ms(times_s) -> dict:
