@@ -229,18 +229,32 @@ class PulseGlideFollower:
         return cap
 
     def prepare(self, measurement: Measurement, lead: LeadState | None) -> list[float]:
-        """Before the drive (the harness calls it ahead of its first, timed step): the orbit and the NLPs
-        (:meth:`~hev_cruise_planner.planning.receding.HorizonPlanner.prepare`) of the target the first step would
-        plan for at ``measurement`` and ``lead``, so that the drive's first plan builds nothing. The targets
-        prepared (none where the first step plans nothing: the eco law drives, the car is too slow, the orbit does
-        not pay); its wall time in ``prepare_time_s``."""
+        """Before the drive (the harness calls it ahead of its first, timed step): what the first step's plan would
+        build at ``measurement`` and ``lead``: the target's orbit and NLPs
+        (:meth:`~hev_cruise_planner.planning.receding.HorizonPlanner.prepare`), then one rehearsal plan from that
+        state (the forward simulation's and the hold candidate's functions are built on a plan's first use), whose
+        result is dropped and the planner's warm start restored (:meth:`~hev_cruise_planner.planning.receding.
+        HorizonPlanner.checkpoint`): the drive's first plan, from the cold start as before, builds nothing. The
+        targets prepared (none where the first step plans nothing: the eco law drives, the car is too slow, the
+        orbit does not pay); its wall time in ``prepare_time_s``."""
         started = time.perf_counter()
         targets = []
         if not (self.mode == FOLLOW and not self.probe_behind_eco and self._eco_pays(measurement, lead)):
             target, _, _ = self._target(measurement, lead)
             if min(measurement.speed_mps, target) >= self.min_plan_speed_mps and \
                     self.cycle_saving_percent(target) >= self.min_cycle_saving_percent:
-                self.planner.prepare(target)
+                planner = self.planner
+                planner.prepare(target)
+                checkpoint, budget = planner.checkpoint(), planner.max_plan_iterations
+                planner.max_plan_iterations = self.probe_iterations
+                try:
+                    planner.plan(measurement.speed_mps, measurement.soc, target, None, 0.0,
+                                 soc_reference=measurement.soc if self.soc_reference is None else self.soc_reference)
+                except (InvalidRequest, PlanningError, PlantError):
+                    pass                        # the rehearsal's outcome does not matter; what it built does
+                finally:
+                    planner.restore(checkpoint)
+                    planner.max_plan_iterations = budget
                 targets.append(target)
         self.prepare_time_s += time.perf_counter() - started
         return targets
