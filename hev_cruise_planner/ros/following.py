@@ -73,6 +73,9 @@ class FollowSession:
             self.follower = PlanningFollower(req.params, req.target_speed_mps, replan_period_s=req.period_s,
                                              max_replan_wall_s=req.period_s,
                                              min_cycle_saving_percent=req.min_cycle_saving_percent)
+            self.follower.speed_limit = self.follower.acc.speed_limit = req.speed_limit
+            # what its first plan would build, before that plan and its deadline (the job takes that much longer)
+            self.follower.prepare(req.measurement, req.lead)
             self.key = key
         elif self.follower.set_speed_mps != req.target_speed_mps:
             self.follower.set_target_speed(req.target_speed_mps)
