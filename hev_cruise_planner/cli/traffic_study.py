@@ -1,4 +1,4 @@
-"""``traffic-study``: the pulse-and-glide follower against the ACC behind drive cycles x SUMO followers x modes, on the
+"""``traffic-study``: the followers against the ACC behind drive cycles x SUMO followers x modes (free, fixed), on the
 study's executors (:mod:`hev_cruise_planner.study.traffic`); its figures (:mod:`hev_cruise_planner.study.traffic_plots`)
 drawn from the run or redrawn from a saved ``--json`` file. Every argument is checked before anything is driven; a
 bad one exits 2 with one line."""

@@ -1,8 +1,9 @@
-"""The traffic study: the pulse-and-glide follower against the ACC behind standard drive cycles, with and without SUMO.
+"""The traffic study: the followers (free and fixed mode) against the ACC behind standard drive cycles, with and
+without SUMO.
 
 One **case** (:class:`TrafficCase`) is one drive pair behind a lead driving a cycle (``hwfet``, ``udds``, ``us06`` or
-a ``time_s,speed_mps`` CSV, :func:`~..traffic.cycles.lead_trace`): the pulse-and-glide follower
-(:class:`~..traffic.pg_follower.PulseGlideFollower`) and, from the same start, the ACC
+a ``time_s,speed_mps`` CSV, :func:`~..traffic.cycles.lead_trace`): the follower of the case's mode (:func:`make_follower`)
+and, from the same start, the ACC
 (:class:`~..traffic.pg_follower.SpeedLimitedAcc`). With ``followers`` 0 both drive the plain following harness
 (:func:`~..traffic.following.follow`, the ``closed-loop --lead-cycle`` drive); with ``followers`` N > 0 both drive
 in the same SUMO traffic with N SUMO cars behind them (:func:`~..traffic.sumo.run_traffic`, the ``traffic``
