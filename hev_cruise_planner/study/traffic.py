@@ -2,8 +2,8 @@
 without SUMO.
 
 One **case** (:class:`TrafficCase`) is one drive pair behind a lead driving a cycle (``hwfet``, ``udds``, ``us06`` or
-a ``time_s,speed_mps`` CSV, :func:`~..traffic.cycles.lead_trace`): the follower of the case's mode (:func:`make_follower`)
-and, from the same start, the ACC
+a ``time_s,speed_mps`` CSV, :func:`~..traffic.cycles.lead_trace`): the follower of the case's mode
+(:func:`make_follower`) and, from the same start, the ACC
 (:class:`~..traffic.pg_follower.SpeedLimitedAcc`). With ``followers`` 0 both drive the plain following harness
 (:func:`~..traffic.following.follow`, the ``closed-loop --lead-cycle`` drive); with ``followers`` N > 0 both drive
 in the same SUMO traffic with N SUMO cars behind them (:func:`~..traffic.sumo.run_traffic`, the ``traffic``
