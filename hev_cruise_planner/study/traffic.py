@@ -92,8 +92,9 @@ def follower_report(d: dict, follower: PulseGlideFollower) -> dict:
               'eco_follow_fraction': st['eco_follow_fraction'],
               'follow_reasons': st['follow_reasons'], 'replan_period_s': follower.replan_period_s,
               'mode': follower.mode if isinstance(follower, FixedModeFollower) else 'free'})
-    if 'soc_pulse_fraction' in st:
-        d['soc_pulse_fraction'] = st['soc_pulse_fraction']
+    for key in ('soc_pulse_fraction', 'electric_fraction'):
+        if key in st:
+            d[key] = st[key]
     return d
 
 

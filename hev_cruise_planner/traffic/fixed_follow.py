@@ -53,7 +53,7 @@ from .pg_follower import DEFAULT_REPLAN_PERIOD_S, SpeedLimitedAcc, time_stats_ms
 from .safety import GapBand
 from .speed_limit import SpeedLimit
 
-SOC_PULSE, SOC_GLIDE, ACC = 'soc_pulse', 'soc_glide', 'acc'
+SOC_PULSE, SOC_GLIDE, ELECTRIC, ACC = 'soc_pulse', 'soc_glide', 'electric', 'acc'
 SPLIT_SPEED_STEP_MPS = 0.05            # the split's table: speed and wheel power rounded to these
 SPLIT_POWER_STEP_W = 50.0
 
@@ -130,7 +130,7 @@ class FixedModeFollower:
         self.phase = SOC_GLIDE
         self.engine_on = False
         self._off_since = -math.inf
-        self.mode_steps = {SOC_PULSE: 0, SOC_GLIDE: 0, ACC: 0}
+        self.mode_steps = {SOC_PULSE: 0, SOC_GLIDE: 0, ELECTRIC: 0, ACC: 0}
         self.follow_reasons: dict[str, int] = {}
 
     @property
@@ -154,7 +154,7 @@ class FixedModeFollower:
             command, kind = (pe_acc, pm_acc), ACC
             self.follow_reasons[why] = self.follow_reasons.get(why, 0) + 1
         else:
-            kind = self.phase
+            kind = why or self.phase
         self.mode_steps[kind] += 1
         on = command[0] > 0.0
         if self.engine_on and not on:
@@ -163,7 +163,7 @@ class FixedModeFollower:
         return command
 
     def _split_command(self, v, soc, ref, t, pe_acc, pm_acc, dt_s):
-        """(the split's command or None, why not)."""
+        """(the split's command, '' or ELECTRIC: the motor alone outside the split) or (None, why not)."""
         p = self.params
         eta = p.vehicle.cvt_efficiency
         if pe_acc <= 0.0:
@@ -180,7 +180,7 @@ class FixedModeFollower:
         if split is None or split[1] >= split[2]:
             # the engine stays off its minimum time; a surplus above the band (regenerated) is spent
             if (dwell and soc > ref - half or soc > ref + half and self._spend(wheel)) and 0.0 < wheel <= pm_max:
-                return (0.0, wheel), ''
+                return (0.0, wheel), ELECTRIC
             return None, 'no_split' if split is None else 'split_does_not_pay'
         if self.phase == SOC_GLIDE:
             if wheel > pm_max:
@@ -198,12 +198,14 @@ class FixedModeFollower:
         return self.spend_surplus and wheel_w / self.params.vehicle.cvt_efficiency < self._sweet_w
 
     def stats(self) -> dict:
-        """The share of steps the split drove (``pulse_glide_fraction``: SOC pulse and glide) and why the ACC's
-        own command drove the others; no plans (the follower plans nothing: its keys are there, empty)."""
+        """The share of steps the split drove (``pulse_glide_fraction``: SOC pulse and glide), of those on the motor
+        alone outside it (``electric_fraction``: the minimum off time, a surplus spent) and why the ACC's own
+        command drove the others; no plans (the follower plans nothing: its keys are there, empty)."""
         steps = sum(self.mode_steps.values())
         return {'plans': 0, 'replans': 0, 'probes': 0,
                 'pulse_glide_fraction': (self.mode_steps[SOC_PULSE] + self.mode_steps[SOC_GLIDE]) / steps
                 if steps else 0.0,
                 'eco_follow_fraction': 0.0, 'soc_pulse_fraction': self.mode_steps[SOC_PULSE] / steps if steps else 0.0,
+                'electric_fraction': self.mode_steps[ELECTRIC] / steps if steps else 0.0,
                 'follow_reasons': dict(self.follow_reasons), 'replan_time_ms': time_stats_ms([]),
                 'probe_time_ms': time_stats_ms([])}
