@@ -183,3 +183,27 @@ def test_sign_feasible_linear_programme():
     assert c is not None and np.all(sense * (signed + change @ c) >= 0)
     # no direction can make both non-positive
     assert multipliers.sign_feasible_shift(np.array([0.5, 0.5]), np.array([[1.0], [1.0]]) * 0, sense) is None
+
+
+def test_a_start_that_is_already_a_kkt_point(params):
+    """IPOPT's optimum at free 14 km/h, its SOC trajectory moved by +2 points (an exact symmetry of the free-mode
+    problem), with its own multipliers: a KKT point of the +2 SOC request as it is (stationarity 1.8e-12), which
+    ``kkt_point`` accepts without a step at the source's fuel; the chord steps on the active set, whose
+    multipliers drop IPOPT's small ones, move it and leave a nearly dependent row 1.8e-8 off (declined). The same
+    point is refused at +2 km/h (not stationary) and scaled by 1.001 (not stationary or not feasible)."""
+    planner, tr, last = _optimum(params, 'free', 14)
+    sol = last.solution
+    assert sol.status != NEWTON_STATUS
+    x = tr.shift_soc(sol.x, 0.02)
+    p = tr.parameter_vector(14 / 3.6, 0.52)
+    point = tr.newton.kkt_point(x, sol.lam_x, sol.lam_g, p)
+    assert point is not None, tr.newton.last_failure
+    assert point.steps == 0 and point.f == pytest.approx(sol.fuel_l_per_100km, rel=1e-12)
+    assert tr.solve_newton(tr.linearize(sol), 14 / 3.6, 0.52, x) is None
+    assert tr.newton.kkt_point(x, sol.lam_x, sol.lam_g, tr.parameter_vector(16 / 3.6, 0.52)) is None
+    assert tr.newton.last_failure == 'the start is not stationary'
+    assert tr.newton.kkt_point(x * 1.001, sol.lam_x, sol.lam_g, p) is None
+    # through the planner: where Newton's method declines, the +2 SOC re-plan is that point, not IPOPT's warm solve
+    plan = planner.solve(14 / 3.6, 0.52)
+    assert plan.start == 'warm' and plan.iterations == 0 and set(plan.rejected) == {'warm/newton'}
+    assert plan.fuel_l_per_100km == pytest.approx(sol.fuel_l_per_100km, rel=1e-12)

@@ -319,6 +319,24 @@ class Transcription:
             sol.linearization = result.linearization   # ``lin``, or where the steps factorised again
         return sol
 
+    def accept_kkt_point(self, target_speed_mps: float, soc0: float, x0: np.ndarray, lam_x0, lam_g0,
+                         parameters=None, linearization: Linearization | None = None) -> NLPSolution | None:
+        """A start that already is a KKT point at this request, with its multipliers
+        (:meth:`KKTNewton.kkt_point`), as an NLPSolution of no iteration; None otherwise (or without multipliers).
+        ``linearization``: its source's, kept (a point moved by an exact symmetry has the same KKT matrix)."""
+        if lam_x0 is None or lam_g0 is None:
+            return None
+        began = time.perf_counter()
+        start = self.start(target_speed_mps, soc0, None, x0, lam_x0, lam_g0, parameters=parameters)
+        res = self.newton.kkt_point(start.x0, lam_x0, lam_g0, start.p)
+        if res is None:
+            return None
+        result = SolverResult(success=True, status=NEWTON_STATUS, iterations=0, solve_time_s=0.0, x=res.x,
+                              lam_x=res.lam_x, lam_g=res.lam_g, f=res.f)
+        sol = self._newton_solution(result, start, target_speed_mps, began)
+        sol.linearization, sol.linearization_inherited = linearization, bool(linearization)
+        return sol
+
     def solve_newton_from(self, guess: list[PhaseTrajectory], target_speed_mps: float, soc0: float,
                           deadline: float = float('inf')) -> NLPSolution | None:
         """Newton's method on the KKT system from a start that is not an NLP solution but may be (nearly)

@@ -32,9 +32,8 @@ from .outcomes import Rejection, RejectionKind
 from .plan import Plan
 
 PERIODIC_HORIZON_S = {Mode.FREE: 20.0, Mode.FIXED: 100.0}   # default plan length, paper Sections IV-A, IV-B
-# Sensible problem sizes, enforced here and declared as the node's parameter ranges. Below 5 s a cycle is
-# shorter than any engine start and pulse could take (the plans become artefacts of the horizon); above an
-# hour two phases cannot resolve a cruise, and IPOPT's time per iteration grows without bound.
+# Sensible problem sizes, enforced here and declared as the node's parameter ranges. Below 5 s a cycle is shorter
+# than any engine start or pulse; above an hour two phases cannot resolve a cruise and IPOPT's iterations grow.
 HORIZON_RANGE_S = (5.0, 3600.0)
 NODES_PER_PHASE_RANGE = (3, 60)
 CAPPED_START_FRACTIONS = (1.0, 0.65)  # pulse powers (x sweet spot) tried where i_C caps the pulse
@@ -42,14 +41,14 @@ FALLBACK = 'speed_png/fallback'       # the chain tried only if no other start w
 WARM_START_SPEED_REL = 0.1    # re-plan from the last optimum if the target moved by at most 10 % ...
 WARM_START_SPEED_ABS_MPS = 1.0  # ... or 1 m/s (3.6 km/h), whichever is larger, ...
 WARM_START_SOC = 0.05         # ... and the SOC by at most 5 points
-# Seed library: in free mode, where Speed-PnG pays (below the break-even speed), one optimum every 10 km/h
-# (from 20 km/h: below it the CVT-ratio cap makes the optimum slow to compute, so to build at start-up).
-# In fixed mode a seed lends only its KKT factorisation, every 2.5 km/h where SOC-PnG pays (to about 47 km/h):
-# a first request still starts from its own two-level cycle, which is (to about 1e-12 in fuel) the NLP's optimum,
-# and Newton's method confirms it on the factorisation of the nearest seed whose cycle is at the same bounds,
-# instead of estimating the multipliers and factorising at the request (the SVD of the active constraints'
-# Jacobian: about 5 of the 6 ms of such a request). A seed's point is not used as a start there: one 5 km/h away
-# sometimes lands in a worse local minimum (measured when fixed mode had no seeds).
+# Seed library: in free mode, where Speed-PnG pays (below the break-even speed), one optimum every 10 km/h (from
+# 20 km/h: below it the CVT-ratio cap makes the optimum slow to compute, so to build at start-up). In fixed mode a
+# seed lends only its KKT factorisation, every 2.5 km/h where SOC-PnG pays (to about 47 km/h): a first request
+# still starts from its own two-level cycle, which is (to about 1e-12 in fuel) the NLP's optimum, and Newton's
+# method confirms it on the factorisation of the nearest seed whose cycle is at the same bounds, instead of
+# estimating the multipliers and factorising at the request (the SVD of the active constraints' Jacobian: about 5
+# of the 6 ms of such a request). A seed's point is not used as a start there: one 5 km/h away sometimes lands in
+# a worse local minimum (measured when fixed mode had no seeds).
 DEFAULT_SEEDS_KMH = {Mode.FREE: (20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0, 90.0, 100.0),
                      Mode.FIXED: tuple(10.0 + 2.5 * k for k in range(17))}
 SEED_RADIUS_MPS = 6.0 / 3.6   # a seed serves requests within 6 km/h of it
@@ -247,12 +246,12 @@ class CruisePlanner:
 
     def _solve_attempt(self, attempt: Attempt, v: float, soc0: float, deadline: float,
                        rejected: dict | None = None, label: str = '') -> NLPSolution | None:
-        """IPOPT from the attempt's start; from a warm point, Newton's method first (why it failed is
-        noted in ``rejected`` under ``<label>/newton``). In fixed mode a cold start is the best two-level
-        SOC cycle, which is (to about 1e-12 in fuel) the NLP's own optimum: Newton's method from it, on a
-        seed's factorisation or with multipliers estimated there, comes first too; and with a seed library,
-        a warm point whose Newton's method fails gives None instead of IPOPT's warm solve: the cold starts,
-        on the seeds' factorisations, are cheaper (about 1 ms against 5-13 ms where the active set changed)."""
+        """IPOPT from the attempt's start; from a warm point, Newton's method, then the point itself if it is a
+        KKT point of the request (why Newton's failed: ``rejected``, ``<label>/newton``). In fixed mode a cold
+        start is the best two-level SOC cycle, (to about 1e-12 in fuel) the NLP's own optimum: Newton's method
+        from it, on a seed's factorisation or with multipliers estimated there, comes first too; with a seed
+        library a warm point whose Newton's method fails gives None, not IPOPT's warm solve: the cold starts on
+        the seeds' factorisations are cheaper (about 1 ms against 5-13 ms where the active set changed)."""
         tr = self._transcription(attempt.spec)
         if self.mode is Mode.FIXED and not self._custom and not isinstance(attempt.start, WarmPoint):
             sol = self._solve_newton_seeded(tr, attempt, v, soc0, deadline, rejected, label)
@@ -265,8 +264,7 @@ class CruisePlanner:
                 rejected[f'{label}/newton'] = Rejection(RejectionKind.NEWTON, tr.newton.last_failure)
         if isinstance(attempt.start, WarmPoint):
             w = attempt.start
-            # fixed mode with seeds (only fixed mode has factorisations): no factorisation at a warm point
-            # either, the cold starts on the seeds' are cheaper
+            # with seeds (fixed mode) nothing is factorised at a warm point either: the seeds' cold starts are cheaper
             seeded = bool(self._factorisations)
             sol = self._solve_newton(tr, w, v, soc0, deadline, linearize=not seeded)
             if sol is not None:
@@ -274,8 +272,10 @@ class CruisePlanner:
             if rejected is not None and w.source is not None:
                 rejected[f'{label}/newton'] = Rejection(RejectionKind.NEWTON, tr.newton.last_failure
                                                         if w.source.linearization else 'no linearisation')
-            if seeded:
-                return None
+            sol = tr.accept_kkt_point(v, soc0, w.x, w.lam_x, w.lam_g,
+                                      linearization=None if w.source is None else w.source.linearization)
+            if sol is not None or seeded:
+                return sol
             return tr.solve(v, soc0, x0=w.x, lam_x0=w.lam_x, lam_g0=w.lam_g, deadline=deadline)
         return tr.solve(v, soc0, attempt.start, deadline=deadline)
 

@@ -52,7 +52,7 @@ from scipy.linalg import lapack
 
 from . import codegen
 from .evaluation import bind, rows_cols
-from .multipliers import least_norm_shift, sign_feasible_shift
+from .multipliers import complementarity, least_norm_shift, sign_feasible_shift
 from .options import (
     DEPENDENT_REL_TOL,
     DUAL_SCALE_MAX,
@@ -283,6 +283,31 @@ class KKTNewton:
         if sets is None:
             return None
         return np.packbits(sets[0]).tobytes() + b'|' + np.packbits(sets[1]).tobytes()
+
+    def kkt_point(self, x, lam_x, lam_g, p) -> NewtonResult | None:
+        """(x, lam_x, lam_g) as it is, if it is a KKT point of the full problem at parameters p (no step, no
+        factorisation; one evaluation of the residual): stationarity to KKT_TOL over s_d, every bound and
+        constraint to FEASIBILITY_TOL, and each multiplier of the sign of its bound with |multiplier| x the
+        distance to that bound at most KKT_TOL (IPOPT's points, whose barrier leaves 1e-11-1e-10 there). For a
+        start that already is one, e.g. an IPOPT optimum moved by an exact symmetry of the problem (free 14 km/h,
+        +-2 SOC points: stationarity 1.8e-12, where the steps on the active set, whose multipliers drop IPOPT's
+        small ones, move it and leave a nearly dependent row 1.8e-8 off). None, with why, otherwise."""
+        x, lam_x, lam_g = (np.array(a, float).ravel() for a in (x, lam_x, lam_g))
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(lam_x)) and np.all(np.isfinite(lam_g))):
+            return self._fail('a non-finite start')
+        self._load(x, lam_g, p)
+        self._residual()
+        scale = max(1.0, (float(np.abs(lam_g).sum()) + float(np.abs(lam_x).sum())) / (self.n + self.m)
+                    / DUAL_SCALE_MAX)
+        if not _max(np.abs(self._grad + lam_x), initial=0.0) <= KKT_TOL * scale:
+            return self._fail('the start is not stationary')
+        g = self._g
+        if max(_bound_violation(x, self.lbx, self.ubx), _bound_violation(g, self.lbg, self.ubg)) > FEASIBILITY_TOL:
+            return self._fail('the start is not feasible')
+        if max(complementarity(lam_x, x, self.lbx, self.ubx), complementarity(lam_g, g, self.lbg, self.ubg)) \
+                > KKT_TOL:
+            return self._fail('the start is not complementary')
+        return NewtonResult(x=x, lam_x=lam_x, lam_g=lam_g, f=float(self._f[0]), steps=0)
 
     def estimate_multipliers(self, x, p, tol: float = FEASIBILITY_TOL):
         """Least-squares multipliers (lam_x, lam_g) of a feasible point x that is not an NLP solution (an

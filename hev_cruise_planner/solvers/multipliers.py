@@ -2,7 +2,7 @@
 of the null directions, the multiplier changes that leave stationarity unchanged) is as good. Two choices of c
 for :mod:`.kkt_newton`: the least-norm one that keeps every sign of a minimum with a margin (the linearisation's,
 the same whatever representative it is given), and one with all signs right (a point's, where the nearest to a
-reference has a wrong sign). Pure NumPy/SciPy, no ROS."""
+reference has a wrong sign); and how far multipliers are from complementarity. Pure NumPy/SciPy, no ROS."""
 
 from __future__ import annotations
 
@@ -14,7 +14,15 @@ import scipy.optimize
 
 from .options import MULTIPLIER_SIGN_TOL, SIGN_MARGINS
 
-_min = np.minimum.reduce
+_max, _min = np.maximum.reduce, np.minimum.reduce
+
+
+def complementarity(lam: np.ndarray, value: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> float:
+    """max |multiplier| x the distance to its bound (CasADi's signs: > 0 at the upper bound, < 0 at the lower);
+    inf for a multiplier of an infinite bound."""
+    upper, lower = lam > 0, lam < 0
+    return max(_max(np.abs(lam) * np.where(upper, hi - value, 0.0), initial=0.0),
+               _max(np.abs(lam) * np.where(lower, value - lo, 0.0), initial=0.0))
 
 
 def sign_feasible_shift(signed: np.ndarray, change: np.ndarray, sense: np.ndarray) -> np.ndarray | None:
