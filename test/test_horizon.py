@@ -496,3 +496,36 @@ def test_a_constant_grade_ahead_gets_a_plan_where_the_optimum_switches_the_engin
     again = planner.plan(float(sp['speed_mps'][k]), float(sp['soc'][k]), target, preview, engine_on=on,
                          first_min_s=1.0 if on else 0.0, elapsed_s=1.0)
     assert again.kind == 'pulse_glide' and not again.fallback, again.rejected
+
+
+def test_down_a_long_descent_a_cold_start_without_a_point_is_skipped_in_the_next_re_plans(params):
+    """Down 1.8 km of -3.26 % (the generated road piecewise_4 at 60 km/h, 70 s in) the closed-loop problem has no
+    point: the plan cannot end on the orbit's speeds with the SOC back at its reference. IPOPT says so after a
+    hundred iterations or more; the next re-plans skip the cold start (1, then 2, then 4, ... at most
+    COLD_SKIP_MAX in a row) and hold the target at no cost. A flat road ahead ends the back-off. Iteration budget:
+    the same on any machine."""
+    from hev_cruise_planner.planning.horizon_defaults import COLD_SKIP_MAX
+    from hev_cruise_planner.planning.outcomes import PlanKind, RejectionKind, Start
+    planner = H.HorizonPlanner(params, 'free', 60.0, max_plan_iterations=DEFAULT_PLAN_ITERATIONS)
+    descent = GradePreview(40.0, 0.0, np.array([-3.26] * 45 + [-2.65, -1.77, -0.88] + [-0.64] * 12))
+    state = dict(v0_mps=16.97, soc0=0.516, target_speed_mps=60 * KMH, gap_m=17.5, soc_reference=0.5)
+
+    def kinds(r):
+        return r.rejected[Start.MECHANISM].kind
+    first = planner.plan(grade_preview=descent, **state)
+    assert first.kind is PlanKind.HOLD and kinds(first) is RejectionKind.SOLVER and first.iterations > 50
+    seen = []
+    for _ in range(1 + 2 + 4):          # skip 1, try, skip 2, try, skip 4 ... (each try fails again)
+        r = planner.plan(grade_preview=descent, elapsed_s=1.0, **state)
+        assert r.kind is PlanKind.HOLD and not r.out_of_time
+        seen.append(kinds(r))
+        if kinds(r) is RejectionKind.SKIPPED:
+            assert r.iterations == 0
+    S, F = RejectionKind.SKIPPED, RejectionKind.SOLVER
+    assert seen == [S, F, S, S, F, S, S]
+    assert COLD_SKIP_MAX >= 4
+    flat = planner.plan(**state)                         # a flat road ahead: tried, and the back-off ends
+    assert Start.MECHANISM not in flat.rejected or kinds(flat) is not RejectionKind.SKIPPED
+    planner.restore(None)
+    again = planner.plan(grade_preview=descent, elapsed_s=1.0, **state)
+    assert kinds(again) is RejectionKind.SOLVER

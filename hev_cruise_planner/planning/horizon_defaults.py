@@ -56,3 +56,9 @@ SPEED_AT_TARGET_MPS = 0.05           # fixed mode: closer than this to the targe
 # node's default: no setpoint can switch sooner.
 CURRENT_PHASE_MIN_S = 0.1
 GAP_LIMIT_S = 10.0                   # the gap to the virtual vehicle is clipped to this many seconds at target
+# On a grade, a cold start that IPOPT ends without a point (infeasible, or its own iteration limit; not the budget) is
+# skipped in the next 1, 2, 4, ... re-plans, at most this many in a row, while no re-plan confirms a point: down a
+# long descent the closed-loop problem has no point (the plan cannot end on the orbit's speeds and SOC), and IPOPT
+# took 74-300 iterations to say so in every re-plan (on the generated road piecewise_4 at 60 km/h, two thirds of
+# the iterations of its first 120 s). A flat road ahead never skips. docs/closed_loop.md.
+COLD_SKIP_MAX = 8

@@ -53,6 +53,7 @@ from .choice import choose
 from .horizon_defaults import (
     CLOSED_LOOP_HORIZON_RANGE_S,
     CLOSED_LOOP_HORIZON_S,
+    COLD_SKIP_MAX,
     CURRENT_PHASE_MIN_S,
     DEFAULT_GRADE_ROUNDING_STEPS,
     DEFAULT_MAX_WALL_TIME_S,
@@ -172,6 +173,8 @@ class HorizonPlanner:
         self.max_iter = int(max_iter)
         self._transcriptions: dict[ProblemSpec, Transcription] = {}
         self._last: Candidate | None = None   # the last confirmed NLP plan: the next one's warm start
+        # on a grade: cold starts that ended without a point in a row, and how many re-plans still skip it
+        self._cold_failures, self._cold_skips = 0, 0
         self.min_target_speed_mps, self.max_target_speed_mps = pulse_cycles.cruise_speed_range_mps(self.params)
 
     def budget(self, started: float | None = None) -> Budget:
@@ -453,8 +456,29 @@ class HorizonPlanner:
 
         def check(attempt: Attempt, sol):
             return confirm(self.params, sol.phases, req.target, grade=None if flat else grade, **tolerances)
-        return run_chain(StartChain('closed_loop', self.starts(req, spec, elapsed_s, hill_start)), solve, check,
-                         tally)
+        attempts = self.starts(req, spec, elapsed_s, hill_start)
+        if flat:
+            self._cold_failures, self._cold_skips = 0, 0
+        elif self._cold_skips > 0:
+            self._cold_skips -= 1
+            attempts = [a for a in attempts if a.label is not Start.MECHANISM]
+            tally.rejected[Start.MECHANISM] = Rejection(RejectionKind.SKIPPED, (
+                f'the cold start found no point on the road ahead {self._cold_failures} time(s) in a row'))
+        candidate = run_chain(StartChain('closed_loop', attempts), solve, check, tally)
+        if candidate is not None:
+            self._cold_failures, self._cold_skips = 0, 0
+        elif not flat and Start.MECHANISM in tally.rejected:
+            self._cold_back_off(tally.rejected[Start.MECHANISM].kind)
+        return candidate
+
+    def _cold_back_off(self, kind: RejectionKind) -> None:
+        """On a grade, after a plan without a point: a cold start that IPOPT ended without one (not the budget)
+        is skipped in the next 1, 2, 4, ... re-plans (at most COLD_SKIP_MAX), until a re-plan confirms a point."""
+        if kind is RejectionKind.SOLVER:
+            self._cold_failures += 1
+            self._cold_skips = min(2 ** (self._cold_failures - 1), COLD_SKIP_MAX)
+        elif kind is not RejectionKind.SKIPPED:
+            self._cold_failures, self._cold_skips = 0, 0
 
     def validate(self, v0_mps: float, soc0: float, target_speed_mps: float) -> None:
         """Raise :class:`~hev_cruise_planner.errors.InvalidRequest` if :meth:`plan` would refuse this state and
