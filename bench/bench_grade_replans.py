@@ -10,6 +10,13 @@ Drives one case of the closed-loop study (``hev_cruise_planner.study.closed_loop
   iteration.
 
     python bench/bench_grade_replans.py --grade-file FILE.csv [--mode free] [--speed-kmh 60] [--duration-s 120]
+    python bench/bench_grade_replans.py --functions [--speed-kmh 60]
+
+``--functions`` instead: the size (CasADi instructions) and evaluation time of the free-mode NLP's functions (g, its
+Jacobian, the Hessian of the Lagrangian) at that target, with today's rounded grade
+(:func:`~hev_cruise_planner.vehicle.road.preview_grade`), with the same rounded grade written with one exponential
+a ramp (``r log1p(exp(min(x / r, 700)))``: the same values to rounding, the largest difference printed), and
+without a grade.
 
 The iteration figures depend on the arguments only (the iteration budget); the times on the machine's load.
 The grade file of a generated road: ``closed-loop-study --roads 20 --roads-dir DIR`` writes them.
@@ -34,13 +41,79 @@ from hev_cruise_planner.study.closed_loop import ClosedLoopCase, run_case  # noq
 FUNCTIONS = ('nlp_f', 'nlp_g', 'nlp_grad_f', 'nlp_jac_g', 'nlp_hess_l')
 
 
+def one_exp_grade(values, step_m, relative_distance_m, s0_m=0.0, rounding_steps=0.0):
+    """preview_grade's rounded form with one exponential a ramp: r log1p(exp(x / r)), x / r capped at 700 (no
+    overflow; beyond 36 the ramp is x to rounding). The linear form (rounding_steps 0) is preview_grade's."""
+    import casadi as ca
+
+    from hev_cruise_planner.vehicle import road
+    if rounding_steps <= 0.0:
+        return road.preview_grade(values, step_m, relative_distance_m, s0_m, rounding_steps)
+    u = (relative_distance_m - s0_m) / step_m
+    r = rounding_steps
+    total = values[0] + (values[1] - values[0]) * u
+    symbolic = isinstance(u, (ca.SX, ca.MX))
+    for j, c in enumerate(road._second_differences(values), start=1):
+        w = u / r - j / r
+        total = total + (c * r) * (ca.log1p(ca.exp(ca.fmin(w, 700.0))) if symbolic
+                                   else np.log1p(np.exp(np.minimum(w, 700.0))))
+    return total
+
+
+def function_sizes(speed_kmh: float) -> int:
+    """The --functions table."""
+    import casadi as ca
+
+    from hev_cruise_planner.ocp import nlp_assembly
+    from hev_cruise_planner.ocp.transcription import Transcription
+    from hev_cruise_planner.vehicle import road
+    today = nlp_assembly.preview_grade
+    target = speed_kmh / 3.6
+    for label, grade, form in (('rounded grade (today)', True, today), ('one exponential a ramp', True, one_exp_grade),
+                               ('no grade', False, today)):
+        nlp_assembly.preview_grade = form
+        try:
+            planner = receding.HorizonPlanner(mode='free', grade=grade, max_plan_iterations=400)
+            spec = planner.spec(target, False)
+            nlp = Transcription(planner.params, spec, max_iter=300, max_wall_time_s=1e9, tol=1e-7)._nlp
+        finally:
+            nlp_assembly.preview_grade = today
+        n = spec.closed_loop.preview_samples
+        lam = ca.SX.sym('lam', nlp['g'].numel())
+        x, p = np.ones(nlp['x'].numel()), np.concatenate((np.ones(nlp['p'].numel() - n), 3 * np.sin(np.arange(n) / 5)))
+        cells = []
+        for name, expr, args, values in (
+                ('g', nlp['g'], [nlp['x'], nlp['p']], [x, p]),
+                ('jac_g', ca.jacobian(nlp['g'], nlp['x']), [nlp['x'], nlp['p']], [x, p]),
+                ('hess_l', ca.hessian(nlp['f'] + ca.dot(lam, nlp['g']), nlp['x'])[0], [nlp['x'], nlp['p'], lam],
+                 [x, p, np.ones(nlp['g'].numel())])):
+            fn = ca.Function(f'{name}_fn', args, [expr])
+            fn(*values)
+            began = time.perf_counter()
+            for _ in range(300):
+                fn(*values)
+            us = 1e6 * (time.perf_counter() - began) / 300
+            cells.append(f'{name} {fn.n_instructions():6d} instructions {us:5.0f} us')
+        print(f'{label:24s} ({n:2d} samples, {len(spec.phases)} phases): ' + ', '.join(cells))
+    g = 3 * np.sin(np.arange(54) / 5.0)
+    s = np.linspace(-50.0, 2300.0, 20001)
+    worst = np.max(np.abs(road.preview_grade(g, 40.0, s, rounding_steps=0.5) - one_exp_grade(g, 40.0, s, 0.0, 0.5)))
+    print(f'largest difference of the two rounded forms, 3 sin(k / 5) every 40 m, -50 to 2300 m: {worst:.2g} points')
+    return 0
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument('--grade-file', required=True)
+    ap.add_argument('--grade-file')
+    ap.add_argument('--functions', action='store_true', help="the NLP functions' size and cost, three grade forms")
     ap.add_argument('--mode', default='free', choices=('free', 'fixed'))
     ap.add_argument('--speed-kmh', type=float, default=60.0)
     ap.add_argument('--duration-s', type=float, default=120.0)
     args = ap.parse_args(argv)
+    if args.functions:
+        return function_sizes(args.speed_kmh)
+    if not args.grade_file:
+        ap.error('--grade-file FILE.csv is needed (or --functions)')
 
     calls, plans = [], []            # (status, iterations) of each IPOPT call; (iterations, rejections) a plan
     seconds = collections.Counter()
