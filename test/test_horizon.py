@@ -529,28 +529,3 @@ def test_down_a_long_descent_a_cold_start_without_a_point_is_skipped_in_the_next
     planner.restore(None)
     again = planner.plan(grade_preview=descent, elapsed_s=1.0, **state)
     assert kinds(again) is RejectionKind.SOLVER
-
-
-def test_on_a_grade_the_warm_start_has_its_own_iteration_limit_not_the_budgets(params, monkeypatch):
-    """On a grade a warm start that reaches WARM_MAX_ITER IPOPT iterations is a solver failure of that start (the
-    'shifted' start follows with the rest of the budget), not a re-plan out of its budget. Here the limit is set to
-    2 iterations; IPOPT is stopped at the first check after it, the 10th iteration, before the 12 this warm re-plan
-    on the hills needs."""
-    from hev_cruise_planner.planning.outcomes import RejectionKind, Start
-    planner = H.HorizonPlanner(params, 'free', 60.0, max_plan_iterations=DEFAULT_PLAN_ITERATIONS)
-    hills = rolling_hills(3.0, 2000.0, 20000.0, 40.0)
-    target = 60 * KMH
-    first = planner.plan(target, 0.5, target, hills.preview(1300.0, 2200.0, 40.0))   # on a descent
-    assert first.kind == 'pulse_glide', first.rejected
-    sp = first.plan.resample(0.1)
-    on = bool(sp['engine_power_w'][10] > ENGINE_ON_THRESHOLD_W)
-    moved = float(np.sum(sp['speed_mps'][:10]) * 0.1)          # the first second, as the setpoints drive it
-    state = (float(sp['speed_mps'][10]), float(sp['soc'][10]), target, hills.preview(1300.0 + moved, 2200.0, 40.0))
-    checkpoint = planner.checkpoint()
-    free = planner.plan(*state, engine_on=on, first_min_s=1.0 if on else 0.0, elapsed_s=1.0)
-    assert free.start is Start.WARM and free.iterations > 10, (free.start, free.iterations)
-    monkeypatch.setattr(H, 'WARM_MAX_ITER', 2)
-    planner.restore(checkpoint)
-    r = planner.plan(*state, engine_on=on, first_min_s=1.0 if on else 0.0, elapsed_s=1.0)
-    assert r.rejected[Start.WARM].kind is RejectionKind.SOLVER and not r.out_of_time, r.rejected
-    assert r.start in (Start.SHIFTED, Start.MECHANISM) and r.kind == 'pulse_glide'

@@ -62,9 +62,3 @@ GAP_LIMIT_S = 10.0                   # the gap to the virtual vehicle is clipped
 # took 74-300 iterations to say so in every re-plan (on the generated road piecewise_4 at 60 km/h, two thirds of
 # the iterations of its first 120 s). A flat road ahead never skips. docs/closed_loop.md.
 COLD_SKIP_MAX = 8
-# On a grade, the warm start (the last plan shifted, with its multipliers) has its own limit of this many IPOPT
-# iterations (a solver failure, not the budget's: the 'shifted' and cold starts follow with the rest of it). Where the
-# road ahead has just changed its problem (a descent entering the plan's reach) it stalled at its half of the budget,
-# 200 iterations, and the 'shifted' start after it converged in 23-64; warm starts that converge take a median of 9
-# iterations, p99 124 (piecewise_4, 60 km/h, 300 s). docs/closed_loop.md.
-WARM_MAX_ITER = 100

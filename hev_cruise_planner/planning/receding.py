@@ -41,7 +41,6 @@ from ..ocp.problem import CLOSED_LOOP_PARAMETERS, PhaseTrajectory, ProblemSpec, 
 from ..ocp.transcription import Transcription
 from ..sim.baseline import BASELINE_MAX_ACCEL_MPS2
 from ..sim.plant import PlantError
-from ..solvers.ipopt import DEADLINE_STATUS
 from ..solvers.options import IPOPT_NO_WALL_TIME_S, NLP_TOL, PLAN_GRADE_SPEED_REL_TOL, PLAN_SIM_RTOL, PLAN_SOC_TOL
 from ..vehicle import model, pulse_cycles
 from ..vehicle.loader import load_params
@@ -68,7 +67,6 @@ from .horizon_defaults import (
     SOC_END_STEP,
     SOC_SUSTAIN_BAND,
     SPEED_AT_TARGET_MPS,
-    WARM_MAX_ITER,
 )
 from .outcomes import HorizonPlan, Rejection, RejectionKind, Start
 from .reference import (
@@ -452,15 +450,9 @@ class HorizonPlanner:
             if sol is None:
                 # IPOPT's warm start only on the same structure (Start.SHIFTED starts without multipliers)
                 multipliers = attempt.multipliers if attempt.label is Start.WARM else {}
-                limit = share.max_iter
-                own = not flat and attempt.label is Start.WARM and (limit is None or limit > WARM_MAX_ITER)
                 sol = tr.solve(req.target, req.soc_in, guess, deadline=share.deadline, parameters=parameters,
-                               max_iter=WARM_MAX_ITER if own else limit, **multipliers)
-                if own and sol.status == DEADLINE_STATUS and sol.iterations >= WARM_MAX_ITER \
-                        and time.perf_counter() < share.deadline:
-                    capped.append(attempt.label)      # its own limit stopped it, not the plan's budget
+                               max_iter=share.max_iter, **multipliers)
             return sol
-        capped = []
 
         def check(attempt: Attempt, sol):
             return confirm(self.params, sol.phases, req.target, grade=None if flat else grade, **tolerances)
@@ -473,8 +465,6 @@ class HorizonPlanner:
             tally.rejected[Start.MECHANISM] = Rejection(RejectionKind.SKIPPED, (
                 f'the cold start found no point on the road ahead {self._cold_failures} time(s) in a row'))
         candidate = run_chain(StartChain('closed_loop', attempts), solve, check, tally)
-        for label in capped:
-            tally.rejected[label] = Rejection(RejectionKind.SOLVER, f'IPOPT: its own {WARM_MAX_ITER} iterations')
         if candidate is not None:
             self._cold_failures, self._cold_skips = 0, 0
         elif not flat and Start.MECHANISM in tally.rejected:
