@@ -59,6 +59,7 @@ GAP_LIMIT_S = 10.0                   # the gap to the virtual vehicle is clipped
 # On a grade, a cold start that IPOPT ends without a point (infeasible, or its own iteration limit; not the budget) is
 # skipped in the next 1, 2, 4, ... re-plans, at most this many in a row, while no re-plan confirms a point: down a
 # long descent the closed-loop problem has no point (the plan cannot end on the orbit's speeds and SOC), and IPOPT
-# took 74-300 iterations to say so in every re-plan (on the generated road piecewise_4 at 60 km/h, two thirds of
-# the iterations of its first 120 s). A flat road ahead never skips. docs/closed_loop.md.
+# took 74-300 iterations to say so in every re-plan (on the generated road piecewise_4 at 60 km/h, 10,280 of the
+# 14,001 of its first 120 s; 5,505 in all with the wait, the same fuel). A flat road ahead never skips.
+# docs/closed_loop.md.
 COLD_SKIP_MAX = 8
