@@ -50,6 +50,7 @@ from . import checks
 from .chain import Attempt, Budget, Candidate, Iterations, Share, StartChain, Tally, WallClock, run_chain
 from .checks import integer_in
 from .choice import choose
+from .cold_start import better_cold_point
 from .horizon_defaults import (
     CLOSED_LOOP_HORIZON_RANGE_S,
     CLOSED_LOOP_HORIZON_S,
@@ -453,7 +454,7 @@ class HorizonPlanner:
                 sol = tr.solve(req.target, req.soc_in, guess, deadline=share.deadline, parameters=parameters,
                                max_iter=share.max_iter, **multipliers)
                 if self.mode is Mode.FREE and not flat and attempt.label is Start.MECHANISM:
-                    sol = self._better_cold_point(tr, req, guess, parameters, share, sol)
+                    sol = better_cold_point(tr, req.target, req.soc_in, guess, parameters, share, sol)
             return sol
 
         def check(attempt: Attempt, sol):
@@ -481,35 +482,6 @@ class HorizonPlanner:
             self._cold_skips = min(2 ** (self._cold_failures - 1), COLD_SKIP_MAX)
         elif kind is not RejectionKind.SKIPPED:
             self._cold_failures, self._cold_skips = 0, 0
-
-    def _better_cold_point(self, tr: Transcription, req: PlanRequest, guess, parameters, share: Share, direct):
-        """Free mode's cold start on a grade: the better (lower objective) of IPOPT's point from ``guess``
-        (``direct``) and a second point by continuation in the road ahead's terminal value (IPOPT from ``guess``
-        without it, ``terminal_weight`` 0, then IPOPT's warm start from that optimum with it), in what is left of
-        ``share``; the iterations of both counted on the one returned. Only the point returned is checked.
-
-        Why: which local optimum a cold IPOPT path on a grade reaches is decided by the rounding (the BLAS kernel,
-        a 1e-14 change of the start; docs/closed_loop.md, Limits). On a long descent (test_choice.py) the
-        unperturbed start under OpenBLAS's SkylakeX kernels goes to an optimum of objective -2.154 that the
-        forward simulation refuses, where 20 of 20 perturbed starts reach -2.428; the continuation reaches -2.428
-        under every kernel tried."""
-        left = None if share.max_iter is None else share.max_iter - direct.iterations
-        if left is not None and left < 2:
-            return direct
-        without = np.array(parameters, dtype=float)
-        without[CLOSED_LOOP_PARAMETERS.index('terminal_weight')] = 0.0
-        first = tr.solve(req.target, req.soc_in, guess, deadline=share.deadline, parameters=without,
-                         max_iter=None if left is None else left - 1)
-        other = first
-        if first.success:
-            rest = None if left is None else max(1, left - first.iterations)
-            other = tr.solve(req.target, req.soc_in, x0=first.x, lam_x0=first.lam_x, lam_g0=first.lam_g,
-                             deadline=share.deadline, parameters=parameters, max_iter=rest)
-            other.iterations += first.iterations
-        better = other if other.success and (not direct.success
-                                             or other.fuel_l_per_100km < direct.fuel_l_per_100km) else direct
-        better.iterations = direct.iterations + other.iterations
-        return better
 
     def validate(self, v0_mps: float, soc0: float, target_speed_mps: float) -> None:
         """Raise :class:`~hev_cruise_planner.errors.InvalidRequest` if :meth:`plan` would refuse this state and
