@@ -207,3 +207,17 @@ def test_a_start_that_is_already_a_kkt_point(params):
     plan = planner.solve(14 / 3.6, 0.52)
     assert plan.start == 'warm' and plan.iterations == 0 and set(plan.rejected) == {'warm/newton'}
     assert plan.fuel_l_per_100km == pytest.approx(sol.fuel_l_per_100km, rel=1e-12)
+
+
+def test_the_least_norm_programme_does_not_stop_the_planner(params):
+    """The requests of test_node_process's flood test (free 10 and 11.5 km/h alternating, each with its neighbour
+    0.2 m/s above): at the 21st the least-distance programme of the linearisation's multipliers took SciPy's NNLS
+    past its default iteration limit (3 x its columns), whose RuntimeError ended that plan and every later one.
+    With a limit of 50 x its columns it converges on all of them, and where it would not the margin is skipped."""
+    planner = CruisePlanner(params, mode='free')
+    kmh = 1 / 3.6                     # as that test writes its targets: the low-speed path turns on their last bit
+    for i in range(6):
+        target = (10 if i % 2 == 0 else 11.5) * kmh
+        for v in (target + 0.2, target, target + 0.2, target):
+            plan = planner.solve(v, 0.5)
+            assert plan.fuel_l_per_100km > 0

@@ -54,6 +54,13 @@ def least_norm_shift(values: np.ndarray, change: np.ndarray, signed: np.ndarray,
     dual non-negative least squares on the QR factors of ``change`` (full column rank), and its margins checked
     to MULTIPLIER_SIGN_TOL (IPOPT's multipliers up to 1.4e5 round the margins by 3e-12 there); c = 0 if all
     fail."""
+    try:
+        return _least_norm_shift(values, change, signed, sense)
+    except (np.linalg.LinAlgError, ValueError, RuntimeError):   # a failed factorisation: the signs as given
+        return np.zeros(change.shape[1])
+
+
+def _least_norm_shift(values, change, signed, sense):
     k = change.shape[1]
     q, r = np.linalg.qr(change)
     qv = q.T @ values
@@ -69,7 +76,10 @@ def least_norm_shift(values: np.ndarray, change: np.ndarray, signed: np.ndarray,
             return unconstrained
         h = floor - at_c0 + g @ qv
         e = np.vstack([g.T, h[None, :]])
-        u = scipy.optimize.nnls(e, np.r_[np.zeros(k), 1.0])[0]
+        try:
+            u = scipy.optimize.nnls(e, np.r_[np.zeros(k), 1.0], maxiter=50 * e.shape[1])[0]
+        except RuntimeError:                        # SciPy's iteration limit (seen at free 10-12 km/h)
+            continue
         res = e @ u
         res[k] -= 1.0
         if not math.isfinite(res[k]) or abs(res[k]) < 1e-12:
