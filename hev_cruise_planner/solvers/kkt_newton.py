@@ -194,6 +194,8 @@ class KKTNewton:
         null_held = jac[np.ix_(active, held)].T @ null_basis
         all_active = active
         sign_checked, sign_checked_g = ~fixed[held], ~equality[all_active]
+        signed_sense = np.concatenate([np.where(upper_x[held] & ~fixed[held], 1.0, -1.0)[sign_checked],
+                                       np.where(upper_g[all_active], 1.0, -1.0)[sign_checked_g]])
         if null_basis.shape[1]:
             # the multipliers of dependent constraints are not unique; take the least-norm ones with the signs of
             # a minimum, which are (IPOPT's depend on the BLAS kernel: at free 60 km/h their largest is 2.1e3 or
@@ -202,9 +204,7 @@ class KKTNewton:
             # of 3e-8-5e-8 at free 90-95 km/h; on these the steps converge to KKT_TOL there
             change = np.vstack([-null_held, null_basis])
             shift = least_norm_shift(np.concatenate([lam_x[held], lam_g[active]]), change,
-                                      np.concatenate([sign_checked, sign_checked_g]),
-                                      np.concatenate([np.where(upper_x[held], 1.0, -1.0)[sign_checked],
-                                                      np.where(upper_g[active], 1.0, -1.0)[sign_checked_g]]))
+                                      np.concatenate([sign_checked, sign_checked_g]), signed_sense)
             move = null_basis @ shift
             # only where the rows are dependent to rounding: where they are nearly so (free 10-12 km/h, the
             # directions null to 1e-6-8e-6) the shift would break stationarity by 1e-5, which the steps, holding
@@ -216,8 +216,6 @@ class KKTNewton:
                 hess, _ = self._evaluate_matrices(x, np.where(active_mask, lam_g, 0.0), p)
         signed_reference = np.concatenate([lam_x[held][sign_checked], lam_g[all_active][sign_checked_g]])
         signed_change = np.vstack([-null_held[sign_checked], null_basis[sign_checked_g]])
-        signed_sense = np.concatenate([np.where(upper_x[held] & ~fixed[held], 1.0, -1.0)[sign_checked],
-                                       np.where(upper_g[all_active], 1.0, -1.0)[sign_checked_g]])
         keep = np.zeros(active.size, bool)
         keep[independent] = True
         null_dependent_inverse = None
@@ -297,8 +295,7 @@ class KKTNewton:
             return self._fail('a non-finite start')
         self._load(x, lam_g, p)
         self._residual()
-        scale = max(1.0, (float(np.abs(lam_g).sum()) + float(np.abs(lam_x).sum())) / (self.n + self.m)
-                    / DUAL_SCALE_MAX)
+        scale = self._s_d(float(np.abs(lam_g).sum()) + float(np.abs(lam_x).sum()))
         if not _max(np.abs(self._grad + lam_x), initial=0.0) <= KKT_TOL * scale:
             return self._fail('the start is not stationary')
         g = self._g
@@ -418,8 +415,11 @@ class KKTNewton:
         """IPOPT's scaling of the dual infeasibility (its s_d) at the current iterate: max(1, the mean
         |multiplier| over the constraints and bounds / DUAL_SCALE_MAX), the bound multipliers of the held
         variables being what their stationarity rows leave (-grad L there)."""
-        total = float(np.abs(self._lam).sum()) + float(np.abs(self._grad[lin.held]).sum())
-        return max(1.0, total / (self.n + self.m) / DUAL_SCALE_MAX)
+        return self._s_d(float(np.abs(self._lam).sum()) + float(np.abs(self._grad[lin.held]).sum()))
+
+    def _s_d(self, total_abs_multipliers: float) -> float:
+        """IPOPT's s_d from the sum of |multiplier| over the constraints and bounds."""
+        return max(1.0, total_abs_multipliers / (self.n + self.m) / DUAL_SCALE_MAX)
 
     def _refactorise(self, lin: Linearization, x: np.ndarray, lam_g: np.ndarray,
                      reference: np.ndarray) -> Linearization | None:
