@@ -5,11 +5,14 @@
     python bench/bench_node.py --rclpy-defaults --timed   # the client on rclpy's default QoS; the node timed
     python bench/bench_node.py --requests 100 --mode fixed
     python bench/bench_node.py --clients 5 --requests 400   # 5 client processes at once: lost answers
+    python bench/bench_node.py --client-wait both           # rclpy's wait and a plain spin_once loop, in one run
 
 The client is what a new user writes: publish ``target_speed`` and ``soc`` a few times (``--publishes``),
 call ``~/solve`` with ``call_async`` + ``rclpy.spin_until_future_complete``, back to back, alternating
 between two targets (58 and 62 km/h by default), and wait for the last setpoint message of each plan.
-It measures
+``--client-wait loop`` waits for the reply with :func:`hev_cruise_planner.ros.client.spin_until_done` instead (a
+``spin_once`` loop: rclpy 7.1's ``spin_until_future_complete`` costs more at every call a client has made, see
+there), ``both`` runs the two kinds of client in turn against both nodes in the same run. It measures
 
 - response: request sent -> reply received (what the issue's bound is about);
 - round trip: request sent -> the reply and the last of the six setpoint messages of that plan received;
@@ -48,6 +51,7 @@ from std_srvs.srv import Trigger
 from hev_cruise_planner import jsonio
 from hev_cruise_planner.kinds import Mode
 from hev_cruise_planner.planning.periodic import PERIODIC_HORIZON_S
+from hev_cruise_planner.ros.client import spin_until_done
 from hev_cruise_planner.ros.wire import (
     INPUT_QOS,
     NODE_NAME,
@@ -98,8 +102,9 @@ STAGES = (('hand-off (callback -> worker starts the job)', 'handoff'),
           ('wake (job done -> callback resumed)', 'wake'),
           ('publish the 7 plan messages', 'publish_plan'),
           ('publish diagnostics', 'publish_diag'),
-          ('rest of the conclusion (log, health)', 'rest'),
+          ('rest of the callback (the reply built)', 'rest'),
           ('in the callback, in all', 'total'))
+AFTER_REPLY = ('after the reply: log, health, diagnostics', 'after_reply')
 
 
 def serve_timed() -> int:
@@ -146,17 +151,27 @@ def serve_timed() -> int:
                 sys.stderr.flush()
             return response
 
-        def _conclude(self, *args, **kwargs):
+        def _publish_outcome(self, *args, **kwargs):
             now['resume'] = clock()
-            return super()._conclude(*args, **kwargs)
+            return super()._publish_outcome(*args, **kwargs)
+
+        def _report_outcome(self, *args, **kwargs):
+            t = clock()
+            plain_publish_diag = now.get('publish_diag', 0.0)
+            super()._report_outcome(*args, **kwargs)
+            if args[-1] is True:                             # a ~/solve request's report, after its reply
+                sys.stderr.write(TIMING_PREFIX + json.dumps({'after_reply': clock() - t}) + '\n')
+                sys.stderr.flush()
+            now['publish_diag'] = plain_publish_diag
     return run(Timed, 'planner', start_errors=(parameters.ConfigError, ParameterException))
 
 
 class OrdinaryClient(Node):
     """Publishes the inputs, calls ~/solve with rclpy.spin_until_future_complete, records the setpoints."""
 
-    def __init__(self, namespace: str, name: str = 'bench_client', context=None):
+    def __init__(self, namespace: str, name: str = 'bench_client', context=None, wait: str = 'rclpy'):
         super().__init__(name, context=context)
+        self.wait = wait                  # 'rclpy': rclpy.spin_until_future_complete; 'loop': spin_until_done
         planner = f'{namespace}/{NODE_NAME}'
         # rclpy's defaults: depth 10, reliable, volatile (they match the node's QoS) and the services profile
         input_qos, plan_qos = (10, 10) if self.rclpy_defaults else (INPUT_QOS, PLAN_QOS)
@@ -193,7 +208,10 @@ class OrdinaryClient(Node):
             self.soc_pub.publish(Float64(data=soc))
         t0 = time.perf_counter()
         future = self.client.call_async(Trigger.Request())
-        rclpy.spin_until_future_complete(self, future, executor=self.executor_, timeout_sec=timeout_s)
+        if self.wait == 'loop':
+            spin_until_done(self.executor_, future, timeout_s)
+        else:
+            rclpy.spin_until_future_complete(self, future, executor=self.executor_, timeout_sec=timeout_s)
         if not future.done():
             self.client.remove_pending_request(future)
             return None
@@ -218,19 +236,20 @@ def stats_ms(values) -> dict:
 
 
 def drive(namespace: str, requests: int, speeds_kmh, soc: float, publishes: int, timeout_s: float,
-          name: str = 'bench_client', context=None) -> dict:
+          name: str = 'bench_client', context=None, wait: str = 'rclpy') -> dict:
     """Run the ordinary client against the node in ``namespace`` (rclpy already initialised)."""
-    return drive_alternating([namespace], requests, speeds_kmh, soc, publishes, timeout_s, name, context)[namespace]
+    return drive_alternating([(namespace, wait)], requests, speeds_kmh, soc, publishes, timeout_s, name,
+                             context)[(namespace, wait)]
 
 
-def drive_alternating(namespaces, requests: int, speeds_kmh, soc: float, publishes: int, timeout_s: float,
+def drive_alternating(targets, requests: int, speeds_kmh, soc: float, publishes: int, timeout_s: float,
                       name: str = 'bench_client', context=None) -> dict:
-    """The ordinary client against each node of ``namespaces``, one request to each in turn (so that the
-    machine's load falls on all of them alike); namespace -> results."""
-    clients = {ns: OrdinaryClient(ns, f'{name}_{k}', context) for k, ns in enumerate(namespaces)}
-    results = {ns: {'response': [], 'round_trip': [], 'solve': [], 'lost': 0, 'stale_target': 0} for ns in namespaces}
+    """One client per (namespace, wait) of ``targets`` against the node in that namespace, one request of each in
+    turn (so that the machine's load falls on all of them alike); (namespace, wait) -> results."""
+    clients = {(ns, wait): OrdinaryClient(ns, f'{name}_{k}', context, wait) for k, (ns, wait) in enumerate(targets)}
+    results = {key: {'response': [], 'round_trip': [], 'solve': [], 'lost': 0, 'stale_target': 0} for key in clients}
     try:
-        for ns, client in clients.items():
+        for (ns, _wait), client in clients.items():
             if not client.wait_ready(60.0):
                 raise SystemExit(f'no node at {ns}')
             for _ in range(3):                        # warm-up: inputs in place, both targets solved once
@@ -238,8 +257,8 @@ def drive_alternating(namespaces, requests: int, speeds_kmh, soc: float, publish
                     client.request(v / 3.6, soc, publishes, timeout_s)
         for i in range(requests):
             v = speeds_kmh[i % len(speeds_kmh)] / 3.6
-            for ns, client in clients.items():
-                out = results[ns]
+            for key, client in clients.items():
+                out = results[key]
                 result = client.request(v, soc, publishes, timeout_s)
                 if result is None:
                     out['lost'] += 1
@@ -301,14 +320,21 @@ def print_table(title: str, result: dict) -> None:
                   f'{s["over_50ms"]:7d}{s["over_150ms"]:7d}')
     print(f"  answered {len(result['response'])}, lost (no answer in time) {result['lost']}, "
           f"answered for an older target {result['stale_target']}")
+    if len(result['response']) >= 200:
+        first, last = (np.median(np.asarray(r) * 1e3) for r in (result['response'][:100], result['response'][-100:]))
+        print(f'  response median of the first 100 requests {first:.1f} ms, of the last 100 {last:.1f} ms')
 
 
-def print_stages(timings) -> None:
-    print(f'inside the planner node, its ~/solve callback ({len(timings)} requests, the last ones):')
+def print_stages(timings, requests: int) -> None:
+    """The stages of the last ``requests`` ~/solve callbacks, and of their reports after the reply."""
+    callbacks = [t for t in timings if 'total' in t][-requests:]
+    after = [t for t in timings if 'after_reply' in t][-requests:]
+    print(f'inside the planner node, its ~/solve callback ({len(callbacks)} requests, the last ones):')
     print(f"  {'ms (the means add up, the medians need not)':<46}{'mean':>9}{'median':>9}{'p99':>9}{'max':>9}")
-    for label, key in STAGES:
-        v = np.asarray([t[key] for t in timings]) * 1e3
-        print(f'  {label:<46}{v.mean():9.2f}{np.median(v):9.2f}{np.percentile(v, 99):9.2f}{v.max():9.2f}')
+    for (label, key), rows in [*((stage, callbacks) for stage in STAGES), (AFTER_REPLY, after)]:
+        if rows:
+            v = np.asarray([t[key] for t in rows]) * 1e3
+            print(f'  {label:<46}{v.mean():9.2f}{np.median(v):9.2f}{np.percentile(v, 99):9.2f}{v.max():9.2f}')
 
 
 def main(argv=None) -> int:
@@ -325,6 +351,10 @@ def main(argv=None) -> int:
                     help="the client on rclpy's default QoS (depth 10) for its publishers, subscriptions and client")
     ap.add_argument('--timed', action='store_true',
                     help='run the planner node with its ~/solve callback timed from outside (where the time goes)')
+    ap.add_argument('--client-wait', choices=('rclpy', 'loop', 'both'), default='rclpy',
+                    help="how the client waits for the reply: rclpy.spin_until_future_complete (default, what a "
+                         "new user writes), a spin_once loop (hev_cruise_planner.ros.client.spin_until_done), or "
+                         "both kinds of client in turn in one run")
     ap.add_argument('--client-depth', type=int, default=SERVICE_QOS.depth,
                     help=f'response history depth of the clients (default {SERVICE_QOS.depth}; rclpy default 10)')
     ap.add_argument('--planner-cmd', type=shlex.split, metavar='COMMAND',
@@ -349,11 +379,14 @@ def main(argv=None) -> int:
     OrdinaryClient.qos = QoSProfile(depth=opts.client_depth, history=SERVICE_QOS.history,
                                     reliability=SERVICE_QOS.reliability, durability=SERVICE_QOS.durability)
     OrdinaryClient.rclpy_defaults = opts.rclpy_defaults
+    waits = ['rclpy', 'loop'] if opts.client_wait == 'both' else [opts.client_wait]
+    if opts.clients > 1 and len(waits) > 1:
+        ap.error('--clients K takes one --client-wait (rclpy or loop)')
     if opts.client_of is not None:
         rclpy.init()
         try:
             result = drive(opts.client_of, opts.requests, opts.speeds_kmh, opts.soc, opts.publishes, opts.timeout,
-                           name=f'bench_client_{os.getpid()}')
+                           name=f'bench_client_{os.getpid()}', wait=waits[0])
             print(json.dumps(result))
         finally:
             rclpy.try_shutdown()
@@ -382,6 +415,7 @@ def main(argv=None) -> int:
             procs = [subprocess.Popen([sys.executable, __file__, '--client-of', ns, '--requests', str(opts.requests),
                                        '--publishes', str(opts.publishes), '--timeout', str(opts.timeout),
                                        '--soc', str(opts.soc), '--client-depth', str(opts.client_depth),
+                                       '--client-wait', waits[0],
                                        '--speeds-kmh', *map(str, opts.speeds_kmh)],
                                       stdout=subprocess.PIPE, text=True) for _ in range(opts.clients)]
             results = [json.loads(p.communicate()[0].strip().splitlines()[-1]) for p in procs]
@@ -392,10 +426,12 @@ def main(argv=None) -> int:
         if opts.no_null:
             rclpy.init()
             try:
-                result = drive(ns, opts.requests, opts.speeds_kmh, opts.soc, opts.publishes, opts.timeout)
+                alone = drive_alternating([(ns, w) for w in waits], opts.requests, opts.speeds_kmh, opts.soc,
+                                          opts.publishes, opts.timeout)
             finally:
                 rclpy.try_shutdown()
-            print_table('planner', result)
+            for w in waits:
+                print_table(f'planner, client wait {w}', alone[(ns, w)])
             return 0
         null_ns = f'/null{os.getpid()}'
         null = start_process([sys.executable, __file__, '--serve-null', str(samples), '--period', repr(opts.period),
@@ -403,23 +439,28 @@ def main(argv=None) -> int:
         try:
             rclpy.init()
             try:
-                both = drive_alternating([ns, null_ns], opts.requests, opts.speeds_kmh, opts.soc, opts.publishes,
-                                         opts.timeout)
+                both = drive_alternating([(n, w) for w in waits for n in (ns, null_ns)], opts.requests,
+                                         opts.speeds_kmh, opts.soc, opts.publishes, opts.timeout)
             finally:
                 rclpy.try_shutdown()
         finally:
             stop_process(null)
     finally:
         stop_process(planner)
-    result, null_result = both[ns], both[null_ns]
-    print_table('planner', result)
-    print_table('do-nothing node (same interface), requests alternating with the planner\'s', null_result)
-    for key, label in (('response', 'response'), ('round_trip', 'round trip')):
-        if result[key] and null_result[key]:
-            print(f'  median {label}: planner / do-nothing {np.median(result[key]) / np.median(null_result[key]):.2f}, '
-                  f'planner - do-nothing {(np.median(result[key]) - np.median(null_result[key])) * 1e3:.1f} ms')
+    for w in waits:
+        result, null_result = both[(ns, w)], both[(null_ns, w)]
+        how = ('rclpy.spin_until_future_complete' if w == 'rclpy'
+               else 'a spin_once loop, hev_cruise_planner.ros.client.spin_until_done')
+        print(f'client wait {w}: {how}')
+        print_table('planner', result)
+        print_table('do-nothing node (same interface), requests alternating with the planner\'s', null_result)
+        for key, label in (('response', 'response'), ('round_trip', 'round trip')):
+            if result[key] and null_result[key]:
+                print(f'  median {label}: planner / do-nothing '
+                      f'{np.median(result[key]) / np.median(null_result[key]):.2f}, planner - do-nothing '
+                      f'{(np.median(result[key]) - np.median(null_result[key])) * 1e3:.1f} ms')
     if timings:
-        print_stages(timings[-len(result['response']):])
+        print_stages(timings, len(waits) * opts.requests)
     print(f'load average at the end {" ".join(f"{x:.2f}" for x in os.getloadavg())}')
     return 0
 

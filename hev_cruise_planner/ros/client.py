@@ -27,6 +27,27 @@ from std_srvs.srv import Trigger
 from .wire import INPUT_QOS, NODE_NAME, PLAN_QOS, SEQUENCES, SERVICE_QOS, SOC_TOPIC, TARGET_SPEED_TOPIC, parse_layout
 
 EXIT_OK, EXIT_FAILED, EXIT_UNAVAILABLE = 0, 1, 2
+SPIN_SLICE_S = 0.1          # the longest single wait of spin_until_done (a wake-up that never came costs no more)
+
+
+def spin_until_done(executor, future, timeout_s: float | None) -> None:
+    """Spin ``executor`` until ``future`` is done or ``timeout_s`` seconds have passed (None: no limit).
+
+    What ``rclpy.spin_until_future_complete`` does, without its cost that grows with every call: in the rclpy of
+    ROS 2 Jazzy's wheels (7.1.x), each of its inner spins adds one more done callback to the future, and when the
+    future completes each callback becomes a task, run one per spin of the next wait, which adds as many
+    callbacks to the next future. The work per call grows with the number of calls made before: with
+    ``bench/bench_node.py --client-wait both`` against the do-nothing node, the median response of a client's
+    calls 1-100 is 19 ms and of its calls 901-1000 448 ms, against 3.8 and 2.9 ms with this loop
+    (docs/performance.md, "Node"). This loop adds no callback: it spins once at a time, at most SPIN_SLICE_S
+    each, and looks at the future.
+    """
+    deadline = None if timeout_s is None else time.monotonic() + timeout_s
+    while not future.done():
+        left = SPIN_SLICE_S if deadline is None else min(SPIN_SLICE_S, deadline - time.monotonic())
+        if left <= 0.0:
+            return
+        executor.spin_once(timeout_sec=left)
 
 
 def _same(sent: float, got) -> bool:
@@ -99,7 +120,7 @@ class PlanClient(Node):
     def call_solve(self, timeout_s: float) -> tuple[bool, dict] | None:
         """(success, reply dict), or None on time-out."""
         future = self.solve_client.call_async(Trigger.Request())
-        self.executor_.spin_until_future_complete(future, timeout_sec=timeout_s)
+        spin_until_done(self.executor_, future, timeout_s)
         if not future.done():
             self.solve_client.remove_pending_request(future)
             return None

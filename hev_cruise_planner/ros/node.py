@@ -217,7 +217,15 @@ class PlannerInterfaceMixin(FollowingMixin, ReplanningMixin):
             response.success, response.message = False, jsonio.dumps(reply)
             return response
         solve = self._solve_closed_loop(PlanTrigger.SERVICE) if self.replanning else self._solve()
-        response.success, response.message = self._conclude(*await solve, request=True)
+        outcome, target, soc = await solve
+        response.success, response.message, text = self._publish_outcome(outcome, target, soc)
+        # the reply goes out when this callback returns; the log, the health and the diagnostics follow it, as the
+        # executor's next task (docs/performance.md, "Node": about 1.3 ms a request off the round trip)
+        executor = self.executor
+        if executor is None:
+            self._report_outcome(outcome, target, soc, text, True)
+        else:
+            executor.create_task(self._report_outcome, outcome, target, soc, text, True)
         return response
 
     def _take_inputs(self):
@@ -238,6 +246,12 @@ class PlannerInterfaceMixin(FollowingMixin, ReplanningMixin):
 
     def _conclude(self, outcome: Outcome, target, soc, request: bool) -> tuple[bool, str]:
         """Publish a plan or report why there is none; log, health, diagnostics. -> (success, reply JSON)."""
+        success, reply, text = self._publish_outcome(outcome, target, soc)
+        self._report_outcome(outcome, target, soc, text, request)
+        return success, reply
+
+    def _publish_outcome(self, outcome: Outcome, target, soc) -> tuple[bool, str, str]:
+        """Publish a plan (or announce the stale input that stopped it). -> (success, reply JSON, log text)."""
         kind = outcome.error_kind
         if kind is None:
             self._plan_id, self._last_info, self._last_stale = outcome.info['plan_id'], outcome.info, False
@@ -245,11 +259,15 @@ class PlannerInterfaceMixin(FollowingMixin, ReplanningMixin):
                 if key in outcome.messages:                  # gap_setpoints: with a lead only
                     pub.publish(outcome.messages[key])
             self._info_pub.publish(String(data=outcome.info_json))
-            text = jobs.plan_log_line(outcome.info, target, soc)
-        else:
-            text = f'no plan published ({kind}): {outcome.error}'
-            if outcome.input == wire.VEHICLE_SPEED_TOPIC:
-                self._announce_stale(outcome.error)
+            return True, outcome.info_json, jobs.plan_log_line(outcome.info, target, soc)
+        if outcome.input == wire.VEHICLE_SPEED_TOPIC:
+            self._announce_stale(outcome.error)
+        reply = jsonio.dumps(jobs.failure_reply(kind, outcome.error, target, soc, outcome.elapsed_s))
+        return False, reply, f'no plan published ({kind}): {outcome.error}'
+
+    def _report_outcome(self, outcome: Outcome, target, soc, text: str, request: bool) -> None:
+        """The log line, the health and the diagnostics of an outcome."""
+        kind = outcome.error_kind
         # one log call site per severity: rclpy refuses a call site at two severities
         if kind is None and request:
             self.get_logger().info(text)
@@ -263,9 +281,6 @@ class PlannerInterfaceMixin(FollowingMixin, ReplanningMixin):
             self._warn_throttled(f'replan:{kind}', f're-plan: {text}')
         self.health.note_outcome(outcome, target, request)
         self.publish_diagnostics()
-        if kind is None:
-            return True, outcome.info_json
-        return False, jsonio.dumps(jobs.failure_reply(kind, outcome.error, target, soc, outcome.elapsed_s))
 
     def publish_diagnostics(self) -> None:
         self.health.active = self._active
