@@ -38,8 +38,8 @@ BAND = GapBand()
 class Recorder(DriveRecorder):
     """Publishes the set speed; records plan_info, gap_setpoints, ~/state and /diagnostics."""
 
-    def __init__(self, ctx, ns):
-        super().__init__(ctx, ns, SET_SPEED, plan_depth=5000)
+    def __init__(self, ctx, ns, set_speed=SET_SPEED):
+        super().__init__(ctx, ns, set_speed, plan_depth=5000)
         self.gaps = {}
         self.create_subscription(Float64MultiArray, f'{ns}/gap_setpoints', self._on_gap, self.deep)
 
@@ -49,7 +49,8 @@ class Recorder(DriveRecorder):
             self.gaps[layout['plan_id']] = layout
 
 
-def drive_behind(cycle: str, start_s: float, v0: float, drive_s: float, **planner_parameters) -> dict:
+def drive_behind(cycle: str, start_s: float, v0: float, drive_s: float, set_speed: float = SET_SPEED,
+                 **planner_parameters) -> dict:
     """planner + vehicle_sim (lockstep) behind ``cycle`` from ``start_s`` for ``drive_s`` of simulated time."""
     ns = unique_namespace()
     clock = ['--ros-args', '-r', f'/clock:={ns}/clock']      # no other simulation on this machine drives ours
@@ -57,12 +58,12 @@ def drive_behind(cycle: str, start_s: float, v0: float, drive_s: float, **planne
         planner = CruisePlannerNode(context=ctx, namespace=ns, cli_args=clock, parameter_overrides=[
             Parameter(k, value=v) for k, v in dict(planner_parameters, use_sim_time=True,
                                                      replan_period_s=REPLAN_PERIOD_S).items()])
-        rec = Recorder(ctx, ns)
+        rec = Recorder(ctx, ns, set_speed)
         spinners = [Spinner(ctx, planner), Spinner(ctx, rec)]
         sim = None
         try:
             # the planner prepares its free-road closed loop for the set speed before the clock starts
-            assert wait_until(lambda: planner.health.closed_loop_target_mps == pytest.approx(SET_SPEED), 120.0)
+            assert wait_until(lambda: planner.health.closed_loop_target_mps == pytest.approx(set_speed), 120.0)
             sim = VehicleSimNode(context=ctx, namespace=ns, cli_args=clock, parameter_overrides=[
                 Parameter(k, value=v) for k, v in {
                     'lead_cycle': cycle, 'lead_cycle_start_s': start_s, 'initial_speed_mps': v0,
@@ -93,8 +94,8 @@ def drive_behind(cycle: str, start_s: float, v0: float, drive_s: float, **planne
     return out
 
 
-def check_drive(r: dict, drive_s: float, label: str) -> None:
-    """What every drive in traffic must show, and one line of figures."""
+def check_drive(r: dict, drive_s: float, label: str, modes=('png', 'follow')) -> None:
+    """What every drive in traffic must show, and one line of figures; ``modes``: the follower's modes."""
     window, plans, gaps = r['window'], r['plans'], r['gaps']
     # safety: no collision, and the gap never below d0 (the safety filter's bound), at every plant step
     assert window[-1, FIELD['collisions']] == 0 and r['min_gap'] >= BAND.standstill_gap_m, r['min_gap']
@@ -117,7 +118,8 @@ def check_drive(r: dict, drive_s: float, label: str) -> None:
     assert np.all(np.diff(followed) >= 0) and len(np.unique(followed)) >= 0.9 * len(plans)
     # the lead and the follower on /diagnostics
     diag = r['diag']
-    assert diag['follower_mode'] in ('png', 'follow') and float(diag['lead_age_s']) <= 3 * REPLAN_PERIOD_S
+    assert diag['follower_mode'] in modes and float(diag['lead_age_s']) <= 3 * REPLAN_PERIOD_S
+    assert all(i['follower_mode'] in modes for i in plans)
 
     png = float(np.mean([i['follower_mode'] == 'png' for i in plans]))
     reasons = {}
@@ -125,7 +127,7 @@ def check_drive(r: dict, drive_s: float, label: str) -> None:
         reasons[i['follow_reason']] = reasons.get(i['follow_reason'], 0) + 1
     p5, p50, p95 = np.percentile(r['time_gap'], [5, 50, 95])
     follower = r['follower']
-    nlp_ms = np.asarray(follower.probe_times_s + follower.replan_times_s) * 1e3
+    nlp_ms = np.asarray(getattr(follower, 'probe_times_s', []) + getattr(follower, 'replan_times_s', [])) * 1e3
     nlp = (f'{nlp_ms.size} NLP plans, p50 {np.median(nlp_ms):.0f} ms, max {nlp_ms.max():.0f} ms' if nlp_ms.size
            else 'no NLP plan')
     print(f'{label} in ROS at 10 Hz: {len(plans)} plans ({png:.1%} pulse and glide; reasons {reasons}), '
@@ -139,6 +141,31 @@ def test_planner_and_vehicle_sim_follow_an_hwfet_lead_at_10_hz():
     v0 = float(np.interp(LEAD_START_S, trace.t_s, trace.speed_mps))
     r = drive_behind('hwfet', LEAD_START_S, v0, DRIVE_S)
     check_drive(r, DRIVE_S, f'HWFET lead {LEAD_START_S:g}-{LEAD_START_S + DRIVE_S:g} s')
+
+
+def test_fixed_mode_follows_with_the_soc_split(tmp_path):
+    """mode fixed: the node's follower is the fixed-mode one (the ACC's speed law, the SOC pulse-and-glide split;
+    traffic/fixed_follow.py), every plan the command of one period, and the steps it drove are the ones published.
+    Behind a steady 35 km/h lead (set speed 40 km/h), below the fixed-mode break-even (41 km/h), where the split
+    pays: the engine pulses and the motor glides. (A set speed near HWFET's would do the same, but the
+    fixed-mode closed loop of the free road, which the node prepares for the set speed, takes minutes to build on
+    a grade preview at 100 km/h.)"""
+    v, drive_s = 35 * KMH, 30.0
+    trace = tmp_path / 'steady.csv'
+    trace.write_text(f'time_s,speed_mps\n0.0,{v!r}\n1000.0,{v!r}\n')
+    r = drive_behind(str(trace), 0.0, v, drive_s, set_speed=40 * KMH, mode='fixed')
+    modes = ('soc_pulse', 'soc_glide', 'electric', 'acc')
+    check_drive(r, drive_s, 'fixed mode, steady 35 km/h lead', modes)
+    follower = r['follower']
+    assert type(follower).__name__ == 'FixedPlanningFollower'
+    assert all(i['mode'] == 'fixed' and i['plan_kind'] == 'follow' and i['num_samples'] == 2 for i in r['plans'])
+    published = {m: sum(i['follower_mode'] == m for i in r['plans']) for m in modes}
+    # every step of the follower was published (the plans counted here end at drive_s; the follower drove on a
+    # little until the test stopped it)
+    assert all(published[m] <= follower.mode_steps[m] for m in modes), (published, follower.mode_steps)
+    assert sum(published.values()) >= 0.95 * sum(follower.mode_steps.values()) - 10, (published, follower.mode_steps)
+    print(f'fixed-mode follower steps {follower.mode_steps}, published {published}')
+    assert published['soc_glide'] > 0 and published['soc_pulse'] > 0, published   # the split pulses and glides
 
 
 def test_pulse_and_glide_behind_a_steady_lead_publishes_the_plans_gap(tmp_path):

@@ -2,13 +2,15 @@
 pulse-and-glide follower.
 
 With ``replan_period_s`` > 0 and a lead (:mod:`.lead`: ``lead_gap`` and ``lead_speed`` both fresh) or a fresh
-``speed_limit`` preview, each re-plan is one step of :class:`~..traffic.follower_plan.PlanningFollower` (the
-core's :class:`~..traffic.pg_follower.PulseGlideFollower`: pulse and glide where the gap band allows it, the ACC
-law where not) from the latest measurement, in real time (``max_replan_wall_s`` = the re-plan period: a plan
-that took longer is late and the ACC law commands). The published plan carries the gap it predicts on
-``gap_setpoints`` (with a lead). Without either, the closed loop is the free road's (:mod:`.replanning`). Each
-switch between the two starts the one switched to afresh (the follower; the free road's closed loop, whose
-virtual vehicle at the target drove on while the car followed).
+``speed_limit`` preview, each re-plan is one step of a follower from the latest measurement. In free mode
+:class:`~..traffic.follower_plan.PlanningFollower` (the core's :class:`~..traffic.pg_follower.PulseGlideFollower`:
+pulse and glide where the gap band allows it, the ACC law where not), in real time (``max_replan_wall_s`` = the
+re-plan period: a plan that took longer is late and the ACC law commands); in fixed mode
+:class:`~..traffic.follower_plan.FixedPlanningFollower` (the ACC's speed law with the SOC pulse-and-glide power
+split of :mod:`~..traffic.fixed_follow`; no NLP, the command for one period). The published plan carries the gap
+it predicts on ``gap_setpoints`` (with a lead). Without either, the closed loop is the free road's
+(:mod:`.replanning`). Each switch between the two starts the one switched to afresh (the follower; the free road's
+closed loop, whose virtual vehicle at the target drove on while the car followed).
 
 :class:`FollowingMixin` is part of :class:`.node.PlannerInterfaceMixin`; :func:`follow_job` runs in the worker
 thread and calls no rcl.
@@ -25,10 +27,11 @@ from std_msgs.msg import Float64, Float64MultiArray
 
 from .. import jsonio
 from ..errors import InvalidRequest, PlanningError
+from ..kinds import Mode
 from ..planning.periodic import CruisePlanner
 from ..sim.drive import Measurement
 from ..sim.plant import PlantError
-from ..traffic.follower_plan import PLAN_KEYS, PlanningFollower
+from ..traffic.follower_plan import PLAN_KEYS, FixedPlanningFollower, PlanningFollower
 from ..traffic.lead import LeadState
 from ..traffic.pg_follower import PNG
 from ..traffic.speed_limit import SpeedLimit
@@ -43,7 +46,7 @@ class FollowRequest:
     """What the executor thread hands to one following re-plan (SI units; see :class:`.jobs.ClosedLoopRequest`)."""
 
     params: HEVParams
-    periodic: CruisePlanner
+    periodic: CruisePlanner              # its mode is the follower's: free -> PlanningFollower, fixed -> Fixed...
     target_speed_mps: float
     measurement: Measurement
     lead: LeadState | None
@@ -59,28 +62,33 @@ class FollowRequest:
 
 
 class FollowSession:
-    """The follower of the node (worker thread only): one per (vehicle, generation, re-plan period,
+    """The follower of the node (worker thread only): one per (vehicle, mode, generation, re-plan period,
     ``follow_min_cycle_saving_percent``); a new target speed is a new set speed of the same follower."""
 
     def __init__(self):
-        self.follower: PlanningFollower | None = None
+        self.follower: PlanningFollower | FixedPlanningFollower | None = None
         self.key = None
 
-    def follower_for(self, req: FollowRequest) -> PlanningFollower:
-        key = (id(req.params), req.generation, req.period_s, req.min_cycle_saving_percent)
+    def follower_for(self, req: FollowRequest) -> PlanningFollower | FixedPlanningFollower:
+        mode = Mode(req.periodic.mode)
+        key = (id(req.params), mode, req.generation, req.period_s, req.min_cycle_saving_percent)
         if key != self.key:
             self.follower, self.key = None, None
-            self.follower = PlanningFollower(req.params, req.target_speed_mps, replan_period_s=req.period_s,
-                                             max_replan_wall_s=req.period_s,
-                                             min_cycle_saving_percent=req.min_cycle_saving_percent)
+            if mode == Mode.FIXED:
+                self.follower = FixedPlanningFollower(req.params, req.target_speed_mps, replan_period_s=req.period_s)
+            else:
+                self.follower = PlanningFollower(req.params, req.target_speed_mps, replan_period_s=req.period_s,
+                                                 max_replan_wall_s=req.period_s,
+                                                 min_cycle_saving_percent=req.min_cycle_saving_percent)
             self.follower.speed_limit = self.follower.acc.speed_limit = req.speed_limit
             # what its first plan would build, before that plan and its deadline (the job takes that much longer)
             self.follower.prepare(req.measurement, req.lead)
             self.key = key
         elif self.follower.set_speed_mps != req.target_speed_mps:
             self.follower.set_target_speed(req.target_speed_mps)
-        if req.speed_limit is None and self.follower.speed_limit is not None:
-            self.follower.planner.speed_band_mps = None      # the follower sets the band only while a limit is given
+        planner = getattr(self.follower, 'planner', None)     # the fixed-mode follower has no NLP planner
+        if req.speed_limit is None and self.follower.speed_limit is not None and planner is not None:
+            planner.speed_band_mps = None                    # the follower sets the band only while a limit is given
         self.follower.speed_limit = self.follower.acc.speed_limit = req.speed_limit
         return self.follower
 
@@ -118,7 +126,7 @@ def follow_job(session: FollowSession, req: FollowRequest) -> Outcome:
     cap = follower.cap_mps(m)
     elapsed = time.perf_counter() - start
     info = {
-        'family': Family.FOLLOWING, 'trigger': req.trigger, 'mode': 'free',
+        'family': Family.FOLLOWING, 'trigger': req.trigger, 'mode': str(Mode(req.periodic.mode)),
         'plan_kind': 'pulse_glide' if png else 'follow', 'follower_mode': follower.mode,
         'follow_reason': follower.last_reason, 'replanned': follower.replanned,
         'measurement_stamp_ns': req.stamp_ns, 'target_speed_mps': req.target_speed_mps, 'speed_cap_mps': cap,

@@ -132,6 +132,8 @@ class FixedModeFollower:
         self._off_since = -math.inf
         self.mode_steps = {SOC_PULSE: 0, SOC_GLIDE: 0, ELECTRIC: 0, ACC: 0}
         self.follow_reasons: dict[str, int] = {}
+        self.last_kind = ''                       # what drove the latest step: SOC_PULSE, SOC_GLIDE, ELECTRIC or ACC
+        self.last_reason: str | None = None       # why the ACC's own command drove it (None: the split did)
 
     @property
     def target_speed_mps(self) -> float:
@@ -153,9 +155,11 @@ class FixedModeFollower:
         if command is None:
             command, kind = (pe_acc, pm_acc), ACC
             self.follow_reasons[why] = self.follow_reasons.get(why, 0) + 1
+            self.last_reason = why
         else:
-            kind = why or self.phase
+            kind, self.last_reason = why or self.phase, None
         self.mode_steps[kind] += 1
+        self.last_kind = kind
         on = command[0] > 0.0
         if self.engine_on and not on:
             self._off_since = t

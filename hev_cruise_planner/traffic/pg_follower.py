@@ -109,13 +109,17 @@ class SpeedLimitedAcc(AccController):
         self.set_speed_mps = float(target_speed_mps)
         self.speed_limit = speed_limit
 
-    def __call__(self, measurement: Measurement, lead: LeadState | None, grade_percent: float,
-                 dt_s: float) -> tuple[float, float]:
+    def cap_mps(self, measurement: Measurement) -> float:
+        """The set speed or the lowest limit within LIMIT_PREVIEW_S ahead, whichever is lower, m/s."""
         cap = self.set_speed_mps
         if self.speed_limit is not None:
             cap = min(cap, self.speed_limit.ahead(measurement.distance_m,
                                                   max(measurement.speed_mps, 0.0) * LIMIT_PREVIEW_S))
-        self.cruise.target_speed_mps = cap
+        return cap
+
+    def __call__(self, measurement: Measurement, lead: LeadState | None, grade_percent: float,
+                 dt_s: float) -> tuple[float, float]:
+        self.cruise.target_speed_mps = self.cap_mps(measurement)
         return super().__call__(measurement, lead, grade_percent, dt_s)
 
 
@@ -222,11 +226,7 @@ class PulseGlideFollower:
 
     def cap_mps(self, measurement: Measurement) -> float:
         """The set speed or the lowest limit within LIMIT_PREVIEW_S ahead, whichever is lower, m/s."""
-        cap = self.set_speed_mps
-        if self.speed_limit is not None:
-            cap = min(cap, self.speed_limit.ahead(measurement.distance_m,
-                                                  max(measurement.speed_mps, 0.0) * LIMIT_PREVIEW_S))
-        return cap
+        return SpeedLimitedAcc.cap_mps(self, measurement)
 
     def prepare(self, measurement: Measurement, lead: LeadState | None) -> list[float]:
         """Before the drive (the harness calls it ahead of its first, timed step): what the first step's plan would
