@@ -2,7 +2,8 @@
 ``closed-loop`` (a drive under the receding-horizon planner against the baseline cruise control, see
 docs/closed_loop.md; with ``--lead-cycle`` behind a lead, against the ACC, docs/traffic.md), ``traffic`` (the same
 in SUMO, :mod:`.traffic`), ``traffic-study`` (cycles x SUMO followers x modes, :mod:`.traffic_study`) and
-``closed-loop-study`` (many such drives on the study's executors, :mod:`.study.closed_loop`).
+``closed-loop-study`` (many such drives on the study's executors, :mod:`.study.closed_loop`) and
+``following-bound`` (the fuel-optimal follower with perfect preview, a lower bound, :mod:`.bound`).
 
 ``solve`` prints a readable summary, or with ``--json`` one JSON object (the contract in the README; strict
 JSON by :func:`hev_cruise_planner.jsonio.dumps`). Bad arguments (argparse's own errors too), paths and vehicle
@@ -24,6 +25,7 @@ from ..planning.periodic import CruisePlanner
 from ..planning.receding import DEFAULT_GRADE_ROUNDING_STEPS
 from ..sim.drive import DEFAULT_STEP_S
 from ..vehicle.loader import load_params
+from .bound import add_bound_parser, run_bound
 from .output import OutputError, check_output_file, fail, km_h, say, silence_stdout, write_output
 from .study import add_closed_loop_study_parser, run_closed_loop_study
 from .traffic import add_lead_arguments, add_traffic_parser, run_following, run_traffic_command
@@ -63,6 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_closed_loop_study_parser(sub)
     add_traffic_parser(sub)
     add_traffic_study_parser(sub)
+    add_bound_parser(sub)
     figs = sub.add_parser('figures', help="regenerate the paper's figures (Sections IV to VI)")
     figs.add_argument('--out', required=True, help='output folder for PNG files and the data table')
     figs.add_argument('--quick', action='store_true', help='coarse grids, fast (used by the tests)')
@@ -272,6 +275,8 @@ def main(argv=None) -> int:
             return run_traffic_command(args)
         if args.command == 'traffic-study':
             return run_traffic_study_command(args)
+        if args.command == 'following-bound':
+            return run_bound(args)
     except OutputError as exc:
         silence_stdout()
         return fail(str(exc))
