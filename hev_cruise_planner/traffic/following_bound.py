@@ -9,10 +9,15 @@ globally, by dynamic programming over the lead's whole trace.
 **Relaxations** (each only enlarges the set of drives or lowers their cost, so the bound stays below every real
 follower's fuel, up to the discretisation error measured below):
 
-- the SOC limits are not kept, and the SOC is not a state: its difference is priced exactly as the harness prices
-  it (:mod:`.bound_split`: the SOC rate depends on the battery power alone, so the corrected fuel is the integral
-  of ``fuel rate + k I(P_b)``, ``k`` at the drive's mean speed; the DP takes ``k`` at the lead's mean speed, and
-  :func:`solve_bound` says how far the optimum's own mean speed moves it);
+- the SOC limits along the drive are not kept, and the SOC is not a state: its difference is priced exactly as the
+  harness prices it (:mod:`.bound_split`: the SOC rate depends on the battery power alone, so the corrected fuel is
+  the integral of ``fuel rate + k I(P_b)``, ``k`` at the drive's mean speed; the DP takes ``k`` at the lead's mean
+  speed: a follower's own mean speed differs by its end gap over the duration, which moves ``k`` by under 0.1 %).
+  Only the SOC at the end is kept (``soc_end``): within its limits (``limits``, the bound on the harness's measure)
+  or back at the start (``sustaining``), by Lagrangian duality (:func:`dual_bound`: the DP at a price ``f k`` plus
+  ``(1 - f) k Q_b``, ``Q_b`` the window's end of the charge drawn, bounds every drive whose end is in the window).
+  Without it (``free``) the bound is worthless: the harness's price of charge is above what an engine that already
+  runs pays for one more coulomb, and the DP charges far beyond the battery (148 % of it behind HWFET);
 - no cost for an engine start (the plant charges none: :meth:`~hev_cruise_planner.sim.plant.VehiclePlant.step`
   burns ``fuel_rate(P_e) dt`` and nothing else), and commands may alternate as fast as the plant takes them: the
   cost at a speed is the convex envelope of the pointwise split over the wheel power (:mod:`.bound_split`);
