@@ -8,6 +8,8 @@ on the plant (through the safety filter) costs what the DP says to within the DP
 in the same test (two speed grids); bad command-line input exits 2 with one line.
 """
 
+import json
+
 import numpy as np
 import pytest
 
@@ -141,3 +143,13 @@ def test_the_command_refuses_bad_input_with_one_line(capsys, tmp_path):
         assert main(argv) == 2
         err = capsys.readouterr().err
         assert err.startswith('error: ') and err.count('\n') == 1
+
+
+def test_the_command_reports_the_bound_beside_the_acc(capsys, tmp_path, lead):
+    path = tmp_path / 'lead.csv'
+    path.write_text('time_s,speed_mps\n' + ''.join(f'{t:g},{v:g}\n' for t, v in zip(lead.t_s, lead.speed_mps)))
+    assert main(['following-bound', '--lead-cycle', str(path), '--quick', '--json']) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert d['bound_l_per_100km'] < d['acc_l_per_100km']
+    assert np.isclose(d['largest_saving_percent'], 100.0 * (1.0 - d['bound_l_per_100km'] / d['acc_l_per_100km']))
+    assert d['spread_l_per_100km'] == 0.0 and len(d['runs']) == 1
