@@ -9,6 +9,7 @@ calls made before (the second test shows it on the pinned rclpy, the reason for 
 from __future__ import annotations
 
 import threading
+import time
 
 import pytest
 import rclpy
@@ -17,7 +18,7 @@ from rclpy.node import Node
 from ros_helpers import IN_PROCESS_DOMAIN_ID, unique_namespace
 from std_srvs.srv import Trigger
 
-from hev_cruise_planner.ros.client import spin_until_done
+from hev_cruise_planner.ros.client import SPIN_SLICE_S, spin_until_done
 
 CALLS = 150
 
@@ -59,29 +60,32 @@ def server_and_client():
         rclpy.try_shutdown(context=context)
 
 
-def spins_per_call(client, executor, wait) -> list[int]:
-    out = []
+def spins_per_call(client, executor, wait) -> tuple[list[int], list[float]]:
+    """(spins, wall time s) of each call."""
+    spins, walls = [], []
     for _ in range(CALLS):
-        before = executor.spins
+        before, t0 = executor.spins, time.monotonic()
         future = client.call_async(Trigger.Request())
         wait(executor, future)
         assert future.done() and future.result().success
-        out.append(executor.spins - before)
-    return out
+        spins.append(executor.spins - before)
+        walls.append(time.monotonic() - t0)
+    return spins, walls
 
 
 def test_spin_until_done_costs_the_same_at_every_call(server_and_client):
     client, executor = server_and_client
-    spins = spins_per_call(client, executor, lambda ex, f: spin_until_done(ex, f, 10.0))
-    # one spin takes the reply; a few more where the request's own events come first: never more than a handful,
-    # and no trend from the first calls to the last
-    assert max(spins) <= 10, spins
-    assert sum(spins[-50:]) <= sum(spins[:50]) + 50, spins
+    spins, walls = spins_per_call(client, executor, lambda ex, f: spin_until_done(ex, f, 10.0))
+    # each spin either takes an event of this call (the reply; a few others at most) or waits out a slice of
+    # SPIN_SLICE_S: so never more than a handful plus one per slice the call took, at the first call or the 150th
+    # (however loaded the machine; rclpy's wait below needs hundreds by the 100th call)
+    bound = [5 + int(w / SPIN_SLICE_S) for w in walls]
+    assert all(n <= b for n, b in zip(spins, bound)), [(n, b) for n, b in zip(spins, bound) if n > b]
 
 
 def test_rclpy_spin_until_future_complete_costs_more_at_every_call(server_and_client):
     """Why spin_until_done exists (rclpy 7.1.x, as pinned): if this fails, rclpy no longer accumulates done
     callbacks and ros.client's docstring and docs/performance.md ("Node") are out of date."""
     client, executor = server_and_client
-    spins = spins_per_call(client, executor, lambda ex, f: ex.spin_until_future_complete(f, timeout_sec=10.0))
+    spins, _walls = spins_per_call(client, executor, lambda ex, f: ex.spin_until_future_complete(f, timeout_sec=10.0))
     assert sum(spins[-50:]) > 5 * sum(spins[:50]), spins
