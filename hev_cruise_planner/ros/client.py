@@ -38,7 +38,7 @@ def spin_until_done(executor, future, timeout_s: float | None) -> None:
     future completes each callback becomes a task, run one per spin of the next wait, which adds as many
     callbacks to the next future. The work per call grows with the number of calls made before: with
     ``bench/bench_node.py --client-wait both`` against the do-nothing node, the median response of a client's
-    calls 1-100 is 19 ms and of its calls 901-1000 448 ms, against 3.8 and 2.9 ms with this loop
+    calls 1-100 is 11.7 ms and of its calls 901-1000 323 ms, against 2.4 and 2.3 ms with this loop
     (docs/performance.md, "Node"). This loop adds no callback: it spins once at a time, at most SPIN_SLICE_S
     each, and looks at the future.
     """
