@@ -47,7 +47,7 @@ from ..sim.drive import Measurement
 from ..sim.plant import engine_power_limit_w, motor_power_limits_w
 from ..vehicle import model
 from ..vehicle.params import HEVParams
-from ..vehicle.pulse_cycles import PULSE_MARGIN, minimize_bounded
+from ..vehicle.pulse_cycles import PULSE_MARGIN, TwoLevelCycles, minimize_bounded
 from .lead import LeadState
 from .pg_follower import DEFAULT_REPLAN_PERIOD_S, SpeedLimitedAcc, time_stats_ms
 from .safety import GapBand
@@ -69,26 +69,21 @@ def split_at(p: HEVParams, speed_mps: float, wheel_w: float, swing: float = FIXE
     if not (wheel_w > 0.0 and wheel_w <= hi_m):
         return None
     direct = float(model.fuel_rate_l_per_s(p, wheel_w / eta))
-    i_glide = float(model.battery_current_a(p, model.battery_power_w(p, v, wheel_w, False)))
+    cycles = TwoLevelCycles(p, v, math.inf, wheel_w)        # the limits are the bracket's
     lo = wheel_w / eta * PULSE_MARGIN
     hi = min(float(engine_power_limit_w(p, v)), (wheel_w - lo_m) / eta)
-    if hi <= lo or i_glide <= 0.0:
+    if hi <= lo or cycles.i_glide <= 0.0:
         return None
 
-    def cycle(power_w: float) -> tuple[float, float]:
-        """(fuel l/s, SOC gained per second of pulse)."""
-        pb = model.battery_power_w(p, v, wheel_w - eta * power_w, True)
-        i_charge = float(model.battery_current_a(p, pb))
-        fraction = i_glide / (i_glide - i_charge)
-        return fraction * float(model.fuel_rate_l_per_s(p, power_w)), float(model.soc_rate(p, pb))
+    def rate(power_w: float) -> float:
+        return float(cycles.charge_balance(power_w)[1])
 
-    power, rate = minimize_bounded(lambda x: cycle(x)[0], lo, hi, xatol=1.0)
-    if cycle(hi)[0] < rate:
+    power, fuel = minimize_bounded(rate, lo, hi, xatol=1.0)
+    if rate(hi) < fuel:
         power = hi
-    rate, charge_rate = cycle(power)
-    fraction = i_glide / (i_glide + charge_rate * p.battery.charge_capacity)
-    period = swing / charge_rate / fraction                  # the cycle whose SOC swing is ``swing``
-    return float(power), rate + start_penalty_l / period, direct
+    fraction, fuel, pb = cycles.charge_balance(power)
+    period = swing / float(model.soc_rate(p, pb)) / fraction    # the cycle whose SOC swing is ``swing``
+    return float(power), float(fuel) + start_penalty_l / period, direct
 
 
 def two_level_split(p: HEVParams, speed_mps: float, wheel_w: float, *, swing: float = FIXED_MAX_SOC_SWING,

@@ -308,28 +308,36 @@ def two_level_soc_cycle(p: HEVParams, speed_mps: float, pulse_power_w: float, li
     road load or breaks a limit of :func:`soc_cycle_pulse_limit_w`. (The SOC bounds depend on the horizon
     and are not checked here.)
     """
-    return _TwoLevelCycles(p, speed_mps, limit_w)(pulse_power_w)
+    return TwoLevelCycles(p, speed_mps, limit_w)(pulse_power_w)
 
 
-class _TwoLevelCycles:
+class TwoLevelCycles:
     """:func:`two_level_soc_cycle` at one speed for many pulse powers: what does not depend on the power
-    (the road load, the glide's battery current, the limit) is computed once, the rest as there."""
+    (the wheel power, the glide's battery current, the limit) is computed once, the rest as there.
+    ``wheel_w``: the wheel power the cycle supplies (default: the road load at that speed, the paper's cycle;
+    the fixed-mode follower, :mod:`~hev_cruise_planner.traffic.fixed_follow`, gives its ACC's)."""
 
-    def __init__(self, p: HEVParams, speed_mps: float, limit_w: float | None = None):
+    def __init__(self, p: HEVParams, speed_mps: float, limit_w: float | None = None, wheel_w: float | None = None):
         self.p, self.speed = p, speed_mps
-        self.wheel = model.cruise_wheel_power(p, speed_mps)
+        self.wheel = model.cruise_wheel_power(p, speed_mps) if wheel_w is None else wheel_w
         self.limit = soc_cycle_pulse_limit_w(p, speed_mps) if limit_w is None else limit_w
         self.i_glide = model.battery_current_a(p, model.battery_power_w(p, speed_mps, self.wheel, False))
 
-    def __call__(self, pulse_power_w: float):
+    def charge_balance(self, pulse_power_w: float):
+        """(pulse fraction of the time, fuel l/s over the cycle, the pulse's battery power W) of the cycle whose
+        pulse charges at ``pulse_power_w`` and whose glide drives on the motor, charge-balanced; no limit checked."""
         p, speed_mps = self.p, self.speed
-        pm_charge = self.wheel - p.vehicle.cvt_efficiency * pulse_power_w
+        pb = model.battery_power_w(p, speed_mps, self.wheel - p.vehicle.cvt_efficiency * pulse_power_w, True)
+        i_charge = model.battery_current_a(p, pb)
+        fraction = self.i_glide / (self.i_glide - i_charge)
+        return fraction, fraction * model.fuel_rate_l_per_s(p, pulse_power_w), pb
+
+    def __call__(self, pulse_power_w: float):
+        pm_charge = self.wheel - self.p.vehicle.cvt_efficiency * pulse_power_w
         if pm_charge >= 0 or pulse_power_w > self.limit * (1 + 1e-12):
             return np.inf, np.nan
-        i_charge = model.battery_current_a(p, model.battery_power_w(p, speed_mps, pm_charge, True))
-        fraction = self.i_glide / (self.i_glide - i_charge)
-        fuel_per_s = fraction * model.fuel_rate_l_per_s(p, pulse_power_w)
-        return model.l_per_100km(fuel_per_s, speed_mps), fraction
+        fraction, fuel_per_s, _ = self.charge_balance(pulse_power_w)
+        return model.l_per_100km(fuel_per_s, self.speed), fraction
 
 
 def minimize_bounded(f, lo: float, hi: float, xatol: float):
@@ -395,7 +403,7 @@ def best_two_level_soc_cycle(p: HEVParams, speed_mps: float):
     limit = soc_cycle_pulse_limit_w(p, speed_mps)
     if limit <= cs_power * PULSE_MARGIN:
         return None
-    cycles = _TwoLevelCycles(p, speed_mps, limit)
+    cycles = TwoLevelCycles(p, speed_mps, limit)
     power, fuel = minimize_bounded(lambda x: cycles(x)[0], cs_power * PULSE_MARGIN, limit, xatol=1e-3)
     if cycles(limit)[0] < fuel:   # optimum on the limit
         power = limit
