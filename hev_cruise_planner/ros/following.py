@@ -70,7 +70,7 @@ class FollowSession:
         self.key = None
 
     def follower_for(self, req: FollowRequest) -> PlanningFollower | FixedPlanningFollower:
-        mode = Mode(req.periodic.mode)
+        mode = req.periodic.mode
         key = (id(req.params), mode, req.generation, req.period_s, req.min_cycle_saving_percent)
         if key != self.key:
             self.follower, self.key = None, None
@@ -86,7 +86,7 @@ class FollowSession:
             self.key = key
         elif self.follower.set_speed_mps != req.target_speed_mps:
             self.follower.set_target_speed(req.target_speed_mps)
-        planner = getattr(self.follower, 'planner', None)     # the fixed-mode follower has no NLP planner
+        planner = self.follower.planner                      # None: the fixed-mode follower plans nothing
         if req.speed_limit is None and self.follower.speed_limit is not None and planner is not None:
             planner.speed_band_mps = None                    # the follower sets the band only while a limit is given
         self.follower.speed_limit = self.follower.acc.speed_limit = req.speed_limit
@@ -126,7 +126,7 @@ def follow_job(session: FollowSession, req: FollowRequest) -> Outcome:
     cap = follower.cap_mps(m)
     elapsed = time.perf_counter() - start
     info = {
-        'family': Family.FOLLOWING, 'trigger': req.trigger, 'mode': str(Mode(req.periodic.mode)),
+        'family': Family.FOLLOWING, 'trigger': req.trigger, 'mode': str(req.periodic.mode),
         'plan_kind': 'pulse_glide' if png else 'follow', 'follower_mode': follower.mode,
         'follow_reason': follower.last_reason, 'replanned': follower.replanned,
         'measurement_stamp_ns': req.stamp_ns, 'target_speed_mps': req.target_speed_mps, 'speed_cap_mps': cap,

@@ -14,8 +14,6 @@ No ROS here: the node (:mod:`.vehicle_sim`) steps it and publishes what it measu
 
 from __future__ import annotations
 
-import math
-
 from ..traffic.cycles import STANDARD_CYCLES, read_trace_csv, standard_cycle
 from ..traffic.following import Ego
 from ..traffic.lead import LeadState, LeadVehicle
@@ -50,9 +48,11 @@ class LeadScene:
         trace = load_cycle(cycle)
         band = GapBand()
         v0 = float(initial_speed_mps)
-        gap0 = float(initial_gap_m) or band.standstill_gap_m + 0.5 * (band.min_time_gap_s + band.max_time_gap_s) * v0
-        if not (math.isfinite(gap0) and gap0 >= band.standstill_gap_m):
-            raise ValueError(f'lead_initial_gap_m {initial_gap_m!r} must be at least d0 = {band.standstill_gap_m:g} m')
+        try:
+            gap0 = band.initial_gap_m(v0, float(initial_gap_m) or None)       # 0: the default
+        except ValueError:
+            raise ValueError(f'lead_initial_gap_m {initial_gap_m!r} must be at least d0 = '
+                             f'{band.standstill_gap_m:g} m') from None
         start = float(start_s)
         if not trace.t_s[0] <= start < trace.t_s[-1]:
             raise ValueError(f'lead_cycle_start_s {start:g} s is outside the cycle {trace.name} '

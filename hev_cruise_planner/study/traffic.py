@@ -55,22 +55,26 @@ TRACE_EVERY_S = 1.0                    # the rows keep the traces every 1 s (HWF
 TRACE_KEYS = ('t_s', 'speed_mps', 'gap_m', 'lead_speed_mps')
 
 
+def check_mode(mode: str) -> None:
+    """ValueError, one line, for a mode not in FOLLOWING_MODES."""
+    if mode not in FOLLOWING_MODES:
+        raise ValueError(f'unknown mode {mode!r}; the followers have {", ".join(FOLLOWING_MODES)}')
+
+
 def make_follower(params: HEVParams, mode: str, target_speed_mps: float, *, speed_limit: SpeedLimit | None = None,
-                  replan_period_s: float = DEFAULT_REPLAN_PERIOD_S):
+                  replan_period_s: float = DEFAULT_REPLAN_PERIOD_S) -> PulseGlideFollower | FixedModeFollower:
     """The follower of ``mode`` (FOLLOWING_MODES; ValueError, one line, for another)."""
-    if mode == 'free':
-        return PulseGlideFollower(params, target_speed_mps, speed_limit=speed_limit, replan_period_s=replan_period_s)
-    if mode == 'fixed':
-        return FixedModeFollower(params, target_speed_mps, speed_limit=speed_limit, replan_period_s=replan_period_s)
-    raise ValueError(f'unknown mode {mode!r}; the followers have {", ".join(FOLLOWING_MODES)}')
+    check_mode(mode)
+    kind = PulseGlideFollower if mode == 'free' else FixedModeFollower
+    return kind(params, target_speed_mps, speed_limit=speed_limit, replan_period_s=replan_period_s)
 
 
-def start_penalty_keys(follower: PulseGlideFollower, result: dict, result_traces: dict, acc: dict,
+def start_penalty_keys(follower: PulseGlideFollower | FixedModeFollower, result: dict, result_traces: dict, acc: dict,
                        acc_traces: dict) -> dict:
     """The engine starts of both egos and the saving with the planner's start penalty charged for each
     (``fuel_saving_with_start_penalty_percent``, as the closed loop's: the plant charges no fuel for a start);
     ``result``/``acc``: the drives' following reports (:meth:`~..traffic.following.FollowingResult.to_dict`)."""
-    penalty = follower.start_penalty_l if isinstance(follower, FixedModeFollower) else follower.planner.start_penalty_l
+    penalty = follower.start_penalty_l
     starts, base_starts = engine_starts(result_traces['engine_power_w']), engine_starts(acc_traces['engine_power_w'])
 
     def with_starts(r, n):
@@ -81,9 +85,9 @@ def start_penalty_keys(follower: PulseGlideFollower, result: dict, result_traces
             'fuel_saving_with_start_penalty_percent': (base - with_starts(result, starts)) / base * 100.0}
 
 
-def follower_report(d: dict, follower: PulseGlideFollower) -> dict:
+def follower_report(d: dict, follower: PulseGlideFollower | FixedModeFollower, mode: str) -> dict:
     """``d`` (a drive's report) with the follower's own figures: re-plan and probe times, plans, the share of
-    steps it pulsed and glided, why it followed, and ``baseline: "acc"``."""
+    steps it pulsed and glided, why it followed, its ``mode`` and ``baseline: "acc"``."""
     st = follower.stats()
     # every 10 Hz step of the follower as the harness timed it (what a host stepping it waits for), then its plans
     d['step_time_ms'] = d.get('replan_time_ms')
@@ -91,7 +95,7 @@ def follower_report(d: dict, follower: PulseGlideFollower) -> dict:
               'replans': st['replans'], 'probes': st['probes'], 'pulse_glide_fraction': st['pulse_glide_fraction'],
               'eco_follow_fraction': st['eco_follow_fraction'],
               'follow_reasons': st['follow_reasons'], 'replan_period_s': follower.replan_period_s,
-              'mode': follower.mode if isinstance(follower, FixedModeFollower) else 'free'})
+              'mode': mode})
     for key in ('soc_pulse_fraction', 'electric_fraction'):
         if key in st:
             d[key] = st[key]
@@ -119,7 +123,7 @@ def following_pair(params: HEVParams, trace: SpeedTrace | None, target_speed_mps
               'baseline_collisions': acc.collisions, 'baseline_min_gap_m': acc.min_gap_m,
               'baseline_time_gap_s': acc.time_gap_s, 'target_speed_kmh': target_speed_mps * 3.6})
     d.update(start_penalty_keys(follower, d, result.traces, acc.to_dict(), acc.traces))
-    d = follower_report(d, follower)
+    d = follower_report(d, follower, mode)
     if trace is None:
         d['baseline'] = 'cruise_control'
     return d, result, acc
@@ -143,7 +147,7 @@ def sumo_pair(params: HEVParams, trace: SpeedTrace, target_speed_mps: float, sce
               'baseline_followers_travel_time_s': acc.followers_travel_time_s,
               'target_speed_kmh': target_speed_mps * 3.6})
     d.update(start_penalty_keys(follower, result.ego, result.traces, acc.ego, acc.traces))
-    return follower_report(d, follower), result, acc
+    return follower_report(d, follower, mode), result, acc
 
 
 @dataclass(frozen=True)
@@ -177,8 +181,7 @@ def _sampled(traces: dict, every_s: float, step_s: float) -> dict:
 def drive_traffic_case(case: TrafficCase) -> tuple[dict, dict, dict]:
     """(report, follower's traces, ACC's traces) of one case in this process; ValueError for a bad case (before
     anything is driven), RuntimeError from SUMO, PlanningError/PlantError from a drive."""
-    if case.mode not in FOLLOWING_MODES:
-        raise ValueError(f'unknown mode {case.mode!r}; the followers have {", ".join(FOLLOWING_MODES)}')
+    check_mode(case.mode)
     p = case.params or load_params()
     trace = lead_trace(case.cycle)
     limit = read_speed_limit_csv(case.speed_limit_file) if case.speed_limit_file else None
@@ -225,8 +228,7 @@ def traffic_study_cases(cycles, followers=(0, 5), modes=DEFAULT_FOLLOWING_MODES,
     """The grid in the order mode, cycle, followers; ``options``: the other :class:`TrafficCase` fields. ValueError
     (one line) for an unknown mode or a bad count."""
     for mode in modes:
-        if mode not in FOLLOWING_MODES:
-            raise ValueError(f'unknown mode {mode!r}; the followers have {", ".join(FOLLOWING_MODES)}')
+        check_mode(mode)
     for n in followers:
         if not (isinstance(n, int) and 0 <= n <= 200):
             raise ValueError(f'followers must be whole numbers in [0, 200], got {n!r}')

@@ -91,6 +91,7 @@ class FixedPlanningFollower(FixedModeFollower):
     plans = 0
     max_replan_wall_s = None
     planned_gap_m = None
+    planner = None                       # no NLP planner (PlanningFollower's, whose speed band a host resets)
 
     def __init__(self, params: HEVParams, target_speed_mps: float, *, replan_period_s: float, **kwargs):
         super().__init__(params, target_speed_mps, replan_period_s=replan_period_s, **kwargs)

@@ -312,12 +312,7 @@ def follow(params: HEVParams, controller, lead: LeadVehicle | None, *, duration_
         initial_speed_mps = lead.speed_mps(t0)
     v0 = float(initial_speed_mps)
     if lead is not None:
-        if initial_gap_m is None:
-            initial_gap_m = band.standstill_gap_m + 0.5 * (band.min_time_gap_s + band.max_time_gap_s) * v0
-        g0 = float(initial_gap_m)
-        if not (math.isfinite(g0) and g0 >= band.standstill_gap_m):
-            raise ValueError(f'initial gap {initial_gap_m!r} m must be at least d0 = {band.standstill_gap_m:g} m')
-        lead = LeadVehicle(lead.trace, position_m=g0)
+        lead = LeadVehicle(lead.trace, position_m=band.initial_gap_m(v0, initial_gap_m))
     ego = Ego(params, controller, initial_speed_mps=v0, soc0=soc0, road=road, mass_error_percent=mass_error_percent,
               band=band, limits=limits, step_s=step)
     n = int(round(duration / step))

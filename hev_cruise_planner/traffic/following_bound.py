@@ -204,10 +204,7 @@ def solve_bound(p: HEVParams, trace: SpeedTrace, *, duration_s: float | None = N
     n_steps = int(round(duration / dt))
     t0 = float(trace.t_s[0])
     v0 = float(np.interp(t0, trace.t_s, trace.speed_mps))
-    g0 = band.standstill_gap_m + 0.5 * (band.min_time_gap_s + band.max_time_gap_s) * v0 \
-        if initial_gap_m is None else float(initial_gap_m)
-    if not (math.isfinite(g0) and g0 >= band.standstill_gap_m):
-        raise ValueError(f'initial gap {initial_gap_m!r} m must be at least d0 = {band.standstill_gap_m:g} m')
+    g0 = band.initial_gap_m(v0, initial_gap_m)
     v_top = min(float(np.max(trace.speed_mps)) + SPEED_MARGIN_MPS, p.max_speed)
     nv = int(math.floor(v_top / dv)) + 1
     speeds = np.arange(nv) * dv

@@ -99,6 +99,14 @@ FOLLOW_LAWS = ('eco', 'acc')           # the follow mode's law behind a lead (ec
 DEFAULT_FOLLOW_LAW = 'eco'
 
 
+def limit_ahead_mps(speed_limit: SpeedLimit | None, measurement: Measurement) -> float:
+    """The lowest speed limit within LIMIT_PREVIEW_S ahead of the measured position at the measured speed, m/s
+    (inf without a limit)."""
+    if speed_limit is None:
+        return math.inf
+    return speed_limit.ahead(measurement.distance_m, max(measurement.speed_mps, 0.0) * LIMIT_PREVIEW_S)
+
+
 class SpeedLimitedAcc(AccController):
     """The ACC whose set speed is the lower of its target and the speed limit within LIMIT_PREVIEW_S ahead (the
     baseline where a speed limit is given)."""
@@ -111,11 +119,7 @@ class SpeedLimitedAcc(AccController):
 
     def cap_mps(self, measurement: Measurement) -> float:
         """The set speed or the lowest limit within LIMIT_PREVIEW_S ahead, whichever is lower, m/s."""
-        cap = self.set_speed_mps
-        if self.speed_limit is not None:
-            cap = min(cap, self.speed_limit.ahead(measurement.distance_m,
-                                                  max(measurement.speed_mps, 0.0) * LIMIT_PREVIEW_S))
-        return cap
+        return min(self.set_speed_mps, limit_ahead_mps(self.speed_limit, measurement))
 
     def __call__(self, measurement: Measurement, lead: LeadState | None, grade_percent: float,
                  dt_s: float) -> tuple[float, float]:
@@ -209,6 +213,11 @@ class PulseGlideFollower:
         self.planned_gap_m: np.ndarray | None = None     # the predicted gap of the plan being followed
         self.prepare_time_s = 0.0                  # :meth:`prepare`'s wall time, s
 
+    @property
+    def start_penalty_l(self) -> float:
+        """The planner's fuel equivalent of an engine start, l (what the reports charge a start)."""
+        return self.planner.start_penalty_l
+
     # --- the set speed -------------------------------------------------------------------------------------
 
     @property
@@ -226,7 +235,7 @@ class PulseGlideFollower:
 
     def cap_mps(self, measurement: Measurement) -> float:
         """The set speed or the lowest limit within LIMIT_PREVIEW_S ahead, whichever is lower, m/s."""
-        return SpeedLimitedAcc.cap_mps(self, measurement)
+        return min(self.set_speed_mps, limit_ahead_mps(self.speed_limit, measurement))
 
     def prepare(self, measurement: Measurement, lead: LeadState | None) -> list[float]:
         """Before the drive (the harness calls it ahead of its first, timed step): what the first step's plan would
@@ -389,8 +398,7 @@ class PulseGlideFollower:
         if self.speed_limit is not None:
             # behind a lead, up to the set speed or the limit; to a virtual vehicle (no lead, or one faster than
             # the cap), the target is the mean speed, as on the free road, and the limit alone is the upper bound
-            planner.speed_band_mps = (0.0, cap if lead_bound else self.speed_limit.ahead(
-                measurement.distance_m, max(v, 0.0) * LIMIT_PREVIEW_S))
+            planner.speed_band_mps = (0.0, cap if lead_bound else limit_ahead_mps(self.speed_limit, measurement))
         times = self.replan_times_s if self.mode == PNG else self.probe_times_s
         try:
             result = planner.plan(v, measurement.soc, target, None, gap, soc_reference=self.soc_reference,

@@ -88,6 +88,15 @@ class GapBand:
     def max_gap_m(self, speed_mps: float) -> float:
         return self.standstill_gap_m + self.max_time_gap_s * speed_mps
 
+    def initial_gap_m(self, speed_mps: float, given: float | None = None) -> float:
+        """A drive's first gap, m: ``given``, or by default d0 plus the middle of the band's time gaps times the
+        speed (d0 at rest); ValueError (one line) if it is not a number of at least d0."""
+        gap = (self.standstill_gap_m + 0.5 * (self.min_time_gap_s + self.max_time_gap_s) * speed_mps
+               if given is None else float(given))
+        if not (math.isfinite(gap) and gap >= self.standstill_gap_m):
+            raise ValueError(f'initial gap {given!r} m must be at least d0 = {self.standstill_gap_m:g} m')
+        return gap
+
 
 @dataclass(frozen=True)
 class BrakingLimits:

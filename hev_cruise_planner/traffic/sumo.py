@@ -255,10 +255,7 @@ def run_traffic(params: HEVParams, controller, trace: SpeedTrace, *, scenario: T
     t0 = float(trace.t_s[0])
     lead_model = LeadVehicle(trace)
     v0 = lead_model.speed_mps(t0)
-    g0 = band.standstill_gap_m + 0.5 * (band.min_time_gap_s + band.max_time_gap_s) * v0 \
-        if initial_gap_m is None else float(initial_gap_m)
-    if not (math.isfinite(g0) and g0 >= band.standstill_gap_m):
-        raise ValueError(f'initial gap {initial_gap_m!r} m must be at least d0 = {band.standstill_gap_m:g} m')
+    g0 = band.initial_gap_m(v0, initial_gap_m)
     rows = math.ceil(scenario.followers / scenario.lanes)
     ego_front = ROAD_MARGIN_M / 10.0 + rows * (CAR_LENGTH_M + FOLLOWER_START_GAP_M + FOLLOWER_START_TIME_GAP_S * v0)
     lead_front = ego_front + g0 + CAR_LENGTH_M
