@@ -256,3 +256,26 @@ def test_a_replan_out_of_its_budget_keeps_following_the_previous_plan(params):
     planner.max_plan_iterations = 1
     other.plan(Measurement(1.0, s1, v1, 0.5), ahead(s1))
     assert other.plans[-1].fallback and other.kept == 0
+
+
+@pytest.mark.parametrize('mode, kmh', [('free', 130.0), ('fixed', 100.0)])
+def test_above_the_break_even_speed_a_drive_builds_no_nlp_and_holds(params, mode, kmh):
+    """Above the break-even speed the orbit does not pay, and every plan holds the target without an NLP. Making
+    the controller built the NLPs all the same: in fixed mode at 100 km/h with a grade preview of 8,732 samples
+    (the orbit's period, 4,400 s, sets the plans' reach), about 300 s; in free mode at 130 km/h, where the orbit
+    has no period, it raised ValueError ('closed-loop --mode free --speed-kmh 130' ended with 'cannot convert
+    float NaN to integer'). The preview still covers what the hold plan drives: its horizon at the band's top."""
+    from hev_cruise_planner.planning.outcomes import PlanKind
+    from hev_cruise_planner.vehicle.road import rolling_hills
+    target = kmh * KMH
+    planner = HorizonPlanner(params, mode, 60.0, max_plan_iterations=400)
+    assert not planner.cycle(target).pays
+    ctrl = HorizonController(planner, target)
+    assert planner.structures_built == 0
+    preview = planner.preview_length_m(target)
+    assert planner.band(target)[1] * planner.horizon_s <= preview < 2 * planner.band(target)[1] * planner.horizon_s
+    r = drive(params, ctrl, duration_s=20.0, initial_speed_mps=target, replan_period_s=1.0,
+              road=rolling_hills(3.0), preview_m=preview + 20.0)
+    assert r.plan_failures == 0 and len(ctrl.plans) == 20
+    assert {p.kind for p in ctrl.plans} == {PlanKind.HOLD} and planner.structures_built == 0
+    assert abs(r.mean_speed_mps - target) < 0.01 * target

@@ -114,8 +114,9 @@ class HorizonPlanner:
     speed_band_mps : (lo, hi), optional
         Absolute speed band; or ``speed_band_percent`` (lo, hi) in per cent of the target (e.g. (-20, 20)).
         Default: the vehicle's speed range.
-    preview_m, preview_step_m : float
-        Grade preview the NLP takes (length from the speed band and horizon if None), m.
+    preview_step_m : float
+        Spacing of the grade samples the NLP takes, m (their number: from the speed band and the horizon,
+        :meth:`preview_length_m`).
     grade_rounding_steps : float, optional
         r > 0: the NLP's grade joins its samples with their corners rounded over r steps
         (:func:`~hev_cruise_planner.vehicle.road.preview_grade`); 0: linear between them. Default: the mode's
@@ -278,9 +279,11 @@ class HorizonPlanner:
         """Build the NLPs a drive at this target needs (engine on and off now; in fixed mode with and
         without the speed transient), each with its warm-start solvers (IPOPT's and Newton's method on the
         barrier problem), so that no re-plan pays for a build (about half a second for an NLP, 0.2 s for each
-        warm-start solver). The fixed-mode structures with regenerating phases depend on the road ahead: each is built
-        by the first re-plan that needs it (with a wall-time budget, that re-plan then runs out of it and holds
-        the target)."""
+        warm-start solver). Fixed mode's structures with regenerating phases depend on the road ahead: the first
+        re-plan that needs one builds it (with a wall-time budget it then runs out of it and holds the target).
+        Where the orbit does not pay (above the break-even speed) :meth:`plan` holds: nothing is built."""
+        if not self.cycle(target_speed_mps).pays:
+            return
         for engine_on in (False, True):
             for transient in ((False, True) if self.mode is Mode.FIXED else (False,)):
                 tr = self.transcription(self.spec(target_speed_mps, engine_on, transient))
@@ -288,9 +291,18 @@ class HorizonPlanner:
                 _ = tr.barrier_newton
 
     def preview_length_m(self, target_speed_mps: float) -> float:
-        """How far ahead the plans read the grade (beyond it the road is taken as flat), m."""
-        n = self.spec(target_speed_mps, False).closed_loop.preview_samples
+        """How far ahead the plans read the grade (beyond it the road is flat), m: the NLP's preview; where the
+        orbit does not pay, the hold plan's reach (its horizon at the band's top speed). 0 with ``grade=False``."""
+        if self.grade and not self.cycle(target_speed_mps).pays:
+            n = int(math.ceil(self.band(target_speed_mps)[1] * self.horizon_s / self.preview_step_m)) + 2
+        else:
+            n = self.spec(target_speed_mps, False).closed_loop.preview_samples if self.grade else 0
         return max(n - 1, 0) * self.preview_step_m
+
+    @property
+    def structures_built(self) -> int:
+        """How many closed-loop NLPs (one a structure) this planner has built."""
+        return len(self._transcriptions)
 
     def _grade_samples(self, spec: ProblemSpec, preview: GradePreview | None) -> np.ndarray:
         n = spec.closed_loop.preview_samples
