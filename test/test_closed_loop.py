@@ -205,7 +205,7 @@ def test_fixed_mode_is_charge_sustaining_wherever_the_drive_ends(params):
     """Fixed mode, 30 km/h, flat: the SOC within +-1 point of its start at every instant of the drive (so at its
     end, wherever that falls in a cycle). Over the paper's 100 s period the cycle swung 4.2 points above the
     start and a 600 s drive ended 4.1 points up; the cycle is now centred on the start and its swing at most
-    FIXED_MAX_SOC_SWING (1.6 points), and the plans keep their SOC within SOC_SUSTAIN_BAND (1 point) of it."""
+    FIXED_MAX_SOC_SWING (1.6 points), and the plans keep their SOC within SOC_PLAN_BAND (0.98 points) of it."""
     from hev_cruise_planner.planning.reference import FIXED_MAX_SOC_SWING
     target = 30 * KMH
     planner = HorizonPlanner(params, 'fixed', 60.0, max_plan_iterations=400)
@@ -279,3 +279,17 @@ def test_above_the_break_even_speed_a_drive_builds_no_nlp_and_holds(params, mode
     assert r.plan_failures == 0 and len(ctrl.plans) == 20
     assert {p.kind for p in ctrl.plans} == {PlanKind.HOLD} and planner.structures_built == 0
     assert abs(r.mean_speed_mps - target) < 0.01 * target
+
+
+def test_fixed_mode_ends_within_a_point_of_its_start_on_a_generated_climb(tmp_path):
+    """Charge-sustaining on a road it was not built on: the generated road climb_2, fixed mode at 40 km/h, 300 s
+    (296 of its re-plans pulse and glide). Its last pulse was planned to end at the band's edge, +1 point, and the
+    setpoints' 0.1 s hold carried it on: the drive ended at +1.0049 points. The plans now keep SOC_PLAN_BAND."""
+    from hev_cruise_planner.study.closed_loop import ClosedLoopCase, run_case
+    from hev_cruise_planner.study.roads import write_roads
+    path, = write_roads([('climb', 2)], str(tmp_path))
+    r = run_case(ClosedLoopCase('fixed', 40.0, 300.0, grade_file=path))
+    assert r['success'], r['status']
+    assert r['plan_kinds'].get('pulse_glide', 0) > 250
+    assert abs(r['soc_final'] - r['soc_initial']) <= 0.01, r['soc_final']
+    assert r['saving_at_equal_distance_and_time_percent'] > 0.0

@@ -346,7 +346,7 @@ def test_fixed_mode_holds_the_speed_and_pulses_the_soc(fixed_planner, params):
     # the cycle centred on the SOC sustained: the plan ends, after its glide, half the swing below it
     centre = 0.5 - 0.5 * fixed_planner.cycle(target).soc_swing
     assert soc.max() - soc.min() > 0.005 and r.plan.phases[-1].soc[-1] == pytest.approx(centre, abs=1e-8)
-    assert np.all(np.abs(soc - 0.5) <= H.SOC_SUSTAIN_BAND + 1e-9)
+    assert np.all(np.abs(soc - 0.5) <= H.SOC_PLAN_BAND + 1e-9)
     slow = fixed_planner.plan(27 * KMH, 0.5, target)                 # the transient drives it to the target
     assert slow.kind == 'pulse_glide', slow.rejected
     assert slow.spec.phases[0].free_speed
@@ -438,7 +438,7 @@ def test_fixed_mode_regenerates_down_a_descent(params, engine_on):
                                                                                                         abs=1e-9)
     last = r.plan.phases[-1]
     assert last.soc[-1] == pytest.approx(0.5 - 0.5 * planner.cycle(target).soc_swing, abs=1e-8)
-    assert np.all(np.abs(np.concatenate([ph.soc for ph in r.plan.phases]) - 0.5) <= H.SOC_SUSTAIN_BAND + 1e-9)
+    assert np.all(np.abs(np.concatenate([ph.soc for ph in r.plan.phases]) - 0.5) <= H.SOC_PLAN_BAND + 1e-9)
     assert last.distance_m[-1] == pytest.approx(target * r.horizon_s, rel=1e-6)    # at the target on average
     # the same request in the structure without regenerating phases: no NLP plan
     planner.regeneration = lambda *args: (False, None)

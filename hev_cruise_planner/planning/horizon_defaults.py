@@ -46,6 +46,10 @@ SOC_BAND_MARGIN = 0.25              # fixed mode: the plan's SOC band is the orb
 # fixed mode: a plan's SOC band is also held within this of the SOC the drive sustains (charge-sustaining: a
 # drive ends within +-1 point of its start wherever it ends; reference.FIXED_MAX_SOC_SWING)
 SOC_SUSTAIN_BAND = 0.01
+# ... and the plans' own SOC bounds keep this much inside it: the setpoints' hold (0.1 s) carries a pulse on past
+# its planned end, by at most the orbits' fastest charge (1.75e-3 a second, fixed mode at 25 km/h) over one step;
+# on the generated road climb_2 at 40 km/h a pulse planned to end at +1 point ended the drive at +1.0049 points
+SOC_PLAN_BAND = SOC_SUSTAIN_BAND - 2e-4
 SOC_END_STEP = 0.1                   # a plan ends at the SOC reference, at most this far from the measured SOC
 SPEED_AT_TARGET_MPS = 0.05           # fixed mode: closer than this to the target needs no speed transient
 # The phase the vehicle is in lasts at least this long in every plan (the NLP's first_min_s is at least this): where

@@ -66,7 +66,7 @@ from .horizon_defaults import (
     PULSE_MIN_POWER_FRACTION,
     SOC_BAND_MARGIN,
     SOC_END_STEP,
-    SOC_SUSTAIN_BAND,
+    SOC_PLAN_BAND,
     SPEED_AT_TARGET_MPS,
 )
 from .outcomes import HorizonPlan, Rejection, RejectionKind, Start
@@ -397,11 +397,11 @@ class HorizonPlanner:
         return np.concatenate(([values[k] for k in CLOSED_LOOP_PARAMETERS], grade.values))
 
     def _soc_band(self, req: PlanRequest) -> tuple[float, float]:
-        """Fixed mode: the SOC band, the swing from SOC_end with a margin (within SOC_SUSTAIN_BAND), room for now."""
+        """Fixed mode: the SOC band, the swing from SOC_end with a margin (within SOC_PLAN_BAND), room for now."""
         b, cycle = self.params.battery, req.cycle
         margin = SOC_BAND_MARGIN * cycle.soc_swing
-        low = max(req.soc_end - margin, min(req.soc_reference - SOC_SUSTAIN_BAND, req.soc_end))
-        high = min(req.soc_end + cycle.soc_swing + margin, max(req.soc_reference + SOC_SUSTAIN_BAND,
+        low = max(req.soc_end - margin, min(req.soc_reference - SOC_PLAN_BAND, req.soc_end))
+        high = min(req.soc_end + cycle.soc_swing + margin, max(req.soc_reference + SOC_PLAN_BAND,
                                                                 req.soc_end + cycle.soc_swing))
         return max(b.soc_min, min(low, req.soc_in)), min(b.soc_max, max(high, req.soc_in))
 
