@@ -52,6 +52,35 @@ def test_the_summary_names_the_worst_road_and_the_distribution(study):
     assert worst in table[2] and len(table) == 3 and table[2].count('|') == table[0].count('|')
 
 
+def test_the_criteria_are_counted_from_the_drives(study):
+    """The issue's criteria in the summary: the saving at equal distance and time in l/100 km (baseline - planner)
+    with every road that loses named, in per cent only over roads whose baseline burns more than
+    BURNING_L_PER_100KM, the drives off target and the SOC beyond a point, each against its own drives."""
+    rows = study[3]
+    (entry,) = study_roads.summarise(rows)
+    litres = {study_roads.road_label(r): r['baseline_fuel_at_equal_distance_and_time_l_per_100km']
+              - r['fuel_at_equal_distance_and_time_l_per_100km'] for r in rows}
+    x = entry['saving_at_equal_distance_and_time_l_per_100km']
+    assert x['worst'] == min(litres.values()) and litres[x['worst_road']] == x['worst']
+    assert [r['road'] for r in entry['losing_roads']] == sorted((k for k, v in litres.items() if v < 0), key=litres.get)
+    burning = [r for r in rows if r['baseline_fuel_at_equal_distance_and_time_l_per_100km']
+               > study_roads.BURNING_L_PER_100KM]
+    percent = entry.get('saving_at_equal_distance_and_time_percent_burning')
+    assert (percent is None) == (not burning)
+    if burning:
+        assert percent['roads'] == len(burning)
+        assert percent['worst'] == pytest.approx(min(r['saving_at_equal_distance_and_time_percent'] for r in burning),
+                                                 rel=1e-9)
+    off = {study_roads.road_label(r) for r in rows
+           if abs(r['drive_mean_speed_mps'] / r['target_speed_mps'] - 1) * 100 > study_roads.OFF_TARGET_PERCENT}
+    assert {r['road'] for r in entry['off_target_drives']} == off
+    soc = {study_roads.road_label(r) for r in rows
+           if abs(r['soc_final'] - r['soc_initial']) * 100 > study_roads.SOC_SUSTAIN_POINTS}
+    assert {r['road'] for r in entry['soc_beyond_sustain']} == soc
+    table = study_roads.criteria_table([entry])
+    assert len(table) == 3 and x['worst_road'] in table[2] and table[2].count('|') == table[0].count('|')
+
+
 def test_a_failed_drive_is_counted_and_named():
     rows = [{'case': {'mode': 'free', 'speed_kmh': 60.0, 'mass_error_percent': 0.0, 'grade_file': '/x/climb_3.csv'},
              'success': False, 'status': 'PlantError: stalled'}]

@@ -190,9 +190,9 @@ def run_closed_loop_study(args) -> int:
         say(f"skipped: {s['mode']} at {s['speed_kmh']:g} km/h: {s['reason']}")
     summary = None
     if a['roads'] is not None:
-        from ..study.roads import summarise, summary_table
+        from ..study.roads import criteria_table, summarise, summary_table
         summary = summarise(rows)
-        for line in summary_table(summary):
+        for line in summary_table(summary) + criteria_table(summary):
             say(line)
     failed = sum(not r['success'] for r in rows)
     if args.json:

@@ -11,7 +11,10 @@ executors (:func:`~.closed_loop.run_study`: a process pool, or a Dask cluster).
 the roads of the fuel saving against the baseline (worst, p10, median, with the worst road named; also the saving
 at equal distance and time, ``saving_at_equal_distance_and_time_percent``), of the mean speed's error against the
 target (the largest in size; of the second half, and of the whole drive), of the SOC's change over the drive (the
-largest in size), of the re-plans out of their budget (all of them), and the slowest re-plan's p99 and maximum.
+largest in size), of the re-plans out of their budget (all of them), and the slowest re-plan's p99 and maximum;
+and the issue's criteria (:func:`criteria_table`): the saving at equal distance and time in l/100 km and the roads
+that lose, the same in per cent where the baseline burns enough for a percentage to mean something, the drives
+off target and those whose SOC does not end near its start.
 Pure Python, no ROS.
 """
 
@@ -24,6 +27,15 @@ import numpy as np
 from ..vehicle import road_families
 from ..vehicle.loader import load_params
 from .closed_loop import ClosedLoopCase, pulse_and_glide_pays
+
+# The issue's criteria, as :func:`summarise` counts them: a drive's mean speed within this of the target (per cent)
+OFF_TARGET_PERCENT = 0.5
+# ... its SOC within this of its start at the end (points; a road that forces more on the baseline too is named so)
+SOC_SUSTAIN_POINTS = 1.0
+# a saving in per cent is given over the roads whose baseline burns more than this at equal distance and time
+# (l/100 km): a road that is mostly descent leaves the baseline a few ml or less than nothing (the SOC it ends
+# with counted as fuel), and a percentage of that is no measure (0.0057 l/100 km on the generated piecewise_2)
+BURNING_L_PER_100KM = 1.0
 
 
 def write_roads(roads, folder: str, length_m: float = road_families.DEFAULT_LENGTH_M) -> list[str]:
@@ -112,11 +124,66 @@ def summarise(rows: list[dict]) -> list[dict]:
                 'soc_change_points': {'largest': float(soc_change[k_soc]), 'road': road_label(ok[k_soc]),
                                       'median': float(np.median(soc_change))},
                 'replans_out_of_budget': int(sum(r['replans_out_of_time'] for r in ok)),
-                'replan_p99_ms': {'largest': float(ok[k_p99]['replan_time_ms']['p99']), 'road': road_label(ok[k_p99])},
+                'replan_p99_ms': {'largest': float(ok[k_p99]['replan_time_ms']['p99']), 'road': road_label(ok[k_p99]),
+                                  'median': float(np.median([r['replan_time_ms']['p99'] for r in ok]))},
                 'replan_max_ms': float(max(r['replan_time_ms']['max'] for r in ok)),
             })
+            entry.update(_criteria(ok, drive_error, soc_change))
         out.append(entry)
     return out
+
+
+def _criteria(ok: list[dict], drive_error: np.ndarray, soc_change: np.ndarray) -> dict:
+    """The issue's criteria over the drives ``ok``: the saving at equal distance and time in l/100 km (worst, p10,
+    median) and the roads that lose; the same in per cent over the roads whose baseline burns more than
+    BURNING_L_PER_100KM; the drives beyond OFF_TARGET_PERCENT of the target; those whose SOC ends beyond
+    SOC_SUSTAIN_POINTS of its start, with the baseline's change."""
+    base = np.array([r['baseline_fuel_at_equal_distance_and_time_l_per_100km'] for r in ok])
+    litres = base - np.array([r['fuel_at_equal_distance_and_time_l_per_100km'] for r in ok])
+    names = [road_label(r) for r in ok]
+    k = int(np.argmin(litres))
+    out = {'saving_at_equal_distance_and_time_l_per_100km': {
+               'worst': float(litres[k]), 'worst_road': names[k], 'p10': float(np.percentile(litres, 10)),
+               'median': float(np.median(litres))},
+           'losing_roads': [{'road': names[i], 'l_per_100km': float(litres[i])} for i in np.argsort(litres)
+                            if litres[i] < 0.0],
+           'off_target_drives': [{'road': names[i], 'percent': float(drive_error[i])}
+                                 for i in np.argsort(-np.abs(drive_error)) if abs(drive_error[i]) > OFF_TARGET_PERCENT],
+           'soc_beyond_sustain': [{'road': names[i], 'points': float(soc_change[i]), 'baseline_points': float(
+               (ok[i]['baseline']['soc_final'] - ok[i]['soc_initial']) * 100.0)}
+               for i in np.argsort(-np.abs(soc_change)) if abs(soc_change[i]) > SOC_SUSTAIN_POINTS]}
+    burning = np.flatnonzero(base > BURNING_L_PER_100KM)
+    if burning.size:
+        percent = litres[burning] / base[burning] * 100.0
+        j = int(np.argmin(percent))
+        out['saving_at_equal_distance_and_time_percent_burning'] = {
+            'roads': int(burning.size), 'worst': float(percent[j]), 'worst_road': names[burning[j]],
+            'p10': float(np.percentile(percent, 10)), 'median': float(np.median(percent))}
+    return out
+
+
+def criteria_table(summary: list[dict]) -> list[str]:
+    """The issue's criteria of :func:`summarise` as a Markdown table, a line per group."""
+    lines = ['| mode | km/h | mass error | saving at equal distance and time, l/100 km: worst (road) / p10 / median | '
+             f'the same in %, roads over {BURNING_L_PER_100KM:g} l/100 km: worst (road) / p10 / median | roads that '
+             f'lose (l/100 km) | drives off target by more than {OFF_TARGET_PERCENT:g} % | SOC beyond '
+             f'{SOC_SUSTAIN_POINTS:g} point (baseline) | re-plan p99, median road / largest (road), ms |',
+             '| --- | ---: | ---: | --- | --- | --- | --- | --- | --- |']
+    for e in summary:
+        if 'losing_roads' not in e:
+            continue
+        x, b, p = e['saving_at_equal_distance_and_time_l_per_100km'], e.get(
+            'saving_at_equal_distance_and_time_percent_burning'), e['replan_p99_ms']
+        burning = (f"{b['worst']:+.2f} % ({b['worst_road']}) / {b['p10']:+.2f} / {b['median']:+.2f} % "
+                   f"({b['roads']} roads)") if b else 'none'
+        lose = ', '.join(f"{r['road']} {r['l_per_100km']:+.4f}" for r in e['losing_roads']) or 'none'
+        off = ', '.join(f"{r['road']} {r['percent']:+.2f} %" for r in e['off_target_drives']) or 'none'
+        soc = ', '.join(f"{r['road']} {r['points']:+.2f} ({r['baseline_points']:+.2f})"
+                        for r in e['soc_beyond_sustain']) or 'none'
+        lines.append(f"| {e['mode']} | {e['speed_kmh']:g} | {e['mass_error_percent']:+g} % | {x['worst']:+.4f} "
+                     f"({x['worst_road']}) / {x['p10']:+.4f} / {x['median']:+.4f} | {burning} | {lose} | {off} | "
+                     f"{soc} | {p['median']:.0f} / {p['largest']:.0f} ({p['road']}) |")
+    return lines
 
 
 def summary_table(summary: list[dict]) -> list[str]:
