@@ -69,8 +69,10 @@ def test_the_criteria_are_counted_from_the_drives(study):
     assert (percent is None) == (not burning)
     if burning:
         assert percent['roads'] == len(burning)
+        # the rows hold 12 significant digits (jsonio): the fuels' rounding, 5e-12 of ~4 l/100 km each, moves a
+        # percentage worked out again from them by about 3e-10 points
         assert percent['worst'] == pytest.approx(min(r['saving_at_equal_distance_and_time_percent'] for r in burning),
-                                                 rel=1e-9)
+                                                 abs=1e-9)
     off = {study_roads.road_label(r) for r in rows
            if abs(r['drive_mean_speed_mps'] / r['target_speed_mps'] - 1) * 100 > study_roads.OFF_TARGET_PERCENT}
     assert {r['road'] for r in entry['off_target_drives']} == off
