@@ -279,9 +279,8 @@ class HorizonPlanner:
         """Build the NLPs a drive at this target needs (engine on and off now; in fixed mode with and
         without the speed transient), each with its warm-start solvers (IPOPT's and Newton's method on the
         barrier problem), so that no re-plan pays for a build (about half a second for an NLP, 0.2 s for each
-        warm-start solver). Fixed mode's structures with regenerating phases depend on the road ahead: the first
-        re-plan that needs one builds it (with a wall-time budget it then runs out of it and holds the target).
-        Where the orbit does not pay (above the break-even speed) :meth:`plan` holds: nothing is built."""
+        warm-start solver). Fixed mode's structures with regenerating phases are built by the first re-plan that
+        needs one (with a wall-time budget it runs out of it and holds). Where the orbit does not pay: nothing."""
         if not self.cycle(target_speed_mps).pays:
             return
         for engine_on in (False, True):
@@ -291,12 +290,13 @@ class HorizonPlanner:
                 _ = tr.barrier_newton
 
     def preview_length_m(self, target_speed_mps: float) -> float:
-        """How far ahead the plans read the grade (beyond it the road is flat), m: the NLP's preview; where the
-        orbit does not pay, the hold plan's reach (its horizon at the band's top speed). 0 with ``grade=False``."""
-        if self.grade and not self.cycle(target_speed_mps).pays:
-            n = int(math.ceil(self.band(target_speed_mps)[1] * self.horizon_s / self.preview_step_m)) + 2
-        else:
-            n = self.spec(target_speed_mps, False).closed_loop.preview_samples if self.grade else 0
+        """How far ahead the plans read the grade, m: the NLP's preview; where the orbit does not pay, the hold plan's
+        reach (its horizon at the band's top speed); 0 with ``grade=False``. Beyond it the road is flat."""
+        if not self.grade:
+            return 0.0
+        v = target_speed_mps
+        n = (self.spec(v, False).closed_loop.preview_samples if self.cycle(v).pays
+             else int(math.ceil(self.band(v)[1] * self.horizon_s / self.preview_step_m)) + 2)
         return max(n - 1, 0) * self.preview_step_m
 
     @property

@@ -24,14 +24,16 @@ import os
 
 import numpy as np
 
+from ..planning.horizon_defaults import SOC_SUSTAIN_BAND
 from ..vehicle import road_families
 from ..vehicle.loader import load_params
 from .closed_loop import ClosedLoopCase, pulse_and_glide_pays
 
 # The issue's criteria, as :func:`summarise` counts them: a drive's mean speed within this of the target (per cent)
 OFF_TARGET_PERCENT = 0.5
-# ... its SOC within this of its start at the end (points; a road that forces more on the baseline too is named so)
-SOC_SUSTAIN_POINTS = 1.0
+# ... its SOC within this of its start at the end (points, the planner's SOC_SUSTAIN_BAND; a road that forces more
+# on the baseline too is named so)
+SOC_SUSTAIN_POINTS = 100.0 * SOC_SUSTAIN_BAND
 # a saving in per cent is given over the roads whose baseline burns more than this at equal distance and time
 # (l/100 km): a road that is mostly descent leaves the baseline a few ml or less than nothing (the SOC it ends
 # with counted as fuel), and a percentage of that is no measure (0.0057 l/100 km on the generated piecewise_2)
@@ -128,16 +130,16 @@ def summarise(rows: list[dict]) -> list[dict]:
                                   'median': float(np.median([r['replan_time_ms']['p99'] for r in ok]))},
                 'replan_max_ms': float(max(r['replan_time_ms']['max'] for r in ok)),
             })
-            entry.update(_criteria(ok, drive_error, soc_change))
+            entry.update(_criteria(ok, equal, drive_error, soc_change))
         out.append(entry)
     return out
 
 
-def _criteria(ok: list[dict], drive_error: np.ndarray, soc_change: np.ndarray) -> dict:
+def _criteria(ok: list[dict], equal: np.ndarray, drive_error: np.ndarray, soc_change: np.ndarray) -> dict:
     """The issue's criteria over the drives ``ok``: the saving at equal distance and time in l/100 km (worst, p10,
-    median) and the roads that lose; the same in per cent over the roads whose baseline burns more than
-    BURNING_L_PER_100KM; the drives beyond OFF_TARGET_PERCENT of the target; those whose SOC ends beyond
-    SOC_SUSTAIN_POINTS of its start, with the baseline's change."""
+    median) and the roads that lose; the same in per cent (``equal``, the drives' own figure) over the roads whose
+    baseline burns more than BURNING_L_PER_100KM; the drives beyond OFF_TARGET_PERCENT of the target; those whose
+    SOC ends beyond SOC_SUSTAIN_POINTS of its start, with the baseline's change."""
     base = np.array([r['baseline_fuel_at_equal_distance_and_time_l_per_100km'] for r in ok])
     litres = base - np.array([r['fuel_at_equal_distance_and_time_l_per_100km'] for r in ok])
     names = [road_label(r) for r in ok]
@@ -154,7 +156,7 @@ def _criteria(ok: list[dict], drive_error: np.ndarray, soc_change: np.ndarray) -
                for i in np.argsort(-np.abs(soc_change)) if abs(soc_change[i]) > SOC_SUSTAIN_POINTS]}
     burning = np.flatnonzero(base > BURNING_L_PER_100KM)
     if burning.size:
-        percent = litres[burning] / base[burning] * 100.0
+        percent = equal[burning]
         j = int(np.argmin(percent))
         out['saving_at_equal_distance_and_time_percent_burning'] = {
             'roads': int(burning.size), 'worst': float(percent[j]), 'worst_road': names[burning[j]],
