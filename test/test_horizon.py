@@ -531,3 +531,36 @@ def test_down_a_long_descent_a_cold_start_without_a_point_is_skipped_in_the_next
     planner.restore(None)
     again = planner.plan(grade_preview=descent, elapsed_s=1.0, **state)
     assert kinds(again) is RejectionKind.SOLVER
+
+
+def test_on_a_grade_a_point_the_forward_simulation_refused_starts_the_next_re_plan_warm(params):
+    """The generated road irregular_2 at 60 km/h, 4.39 km in, a -2 to -6 % descent ahead: the cold point's terminal
+    speed is 0.12 m/s off the forward simulation's (more than PLAN_GRADE_SPEED_REL_TOL of the target; the fuel
+    agrees to 1e-8) and the plan holds. The next re-plan starts warm from that point, shifted, and skips the cold
+    start: fewer iterations than the cold start from the same state (restore(None): no point kept). A flat road
+    ahead drops the point. Iteration budget: the same on any machine."""
+    from hev_cruise_planner.planning.outcomes import PlanKind, RejectionKind, Start
+    from hev_cruise_planner.vehicle.road_families import generated_road
+    road = generated_road('irregular', 2)
+    planner = H.HorizonPlanner(params, 'free', 60.0, max_plan_iterations=DEFAULT_PLAN_ITERATIONS)
+    common = dict(target_speed_mps=60 * KMH, soc_reference=0.5, engine_on=False)
+    first = planner.plan(16.274, 0.50617, grade_preview=road.preview(4389.0, 2200.0, 10.0), gap_m=-22.43,
+                         first_min_s=2.0, **common)
+    assert first.kind is PlanKind.HOLD and first.rejected[Start.MECHANISM].kind is RejectionKind.CHECK
+    assert 'speed' in first.rejected[Start.MECHANISM]
+    kept = planner.checkpoint()
+    assert kept[0] is None and kept[1] is not None          # no confirmed plan; the refused point
+
+    def next_plan():
+        return planner.plan(16.297, 0.50612, grade_preview=road.preview(4405.0, 2200.0, 10.0), gap_m=-22.05,
+                            first_min_s=1.0, elapsed_s=1.0, **common)
+    warm = next_plan()
+    assert warm.rejected[Start.MECHANISM].kind is RejectionKind.SKIPPED
+    assert Start.WARM in warm.rejected or warm.kind is PlanKind.PULSE_GLIDE
+    planner.restore(None)
+    cold = next_plan()
+    assert cold.rejected[Start.MECHANISM].kind is not RejectionKind.SKIPPED
+    assert 0 < warm.iterations < cold.iterations, (warm.iterations, cold.iterations)
+    planner.restore(kept)
+    planner.plan(16.297, 0.50612, **common)                 # a flat road ahead
+    assert planner.checkpoint()[1] is None

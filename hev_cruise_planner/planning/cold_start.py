@@ -1,5 +1,6 @@
-"""Free mode's cold start on a grade in the receding-horizon planner: the better of two IPOPT points (see
-:func:`better_cold_point`). Pure CasADi/NumPy, no ROS."""
+"""The receding-horizon planner's cold start on a grade: when it is tried (:class:`ColdStarts`: the wait after a
+cold start without a point, the refused point that starts the next re-plan warm instead) and, in free mode, the
+better of two IPOPT points (:func:`better_cold_point`). Pure CasADi/NumPy, no ROS."""
 
 from __future__ import annotations
 
@@ -7,7 +8,62 @@ import numpy as np
 
 from ..ocp.problem import CLOSED_LOOP_PARAMETERS
 from ..ocp.transcription import NLPSolution, Transcription
-from .chain import Share
+from .chain import Attempt, Candidate, Share, Tally
+from .horizon_defaults import COLD_SKIP_MAX
+from .outcomes import Rejection, RejectionKind, Start
+
+
+class ColdStarts:
+    """Whether a re-plan on a grade tries the cold start (Start.MECHANISM), and what it starts from instead.
+
+    * **The wait**: a cold start that IPOPT ended without a point (infeasible, or its own iteration limit; not the
+      budget) is skipped in the next 1, 2, 4, ... re-plans (at most COLD_SKIP_MAX in a row), until a re-plan
+      confirms a point. Down a long descent the closed-loop problem has no point, and IPOPT takes 74-300
+      iterations to say so (horizon_defaults).
+    * **The refused point**: a re-plan that confirms no point, but solved one that the forward simulation refused,
+      keeps that point (``refused``, the last such of the re-plan). The next re-plan starts warm from it, shifted
+      (:meth:`~.receding.HorizonPlanner.starts`), and does not try the cold start: on a grade the cold points are
+      refused in runs (the plan's terminal speed off the simulation's by more than PLAN_GRADE_SPEED_REL_TOL; on
+      the generated road irregular_2 at 60 km/h 34 cold starts of 150-300 iterations each), and the last point
+      shifted is nearer the next optimum than the cold start is. A re-plan whose attempts give no point at all
+      tries the cold start again in the next one.
+
+    A flat road ahead, and a confirmed point, end both (:meth:`reset`, :meth:`record`)."""
+
+    def __init__(self):
+        self.reset()
+
+    def reset(self) -> None:
+        self.failures, self.skips = 0, 0           # cold starts without a point in a row; re-plans still to skip
+        self.refused: Candidate | None = None
+
+    def attempts(self, attempts: list[Attempt], tally: Tally) -> list[Attempt]:
+        """A grade re-plan's ``attempts`` without the cold start while it waits or a refused point starts it (the
+        reason in ``tally``)."""
+        reason = None
+        if self.skips > 0:
+            self.skips -= 1
+            reason = f'the cold start found no point on the road ahead {self.failures} time(s) in a row'
+        if self.refused is not None:
+            reason = 'a point the forward simulation refused a re-plan ago starts this one warm'
+        if reason is None:
+            return attempts
+        tally.rejected[Start.MECHANISM] = Rejection(RejectionKind.SKIPPED, reason)
+        return [a for a in attempts if a.label is not Start.MECHANISM]
+
+    def record(self, candidate: Candidate | None, tally: Tally, refused: Candidate | None) -> None:
+        """After a grade re-plan: its confirmed point (or None), and the last point the forward simulation refused
+        in it (or None)."""
+        if candidate is not None:
+            self.reset()
+            return
+        self.refused = refused
+        kind = tally.rejected[Start.MECHANISM].kind if Start.MECHANISM in tally.rejected else None
+        if kind is RejectionKind.SOLVER:
+            self.failures += 1
+            self.skips = min(2 ** (self.failures - 1), COLD_SKIP_MAX)
+        elif kind is not None and kind is not RejectionKind.SKIPPED:
+            self.failures, self.skips = 0, 0
 
 
 def better_cold_point(tr: Transcription, target_mps: float, soc0: float, guess, parameters, share: Share,

@@ -60,7 +60,8 @@ class RejectionKind(enum.StrEnum):
     DEARER = 'dearer'          # confirmed, but no cheaper than holding the target
     OFF_TARGET = 'off_target'  # confirmed, but it leaves the virtual vehicle further than the orbit swings (choice)
     SOC_AWAY = 'soc_away'      # confirmed, but fixed mode's SOC returns slower than the hold plan's (sustain)
-    SKIPPED = 'skipped'        # not tried: the cold start found no point on the road ahead a moment ago (receding)
+    SKIPPED = 'skipped'        # not tried: the cold start found no point on the road ahead a moment ago, or a
+    # point the forward simulation refused a re-plan ago starts this one (receding, cold_start.ColdStarts)
 
 
 # rejections that depend on the plan's budget: where the budget is wall time, on the machine's speed and load

@@ -50,11 +50,10 @@ from . import checks
 from .chain import Attempt, Budget, Candidate, Iterations, Share, StartChain, Tally, WallClock, run_chain
 from .checks import integer_in
 from .choice import choose
-from .cold_start import better_cold_point
+from .cold_start import ColdStarts, better_cold_point
 from .horizon_defaults import (
     CLOSED_LOOP_HORIZON_RANGE_S,
     CLOSED_LOOP_HORIZON_S,
-    COLD_SKIP_MAX,
     CURRENT_PHASE_MIN_S,
     DEFAULT_GRADE_ROUNDING_STEPS,
     DEFAULT_MAX_WALL_TIME_S,
@@ -175,8 +174,7 @@ class HorizonPlanner:
         self.max_iter = int(max_iter)
         self._transcriptions: dict[ProblemSpec, Transcription] = {}
         self._last: Candidate | None = None   # the last confirmed NLP plan: the next one's warm start
-        # on a grade: cold starts that ended without a point in a row, and how many re-plans still skip it
-        self._cold_failures, self._cold_skips = 0, 0
+        self._cold = ColdStarts()             # on a grade: whether the cold start is tried, the refused point
         self.min_target_speed_mps, self.max_target_speed_mps = pulse_cycles.cruise_speed_range_mps(self.params)
 
     def budget(self, started: float | None = None) -> Budget:
@@ -194,13 +192,14 @@ class HorizonPlanner:
         return f'{self.max_wall_time_s:g} s'
 
     def checkpoint(self):
-        """What :meth:`plan` changes in the planner: the last confirmed NLP plan, the next plan's warm start
-        (for :meth:`restore`)."""
-        return self._last
+        """What :meth:`plan` changes in the planner: the last confirmed NLP plan, the next plan's warm start, and
+        the refused point that starts it where there is none (:class:`~.cold_start.ColdStarts`; for
+        :meth:`restore`)."""
+        return self._last, self._cold.refused
 
     def restore(self, checkpoint) -> None:
-        """Back to a :meth:`checkpoint`: the next plan starts warm from the plan confirmed then."""
-        self._last = checkpoint
+        """Back to a :meth:`checkpoint` (None: no plan yet): the next plan starts warm from the point kept then."""
+        self._last, self._cold.refused = (None, None) if checkpoint is None else checkpoint
 
     # --- structure -------------------------------------------------------------------------------------
 
@@ -354,6 +353,8 @@ class HorizonPlanner:
         except PlantError as exc:       # holding the target leaves the model's range (a climb too steep for it)
             raise PlanningError(f'holding the target from this state: {exc}') from None
         self._last = candidate
+        if not req.cycle.pays:
+            self._cold.refused = None
         result.solve_time_s = time.perf_counter() - started
         return result
 
@@ -414,7 +415,7 @@ class HorizonPlanner:
         :meth:`regeneration`), else :func:`~hev_cruise_planner.ocp.closed_loop_starts.mechanism_start`, as a
         function that makes it (most re-plans never try it)."""
         starts = []
-        last = self._last
+        last = self._last if self._last is not None else self._cold.refused
         if elapsed_s is not None and last is not None:
             shifted = shifted_start_sources(last.solution.phases, last.spec, spec, float(elapsed_s))
             if shifted is not None:
@@ -469,31 +470,23 @@ class HorizonPlanner:
                     sol = better_cold_point(tr, req.target, req.soc_in, guess, parameters, share, sol)
             return sol
 
-        def check(attempt: Attempt, sol):
-            return confirm(self.params, sol.phases, req.target, grade=None if flat else grade, **tolerances)
-        attempts = self.starts(req, spec, elapsed_s, hill_start)
-        if flat:
-            self._cold_failures, self._cold_skips = 0, 0
-        elif self._cold_skips > 0:
-            self._cold_skips -= 1
-            attempts = [a for a in attempts if a.label is not Start.MECHANISM]
-            tally.rejected[Start.MECHANISM] = Rejection(RejectionKind.SKIPPED, (
-                f'the cold start found no point on the road ahead {self._cold_failures} time(s) in a row'))
-        candidate = run_chain(StartChain('closed_loop', attempts), solve, check, tally)
-        if candidate is not None:
-            self._cold_failures, self._cold_skips = 0, 0
-        elif not flat and Start.MECHANISM in tally.rejected:
-            self._cold_back_off(tally.rejected[Start.MECHANISM].kind)
-        return candidate
+        refused = []
 
-    def _cold_back_off(self, kind: RejectionKind) -> None:
-        """On a grade, after a plan without a point: a cold start that IPOPT ended without one (not the budget)
-        is skipped in the next 1, 2, 4, ... re-plans (at most COLD_SKIP_MAX), until a re-plan confirms a point."""
-        if kind is RejectionKind.SOLVER:
-            self._cold_failures += 1
-            self._cold_skips = min(2 ** (self._cold_failures - 1), COLD_SKIP_MAX)
-        elif kind is not RejectionKind.SKIPPED:
-            self._cold_failures, self._cold_skips = 0, 0
+        def check(attempt: Attempt, sol):
+            result, problem = confirm(self.params, sol.phases, req.target, grade=None if flat else grade,
+                                      **tolerances)
+            if problem is not None:
+                refused.append(Candidate(attempt.label, sol, attempt.spec, result))
+            return result, problem
+        if flat:
+            self._cold.reset()
+        attempts = self.starts(req, spec, elapsed_s, hill_start)
+        if not flat:
+            attempts = self._cold.attempts(attempts, tally)
+        candidate = run_chain(StartChain('closed_loop', attempts), solve, check, tally)
+        if not flat:
+            self._cold.record(candidate, tally, refused[-1] if refused else None)
+        return candidate
 
     def validate(self, v0_mps: float, soc0: float, target_speed_mps: float) -> None:
         """Raise :class:`~hev_cruise_planner.errors.InvalidRequest` if :meth:`plan` would refuse this state and
