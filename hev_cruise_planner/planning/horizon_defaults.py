@@ -35,11 +35,11 @@ DEFAULT_PLAN_ITERATIONS = 400
 # 1 / (4 r) = 0.5 per step, as the square-root rounding over 1 step that was chosen for convergence before
 # (60 cold re-plans of a 300 s drive on the 3 % hills at 60 km/h: starts stopped at 300 iterations 5 -> 0,
 # iterations p90 184 -> 108), and the softplus keeps the road within 0.0035 points of the true one at the
-# vehicle (0.024 anywhere). Free mode rounds: in the 600 s hill drives it takes the re-plan p99 from 0.82 s to
-# 0.28-0.38 s and saves at least as much fuel at 40, 60 and 80 km/h. Fixed mode keeps the linear grade: its
-# hill re-plans are as slow either way (p99 0.84-0.86 s, the NLP builds of new regenerating structures), and
-# with the rounding more of its cold starts end infeasible (135 against 58 in a 600 s drive at 40 km/h) and it
-# saves less (-0.27 % against +1.05 %, without a deadline). docs/closed_loop.md.
+# vehicle (0.024 anywhere). Free mode rounds: in the 600 s drives on the 3 % hills at 40, 60 and 80 km/h (400
+# iterations a plan) the re-plans out of budget fall from 29-60 to 1-9, the saving moving by -0.3 to +1.0
+# points (docs/closed_loop.md). Fixed mode keeps the linear grade: on the 20 generated roads at 40 km/h the
+# rounding saves a little more (median +0.0051 -> +0.0078 l/100 km, 9 roads cheaper, 3 dearer) but runs 368
+# re-plans out of budget against 267.
 DEFAULT_GRADE_ROUNDING_STEPS = {Mode.FREE: 0.5, Mode.FIXED: 0.0}
 PULSE_MIN_POWER_FRACTION = 0.5      # a pulse runs the engine at >= this x min(sweet spot, CVT cap at 0.7 v_low)
 SOC_BAND_MARGIN = 0.25              # fixed mode: the plan's SOC band is the orbit's swing +- this share of it

@@ -212,7 +212,9 @@ def summary_table(summary: list[dict]) -> list[str]:
 
 
 def plot_summary(rows: list[dict], path: str) -> None:
-    """The saving on every road, one column of points per (mode, speed, mass error), the median marked."""
+    """The saving at equal distance and time on every road, l/100 km (the baseline's less the planner's: a per cent
+    of a descent road's few ml is no measure), one column of points per (mode, speed, mass error), the median
+    marked."""
     from .plotting import pyplot, save_figure
     plt = pyplot()
     groups: dict[tuple, list[float]] = {}
@@ -220,7 +222,8 @@ def plot_summary(rows: list[dict], path: str) -> None:
         if r['success']:
             c = r['case']
             groups.setdefault((c['mode'], c['speed_kmh'], c['mass_error_percent']), []).append(
-                r['fuel_saving_percent'])
+                r['baseline_fuel_at_equal_distance_and_time_l_per_100km']
+                - r['fuel_at_equal_distance_and_time_l_per_100km'])
     keys = sorted(groups, key=lambda k: (('free', 'fixed').index(k[0]), k[1], k[2]))
     fig, ax = plt.subplots(figsize=(max(5.0, 0.8 * len(keys) + 2.0), 4.2))
     for i, key in enumerate(keys):
@@ -230,7 +233,7 @@ def plot_summary(rows: list[dict], path: str) -> None:
         ax.plot([i - 0.3, i + 0.3], [np.median(values)] * 2, 'k-', lw=1.5)
     ax.axhline(0.0, color='k', lw=0.6)
     ax.set_xticks(range(len(keys)), [f'{m}\n{v:g} km/h\n{e:+g} %' for m, v, e in keys], fontsize=7)
-    ax.set_ylabel('fuel saving against the baseline (%)')
+    ax.set_ylabel('saving at equal distance and time (l/100 km)')
     ax.set_title('closed loop on generated roads (each point a road; bar: median)', fontsize=9, loc='left')
     ax.grid(alpha=0.3, axis='y')
     fig.tight_layout()
