@@ -57,6 +57,13 @@ def assert_plan_sound(planner: HorizonPlanner, r) -> None:
     assert np.all(samples['motor_power_w'] <= p.motor.power_max + 1e-3)
 
 
+def unchanged(planner, before) -> bool:
+    """The planner holds the very objects it held at ``before`` (its checkpoint: the last confirmed plan and the
+    refused point that starts the next re-plan)."""
+    now = planner.checkpoint()
+    return len(now) == len(before) and all(a is b for a, b in zip(now, before))
+
+
 def plan_or_refuse(planner, *args, **kwargs):
     """The plan, or None after an InvalidRequest that left the planner as it was."""
     before = planner.checkpoint()
@@ -64,7 +71,7 @@ def plan_or_refuse(planner, *args, **kwargs):
         r = planner.plan(*args, **kwargs)
     except InvalidRequest as exc:
         assert str(exc) and '\n' not in str(exc)
-        assert planner.checkpoint() is before
+        assert unchanged(planner, before)
         return None
     assert_plan_sound(planner, r)
     return r
@@ -111,7 +118,7 @@ def test_bad_arguments_are_one_invalid_request_that_changes_nothing(planner, cas
     with pytest.raises(InvalidRequest) as info:
         planner.plan(**{**args, **BAD[case]})
     assert str(info.value) and '\n' not in str(info.value), str(info.value)
-    assert planner.checkpoint() is before
+    assert unchanged(planner, before)
 
 
 def test_the_good_neighbours_of_the_bad_arguments_plan(planner):
