@@ -135,13 +135,19 @@ def summarise(rows: list[dict]) -> list[dict]:
     return out
 
 
+def saving_l_per_100km(row: dict) -> float:
+    """A drive's saving at equal distance and time, l/100 km: the baseline's fuel less the planner's."""
+    return (row['baseline_fuel_at_equal_distance_and_time_l_per_100km']
+            - row['fuel_at_equal_distance_and_time_l_per_100km'])
+
+
 def _criteria(ok: list[dict], equal: np.ndarray, drive_error: np.ndarray, soc_change: np.ndarray) -> dict:
     """The issue's criteria over the drives ``ok``: the saving at equal distance and time in l/100 km (worst, p10,
     median) and the roads that lose; the same in per cent (``equal``, the drives' own figure) over the roads whose
     baseline burns more than BURNING_L_PER_100KM; the drives beyond OFF_TARGET_PERCENT of the target; those whose
     SOC ends beyond SOC_SUSTAIN_POINTS of its start, with the baseline's change."""
     base = np.array([r['baseline_fuel_at_equal_distance_and_time_l_per_100km'] for r in ok])
-    litres = base - np.array([r['fuel_at_equal_distance_and_time_l_per_100km'] for r in ok])
+    litres = np.array([saving_l_per_100km(r) for r in ok])
     names = [road_label(r) for r in ok]
     k = int(np.argmin(litres))
     out = {'saving_at_equal_distance_and_time_l_per_100km': {
@@ -222,8 +228,7 @@ def plot_summary(rows: list[dict], path: str) -> None:
         if r['success']:
             c = r['case']
             groups.setdefault((c['mode'], c['speed_kmh'], c['mass_error_percent']), []).append(
-                r['baseline_fuel_at_equal_distance_and_time_l_per_100km']
-                - r['fuel_at_equal_distance_and_time_l_per_100km'])
+                saving_l_per_100km(r))
     keys = sorted(groups, key=lambda k: (('free', 'fixed').index(k[0]), k[1], k[2]))
     fig, ax = plt.subplots(figsize=(max(5.0, 0.8 * len(keys) + 2.0), 4.2))
     for i, key in enumerate(keys):
