@@ -11,6 +11,13 @@ from hev_cruise_planner.planning.periodic import CruisePlanner  # noqa: E402
 from hev_cruise_planner.vehicle.loader import load_params  # noqa: E402
 
 
+def pytest_configure(config):
+    # scripts/test.sh runs the suite in two passes: the tests without this mark on a pool of worker processes
+    # (pytest-xdist, one per CPU), then these alone. A test is marked when its outcome depends on the wall clock
+    # (real ROS nodes, their timers and discovery; a deadline in seconds), which a busy neighbour would move.
+    config.addinivalue_line('markers', 'wall_clock: outcome depends on the wall clock; runs alone, after the rest')
+
+
 @pytest.fixture(scope='session')
 def params():
     return load_params()

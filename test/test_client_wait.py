@@ -20,6 +20,8 @@ from std_srvs.srv import Trigger
 
 from hev_cruise_planner.ros.client import SPIN_SLICE_S, spin_until_done
 
+pytestmark = pytest.mark.wall_clock     # real nodes on the wall clock: runs alone (conftest)
+
 CALLS = 150
 
 

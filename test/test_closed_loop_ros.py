@@ -39,6 +39,8 @@ from hev_cruise_planner.sim.drive import drive
 from hev_cruise_planner.vehicle.equivalence import kinetic_fuel_equivalent_l, soc_fuel_equivalent_l
 from hev_cruise_planner.vehicle.loader import load_params
 
+pytestmark = pytest.mark.wall_clock     # real nodes on the wall clock: runs alone (conftest)
+
 PARAMS = load_params()
 TARGET = 60 / 3.6
 REPLAN_PERIOD_S = 1.0

@@ -163,7 +163,7 @@ def test_dask_cluster_gives_the_process_pools_results(quick_data, monkeypatch):
     from dask.distributed import Client, LocalCluster
 
     from hev_cruise_planner.analysis import sweeps
-    monkeypatch.setattr(sweeps._LOCAL, 'planners', {})
+    monkeypatch.setattr(sweeps._LOCAL, 'planners', {}, raising=False)     # none if no test before solved here
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
             Client(cluster) as client:
         data = compute_study(quick=True, executor=client, progress=False, log=lambda message: None)

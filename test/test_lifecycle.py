@@ -11,6 +11,8 @@ from test_node import KMH, check_sequences, solve_ok
 
 from hev_cruise_planner.ros.lifecycle_node import CruisePlannerLifecycleNode
 
+pytestmark = pytest.mark.wall_clock     # real nodes on the wall clock: runs alone (conftest)
+
 
 def change(driver, transition_id: int) -> bool:
     client = driver.create_client(ChangeState, f'{driver.planner}/change_state')

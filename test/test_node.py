@@ -23,6 +23,8 @@ from hev_cruise_planner.ros.wire import SEQUENCES, layout_label, parse_layout, t
 from hev_cruise_planner.vehicle import model
 from hev_cruise_planner.vehicle.loader import default_config_path, load_params
 
+pytestmark = pytest.mark.wall_clock     # real nodes on the wall clock: runs alone (conftest)
+
 KMH = 1 / 3.6
 PARAMS = load_params()
 P_E_LIMIT_W = 60e3                        # issue 3: 0 <= P_e <= 60 kW

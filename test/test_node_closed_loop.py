@@ -19,6 +19,8 @@ from hev_cruise_planner.ros.wire import INPUT_QOS
 from hev_cruise_planner.vehicle.loader import load_params
 from hev_cruise_planner.vehicle.road import layout_label
 
+pytestmark = pytest.mark.wall_clock     # real nodes on the wall clock: runs alone (conftest)
+
 KMH = 1 / 3.6
 PARAMS = load_params()
 

@@ -26,6 +26,8 @@ from hev_cruise_planner.ros.wire import INPUT_QOS, PLAN_QOS, parse_layout, speed
 from hev_cruise_planner.traffic.cycles import standard_cycle
 from hev_cruise_planner.traffic.safety import GapBand
 
+pytestmark = pytest.mark.wall_clock     # real nodes on the wall clock: runs alone (conftest)
+
 KMH = 1 / 3.6
 SET_SPEED = 100 * KMH              # above HWFET's top speed (96.4 km/h): the lead sets the pace
 REPLAN_PERIOD_S = 0.1              # 10 Hz, the issue's

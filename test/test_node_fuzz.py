@@ -19,6 +19,8 @@ from test_node import KMH, PARAMS, publish_and_wait, solve_ok
 from hev_cruise_planner.ros.node import CruisePlannerNode
 from hev_cruise_planner.vehicle.loader import default_config_path
 
+pytestmark = pytest.mark.wall_clock     # real nodes on the wall clock: runs alone (conftest)
+
 FUZZ = settings(max_examples=15, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 ERROR_KINDS = {'invalid_request', 'planning_error', 'no_input', 'stale_input', 'busy', 'internal'}

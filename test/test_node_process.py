@@ -36,6 +36,8 @@ from test_node import KMH, assert_nothing_published_before, check_sequences, sol
 
 from hev_cruise_planner.ros.wire import SEQUENCES
 
+pytestmark = pytest.mark.wall_clock     # real nodes on the wall clock: runs alone (conftest)
+
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PARAMS_FILE = os.path.join(REPO, 'config', 'planner.yaml')
 

@@ -4,12 +4,15 @@ parameter file, the docs' table and the node's ROS parameters all come from or a
 import os
 import re
 
+import pytest
 import yaml
 from rcl_interfaces.msg import ParameterType
 from ros_helpers import node_starter
 
 from hev_cruise_planner.ros import parameters
 from hev_cruise_planner.ros.node import CruisePlannerNode
+
+pytestmark = pytest.mark.wall_clock     # real nodes on the wall clock: runs alone (conftest)
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

@@ -232,6 +232,7 @@ class _SlowPlanner(HorizonPlanner):
         return result
 
 
+@pytest.mark.wall_clock         # the host's deadline of 1.5 s of wall time
 def test_a_late_replan_while_pulsing_hands_over_to_the_acc_law_at_that_step(params):
     """The staleness rule (docs/traffic.md): never a setpoint older than one period without the safe law having
     taken over. Behind a steady 80 km/h lead the car pulses and glides on 10 Hz re-plans; the 60th plan (made while

@@ -40,6 +40,8 @@ from hev_cruise_planner.vehicle import model
 from hev_cruise_planner.vehicle.loader import load_params
 from hev_cruise_planner.vehicle.road import GradeProfile, parse_layout_label
 
+pytestmark = pytest.mark.wall_clock     # real nodes on the wall clock: runs alone (conftest)
+
 PARAMS = load_params()
 V0 = 60 / 3.6
 STEP_NS = 10_000_000                      # the node's default step_s = 0.01 s

@@ -50,11 +50,13 @@ def on_off_rhs(p: HEVParams, pulse_power_w: float, t_pulse: float):
     return rhs
 
 
-def shoot_on_off_cycle(p: HEVParams, speed_mps: float, horizon_s: float, pulse_power_w: float):
+def shoot_on_off_cycle(p: HEVParams, speed_mps: float, horizon_s: float, pulse_power_w: float, start=None):
     """Periodic engine-on/engine-off cycle with mean speed ``speed_mps`` (battery unused).
 
     Returns (v0, t_pulse) or None when the pulse power cannot sustain the mean speed. Independent of the
-    LGL machinery (adaptive Runge-Kutta shooting), so it also serves as a check of the optimiser.
+    LGL machinery (adaptive Runge-Kutta shooting), so it also serves as a check of the optimiser. ``start``:
+    (v0, t_pulse) to start the shooting from (a start only: the answer is the shooting's own root); by default
+    one from the power ratio.
     """
     cs_power, _ = model.constant_speed_fuel(p, speed_mps)
     if pulse_power_w <= cs_power * SHOOTING_PULSE_MARGIN:
@@ -74,7 +76,8 @@ def shoot_on_off_cycle(p: HEVParams, speed_mps: float, horizon_s: float, pulse_p
         s_f, v_f = simulate(v0, t_pulse)
         return [(v_f - v0) / speed_mps, s_f / (speed_mps * horizon_s) - 1.0]
 
-    z0 = [speed_mps * (0.5 + 0.5 * cs_power / pulse_power_w), horizon_s * cs_power / pulse_power_w]
+    z0 = start if start is not None else \
+        [speed_mps * (0.5 + 0.5 * cs_power / pulse_power_w), horizon_s * cs_power / pulse_power_w]
     try:
         sol = least_squares(residual, z0, bounds=([p.vehicle.min_speed, 0.0], [p.max_speed, horizon_s]),
                             xtol=1e-15, ftol=1e-15, gtol=1e-15)
