@@ -149,6 +149,9 @@ def main(argv=None) -> int:
         ipopt.Ipopt.run, receding.HorizonPlanner.plan = run, plan
     print(f'{args.mode} mode, {args.speed_kmh:g} km/h, {args.duration_s:g} s on {args.grade_file}: '
           f'{time.perf_counter() - began:.1f} s of wall time')
+    if row['status'] != 'ok':
+        print(f"error: the drive did not run: {row['status']}", file=sys.stderr)
+        return 2
     times = row['replan_time_ms']
     print(f"  saving at equal distance and time {row['saving_at_equal_distance_and_time_percent']:.4f} %, "
           f"fuel {row['fuel_l_per_100km']:.6f} l/100 km, plans {row['plan_kinds']}, "
