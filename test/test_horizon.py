@@ -262,7 +262,7 @@ def test_grade_makes_the_optimiser_pulse_uphill_and_glide_downhill(params):
     On free mode's rounded grade (the default). Before the road ahead's terminal value the rounded grade's plan
     stopped at its shortest horizon (20.5 s) on the rise, so this test planned on the linear grade; but there
     the NLP's slope jumps at every sample and the cold path is decided by the rounding: a 1e-14 change of the
-    start gives horizons of 21 to 59 s with the terminal value (docs/closed_loop.md, Limits). On the rounded
+    start gave horizons of 21 to 59 s with the terminal value (CHANGELOG: the terminal value re-landed). On the rounded
     grade the plan is 53.8 s from every start and BLAS kernel tried."""
     target = 60 * KMH
     planner = H.HorizonPlanner(params, 'free', 60.0, max_wall_time_s=30.0)

@@ -57,7 +57,7 @@ def test_a_climb_is_credited_at_more_than_the_orbit_and_at_most_the_baseline(par
 
 
 def test_a_plan_on_a_climb_no_longer_stops_at_its_shortest_horizon(params):
-    """The fault this value mends (docs/closed_loop.md, Limits): from the target on a constant 2 % climb at 60 km/h,
+    """The fault this value mends (docs/closed_loop.md, Method): from the target on a constant 2 % climb at 60 km/h,
     the cost fuel - r_ref T took the free horizon to its lower bound (20.5 s, half the nominal 41 s), where the glide
     planned at its end is never driven. Priced by the road ahead, the horizon is well off that bound."""
     planner = H.HorizonPlanner(params, Mode.FREE, 60.0, max_plan_iterations=3000)
