@@ -33,7 +33,7 @@ TOL = 1e-6
 
 def on_off_cycle_fuel(p, v, horizon_s, pulse_power_w):
     # the shooting starts from the semi-analytic cycle where it has one: half the shooting's work, same root
-    fast = pulse_cycles.OnOffCycle(p, pulse_power_w).solve(v, horizon_s)
+    fast = pulse_cycles.on_off_cycle_solution(p, pulse_power_w, v, horizon_s)
     start = None if fast is None else (fast[0], fast[2])
     cycle = pulse_cycles.shoot_on_off_cycle(p, v, horizon_s, pulse_power_w, start=start)
     if cycle is None:
