@@ -1,12 +1,20 @@
 """The plant: RK4 against an independent tight integration, the physical limits, bad input."""
 
+import casadi as ca
 import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from hev_cruise_planner.sim.plant import PlantError, VehiclePlant, engine_power_limit_w, motor_power_limits_w
+from hev_cruise_planner.sim.plant import (
+    PlantError,
+    VehiclePlant,
+    engine_power_limit_w,
+    motor_power_limits,
+    motor_power_limits_w,
+)
 from hev_cruise_planner.vehicle import model
 from hev_cruise_planner.vehicle.road import GradeProfile, rolling_hills
+from hev_cruise_planner.vehicle.scalar import SXOps
 
 KMH = 1 / 3.6
 
@@ -89,6 +97,24 @@ def test_motor_and_battery_limits_and_the_friction_brake(params):
     # memoised for the last few states, whatever kind of number the state comes as
     assert motor_power_limits_w(params, np.float64(v), np.array(0.5)) == (lo, hi)
     assert motor_power_limits_w(params, v, 0.5, 1.0) == motor_power_limits_w(params, np.array(v), 0.5, 1)
+
+
+def test_the_limits_on_casadi_sx_are_the_floats_to_the_last_bit(params):
+    """motor_power_limits traced into CasADi SX (what the compiled hold runs) gives the float path's limits to the
+    last bit, also within a step's reach of an SOC limit, where the current limit binds (CasADi folds a product
+    into the next constant factor: the headroom's current is a quotient so that the two agree)."""
+    b = params.battery
+    ops = SXOps()
+    v, soc = ca.SX.sym('v'), ca.SX.sym('soc')
+    rng = np.random.default_rng(5)
+    for dt in (0.1, 0.25, 1.0):
+        limits = ca.Function('limits', [v, soc], list(motor_power_limits(params, v, soc, dt, ops)))
+        for _ in range(100):
+            speed = rng.uniform(5, 40)
+            state = float(rng.choice([rng.uniform(b.soc_min, b.soc_max), b.soc_max - rng.uniform(0, 2e-3),
+                                      b.soc_min + rng.uniform(0, 2e-3)]))
+            traced = [float(x) for x in limits(speed, state)]
+            assert traced == list(motor_power_limits(params, speed, state, dt)), (dt, speed, state)
 
 
 def test_soc_limits_are_never_crossed(params):

@@ -117,9 +117,13 @@ def motor_power_limits(p: HEVParams, speed_mps, soc, dt_s: float, ops=FLOAT):
     pb_max = pb_min = model.battery_power_limit_w(p)
     pb_min = -pb_min
     if dt_s > 0:
-        q = b.charge_capacity
-        pb_max = ops.min(pb_max, _battery_power_for_current(p, ops.max(soc - b.soc_min, 0.0) * q / dt_s, ops))
-        pb_min = ops.max(pb_min, _battery_power_for_current(p, -ops.max(b.soc_max - soc, 0.0) * q / dt_s, ops))
+        # the current that empties the headroom in dt_s, as a quotient (soc_per_ampere: the SOC one ampere moves
+        # in dt_s): CasADi folds a product into the next constant factor (V (x q) -> (V q) x, one unit in the
+        # last place from the float path), not a quotient
+        soc_per_ampere = dt_s / b.charge_capacity
+        pb_max = ops.min(pb_max, _battery_power_for_current(p, ops.max(soc - b.soc_min, 0.0) / soc_per_ampere, ops))
+        pb_min = ops.max(pb_min, _battery_power_for_current(p, -(ops.max(b.soc_max - soc, 0.0) / soc_per_ampere),
+                                                            ops))
     hi = ops.where(soc > b.soc_min, machine, 0.0)
     lo = ops.where(soc < b.soc_max, -machine, 0.0)
     # P_b(P_m) is increasing in P_m: where the machine's limit asks more of the battery than it gives, the
