@@ -45,15 +45,13 @@ def _cases(params, n, seed):
         v0 = float(np.clip(target + rng.uniform(-10, 10) * KMH, 2 * params.vehicle.min_speed, params.max_speed))
         soc0 = float(rng.choice([rng.uniform(b.soc_min, b.soc_max), b.soc_min, b.soc_max, b.soc_min + 5e-4,
                                  b.soc_max - 5e-4, b.soc_min - 0.05]))
-        integral = float(rng.choice([0.0, rng.uniform(-2, 2), rng.uniform(-2, 2)]))    # m
         yield (params, v0, soc0, target, float(rng.uniform(b.soc_min + 0.05, b.soc_max - 0.05)),
-               float(rng.uniform(3, hold.STEPS)), None, bool(rng.integers(2)), integral)
+               float(rng.uniform(3, hold.STEPS)), None, bool(rng.integers(2)))
 
 
 def test_compiled_hold_gives_the_python_paths_numbers_to_the_last_bit(params, compiled, monkeypatch):
     """Speeds from 15 to 120 km/h, started up to 10 km/h away, the SOC inside, on and just inside its limits
-    (where the limits of the current and the battery bind), either engine state, the cruise control's integral
-    0 or up to +-2 m (carried from the previous hold plan), up to STEPS steps."""
+    (where the limits of the current and the battery bind), either engine state, up to STEPS steps."""
     runs = []
     real_run = hold.run
     monkeypatch.setattr(hold, 'run', lambda *a: runs.append(real_run(*a)) or runs[-1])

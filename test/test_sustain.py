@@ -97,21 +97,16 @@ def test_the_fixed_mode_hold_plan_is_the_baseline_law_at_the_drives_soc(params, 
     assert plan.kind in (PlanKind.PULSE_GLIDE, PlanKind.HOLD)
 
 
-@pytest.mark.parametrize('period_s, tolerance', [(3.0, 1e-3), (1.0, 1e-4)])
-def test_a_fixed_mode_drive_that_holds_throughout_is_the_baseline(params, fixed_planner_40, period_s, tolerance):
+def test_a_fixed_mode_drive_that_holds_throughout_is_the_baseline(params, fixed_planner_40):
     """A 4 % climb at 40 km/h: the fixed-mode cycle does not pay, every re-plan holds. The drive is then the
     baseline's: the SOC within 1e-4 of the start and of the baseline's (before, the hold plans spent 0.4 points in
     30 s towards the plans' terminal SOC), and the fuel with the SOC's equivalent within 0.1 % of the baseline's
-    where the drive re-plans every 3 s (a hold plan publishes its first HOLD_STEP_S = 1 s as the baseline's law
-    at the 0.1 s step, the rest sampled every second). Re-planned every second, the drive is the law at 0.1 s
-    throughout, its integral carried from plan to plan: within 0.01 % (what is left is the hold's target, which
-    closes the gap to the virtual vehicle, and the preview's grade; before, when the law was sampled every
-    second, -0.036 %, and without the integral carried -0.004 %)."""
+    (the hold plan's law is sampled every HOLD_STEP_S = 1 s, the baseline's every 0.1 s step)."""
     target = 40 * KMH
     road = GradeProfile.from_points([0.0, 50.0, 100.0, 5000.0], [0.0, 0.0, 4.0, 4.0])
     ctrl = HorizonController(fixed_planner_40, target)
     common = dict(duration_s=30.0, initial_speed_mps=target, soc0=0.5, road=road)
-    r = drive(params, ctrl, replan_period_s=period_s, **common)
+    r = drive(params, ctrl, replan_period_s=3.0, **common)
     b = drive(params, BaselineCruiseController(params, target), **common)
     assert all(p.kind is PlanKind.HOLD for p in ctrl.plans)
     assert all(p.hold_reason is not HoldReason.SOC_AWAY for p in ctrl.plans)
@@ -119,4 +114,4 @@ def test_a_fixed_mode_drive_that_holds_throughout_is_the_baseline(params, fixed_
 
     def corrected(d):
         return d.fuel_l + soc_fuel_equivalent_l(params, 0.5, d.soc_final, d.distance_m / d.duration_s)
-    assert corrected(r) == pytest.approx(corrected(b), rel=tolerance)
+    assert corrected(r) == pytest.approx(corrected(b), rel=1e-3)

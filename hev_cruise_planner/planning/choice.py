@@ -72,7 +72,7 @@ def choose(planner, req, candidate, grade_preview, tally) -> HorizonPlan:
                else planner.horizon_s)
     speed = hold_speed_mps(target, req.gap_m, planner.horizon_s, planner.band(target))
     hold = hold_candidate(p, req.v0, req.soc0, speed, hold_soc_reference(planner.mode, req.soc_reference, req.soc_end),
-                          horizon, grade_preview, req.engine_on, req.cruise_integral_m)
+                          horizon, grade_preview, req.engine_on)
     hold_cost = corrected_fuel_l(p, hold.fuel_l, hold.starts, planner.start_penalty_l, req.soc_end, hold.final_soc,
                                  hold.final_speed_mps, target)
     common = dict(target_speed_mps=target, horizon_s=horizon, hold_corrected_fuel_l=hold_cost,

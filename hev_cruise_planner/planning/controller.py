@@ -69,7 +69,6 @@ class HorizonController(RecedingHorizonController):
         self._switch_t = 0.0              # when the commanded engine state last changed
         self._following_pulse_glide = False
         self._previous_last = None        # the planner's warm start when the setpoints being followed were made
-        self._cruise_integrals = None     # a hold plan's cruise-control integral at each setpoint of its first step
 
     def _engine_state(self, t: float) -> tuple[bool, float]:
         """(engine on now, how long it has been in that state) from the setpoints being followed
@@ -81,14 +80,13 @@ class HorizonController(RecedingHorizonController):
 
     def checkpoint(self) -> tuple:
         """What :meth:`plan` changes in the controller and its planner (the setpoints being followed, when
-        they started, the engine's last switch, a hold plan's integrals, the warm-start point), for
-        :meth:`restore`."""
-        return self._setpoints, self._last_t, self._switch_t, self._cruise_integrals, self.planner.checkpoint()
+        they started, the engine's last switch, the warm-start point), for :meth:`restore`."""
+        return self._setpoints, self._last_t, self._switch_t, self.planner.checkpoint()
 
     def restore(self, checkpoint: tuple) -> None:
         """Back to a :meth:`checkpoint`: for a vehicle that keeps following the previous plan instead of the
         one just made (the next plan then starts warm from the plan being followed)."""
-        self._setpoints, self._last_t, self._switch_t, self._cruise_integrals, planned = checkpoint
+        self._setpoints, self._last_t, self._switch_t, planned = checkpoint
         self.planner.restore(planned)
 
     def plan(self, measurement: Measurement, road_ahead: GradePreview) -> dict:
@@ -105,8 +103,7 @@ class HorizonController(RecedingHorizonController):
         try:
             result = self.planner.plan(measurement.speed_mps, measurement.soc, self.target_speed_mps, road_ahead,
                                        gap, soc_reference=self._soc_ref, engine_on=engine_on,
-                                       first_min_s=max(0.0, minimum - age), elapsed_s=elapsed,
-                                       cruise_integral_m=self._cruise_integral(t))
+                                       first_min_s=max(0.0, minimum - age), elapsed_s=elapsed)
         except (InvalidRequest, PlantError) as exc:
             raise PlanningError(str(exc)) from None
         self.plans.append(result)
@@ -121,21 +118,10 @@ class HorizonController(RecedingHorizonController):
                 self.kept += 1
                 return kept
         self._setpoints = result.resample(self.setpoint_period_s)
-        first = result.hold.first_step(self.setpoint_period_s) if result.kind is PlanKind.HOLD else None
-        self._cruise_integrals = None if first is None else np.concatenate(([result.hold.start.integral_m], first[4]))
         self._last_t = t
         self._following_pulse_glide = result.kind is PlanKind.PULSE_GLIDE
         self._previous_last = self.planner.checkpoint()
         return self._setpoints
-
-    def _cruise_integral(self, t: float) -> float:
-        """The cruise control's integral now, m, where the vehicle follows a hold plan's first step (the
-        integral its law reached at the setpoint in force; at the step's end once past it), else 0: a vehicle
-        that holds on every re-plan runs one cruise control, not a new one each re-plan."""
-        if self._cruise_integrals is None:
-            return 0.0
-        k = int(math.floor((t - self._last_t) / self.setpoint_period_s + 1e-9))
-        return float(self._cruise_integrals[min(max(k, 0), self._cruise_integrals.size - 1)])
 
     def _previous_shifted(self, t: float) -> dict | None:
         """The setpoints being followed from ``t`` on (their samples before it dropped), or None if less than

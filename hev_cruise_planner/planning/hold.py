@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
@@ -137,13 +137,12 @@ def compiled_hold(p: HEVParams, step_s: float, engine_on_threshold_w: float,
 
 
 def run(compiled: _Compiled, p: HEVParams, v0: float, soc0: float, target_speed_mps: float, soc_reference: float,
-        steps: int, engine_on: bool, road: GradeProfile | None = None, integral_m: float = 0.0):
+        steps: int, engine_on: bool, road: GradeProfile | None = None):
     """(per-step engine power, motor + brake power, speed, SOC; final distance, speed, SOC, fuel, starts) of
     ``steps`` <= STEPS steps from (v0, soc0) (on ``road``, of compiled.road_points points, from its distance
-    0), or None where a check sends the call to the Python path. ``integral_m``: the cruise control's integral
-    at the start, m."""
+    0), or None where a check sends the call to the Python path."""
     with compiled.lock:
-        compiled.initial[:] = (0.0, v0, soc0, 0.0, integral_m, float(engine_on), 0.0)
+        compiled.initial[:] = (0.0, v0, soc0, 0.0, 0.0, float(engine_on), 0.0)
         par = compiled.par.reshape((STEPS, -1))
         par[:, 0], par[:, 1] = target_speed_mps, soc_reference
         if compiled.road_points:
@@ -157,22 +156,6 @@ def run(compiled: _Compiled, p: HEVParams, v0: float, soc0: float, target_speed_
         last = states[-1]
         return (out[:, 0].copy(), out[:, 1].copy(), out[:, 2].copy(), out[:, 3].copy(),
                 float(last[0]), float(last[1]), float(last[2]), float(last[3]), int(round(last[6])))
-
-
-@dataclass(frozen=True)
-class HoldStart:
-    """Where a hold candidate starts: the model, the measured state, the cruise control's target and SOC
-    reference, the road ahead (from distance 0; None: flat), the engine's state and the cruise control's
-    integral, m."""
-
-    params: HEVParams
-    speed_mps: float
-    soc: float
-    target_speed_mps: float
-    soc_reference: float
-    road: GradeProfile | None
-    engine_on: bool
-    integral_m: float = 0.0
 
 
 @dataclass
@@ -189,66 +172,29 @@ class HoldCandidate:
     starts: int
     speed_mps: np.ndarray | None = None      # the model's speed and SOC at the start of each step
     soc: np.ndarray | None = None
-    start: HoldStart | None = None
-    _first: dict = field(default_factory=dict, repr=False, compare=False)
-
-    def first_step(self, period_s: float):
-        """The cruise control's first HOLD_STEP_S as a vehicle controller runs it, asked every ``period_s``
-        (the setpoints' period): rows (engine power, motor + brake power, speed and SOC at the period's start,
-        the integral at its end m) over the ceil(HOLD_STEP_S / period_s) periods from the measurement, by the
-        plant at its own sub-steps; None where the period is not shorter than the step or the start is not
-        known. What a hold plan costs is the whole candidate's, at HOLD_STEP_S; what it publishes for its first
-        step is this, so that a drive that holds on every re-plan is the baseline's drive (its law at the
-        plant's step, its integral carried from one re-plan to the next: :attr:`HoldStart.integral_m`) and not
-        that law sampled every second."""
-        h = self.start
-        if h is None or not period_s < self.step_s:
-            return None
-        if period_s in self._first:
-            return self._first[period_s]
-        m = int(math.ceil(self.step_s / period_s - 1e-9))
-        plant = VehiclePlant(h.params, h.speed_mps, h.soc, road=h.road)
-        ctrl = BaselineCruiseController(h.params, h.target_speed_mps, soc_reference=h.soc_reference)
-        ctrl.integral_m = h.integral_m
-        out = np.empty((5, m))
-        for k in range(m):
-            st = plant.state
-            out[2, k], out[3, k] = st.speed_mps, st.soc
-            meas = Measurement(st.t_s, st.distance_m, st.speed_mps, st.soc)
-            applied = plant.step(*ctrl.command(meas, plant.grade_percent(), period_s), period_s)
-            out[0, k], out[1, k], out[4, k] = (applied.engine_power_w, applied.motor_power_w + applied.brake_power_w,
-                                               ctrl.integral_m)
-        out.setflags(write=False)
-        self._first[period_s] = out
-        return out
 
 
 def hold_candidate(p: HEVParams, v0: float, soc0: float, target_speed_mps: float, soc_end: float,
-                   duration_s: float, grade: GradePreview | None, engine_on: bool,
-                   integral_m: float = 0.0) -> HoldCandidate:
+                   duration_s: float, grade: GradePreview | None, engine_on: bool) -> HoldCandidate:
     """Drive the model (no mass error) on the road ahead under
     :class:`~hev_cruise_planner.sim.baseline.BaselineCruiseController` for ``duration_s``, charge-sustaining
-    towards ``soc_end``, its integral starting at ``integral_m`` (m); at HOLD_STEP_S. By the compiled copy of the
-    same steps once there is one (:func:`run`: the same numbers)."""
+    towards ``soc_end``; at HOLD_STEP_S. By the compiled copy of the same steps once there is one (:func:`run`:
+    the same numbers)."""
     road = grade.to_profile(0.0) if grade is not None and np.any(grade.values != 0.0) else None
     # the plant and the controller check the request (and clip the SOC) for the compiled path too
     plant = VehiclePlant(p, v0, min(max(soc0, p.battery.soc_min), p.battery.soc_max), road=road,
                          max_substep_s=HOLD_STEP_S)
     ctrl = BaselineCruiseController(p, target_speed_mps, soc_reference=soc_end)
-    ctrl.integral_m = float(integral_m)
-    start = HoldStart(p, plant.state.speed_mps, plant.state.soc, ctrl.target_speed_mps,
-                      plant.state.soc if soc_end is None else soc_end, road, bool(engine_on), ctrl.integral_m)
     n = max(1, int(math.ceil(duration_s / HOLD_STEP_S)))
     if n <= STEPS and (road is None or road.constant_percent is None):
         points = 0 if road is None else road.distance_m.size
         compiled = compiled_hold(p, HOLD_STEP_S, ENGINE_ON_THRESHOLD_W, points)
         reference = plant.state.soc if ctrl.soc_reference is None else ctrl.soc_reference
         result = (run(compiled, p, plant.state.speed_mps, plant.state.soc, ctrl.target_speed_mps, reference, n,
-                           engine_on, road, ctrl.integral_m) if compiled is not None else None)
+                           engine_on, road) if compiled is not None else None)
         if result is not None:
             pe, pm, speed, soc, distance, final_speed, final_soc, fuel, starts = result
-            return HoldCandidate(HOLD_STEP_S, pe, pm, fuel, distance, final_speed, final_soc, starts, speed, soc,
-                                 start)
+            return HoldCandidate(HOLD_STEP_S, pe, pm, fuel, distance, final_speed, final_soc, starts, speed, soc)
     pe, pm, speed, soc = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     starts, on = 0, engine_on
     for k in range(n):
@@ -261,5 +207,4 @@ def hold_candidate(p: HEVParams, v0: float, soc0: float, target_speed_mps: float
         starts += int(now_on and not on)
         on = now_on
     st = plant.state
-    return HoldCandidate(HOLD_STEP_S, pe, pm, st.fuel_l, st.distance_m, st.speed_mps, st.soc, starts, speed, soc,
-                         start)
+    return HoldCandidate(HOLD_STEP_S, pe, pm, st.fuel_l, st.distance_m, st.speed_mps, st.soc, starts, speed, soc)

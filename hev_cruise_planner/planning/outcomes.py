@@ -157,28 +157,19 @@ class HorizonPlan:
         """Setpoints on t_k = k period_s from the measurement, the keys of :meth:`~.plan.Plan.resample`
         (``t_s``, ``engine_power_w``, ``motor_power_w``, ``speed_mps``, ``soc``, ``engine_speed_radps``,
         ``cvt_ratio``). A hold plan's powers are held over each of its steps; its speed and SOC are the
-        model's at the start of the step (piecewise constant, exact at the step boundaries). For a period
-        shorter than the hold's step, its first step is the cruise control asked every period
-        (:meth:`~.hold.HoldCandidate.first_step`)."""
+        model's at the start of the step (piecewise constant, exact at the step boundaries)."""
         if self.plan is not None:
             return self.plan.resample(period_s)
         h = self.hold
         n = int(math.floor(h.step_s * h.engine_power_w.size / period_s + 1e-9)) + 1
         t = np.arange(n) * period_s
         k = np.minimum((t / h.step_s + 1e-9).astype(int), h.engine_power_w.size - 1)
-        pe, pm = h.engine_power_w[k], h.motor_power_w[k]
-        v, soc = (h.speed_mps[k], h.soc[k]) if h.speed_mps is not None else (None, None)
-        first = h.first_step(period_s)
-        if first is not None:
-            m = min(first.shape[1], n)
-            pe, pm = np.concatenate([first[0, :m], pe[m:]]), np.concatenate([first[1, :m], pm[m:]])
-            if v is not None:
-                v, soc = np.concatenate([first[2, :m], v[m:]]), np.concatenate([first[3, :m], soc[m:]])
-        out = {'t_s': t, 'engine_power_w': pe, 'motor_power_w': pm}
-        if v is not None:
+        out = {'t_s': t, 'engine_power_w': h.engine_power_w[k], 'motor_power_w': h.motor_power_w[k]}
+        if h.speed_mps is not None:
             p = self.params
+            pe, v = out['engine_power_w'], h.speed_mps[k]
             on = pe > ENGINE_ON_THRESHOLD_W
-            out.update(speed_mps=v, soc=soc,
+            out.update(speed_mps=v, soc=h.soc[k],
                        engine_speed_radps=np.where(on, model.engine_speed_radps(p, pe), 0.0),
                        cvt_ratio=np.where(on, model.cvt_ratio(p, v, pe), 0.0))
         return out

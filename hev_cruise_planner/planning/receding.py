@@ -93,7 +93,6 @@ class PlanRequest:
     first_min_s: float
     cycle: ReferenceCycle
     soc_reference: float                # the SOC the drive sustains
-    cruise_integral_m: float = 0.0      # the hold's cruise-control integral at the start, m
 
 
 class HorizonPlanner:
@@ -321,8 +320,7 @@ class HorizonPlanner:
 
     def plan(self, v0_mps: float, soc0: float, target_speed_mps: float, grade_preview: GradePreview | None = None,
              gap_m: float = 0.0, *, soc_reference: float | None = None, engine_on: bool | None = None,
-             first_min_s: float = 0.0, elapsed_s: float | None = None,
-             cruise_integral_m: float = 0.0) -> HorizonPlan:
+             first_min_s: float = 0.0, elapsed_s: float | None = None) -> HorizonPlan:
         """Plan from the measured speed (m/s) and SOC (a fraction) for a target (mean) speed (m/s).
 
         ``grade_preview``: the road ahead (a :class:`~hev_cruise_planner.vehicle.road.GradePreview` of finite
@@ -332,9 +330,8 @@ class HorizonPlanner:
         each plan ends at it, or SOC_END_STEP from soc0 towards it. ``engine_on``: whether the engine runs
         now (True or False; None: False); ``first_min_s``: how much longer the current engine state must
         last, >= 0 s. ``elapsed_s``: time since the previous plan of this planner, >= 0 s (warm start from
-        it); None: cold. ``cruise_integral_m``: where the vehicle follows a hold plan, its cruise control's
-        integral (:attr:`~.hold.HoldStart.integral_m`), m; else 0. Any measured speed in the model's range is a
-        request (a target below it too: the driver lowered it).
+        it); None: cold. Any measured speed in the model's range is a request (a target below it too: the
+        driver lowered it).
 
         Raises :class:`~hev_cruise_planner.errors.InvalidRequest` for bad input (a non-number, NaN, a value
         out of its range; nothing changes) and :class:`~hev_cruise_planner.errors.PlanningError` where no
@@ -345,8 +342,7 @@ class HorizonPlanner:
         (:func:`~.choice.runs_away`).
         """
         started = time.perf_counter()
-        req = self.request(v0_mps, soc0, target_speed_mps, gap_m, soc_reference, engine_on, first_min_s,
-                           cruise_integral_m)
+        req = self.request(v0_mps, soc0, target_speed_mps, gap_m, soc_reference, engine_on, first_min_s)
         grade_preview = checks.grade_preview(grade_preview)
         if elapsed_s is not None:
             elapsed_s = checks.non_negative(elapsed_s, 'elapsed_s', 's')
@@ -365,7 +361,7 @@ class HorizonPlanner:
     # --- the steps of a plan ---------------------------------------------------------------------------
 
     def request(self, v0, soc0, target, gap_m=0.0, soc_reference=None, engine_on=None,
-                first_min_s=0.0, cruise_integral_m=0.0) -> PlanRequest:
+                first_min_s=0.0) -> PlanRequest:
         """The checked request (see :meth:`plan`; :class:`~hev_cruise_planner.errors.InvalidRequest` for bad
         input): measured state inside the model's limits, the gap clipped, the terminal SOC."""
         v0, soc0, target = self._validate(v0, soc0, target)
@@ -386,8 +382,7 @@ class HorizonPlanner:
         return PlanRequest(v0=v0, soc0=soc0, soc_in=soc_in, target=target,
                            gap_m=float(np.clip(gap_m, -GAP_LIMIT_S * target, GAP_LIMIT_S * target)),
                            soc_end=soc_end, engine_on=bool(engine_on), first_min_s=max(0.0, float(first_min_s)),
-                           cycle=cycle, soc_reference=soc_ref,
-                           cruise_integral_m=checks.finite_number(cruise_integral_m, 'cruise_integral_m'))
+                           cycle=cycle, soc_reference=soc_ref)
 
     def nlp_parameters(self, req: PlanRequest, spec: ProblemSpec, grade: GradePreview) -> np.ndarray:
         """The values of CLOSED_LOOP_PARAMETERS and the grade samples (``grade``: :meth:`nlp_grade`)."""
