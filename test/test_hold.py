@@ -138,3 +138,15 @@ def test_sx_iterations_and_branches_keep_their_guards():
     ops.select(c > 0, lambda: ops.iterate(c, halve, 60), lambda: c)     # too few iterations, in the true branch
     guard = ca.Function('g', [c], [ops.guards[0]])
     assert float(guard(1.0)) == 0.0 and float(guard(-1.0)) == 1.0
+
+
+def test_a_horizon_summed_from_phases_is_not_a_step_longer(params):
+    """The NLP plan's horizon is the sum of its phases' durations: 100 s give 100.00000000000001 s in one plan,
+    99.99999999999969 in another (issue 27, fixed mode at 40 km/h on rolling_1). The hold candidate it is
+    compared with spans as many whole steps as the horizon (rounded up only by more than a rounding): a step
+    longer, it covered 11 m more of the road than the plan."""
+    for horizon in (100.0, 100.00000000000001, 100.00000000000193, 99.99999999999969):
+        candidate = hold.hold_candidate(params, 40 * KMH, 0.5, 40 * KMH, 0.5, horizon, None, True)
+        assert candidate.engine_power_w.size == 100, horizon
+    longer = hold.hold_candidate(params, 40 * KMH, 0.5, 40 * KMH, 0.5, 92.88380492536861, None, True)
+    assert longer.engine_power_w.size == 93                  # at least the horizon

@@ -185,7 +185,8 @@ def hold_candidate(p: HEVParams, v0: float, soc0: float, target_speed_mps: float
     plant = VehiclePlant(p, v0, min(max(soc0, p.battery.soc_min), p.battery.soc_max), road=road,
                          max_substep_s=HOLD_STEP_S)
     ctrl = BaselineCruiseController(p, target_speed_mps, soc_reference=soc_end)
-    n = max(1, int(math.ceil(duration_s / HOLD_STEP_S)))
+    # a horizon summed from the plan's phases (100.00000000000001 s) is not one step longer than it
+    n = max(1, int(math.ceil(duration_s / HOLD_STEP_S - 1e-9)))
     if n <= STEPS and (road is None or road.constant_percent is None):
         points = 0 if road is None else road.distance_m.size
         compiled = compiled_hold(p, HOLD_STEP_S, ENGINE_ON_THRESHOLD_W, points)
