@@ -20,7 +20,6 @@ no ROS.
 
 from __future__ import annotations
 
-import math
 import threading
 from dataclasses import dataclass
 
@@ -185,8 +184,9 @@ def hold_candidate(p: HEVParams, v0: float, soc0: float, target_speed_mps: float
     plant = VehiclePlant(p, v0, min(max(soc0, p.battery.soc_min), p.battery.soc_max), road=road,
                          max_substep_s=HOLD_STEP_S)
     ctrl = BaselineCruiseController(p, target_speed_mps, soc_reference=soc_end)
-    # a horizon summed from the plan's phases (100.00000000000001 s) is not one step longer than it
-    n = max(1, int(math.ceil(duration_s / HOLD_STEP_S - 1e-9)))
+    # whole steps, rounded up beyond a rounding only: a horizon summed from the plan's phases (100.00000000000001 s)
+    # is not one step longer than it
+    n = substeps(duration_s, HOLD_STEP_S)
     if n <= STEPS and (road is None or road.constant_percent is None):
         points = 0 if road is None else road.distance_m.size
         compiled = compiled_hold(p, HOLD_STEP_S, ENGINE_ON_THRESHOLD_W, points)
