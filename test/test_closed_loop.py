@@ -293,3 +293,18 @@ def test_fixed_mode_ends_within_a_point_of_its_start_on_a_generated_climb(tmp_pa
     assert r['plan_kinds'].get('pulse_glide', 0) > 250
     assert abs(r['soc_final'] - r['soc_initial']) <= 0.01, r['soc_final']
     assert r['saving_at_equal_distance_and_time_percent'] > 0.0
+
+
+def test_at_80_kmh_the_glides_are_driven_and_the_drive_saves(params):
+    """Flat road, free mode, 80 km/h, where the orbit saves 1.8 % against constant speed (its start penalties
+    counted; the plant charges none). With the horizon chosen afresh at every re-plan the plans sat at its lower
+    bound and each moved its glide a second on: the drive held 22.22 m/s at the road load and lost 0.10 % at equal
+    distance and time. A plan at that bound keeps its end in the re-plans of its phase (planning.held_end), so the
+    glides are driven: the speed falls to the orbit's lowest (19.44 m/s) and the drive saves (2.9 % at 200 s)."""
+    from hev_cruise_planner.study.closed_loop import ClosedLoopCase, drive_case
+    run = drive_case(ClosedLoopCase('free', 80.0, 150.0, params=params))
+    target, v_low = 80 * KMH, run.controller.planner.cycle(80 * KMH).v_low_mps
+    speed = np.asarray(run.result.traces['speed_mps'])
+    assert speed.min() < v_low + 0.1 * (target - v_low) and speed.max() > target + 0.5
+    assert sum(p.spec is not None and p.spec.closed_loop.held_end for p in run.controller.plans) > 0
+    assert run.report['saving_at_equal_distance_and_time_percent'] > 0.5

@@ -24,7 +24,7 @@ from hev_cruise_planner.ocp.transcription import Transcription
 from hev_cruise_planner.planning import receding as H
 from hev_cruise_planner.planning import reference
 from hev_cruise_planner.planning.controller import HorizonController, engine_state
-from hev_cruise_planner.planning.horizon_defaults import CURRENT_PHASE_MIN_S, DEFAULT_PLAN_ITERATIONS
+from hev_cruise_planner.planning.horizon_defaults import CURRENT_PHASE_MIN_S, DEFAULT_PLAN_ITERATIONS, SOC_PLAN_BAND
 from hev_cruise_planner.planning.plan import ENGINE_ON_THRESHOLD_W
 from hev_cruise_planner.vehicle import model
 from hev_cruise_planner.vehicle.equivalence import corrected_fuel_l, kinetic_fuel_equivalent_l
@@ -84,7 +84,7 @@ def test_closed_loop_nlp_meets_its_start_terminal_set_and_mean_speed(params):
     v0, gap = 58 * KMH, 25.0
     values = dict(v0_mps=v0, soc_end=0.5, gap_m=gap, first_min_s=1.0, ref_rate_l_per_s=cycle.rate_l_per_s,
                   v_min_mps=1.0, v_max_mps=40.0, v_end_mps=cycle.v_low_mps, v_end_max_mps=cycle.v_low_mps,
-                  soc_low=0.4, soc_high=0.8, transient_direction=0.0, terminal_weight=1.0)
+                  soc_low=0.4, soc_high=0.8, transient_direction=0.0, terminal_weight=1.0, end_s=0.0)
     guess = mechanism_start(params, spec, cycle, v0, 0.5, 0.5)
     sol = tr.solve(target, 0.5, guess, parameters=[values[k] for k in CLOSED_LOOP_PARAMETERS])
     assert sol.success, sol.status
@@ -346,7 +346,7 @@ def test_fixed_mode_holds_the_speed_and_pulses_the_soc(fixed_planner, params):
     # the cycle centred on the SOC sustained: the plan ends, after its glide, half the swing below it
     centre = 0.5 - 0.5 * fixed_planner.cycle(target).soc_swing
     assert soc.max() - soc.min() > 0.005 and r.plan.phases[-1].soc[-1] == pytest.approx(centre, abs=1e-8)
-    assert np.all(np.abs(soc - 0.5) <= H.SOC_PLAN_BAND + 1e-9)
+    assert np.all(np.abs(soc - 0.5) <= SOC_PLAN_BAND + 1e-9)
     slow = fixed_planner.plan(27 * KMH, 0.5, target)                 # the transient drives it to the target
     assert slow.kind == 'pulse_glide', slow.rejected
     assert slow.spec.phases[0].free_speed
@@ -438,7 +438,7 @@ def test_fixed_mode_regenerates_down_a_descent(params, engine_on):
                                                                                                         abs=1e-9)
     last = r.plan.phases[-1]
     assert last.soc[-1] == pytest.approx(0.5 - 0.5 * planner.cycle(target).soc_swing, abs=1e-8)
-    assert np.all(np.abs(np.concatenate([ph.soc for ph in r.plan.phases]) - 0.5) <= H.SOC_PLAN_BAND + 1e-9)
+    assert np.all(np.abs(np.concatenate([ph.soc for ph in r.plan.phases]) - 0.5) <= SOC_PLAN_BAND + 1e-9)
     assert last.distance_m[-1] == pytest.approx(target * r.horizon_s, rel=1e-6)    # at the target on average
     # the same request in the structure without regenerating phases: no NLP plan
     planner.regeneration = lambda *args: (False, None)

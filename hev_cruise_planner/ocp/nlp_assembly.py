@@ -306,12 +306,15 @@ class _Assembly:
     def _closed_loop_boundary(self, nlp: _NLP, phases: list[_Phase], extra: ClosedLoopParameters) -> None:
         """Closed loop: v(0) = v0; the terminal set SOC(T) = SOC_end and (free mode) v(T) in [v_end, v_end_max] with
         s(T) = v_e T + gap (the mean-speed condition); the horizon T = sum of the durations within its
-        range; the current phase (``current_group``: its engine-off block) lasts at least ``first_min_s``, and
-        each of ``min_groups`` its minimum."""
+        range (``held_end``: T = end_s); the current phase (``current_group``: its engine-off block) lasts at
+        least ``first_min_s``, and each of ``min_groups`` its minimum."""
         cl, tf = self.spec.closed_loop, self.spec.horizon_s
         first, last = phases[0], phases[-1]
         horizon_fraction = sum(phase.theta for phase in phases)
-        nlp.constraint(horizon_fraction, cl.min_horizon_fraction, cl.max_horizon_fraction, 'horizon')
+        if cl.held_end:             # the previous plan's end kept: T = end_s
+            nlp.constraint(horizon_fraction - extra['end_s'] / tf, 0.0, 0.0, 'horizon')
+        else:
+            nlp.constraint(horizon_fraction, cl.min_horizon_fraction, cl.max_horizon_fraction, 'horizon')
         if not all(phase.spec.motor_power_w == (0.0, 0.0) for phase in phases):   # battery unused: SOC constant
             nlp.constraint(last.soc[-1] - SOC_SCALE * extra['soc_end'], 0.0, 0.0, 'soc_end')
         # the current phase (or engine-off block) lasts at least first_min_s

@@ -99,6 +99,7 @@ CLOSED_LOOP_PARAMETERS = (
     'soc_low', 'soc_high',     # the SOC band of the plan (fixed mode: the orbit's SOC swing around SOC_end)
     'transient_direction',     # fixed mode's speed transient: +1 accelerate to the target, -1 slow to it, 0 none
     'terminal_weight',         # free mode on a grade: the road ahead's terminal value's weight (1; 0: without it)
+    'end_s',                   # a held end (ClosedLoopSpec.held_end): the plan's length T, s (else unused)
 )
 # Fixed mode's speed transient moves the speed towards the target at least this fast, m/s^2. Without it the
 # optimiser coasted away from the target first (the fixed-mode problem has no distance condition, and a
@@ -129,6 +130,10 @@ class ClosedLoopSpec:
         Fuel charged per engine start, l (a constant of the structure: the number of starts is fixed).
     min_horizon_fraction, max_horizon_fraction : float
         The horizon T is free: sum of phase durations within these multiples of ``horizon_s``.
+    held_end : bool
+        The horizon T is not free but the parameter ``end_s`` (free mode: a re-plan that keeps the previous
+        plan's end, :meth:`~hev_cruise_planner.planning.receding.HorizonPlanner.held_end_s`); the same NLP
+        otherwise, the same variables and rows.
     preview_samples : int
         Grade samples of the preview (parameters); 0: flat road, no grade in the dynamics.
     preview_step_m : float
@@ -149,6 +154,7 @@ class ClosedLoopSpec:
     start_penalty_l: float = 0.0
     min_horizon_fraction: float = 0.25
     max_horizon_fraction: float = 3.0
+    held_end: bool = False
     preview_samples: int = 0
     preview_step_m: float = 20.0
     preview_rounding_steps: float = 0.0

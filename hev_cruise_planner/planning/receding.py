@@ -51,6 +51,7 @@ from .chain import Attempt, Budget, Candidate, Iterations, Share, StartChain, Ta
 from .checks import integer_in
 from .choice import choose
 from .cold_start import ColdStarts, better_cold_point
+from .held_end import held_end_s, with_held_end
 from .horizon_defaults import (
     CLOSED_LOOP_HORIZON_RANGE_S,
     CLOSED_LOOP_HORIZON_S,
@@ -63,12 +64,10 @@ from .horizon_defaults import (
     HORIZON_FRACTION_RANGE,
     LONGEST_PLAN_FRACTION,
     PULSE_MIN_POWER_FRACTION,
-    SOC_BAND_MARGIN,
     SOC_END_STEP,
-    SOC_PLAN_BAND,
     SPEED_AT_TARGET_MPS,
 )
-from .outcomes import HorizonPlan, Rejection, RejectionKind, Start
+from .outcomes import HorizonPlan, PlanKind, Rejection, RejectionKind, Start
 from .reference import (
     DEFAULT_MIN_OFF_S,
     DEFAULT_MIN_ON_S,
@@ -78,6 +77,7 @@ from .reference import (
     plan_horizon_s,
     reference_cycle,
 )
+from .sustain import plan_soc_band
 
 
 @dataclass(frozen=True)
@@ -130,6 +130,9 @@ class HorizonPlanner:
         (``HorizonPlan.solve_time_s``).
     max_iter : int
         IPOPT's iteration limit of one attempt.
+    keep_end : bool
+        Free mode: a warm re-plan in the phase the previous plan began in keeps that plan's end (:mod:`.held_end`);
+        False: every plan chooses its horizon (the car-following planner's, whose target moves).
     """
 
     def __init__(self, params: HEVParams | None = None, mode: Mode | str = Mode.FREE,
@@ -140,7 +143,7 @@ class HorizonPlanner:
                  preview_step_m: float = DEFAULT_PREVIEW_STEP_M, grade: bool = True,
                  grade_rounding_steps: float | None = None,
                  max_wall_time_s: float = DEFAULT_MAX_WALL_TIME_S, max_plan_iterations: int | None = None,
-                 max_iter: int = 300):
+                 max_iter: int = 300, keep_end: bool = True):
         try:
             mode = Mode(mode)
         except (TypeError, ValueError):
@@ -172,8 +175,10 @@ class HorizonPlanner:
         self.max_wall_time_s = float(max_wall_time_s)
         self.max_plan_iterations = max_plan_iterations
         self.max_iter = int(max_iter)
+        self.keep_end = bool(keep_end) and mode is Mode.FREE
         self._transcriptions: dict[ProblemSpec, Transcription] = {}
         self._last: Candidate | None = None   # the last confirmed NLP plan: the next one's warm start
+        self._published: float | None = None  # the target of the last plan, if it was the NLP's (.held_end)
         self._cold = ColdStarts()             # on a grade: whether the cold start is tried, the refused point
         self.min_target_speed_mps, self.max_target_speed_mps = pulse_cycles.cruise_speed_range_mps(self.params)
 
@@ -193,13 +198,13 @@ class HorizonPlanner:
 
     def checkpoint(self):
         """What :meth:`plan` changes in the planner: the last confirmed NLP plan, the next plan's warm start, and
-        the refused point that starts it where there is none (:class:`~.cold_start.ColdStarts`; for
-        :meth:`restore`)."""
-        return self._last, self._cold.refused
+        the refused point that starts it where there is none (:class:`~.cold_start.ColdStarts`), and whether the
+        last plan was that NLP plan (the end it keeps, :mod:`.held_end`; for :meth:`restore`)."""
+        return self._last, self._cold.refused, self._published
 
     def restore(self, checkpoint) -> None:
         """Back to a :meth:`checkpoint` (None: no plan yet): the next plan starts warm from the point kept then."""
-        self._last, self._cold.refused = (None, None) if checkpoint is None else checkpoint
+        self._last, self._cold.refused, self._published = (None, None, None) if checkpoint is None else checkpoint
 
     # --- structure -------------------------------------------------------------------------------------
 
@@ -257,8 +262,9 @@ class HorizonPlanner:
         if len(base.phases) - int(transient) > 3:       # more than one pulse: not a structure it knows
             return False, None
         grade = self.nlp_grade(base, grade_preview)
+        band = plan_soc_band(self.params.battery, req)
         schedule = hill_schedule(self.params, base, req.cycle, req.v0, req.soc_in, req.soc_end, grade,
-                                 req.first_min_s, self.min_on_s, self.min_off_s, self._soc_band(req))
+                                 req.first_min_s, self.min_on_s, self.min_off_s, band)
         if schedule is None or 'R' not in ''.join(schedule[0]):
             return False, None
         patterns, durations = schedule
@@ -279,14 +285,17 @@ class HorizonPlanner:
         without the speed transient), each with its warm-start solvers (IPOPT's and Newton's method on the
         barrier problem), so that no re-plan pays for a build (about half a second for an NLP, 0.2 s for each
         warm-start solver). Fixed mode's structures with regenerating phases are built by the first re-plan that
-        needs one (with a wall-time budget it runs out of it and holds). Where the orbit does not pay: nothing."""
+        needs one (with a wall-time budget it runs out of it and holds). With ``keep_end``: each also with its end
+        held (:mod:`.held_end`), the warm re-plans' NLP. Where the orbit does not pay: nothing."""
         if not self.cycle(target_speed_mps).pays:
             return
         for engine_on in (False, True):
             for transient in ((False, True) if self.mode is Mode.FIXED else (False,)):
-                tr = self.transcription(self.spec(target_speed_mps, engine_on, transient))
-                _ = tr.warm_solver          # built on first use: here rather than in a re-plan
-                _ = tr.barrier_newton
+                spec = self.spec(target_speed_mps, engine_on, transient)
+                for held in ((False, True) if self.keep_end else (False,)):
+                    tr = self.transcription(with_held_end(spec, held))
+                    _ = tr.warm_solver          # built on first use: here rather than in a re-plan
+                    _ = tr.barrier_newton
 
     def preview_length_m(self, target_speed_mps: float) -> float:
         """How far ahead the plans read the grade, m: the NLP's preview; where the orbit does not pay, the hold plan's
@@ -353,6 +362,7 @@ class HorizonPlanner:
         except PlantError as exc:       # holding the target leaves the model's range (a climb too steep for it)
             raise PlanningError(f'holding the target from this state: {exc}') from None
         self._last = candidate
+        self._published = req.target if result.kind is PlanKind.PULSE_GLIDE else None
         if not req.cycle.pays:
             self._cold.refused = None
         result.solve_time_s = time.perf_counter() - started
@@ -384,44 +394,40 @@ class HorizonPlanner:
                            soc_end=soc_end, engine_on=bool(engine_on), first_min_s=max(0.0, float(first_min_s)),
                            cycle=cycle, soc_reference=soc_ref)
 
-    def nlp_parameters(self, req: PlanRequest, spec: ProblemSpec, grade: GradePreview) -> np.ndarray:
-        """The values of CLOSED_LOOP_PARAMETERS and the grade samples (``grade``: :meth:`nlp_grade`)."""
+    def nlp_parameters(self, req: PlanRequest, spec: ProblemSpec, grade: GradePreview,
+                       end_s: float | None = None) -> np.ndarray:
+        """The values of CLOSED_LOOP_PARAMETERS and the grade samples (``grade``: :meth:`nlp_grade`); ``end_s``:
+        the horizon a held end keeps, s (:mod:`.held_end`)."""
         b, cycle = self.params.battery, req.cycle
         lo, hi = self.band(req.target)
         values = {'v0_mps': req.v0, 'soc_end': req.soc_end, 'gap_m': req.gap_m, 'v_min_mps': lo, 'v_max_mps': hi,
                   'first_min_s': max(req.first_min_s, CURRENT_PHASE_MIN_S), 'ref_rate_l_per_s': cycle.rate_l_per_s,
                   'v_end_mps': cycle.v_low_mps, 'v_end_max_mps': cycle.v_high_mps,
                   'transient_direction': float(np.sign(req.target - req.v0)) if spec.phases[0].free_speed else 0.0,
-                  'soc_low': b.soc_min, 'soc_high': b.soc_max, 'terminal_weight': 1.0}
+                  'soc_low': b.soc_min, 'soc_high': b.soc_max, 'terminal_weight': 1.0,
+                  'end_s': 0.0 if end_s is None else float(end_s)}
         if self.mode is Mode.FIXED:     # the orbit's SOC swing from SOC_end, with a margin, and room for now
-            values['soc_low'], values['soc_high'] = self._soc_band(req)
+            values['soc_low'], values['soc_high'] = plan_soc_band(self.params.battery, req)
         return np.concatenate(([values[k] for k in CLOSED_LOOP_PARAMETERS], grade.values))
 
-    def _soc_band(self, req: PlanRequest) -> tuple[float, float]:
-        """Fixed mode: the SOC band, the swing from SOC_end with a margin (within SOC_PLAN_BAND), room for now."""
-        b, cycle = self.params.battery, req.cycle
-        margin = SOC_BAND_MARGIN * cycle.soc_swing
-        low = max(req.soc_end - margin, min(req.soc_reference - SOC_PLAN_BAND, req.soc_end))
-        high = min(req.soc_end + cycle.soc_swing + margin, max(req.soc_reference + SOC_PLAN_BAND,
-                                                                req.soc_end + cycle.soc_swing))
-        return max(b.soc_min, min(low, req.soc_in)), min(b.soc_max, max(high, req.soc_in))
-
-    def starts(self, req: PlanRequest, spec: ProblemSpec, elapsed_s, cold=None) -> list[Attempt]:
+    def starts(self, req: PlanRequest, spec: ProblemSpec, elapsed_s, cold=None, held: bool = False) -> list[Attempt]:
         """The NLP's attempts in the order tried: the last plan shifted, with its optimum's multipliers when the
         structure is the same (Start.WARM), then without IPOPT's warm start (Start.SHIFTED: where the structure
         differs, the last optimum's multipliers carried onto it phase by phase, for Newton's method on the
         barrier problem only), then the cold start (Start.MECHANISM): ``cold`` if given (on a grade with
         regenerating phases, the :func:`~hev_cruise_planner.ocp.closed_loop_starts.scheduled_start` of
         :meth:`regeneration`), else :func:`~hev_cruise_planner.ocp.closed_loop_starts.mechanism_start`, as a
-        function that makes it (most re-plans never try it)."""
-        starts = []
+        function that makes it (most re-plans never try it). ``held``: the warm starts keep the previous plan's end
+        (:mod:`.held_end`); the cold start's horizon stays free."""
+        starts, free = [], spec
+        spec = with_held_end(spec, held)
         last = self._last if self._last is not None else self._cold.refused
         if elapsed_s is not None and last is not None:
             shifted = shifted_start_sources(last.solution.phases, last.spec, spec, float(elapsed_s))
             if shifted is not None:
                 warm, sources = shifted
                 optimum, carried = last.solution, None
-                if last.spec == spec:
+                if with_held_end(last.spec, held) == spec:      # held or not: the same variables and rows
                     starts.append(Attempt(Start.WARM, spec, warm, {'lam_x0': optimum.lam_x, 'lam_g0': optimum.lam_g}))
                 else:
                     carried = dict(zip(('lam_x0', 'lam_g0'), self.transcription(spec).carry_multipliers(
@@ -430,10 +436,10 @@ class HorizonPlanner:
                     ph.t_s, ph.distance_m, ph.speed_mps, ph.soc, ph.engine_power_w, ph.motor_power_w)))
                     for ph in warm], carried))
         if cold is None:
-            starts.append(Attempt(Start.MECHANISM, spec, lambda: mechanism_start(
-                self.params, spec, req.cycle, req.v0, req.soc_in, req.soc_end)))
+            starts.append(Attempt(Start.MECHANISM, free, lambda: mechanism_start(
+                self.params, free, req.cycle, req.v0, req.soc_in, req.soc_end)))
         else:
-            starts.append(Attempt(Start.MECHANISM, spec, cold))
+            starts.append(Attempt(Start.MECHANISM, free, cold))
         return starts
 
     def _solve_nlp(self, req: PlanRequest, grade_preview, elapsed_s, tally: Tally) -> Candidate | None:
@@ -441,9 +447,10 @@ class HorizonPlanner:
         transient = self.mode is Mode.FIXED and abs(req.v0 - req.target) > SPEED_AT_TARGET_MPS
         patterns, hill_start = self.regeneration(req, grade_preview, transient)
         spec = self.spec(req.target, req.engine_on, transient, patterns)
-        tr = self.transcription(spec)
+        end_s = (held_end_s(spec, self._last, self._published, req.target, req.first_min_s, elapsed_s)
+                 if self.keep_end else None)
         grade = self.nlp_grade(spec, grade_preview)
-        parameters = self.nlp_parameters(req, spec, grade)
+        parameters = self.nlp_parameters(req, spec, grade, end_s)
         flat = not np.any(grade.values)
         tolerances = {'soc_tol': PLAN_SOC_TOL, 'rtol': PLAN_SIM_RTOL,
                       **({} if flat else {'speed_rel_tol': PLAN_GRADE_SPEED_REL_TOL})}
@@ -451,7 +458,7 @@ class HorizonPlanner:
         def solve(attempt: Attempt, share: Share, tally: Tally):
             guess = attempt.start() if callable(attempt.start) else attempt.start
             guess[0].speed_mps[0], guess[0].soc[0] = req.v0, req.soc_in
-            sol = None
+            tr, sol = self.transcription(attempt.spec), None
             if flat and attempt.multipliers is not None:
                 # Newton's method on the barrier problem first (solvers.barrier_newton), IPOPT if it fails; where
                 # the preview is flat only: on a grade the road's new stretch moves the optimum, the attempt
@@ -480,7 +487,7 @@ class HorizonPlanner:
             return result, problem
         if flat:
             self._cold.reset()
-        attempts = self.starts(req, spec, elapsed_s, hill_start)
+        attempts = self.starts(req, spec, elapsed_s, hill_start, held=end_s is not None)
         if not flat:
             attempts = self._cold.attempts(attempts, tally)
         candidate = run_chain(StartChain('closed_loop', attempts), solve, check, tally)

@@ -1,5 +1,7 @@
-"""Fixed mode's charge-sustaining rules in the closed loop's choice (issue 27): the hold plan is the baseline's own law,
-and a plan that leaves the battery away from the drive's SOC is not driven.
+"""Fixed mode's charge-sustaining rules in the closed loop (issue 27): a plan's SOC band, the hold plan is the
+baseline's own law, and a plan that leaves the battery away from the drive's SOC is not driven.
+
+* :func:`plan_soc_band`: the SOC band of a fixed-mode plan (the NLP's ``soc_low`` and ``soc_high``).
 
 * :func:`hold_soc_reference`: the SOC the hold candidate sustains. In fixed mode the drive's SOC reference (its first
   SOC), the baseline cruise control's own rule; a drive whose every re-plan holds is then the baseline's drive. It was
@@ -22,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..kinds import Mode
-from .horizon_defaults import SOC_SUSTAIN_BAND
+from .horizon_defaults import SOC_BAND_MARGIN, SOC_PLAN_BAND, SOC_SUSTAIN_BAND
 
 # how far into a plan its SOC is compared with the hold plan's, s: a few re-plan periods, short against the plans'
 # 100 s cycle and the baseline's 49 s time constant, long enough that one step's rounding does not decide
@@ -30,6 +32,18 @@ SOC_RETURN_CHECK_S = 10.0
 # a plan's SOC may be this much further from the reference than the hold plan's at that time (the forward
 # simulation's SOC tolerance, PLAN_SOC_TOL, is 1e-3 over a whole plan; the first seconds are far closer)
 SOC_RETURN_TOL = 1e-4
+
+
+def plan_soc_band(battery, req) -> tuple[float, float]:
+    """Fixed mode: a plan's SOC band (fractions), the orbit's swing from the request's SOC_end with a margin
+    (SOC_BAND_MARGIN of it), within SOC_PLAN_BAND of the drive's reference, with room for the SOC now; ``req`` a
+    :class:`~.receding.PlanRequest`, ``battery`` the model's."""
+    cycle = req.cycle
+    margin = SOC_BAND_MARGIN * cycle.soc_swing
+    low = max(req.soc_end - margin, min(req.soc_reference - SOC_PLAN_BAND, req.soc_end))
+    high = min(req.soc_end + cycle.soc_swing + margin, max(req.soc_reference + SOC_PLAN_BAND,
+                                                            req.soc_end + cycle.soc_swing))
+    return max(battery.soc_min, min(low, req.soc_in)), min(battery.soc_max, max(high, req.soc_in))
 
 
 def hold_soc_reference(mode: Mode, soc_reference: float, soc_end: float) -> float:

@@ -186,7 +186,9 @@ class PulseGlideFollower:
         self.check_horizon_s = math.inf if check_horizon_s is None else float(check_horizon_s)
         self.max_replan_wall_s = max_replan_wall_s
         self.speed_limit = speed_limit
-        self.planner = planner or HorizonPlanner(params, Mode.FREE, max_plan_iterations=probe_iterations, grade=False)
+        # keep_end=False: the follower's target moves with the lead; keeping a plan's end is measured in cruising only
+        self.planner = planner or HorizonPlanner(params, Mode.FREE, max_plan_iterations=probe_iterations, grade=False,
+                                                 keep_end=False)
         if self.planner.max_plan_iterations is None:
             raise ValueError('the planner must be budgeted in iterations (max_plan_iterations) for a simulated drive')
         self.acc = SpeedLimitedAcc(params, target_speed_mps, self.band, speed_limit=speed_limit, time_gap_s=h,
