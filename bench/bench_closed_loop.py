@@ -160,12 +160,14 @@ class PlainYardstick:
         plan, starts, parameters = self._saved
         problem = {}
 
-        def recorded_starts(planner, req, spec, elapsed_s, cold=None):
+        def recorded_starts(planner, req, spec, elapsed_s, cold=None, held=False):
+            # the structure's NLP with its free horizon: the one the cold start solves (a re-plan that keeps its
+            # end, planning.held_end, solves its warm starts on the variant with T = end_s)
             problem.update(planner=planner, req=req, spec=spec, cold=cold)
-            return starts(planner, req, spec, elapsed_s, cold)
+            return starts(planner, req, spec, elapsed_s, cold, held)
 
-        def recorded_parameters(planner, req, spec, grade):
-            values = parameters(planner, req, spec, grade)
+        def recorded_parameters(planner, req, spec, grade, end_s=None):
+            values = parameters(planner, req, spec, grade, end_s)
             problem['parameters'] = values
             return values
 
