@@ -1,5 +1,5 @@
-"""Free mode: a plan's end kept while the vehicle is in the phase the plan began in (docs/closed_loop.md, "The end
-kept").
+"""Free mode: the end of a plan at its shortest horizon, kept while the vehicle is in the phase the plan began in
+(docs/closed_loop.md, "The end kept").
 
 A free-mode plan's horizon T is free (0.5 to 2 times the nominal one), and every re-plan chose it again. Where the
 plan's own marginal fuel rate is above the orbit's reference rate (on the flat at 80 km/h, where the orbit saves
