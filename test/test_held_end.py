@@ -29,7 +29,7 @@ def replan(planner, plan, gap_m, age_s, target, engine_on=True, elapsed_s=1.0):
                         first_min_s=max(0.0, minimum - age_s - elapsed_s), elapsed_s=elapsed_s), gap
 
 
-def at_bound(plan, planner):
+def at_bound(plan):
     return plan.horizon_s <= (plan.spec.closed_loop.min_horizon_fraction + AT_BOUND) * plan.spec.horizon_s
 
 
@@ -41,7 +41,7 @@ def pinned(params):
     planner = HorizonPlanner(params, 'free', max_plan_iterations=400)
     target = 80 * KMH
     plans, gap, age = [planner.plan(target, 0.5, target, engine_on=True)], 0.0, 0.0
-    while not at_bound(plans[-1], planner):
+    while not at_bound(plans[-1]):
         assert len(plans) < 15 and plans[-1].kind is PlanKind.PULSE_GLIDE
         assert not plans[-1].spec.closed_loop.held_end          # an end the optimum chose is chosen again
         plan, gap = replan(planner, plans[-1], gap, age, target)

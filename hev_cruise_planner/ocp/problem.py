@@ -132,7 +132,7 @@ class ClosedLoopSpec:
         The horizon T is free: sum of phase durations within these multiples of ``horizon_s``.
     held_end : bool
         The horizon T is not free but the parameter ``end_s`` (free mode: a re-plan that keeps the previous
-        plan's end, :meth:`~hev_cruise_planner.planning.receding.HorizonPlanner.held_end_s`); the same NLP
+        plan's end, :func:`~hev_cruise_planner.planning.held_end.held_end_s`); the same NLP
         otherwise, the same variables and rows.
     preview_samples : int
         Grade samples of the preview (parameters); 0: flat road, no grade in the dynamics.
